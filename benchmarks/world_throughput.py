@@ -1,0 +1,144 @@
+"""Crane world throughput: physics steps/s, actions/s and rendered frames/s against batch size.
+
+MJX (on whatever device JAX has) for the gm, wb and pb scenes, and the MuJoCo C
+backend on the CPU (one world) beside it.  Writes
+``benchmarks/results/world_throughput_<device>.json``.
+
+  python benchmarks/world_throughput.py                 # full sweep (GPU)
+  python benchmarks/world_throughput.py --quick         # CPU smoke run, B <= 64
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import common
+from sats_jax import actions as A
+from sats_jax.world import camera as K
+from sats_jax.world import scene as S
+from sats_jax.world.c_world import CWorld
+from sats_jax.world.mjx_world import MjxWorld
+
+# R and L alternate so the carriage never clamps; G/D exercise the magnet and the contacts.
+SCRIPT = "GRLRLBFBFD"
+
+
+def mjx_physics(scene: S.SceneConfig, batch: int, repeats: int) -> dict:
+  world = MjxWorld(scene)
+  actions = jnp.asarray(A.parse_actions(SCRIPT), jnp.int32)
+  taus = jnp.linspace(0.9, 1.1, actions.shape[0])
+
+  def rollout(states):
+    def body(st, x):
+      st, _ = jax.vmap(world.step, in_axes=(0, None, None))(st, x[0].astype(jnp.int32), x[1])
+      return st, None
+    st, _ = jax.lax.scan(body, states, jnp.stack([actions.astype(jnp.float32), taus], -1))
+    return st
+
+  states = jax.jit(jax.vmap(world.reset))(jax.random.split(jax.random.key(0), batch))
+  fn = jax.jit(rollout)
+  t0 = time.perf_counter()
+  states = jax.block_until_ready(fn(states))          # compile + 1st call
+  compile_s = time.perf_counter() - t0
+  _, run_s, out = common.timed(fn, states, repeats=repeats, warmup=1)
+  n_actions = batch * actions.shape[0]
+  assert np.isfinite(np.asarray(out.data.qpos)).all()
+  return {"scene": scene.name, "welds_per_object": scene.grip_yaws, "batch": batch,
+          "compile_s": round(compile_s, 2), "run_s": run_s,
+          "physics_steps_per_s": n_actions * scene.substeps / run_s, "actions_per_s": n_actions / run_s}
+
+
+def mjx_render(scene: S.SceneConfig, batch: int, repeats: int, size: int = 64) -> dict:
+  world = MjxWorld(scene)
+  tables = K.geom_tables(world.sm)
+  textures = jnp.asarray(K.make_backgrounds())
+  cam = K.CameraConfig(height=size, width=size)
+  st = world.reset(jax.random.key(0))
+  xpos, xmat = world.geom_poses(st)
+  # One state per world, seen from different yaws against different backgrounds.
+  xpos_b = jnp.broadcast_to(xpos, (batch,) + xpos.shape)
+  yaw = jnp.linspace(-5.0, 25.0, batch)
+  bg = jnp.arange(batch) % textures.shape[0]
+
+  def frames(xpos_b, yaw, bg):
+    out = jax.vmap(lambda x, y, b: K.render(tables, x, xmat, cam, y, textures[b]))(xpos_b, yaw, bg)
+    return out["rgb"], out["seg"], out["obj"]
+
+  first, run_s, out = common.timed(jax.jit(frames), xpos_b, yaw, bg, repeats=repeats)
+  assert int(jnp.sum(out[1] == A.FG)) > 0
+  return {"scene": scene.name, "batch": batch, "image_size": size, "compile_s": round(first, 2),
+          "run_s": run_s, "frames_per_s": batch / run_s}
+
+
+def c_backend(scene: S.SceneConfig, n_actions: int = 40) -> dict:
+  world = CWorld(scene)
+  script = A.parse_actions(SCRIPT) * (n_actions // len(SCRIPT))
+  st = world.reset()
+  t0 = time.perf_counter()
+  for a in script:
+    st, _ = world.step(st, a, 1.0)
+  run_s = time.perf_counter() - t0
+  tables = K.geom_tables(world.sm)
+  texture = K.make_backgrounds()[0]
+  render = jax.jit(lambda x, m: K.render(tables, x, m, K.CameraConfig(), 0.0, texture))
+  with jax.default_device(jax.devices("cpu")[0]):
+    _, frame_s, _ = common.timed(render, *world.geom_poses(st), repeats=20)
+  return {"scene": scene.name, "backend": "mujoco_c_cpu", "physics_steps_per_s": len(script) * scene.substeps / run_s,
+          "actions_per_s": len(script) / run_s, "frames_per_s_jax_cpu": 1.0 / frame_s}
+
+
+def main():
+  parser = argparse.ArgumentParser()
+  parser.add_argument("--quick", action="store_true", help="small batches for a CPU smoke run")
+  parser.add_argument("--repeats", type=int, default=5)
+  parser.add_argument("--out", default=None)
+  args = parser.parse_args()
+  on_gpu = jax.devices()[0].platform == "gpu"
+  if args.quick:
+    phys = {"gm": [16, 64]}
+    rend = {"gm": [64, 256]}
+  elif on_gpu:
+    phys = {"gm": [2048, 8192, 32768], "gm_1weld": [32768], "wb": [8192], "pb": [8192]}
+    rend = {"gm": [1024, 8192, 32768], "wb": [8192]}
+  else:
+    phys = {"gm": [64, 256], "wb": [64]}
+    rend = {"gm": [64, 256], "wb": [64]}
+
+  def scene_of(name):
+    if name == "gm_1weld":   # ablation: one weld per object (objects would be yanked to yaw 0)
+      return dataclasses.replace(S.make_scene("gm"), name="gm_1weld", welds_per_object=1)
+    return S.make_scene(name)
+
+  results = {**common.header(), "physics": [], "render": [], "cpu_backend": [],
+             "targets_h100": {"physics_steps_per_s": 5_000_000, "frames_per_s": 1_000_000}}
+  for name, batches in phys.items():
+    for b in batches:
+      r = mjx_physics(scene_of(name), b, args.repeats)
+      print(f"physics {name:9s} B={b:6d}: {r['physics_steps_per_s']:,.0f} steps/s, "
+            f"{r['actions_per_s']:,.0f} actions/s (compile {r['compile_s']} s)", flush=True)
+      results["physics"].append(r)
+  for name, batches in rend.items():
+    for b in batches:
+      r = mjx_render(scene_of(name), b, args.repeats)
+      print(f"render  {name:9s} B={b:6d}: {r['frames_per_s']:,.0f} frames/s", flush=True)
+      results["render"].append(r)
+  for name in (["gm"] if args.quick else ["gm", "wb", "pb"]):
+    r = c_backend(scene_of(name))
+    print(f"mujoco C {name}: {r['physics_steps_per_s']:,.0f} steps/s, {r['frames_per_s_jax_cpu']:,.0f} frames/s", flush=True)
+    results["cpu_backend"].append(r)
+  best = lambda rows, key, scene: max((r[key] for r in rows if r["scene"] == scene), default=None)
+  results["best"] = {
+      "gm_physics_steps_per_s": best(results["physics"], "physics_steps_per_s", "gm"),
+      "gm_frames_per_s": best(results["render"], "frames_per_s", "gm")}
+  out = args.out or f"benchmarks/results/world_throughput_{common.device_slug()}{'_quick' if args.quick else ''}.json"
+  common.write_results(out, results)
+
+
+if __name__ == "__main__":
+  main()
