@@ -115,6 +115,7 @@ def main():
       return dataclasses.replace(S.make_scene("gm"), name="gm_1weld", welds_per_object=1)
     return S.make_scene(name)
 
+  out = args.out or f"benchmarks/results/world_throughput_{common.device_slug()}{'_quick' if args.quick else ''}.json"
   results = {**common.header(), "physics": [], "render": [], "cpu_backend": [],
              "targets_h100": {"physics_steps_per_s": 5_000_000, "frames_per_s": 1_000_000}}
   for name, batches in phys.items():
@@ -123,11 +124,13 @@ def main():
       print(f"physics {name:9s} B={b:6d}: {r['physics_steps_per_s']:,.0f} steps/s, "
             f"{r['actions_per_s']:,.0f} actions/s (compile {r['compile_s']} s)", flush=True)
       results["physics"].append(r)
+      common.write_results(out, results)   # partial results survive a time-out
   for name, batches in rend.items():
     for b in batches:
       r = mjx_render(scene_of(name), b, args.repeats)
       print(f"render  {name:9s} B={b:6d}: {r['frames_per_s']:,.0f} frames/s", flush=True)
       results["render"].append(r)
+      common.write_results(out, results)
   for name in (["gm"] if args.quick else ["gm", "wb", "pb"]):
     r = c_backend(scene_of(name))
     print(f"mujoco C {name}: {r['physics_steps_per_s']:,.0f} steps/s, {r['frames_per_s_jax_cpu']:,.0f} frames/s", flush=True)
@@ -136,7 +139,6 @@ def main():
   results["best"] = {
       "gm_physics_steps_per_s": best(results["physics"], "physics_steps_per_s", "gm"),
       "gm_frames_per_s": best(results["render"], "frames_per_s", "gm")}
-  out = args.out or f"benchmarks/results/world_throughput_{common.device_slug()}{'_quick' if args.quick else ''}.json"
   common.write_results(out, results)
 
 
