@@ -44,6 +44,47 @@ def _cmd_play(args) -> int:
   return 0
 
 
+def _cmd_generate(args) -> int:
+  from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  if args.instances is not None and args.instances <= 0:
+    raise UsageError(f"--instances must be positive, got {args.instances}")
+  if args.image_size < 8:
+    raise UsageError(f"--image-size must be at least 8, got {args.image_size}")
+  try:
+    yaws = tuple(float(y) for y in args.yaws.split(","))
+  except ValueError as e:
+    raise UsageError(f"--yaws must be comma-separated degrees, got {args.yaws!r}") from e
+  config = G.GenerateConfig(dataset=args.dataset, instances=args.instances, seed=args.seed, backend=args.backend,
+                            image_size=args.image_size, unseen=args.unseen, yaws=yaws, batch_size=args.batch_size)
+  try:
+    stats = G.generate(config, args.out)
+  except (ValueError, store.DatasetError) as e:
+    raise UsageError(str(e)) from e
+  print(f"{args.out}: {stats['sequences']} sequences, {stats['actions_total']} actions, "
+        f"{stats['sequence_types']} types")
+  return 0
+
+
+def _cmd_datasets(args) -> int:
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  from sats_jax import fileio  # pylint: disable=g-import-not-at-top
+  try:
+    if args.datasets_command == "stats":
+      print(store.stats_command(args.dir, as_json=args.json))
+    elif args.datasets_command == "show":
+      print(store.show_command(args.dir, args.episode, args.out))
+    else:
+      from sats_jax.data import sequences as Q  # pylint: disable=g-import-not-at-top
+      if args.dataset not in Q.SEQUENCE_TYPES:
+        raise ValueError(f"unknown dataset {args.dataset!r}; choose one of {', '.join(Q.SEQUENCE_TYPES)}")
+      fileio.write_png(args.out, Q.plot_patterns(args.dataset))
+      print(f"wrote {args.out}")
+  except (ValueError, OSError, store.DatasetError) as e:
+    raise UsageError(str(e)) from e
+  return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
   parser = argparse.ArgumentParser(prog="sats", description="SATS: stochastic assistive teleoperation, in JAX.")
   sub = parser.add_subparsers(dest="command", required=True)
@@ -61,6 +102,32 @@ def build_parser() -> argparse.ArgumentParser:
   play.add_argument("--out", required=True, help="output folder (must be new or empty, unless --force)")
   play.add_argument("--force", action="store_true", help="replace a non-empty --out once the new one is complete")
   play.set_defaults(func=_cmd_play)
+
+  gen = sub.add_parser("generate", help="generate an autopilot dataset (batched MJX rollouts, or the CPU backend)")
+  gen.add_argument("--dataset", required=True, choices=("real", "gm", "wb", "pb"))
+  gen.add_argument("--instances", type=int, default=None, help="per sequence type (default: the paper's)")
+  gen.add_argument("--unseen", action="store_true", help="unseen yaws (-5..25 but 0/10/20) and backgrounds")
+  gen.add_argument("--yaws", default="0", help="training camera yaws to draw from, e.g. 0,10,20")
+  gen.add_argument("--seed", type=int, default=0)
+  gen.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
+  gen.add_argument("--image-size", type=int, default=64)
+  gen.add_argument("--batch-size", type=int, default=256, help="episodes per device call (mjx)")
+  gen.add_argument("--out", required=True)
+  gen.set_defaults(func=_cmd_generate)
+
+  ds = sub.add_parser("datasets", help="inspect datasets and sequence types")
+  ds_sub = ds.add_subparsers(dest="datasets_command", required=True)
+  st = ds_sub.add_parser("stats", help="counts, lengths, backgrounds, yaws")
+  st.add_argument("dir")
+  st.add_argument("--json", action="store_true")
+  sh = ds_sub.add_parser("show", help="contact sheet of one episode")
+  sh.add_argument("dir")
+  sh.add_argument("--episode", type=int, required=True)
+  sh.add_argument("--out", required=True)
+  pt = ds_sub.add_parser("patterns", help="Fig. 7-style X-Z plot of the sequence types")
+  pt.add_argument("--dataset", default="gm")
+  pt.add_argument("--out", required=True)
+  ds.set_defaults(func=_cmd_datasets)
 
   for register in _plugins():
     register(sub)

@@ -75,12 +75,15 @@ class CWorld:
                   geom_xmat=d.geom_xmat.reshape(-1, 3, 3).copy(), crane=np.asarray(crane, np.float64),
                   held=np.asarray(held, np.int32), steps=np.asarray(steps, np.int32), time=float(d.time))
 
-  def reset(self, key=None) -> CState:
-    """Resets; ``key`` is a JAX PRNG key as for ``MjxWorld`` (same jitter), or None."""
+  def reset(self, key=None, positions=None) -> CState:
+    """Resets; ``key`` is a JAX PRNG key as for ``MjxWorld`` (same jitter), or None;
+    ``positions`` [n_obj, 3] optionally lays the objects out."""
+    from sats_jax.world import mjx_world  # pylint: disable=g-import-not-at-top
     mujoco.mj_resetData(self.model, self._d)
     if self.reset_jitter > 0 and key is not None:
-      from sats_jax.world.mjx_world import initial_qpos  # pylint: disable=g-import-not-at-top
-      self._d.qpos[:] = np.asarray(initial_qpos(self.sm, self.reset_jitter, key), np.float64)
+      self._d.qpos[:] = np.asarray(mjx_world.initial_qpos(self.sm, self.reset_jitter, key), np.float64)
+    if positions is not None:
+      self._d.qpos[:] = mjx_world.place_objects(self.sm, self._d.qpos.copy(), np.asarray(positions))
     crane = C.reset_crane(np, self.scene)
     self._d.mocap_pos[:], self._d.mocap_quat[:] = C.mocap_poses(np, crane)
     return self._save(crane, -1, 0)

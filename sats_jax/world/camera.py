@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from flax import struct
+
 from sats_jax.world import scene as S
 
 PLANE, BOX, CYLINDER = 0, 1, 2
@@ -57,6 +59,38 @@ class CameraConfig:
   target: tuple[float, float, float] = (0.0, 0.12, 0.0)
 
 
+@struct.dataclass
+class Look:
+  """Per-episode look of the "real" stand-in, which synthetic training never has.
+
+  The paper's real camera saw soft shadows that move with the arm, cables
+  that move behind the scene, and a camera that is not exactly where the
+  synthetic one is.  All fields are arrays (traced), except ``shadows``.
+  """
+  fov_scale: jax.Array          # [] multiplies the vertical field of view
+  distance_scale: jax.Array     # [] multiplies the camera distance
+  elevation_offset: jax.Array   # [] degrees added to the elevation
+  target_offset: jax.Array      # [3] metres added to the look-at point
+  clutter: jax.Array            # [] 0..1 strength of the moving cables on the backdrop
+  time: jax.Array               # [] seconds since the episode started (moves the cables)
+  shadows: bool = struct.field(pytree_node=False, default=True)
+
+
+def synthetic_look() -> Look:
+  """The training look: the nominal camera, no shadows, no clutter."""
+  z = jnp.zeros(())
+  return Look(fov_scale=z + 1, distance_scale=z + 1, elevation_offset=z, target_offset=jnp.zeros(3),
+              clutter=z, time=z, shadows=False)
+
+
+def real_look(rng: np.random.Generator, perturb: float = 0.03) -> Look:
+  """A random real-camera look: intrinsics and pose off by up to ``perturb`` (a few percent)."""
+  u = lambda: float(rng.uniform(-perturb, perturb))
+  return Look(fov_scale=jnp.float32(1 + u()), distance_scale=jnp.float32(1 + u()),
+              elevation_offset=jnp.float32(40 * u()), target_offset=jnp.asarray([u(), u(), u()], jnp.float32),
+              clutter=jnp.float32(1.0), time=jnp.float32(0.0), shadows=True)
+
+
 @dataclasses.dataclass(frozen=True)
 class GeomTables:
   """Per-geom static tables of a scene, as NumPy arrays (closed over by jit)."""
@@ -74,29 +108,37 @@ def geom_tables(sm: S.SceneModel) -> GeomTables:
   kinds = np.array([_MJ_TYPE[int(t)] for t in m.geom_type], np.int32)
   size = m.geom_size.astype(np.float32).copy()
   size[kinds == CYLINDER, 2] = 0.0
-  marks = [(*sm.scene.source, 0.045)] + [(x, z, 0.04) for x, z in sm.scene.targets]
-  mark_rgb = [S.S_RGB] + [S.T_RGB] * len(sm.scene.targets)
+  targets = sm.scene.targets if sm.scene.paint_targets else ()
+  marks = [(*sm.scene.source, 0.045)] + [(x, z, 0.04) for x, z in targets]
+  mark_rgb = [S.S_RGB] + [S.T_RGB] * len(targets)
   return GeomTables(kind=kinds, size=size, rgb=m.geom_rgba[:, :3].astype(np.float32),
                     label=sm.geom_label, obj=sm.geom_object,
                     marks=np.array(marks, np.float32), mark_rgb=np.array(mark_rgb, np.float32))
 
 
-def camera_frame(cam: CameraConfig, yaw_deg, xp=jnp):
+def camera_frame(cam: CameraConfig, yaw_deg, xp=jnp, look: Look | None = None):
   """Pinhole frame for a yaw in degrees: (origin, forward, right, up, focal length in px)."""
-  yaw, el = xp.deg2rad(yaw_deg), math.radians(cam.elevation)
-  back = xp.stack([xp.sin(yaw) * math.cos(el), math.sin(el) + 0.0 * yaw, xp.cos(yaw) * math.cos(el)])
-  origin = xp.asarray(cam.target, xp.float32) + cam.distance * back
+  el_deg, target = cam.elevation, xp.asarray(cam.target, xp.float32)
+  distance, fovy = cam.distance, math.radians(cam.fovy)
+  if look is not None:
+    el_deg = el_deg + look.elevation_offset
+    target = target + look.target_offset
+    distance = distance * look.distance_scale
+    fovy = fovy * look.fov_scale
+  yaw, el = xp.deg2rad(yaw_deg), xp.deg2rad(el_deg)
+  back = xp.stack([xp.sin(yaw) * xp.cos(el), xp.sin(el) + 0.0 * yaw, xp.cos(yaw) * xp.cos(el)])
+  origin = target + distance * back
   fwd = -back
   right = xp.cross(fwd, xp.array([0.0, 1.0, 0.0]))
   right = right / xp.linalg.norm(right)
   up = xp.cross(right, fwd)
-  focal = 0.5 * cam.height / math.tan(math.radians(cam.fovy) / 2)
+  focal = 0.5 * cam.height / xp.tan(fovy / 2)
   return origin, fwd, right, up, focal
 
 
-def camera_rays(cam: CameraConfig, yaw_deg):
+def camera_rays(cam: CameraConfig, yaw_deg, look: Look | None = None):
   """Ray origin [3] and unit directions [H*W, 3] (row-major pixels) for a yaw in degrees."""
-  origin, fwd, right, up, focal = camera_frame(cam, yaw_deg)
+  origin, fwd, right, up, focal = camera_frame(cam, yaw_deg, look=look)
   rows = (jnp.arange(cam.height, dtype=jnp.float32) + 0.5 - cam.height / 2) / focal
   cols = (jnp.arange(cam.width, dtype=jnp.float32) + 0.5 - cam.width / 2) / focal
   r, c = jnp.meshgrid(rows, cols, indexing="ij")
@@ -195,6 +237,8 @@ def _intersect(tables: GeomTables, geom_xpos, geom_xmat, origin, dirs):
   best_g = jnp.zeros((n,), jnp.int32)
   best_n = jnp.zeros((n, 3))
   for g, kind in enumerate(tables.kind):
+    if kind < 0:     # masked out (shadow rays skip the table)
+      continue
     rot = geom_xmat[g]
     p = rot.T @ (origin - geom_xpos[g])          # ray origin in the geom frame [3]
     v = dirs @ rot                               # directions in the geom frame [N, 3]
@@ -207,7 +251,7 @@ def _intersect(tables: GeomTables, geom_xpos, geom_xmat, origin, dirs):
   return best_t, best_g, best_n
 
 
-def _backdrop(origin, dirs, texture):
+def _backdrop(origin, dirs, texture, look: Look | None = None):
   """Background colour [N, 3] in [0, 1] where rays leave the scene."""
   a = dirs[:, 0] ** 2 + dirs[:, 2] ** 2
   b = origin[0] * dirs[:, 0] + origin[2] * dirs[:, 2]
@@ -220,10 +264,31 @@ def _backdrop(origin, dirs, texture):
   v = (BACKDROP_Y[1] - hit[:, 1]) / (BACKDROP_Y[1] - BACKDROP_Y[0]) * ht
   texel = texture[jnp.clip(v.astype(jnp.int32), 0, ht - 1), jnp.clip(u.astype(jnp.int32), 0, wt - 1)]
   color = texel.astype(jnp.float32) / 255.0
+  if look is not None:   # three dark cables hanging across the backdrop, swaying with time
+    uu, vv = u / wt, v / ht
+    for k, (v0, amp, freq, speed) in enumerate(((0.76, 0.02, 3.0, 0.7), (0.82, 0.03, 2.0, -0.5), (0.88, 0.015, 5.0, 0.9))):
+      centre = v0 + amp * jnp.sin(2 * math.pi * (freq * uu + speed * look.time / 10.0) + k)
+      cable = jnp.abs(vv - centre) < 0.006
+      color = jnp.where(cable[:, None], color * (1 - 0.8 * look.clutter), color)
   return jnp.where((hit[:, 1] < FLOOR_Y)[:, None], jnp.asarray(FLOOR_RGB), color)
 
 
-def render(tables: GeomTables, geom_xpos, geom_xmat, cam: CameraConfig, yaw_deg, texture):
+def _shadow(tables: GeomTables, geom_xpos, geom_xmat, point, hit_table):
+  """Fraction of light reaching table points [N]: 4 jittered rays to the light (soft edges)."""
+  jitter = np.array([[0.06, 0, 0], [-0.06, 0, 0], [0, 0, 0.06], [0, 0, -0.06]])
+  lit = jnp.zeros(point.shape[0])
+  blockers = tables.label != 0   # the arm and the objects cast shadows; the table does not
+  sub = dataclasses.replace(tables, kind=np.where(blockers, tables.kind, -1))
+  for j in jitter:
+    d = LIGHT_DIR + j
+    d = jnp.asarray(d / np.linalg.norm(d), jnp.float32)
+    t = jax.vmap(lambda p: _intersect(sub, geom_xpos, geom_xmat, p, d[None])[0][0])(point + 1e-4 * d)
+    lit = lit + jnp.where(jnp.isfinite(t), 0.0, 0.25)
+  return jnp.where(hit_table, lit, 1.0)
+
+
+def render(tables: GeomTables, geom_xpos, geom_xmat, cam: CameraConfig, yaw_deg, texture,
+           look: Look | None = None):
   """Renders one world.
 
   Args:
@@ -233,13 +298,14 @@ def render(tables: GeomTables, geom_xpos, geom_xmat, cam: CameraConfig, yaw_deg,
     cam: static ``CameraConfig``.
     yaw_deg: [] camera yaw in degrees.
     texture: uint8 [Ht, Wt, 3] backdrop image (one of ``make_backgrounds()``).
+    look: None for the synthetic look; a ``Look`` for the real stand-in.
 
   Returns:
     dict with ``rgb`` uint8 [H, W, 3], ``seg`` uint8 [H, W], ``obj`` int8 [H, W].
   """
   geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
   geom_xmat = jnp.asarray(geom_xmat, jnp.float32)
-  origin, dirs = camera_rays(cam, yaw_deg)
+  origin, dirs = camera_rays(cam, yaw_deg, look)
   t, geom, normal = _intersect(tables, geom_xpos, geom_xmat, origin, dirs)
   hit = jnp.isfinite(t)
   point = origin[None] + jnp.where(hit, t, 0.0)[:, None] * dirs
@@ -253,7 +319,10 @@ def render(tables: GeomTables, geom_xpos, geom_xmat, cam: CameraConfig, yaw_deg,
   painted = on_table & jnp.any(inside, axis=-1)
   base = jnp.where(painted[:, None], jnp.asarray(tables.mark_rgb)[mark], base)
   shade = AMBIENT + (1 - AMBIENT) * jnp.maximum(normal @ jnp.asarray(LIGHT_DIR, jnp.float32), 0.0)
-  color = jnp.where(hit[:, None], base * shade[:, None], _backdrop(origin, dirs, texture))
+  if look is not None and look.shadows:
+    lit = _shadow(tables, geom_xpos, geom_xmat, point, hit & on_table)
+    shade = AMBIENT + (shade - AMBIENT) * lit
+  color = jnp.where(hit[:, None], base * shade[:, None], _backdrop(origin, dirs, texture, look))
   rgb = jnp.clip(jnp.round(color * 255), 0, 255).astype(jnp.uint8)
   seg = jnp.where(hit, jnp.asarray(tables.label)[geom], 0).astype(jnp.uint8)
   obj = jnp.where(hit, jnp.asarray(tables.obj)[geom], -1).astype(jnp.int8)

@@ -57,6 +57,16 @@ def initial_qpos(sm: S.SceneModel, jitter: float, key) -> jax.Array:
   return qpos
 
 
+def place_objects(sm: S.SceneModel, qpos, positions):
+  """qpos with the objects' positions [n_obj, 3] replaced (orientations kept); xp-agnostic."""
+  adr = sm.object_qpos[:, None] + np.arange(3)
+  if isinstance(qpos, np.ndarray):
+    qpos = qpos.copy()
+    qpos[adr] = positions
+    return qpos
+  return qpos.at[adr].set(positions)
+
+
 class MjxWorld:
   """One crane world on the JAX backend."""
 
@@ -79,10 +89,14 @@ class MjxWorld:
   def num_objects(self) -> int:
     return len(self.scene.objects)
 
-  def reset(self, key: jax.Array) -> WorldState:
+  def reset(self, key: jax.Array, positions=None) -> WorldState:
+    """Resets; ``positions`` [n_obj, 3] optionally lays the objects out (a builder's
+    half-built wall, say); the crane is always above S."""
     crane = C.reset_crane(jnp, self.scene).astype(jnp.float32)
     pos, quat = C.mocap_poses(jnp, crane)
     qpos = initial_qpos(self.sm, self.reset_jitter, key)
+    if positions is not None:
+      qpos = place_objects(self.sm, qpos, jnp.asarray(positions, jnp.float32))
     data = mjx.make_data(self.mx).replace(qpos=qpos, mocap_pos=pos, mocap_quat=quat)
     data = mjx.kinematics(self.mx, data)
     state = WorldState(data=data, crane=crane, held=jnp.array(-1, jnp.int32), steps=jnp.array(0, jnp.int32))

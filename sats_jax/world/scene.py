@@ -85,6 +85,8 @@ class SceneConfig:
   max_contact_points: int = -1            # MJX contact budget for crowded scenes (-1: all)
   max_geom_pairs: int = -1
   welds_per_object: int = 0               # 0: automatic (4 with the rotation DoF, else 1)
+  slots: tuple[tuple[float, float, float], ...] = ()  # builders: rest pose (x, y, z) of object k
+  paint_targets: bool = True              # paint T areas on the table (S is always painted)
 
   @property
   def dof(self) -> int:
@@ -113,6 +115,7 @@ def _cylinder(name, pos, rgb):
 
 
 def _gm(rotation: bool, name: str) -> SceneConfig:
+  """General missions: two blocks and a cylinder; S at the front left, five T areas."""
   source = (-0.30, 0.15)
   objects = (
       _block("block0", source, OBJECT_RGB[0]),
@@ -124,32 +127,53 @@ def _gm(rotation: bool, name: str) -> SceneConfig:
   return SceneConfig(name, objects, source, targets, rotation=rotation)
 
 
+PILE = tuple((-0.42, 0.28 - 0.055 * k) for k in range(12))   # where builder bricks wait
+
+
+def _builder(name: str, halves, slots, colors) -> SceneConfig:
+  """A builder scene: object 0 waits at S, the others in a pile; ``slots`` are (x, y, z) rest poses."""
+  source = (-0.30, 0.15)
+  positions = [source] + list(PILE[:len(halves) - 1])
+  objects = tuple(ObjectSpec(f"{name}{i}", "box", h, positions[i], c)
+                  for i, (h, c) in enumerate(zip(halves, colors)))
+  return SceneConfig(name, objects, source, tuple((x, z) for x, _, z in slots), rotation=False,
+                     max_contact_points=96, max_geom_pairs=24, slots=tuple(slots), paint_targets=False)
+
+
 def _wb() -> SceneConfig:
-  half = (0.04, 0.02, 0.02)
-  objects = tuple(
-      ObjectSpec(f"brick{i}", "box", half, (-0.42 + 0.0 * i, 0.26 - 0.055 * i),
-                 OBJECT_RGB[2 if i % 2 else 4])
-      for i in range(10))
-  source = objects[0].pos
-  # The wall is built along X at z = -0.15: row r has bricks shifted by half a brick.
-  targets = tuple((0.05 + 0.08 * c + (0.04 if r % 2 else 0.0), -0.15)
-                  for r in range(3) for c in range(4 - (r % 2)))
-  return SceneConfig("wb", objects, source, targets, rotation=False,
-                     max_contact_points=96, max_geom_pairs=24)
+  """Wall Builder: three rows in running bond at z = -0.15, built bottom up, left to right.
+
+  Full bricks are 10 x 4 x 5 cm; the middle row is shifted by half a brick and
+  closed with half bricks at both ends (as masons do), so no brick overhangs.
+  Every slot is on the 2.5 cm action grid from S.
+  """
+  full, half = (0.05, 0.02, 0.025), (0.025, 0.02, 0.025)
+  rows = [[(full, -0.05), (full, 0.05), (full, 0.15)],
+          [(half, -0.075), (full, 0.0), (full, 0.10), (half, 0.175)],
+          [(full, -0.05), (full, 0.05), (full, 0.15)]]
+  halves, slots = [], []
+  for r, row in enumerate(rows):
+    for h, x in row:
+      halves.append(h)
+      slots.append((x, h[1] + 2 * h[1] * r, -0.15))
+  colors = [OBJECT_RGB[4] if h is full else OBJECT_RGB[2] for h in halves]
+  return _builder("wb", halves, slots, colors)
 
 
 def _pb() -> SceneConfig:
-  # Four block types, one per pyramid layer: 4 bases, 3 seconds, 2 thirds, 1 cap.
-  kinds = [(0, 0.030)] * 4 + [(1, 0.026)] * 3 + [(2, 0.022)] * 2 + [(3, 0.018)]
-  objects = tuple(
-      ObjectSpec(f"block{i}_t{t}", "box", (h, h, h), (-0.42 + 0.07 * (i % 2), 0.26 - 0.06 * (i // 2)),
-                 OBJECT_RGB[t])
-      for i, (t, h) in enumerate(kinds))
-  source = objects[0].pos
-  targets = tuple((0.10 + 0.065 * c + 0.0325 * layer, -0.10)
-                  for layer, n in enumerate((4, 3, 2, 1)) for c in range(n))
-  return SceneConfig("pb", objects, source, targets, rotation=False,
-                     max_contact_points=96, max_geom_pairs=24)
+  """Pyramid Builder: four block types, one per layer (4 bases, 3, 2, 1 cap), at z = -0.10.
+
+  Upper layers use narrower blocks, so each type has its own places and the
+  order (bottom up) matters.
+  """
+  widths = (0.05, 0.045, 0.04, 0.035)      # half widths of the four types
+  halves, slots, colors = [], [], []
+  for layer, n in enumerate((4, 3, 2, 1)):
+    for c in range(n):
+      halves.append((widths[layer], 0.025, 0.025))
+      slots.append((-0.05 + 0.05 * layer + 0.10 * c, 0.025 + 0.05 * layer, -0.10))
+      colors.append(OBJECT_RGB[layer])
+  return _builder("pb", halves, slots, colors)
 
 
 def make_scene(name: str = "gm", dof: int | None = None) -> SceneConfig:

@@ -1,0 +1,67 @@
+"""Dataset generation time: the full ``gm`` dataset (22 types x 100 instances) at 64x64, written.
+
+Runs ``sats_jax.data.generate`` twice on the MJX backend: the first run
+includes the compile of the batched rollout, the second is the steady state
+(the target: <= 30 s on one H100, writing included).  Then the MuJoCo C backend
+on a slice (``--cpu-instances`` per type) for comparison, extrapolated per
+episode to the full size and labelled as such.  Writes
+``benchmarks/results/dataset_generation_<device>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+
+from benchmarks import common
+from sats_jax.data import generate as G
+
+
+def timed_generate(config, root) -> tuple[float, dict]:
+  t0 = time.perf_counter()
+  stats = G.generate(config, root, progress=False)
+  return time.perf_counter() - t0, stats
+
+
+def main():
+  parser = argparse.ArgumentParser()
+  parser.add_argument("--instances", type=int, default=100, help="per sequence type (paper: 100)")
+  parser.add_argument("--batch-size", type=int, default=2200)
+  parser.add_argument("--cpu-instances", type=int, default=1)
+  parser.add_argument("--out", default=None)
+  args = parser.parse_args()
+  tmp = tempfile.mkdtemp(prefix="sats_gen_bench_")
+  try:
+    cfg = G.GenerateConfig(dataset="gm", instances=args.instances, backend="mjx", batch_size=args.batch_size,
+                           shard_size=256)
+    first_s, _ = timed_generate(cfg, f"{tmp}/first")
+    steady_s, stats = timed_generate(cfg, f"{tmp}/second")
+    size_mb = sum(p.stat().st_size for p in __import__("pathlib").Path(f"{tmp}/second").iterdir()) / 1e6
+    cpu_cfg = G.GenerateConfig(dataset="gm", instances=args.cpu_instances, backend="cpu", shard_size=256)
+    cpu_s, cpu_stats = timed_generate(cpu_cfg, f"{tmp}/cpu")
+  finally:
+    shutil.rmtree(tmp, ignore_errors=True)
+  frames = stats["actions_total"] + stats["sequences"]
+  per_ep_cpu = cpu_s / cpu_stats["sequences"]
+  results = {
+      **common.header(),
+      "dataset": "gm", "sequences": stats["sequences"], "actions_total": stats["actions_total"],
+      "frames": frames, "image_size": stats["image_size"], "bytes_on_disk_mb": round(size_mb, 1),
+      "mjx_batch_size": args.batch_size,
+      "mjx_first_run_s_incl_compile": round(first_s, 2), "mjx_steady_s": round(steady_s, 2),
+      "mjx_frames_per_s": frames / steady_s,
+      "cpu_backend_sequences": cpu_stats["sequences"], "cpu_backend_s": round(cpu_s, 2),
+      "cpu_backend_s_per_sequence": per_ep_cpu,
+      "cpu_backend_full_gm_s_extrapolated": per_ep_cpu * stats["sequences"],
+      "target_h100_s": 30,
+  }
+  out = args.out or f"benchmarks/results/dataset_generation_{common.device_slug()}.json"
+  common.write_results(out, results)
+  print({k: results[k] for k in ("mjx_first_run_s_incl_compile", "mjx_steady_s", "mjx_frames_per_s",
+                                 "cpu_backend_full_gm_s_extrapolated")})
+
+
+if __name__ == "__main__":
+  main()

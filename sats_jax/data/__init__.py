@@ -1,0 +1,16 @@
+"""The dataset layer: episodes on disk (``store``) and training windows (``windows``).
+
+``store``: a dataset folder is ``manifest.json`` (the commit point: format,
+vocabulary, image size, per-episode metadata, shard checksums, statistics) plus
+``shard_*.npz`` files of whole episodes; ``DatasetWriter`` writes it atomically
+and resumes a killed run, ``load_dataset`` validates it.  ``windows``: the
+(episode, t) windows, their ACSS transition targets built on device, the NumPy
+oracle, and the train/test split by sequence instance.
+"""
+
+from sats_jax.data.store import (  # noqa: F401
+    Dataset, DatasetError, DatasetWriter, check_episode, check_meta, contact_sheet, episode_key,
+    load_dataset, show_command, stats_command, summarize)
+from sats_jax.data.windows import (  # noqa: F401
+    CONTEXT, FUTURE, PackedEpisodes, Windows, batch_windows, gather_windows, normalize_frames, pack_episodes,
+    split_episodes, transition_pairs, window_index, windows_reference)

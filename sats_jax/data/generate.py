@@ -1,0 +1,105 @@
+"""``sats generate``: plan a dataset's instances, roll them out in batches, store them.
+
+Resumable: the store knows which (sequence_type, instance) episodes are
+committed, and only the rest are generated.  A seed fixes every instance (its
+own SeedSequence), so a resumed run writes the same episodes as an
+uninterrupted one on the same backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+import time
+
+from sats_jax.data import autopilot as AP
+from sats_jax.data import store
+from sats_jax.world import camera as K
+from sats_jax.world import make_world
+
+DATASETS = ("real", "gm", "wb", "pb")
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerateConfig:
+  dataset: str = "gm"
+  instances: int | None = None        # per sequence type; None: the paper's (real 50, gm 100)
+  seed: int = 0
+  backend: str = "mjx"
+  image_size: int = 64
+  unseen: bool = False
+  yaws: tuple[float, ...] = (0.0,)
+  batch_size: int = 256               # MJX episodes per device call
+  shard_size: int = 64
+
+
+# real 50 and gm 100 per type as in the paper; wb/pb: 15 per type x 20 types = 300 sequences.
+PAPER_INSTANCES = {"real": 50, "gm": 100, "wb": 15, "pb": 15}
+
+
+class Progress:
+  """A one-line progress bar on stderr: episodes, frames/s, ETA."""
+
+  def __init__(self, total: int, stream=sys.stderr):
+    self.total, self.done, self.frames, self.t0, self.stream = total, 0, 0, time.perf_counter(), stream
+
+  def update(self, episodes: int, frames: int):
+    self.done += episodes
+    self.frames += frames
+    dt = max(time.perf_counter() - self.t0, 1e-9)
+    eta = (self.total - self.done) * dt / max(self.done, 1)
+    bar = "#" * int(30 * self.done / max(self.total, 1))
+    print(f"\r[{bar:30s}] {self.done}/{self.total} episodes  {self.frames / dt:8.0f} frames/s  ETA {eta:6.1f} s",
+          end="", file=self.stream, flush=True)
+
+  def close(self):
+    print(file=self.stream, flush=True)
+
+
+def generate(config: GenerateConfig, out, progress: bool = True) -> dict:
+  """Generates (or finishes) the dataset ``config`` describes into ``out``.
+
+  Returns:
+    The dataset's summary statistics.
+
+  Raises:
+    ValueError / store.DatasetError: bad config or an out dir holding another dataset.
+  """
+  if config.dataset not in DATASETS:
+    raise ValueError(f"unknown dataset {config.dataset!r}; choose one of {', '.join(DATASETS)}")
+  n = PAPER_INSTANCES[config.dataset] if config.instances is None else config.instances
+  instances = AP.plan_instances(config.dataset, n, config.seed, config.unseen, config.yaws)
+  name = config.dataset + ("-unseen" if config.unseen else "")
+  writer = store.DatasetWriter(out, name, config.image_size, shard_size=config.shard_size)
+  todo = [i for i in instances if (i.sequence_type, i.instance) not in writer.done_keys()]
+  world = _world(AP.SCENE_OF[config.dataset], config.backend)
+  cam = K.CameraConfig(height=config.image_size, width=config.image_size)
+  bar = Progress(len(todo)) if progress else None
+  with writer:
+    if config.backend == "mjx":
+      length = max(len(i.actions) for i in instances)   # one padded length: one compile
+      size = max(1, min(config.batch_size, len(todo)))
+      for s in range(0, len(todo), size):
+        batch = todo[s:s + size]
+        batch_padded = batch + [batch[-1]] * (size - len(batch))   # same shapes: no recompile
+        episodes = AP.rollout_batch(world, cam, batch_padded, length)[:len(batch)]
+        for inst, ep in zip(batch, episodes):
+          writer.add(ep, inst.meta())
+        if bar:
+          bar.update(len(batch), sum(len(e["rgb"]) for e in episodes))
+    else:
+      for inst in todo:
+        ep = AP.rollout_cpu(world, cam, inst)
+        writer.add(ep, inst.meta())
+        if bar:
+          bar.update(1, len(ep["rgb"]))
+  if bar:
+    bar.close()
+  return store.load_dataset(out, verify=False).stats()
+
+
+@functools.lru_cache(maxsize=None)
+def _world(scene: str, backend: str):
+  """One world per (scene, backend) per process, so the jitted rollout compiles once."""
+  return make_world(scene, backend)

@@ -1,0 +1,733 @@
+"""The episode store: a dataset folder of a manifest and npz shards, written atomically.
+
+A dataset is a folder::
+
+  manifest.json        the commit point (see below)
+  shard_00000.npz      several whole episodes, concatenated along time
+  shard_00001.npz      ...
+
+``manifest.json`` holds the format (``format``, ``format_version``), the
+vocabulary the arrays index into (``actions`` in the paper's order G F B L R D
+P N, ``labels`` BG=0 RA=1 FG=2, ``acss_states``), ``dataset`` (the name),
+``image_size`` [H, W], ``n_objects``, ``complete`` (False while a writer has
+it open or after it was killed), ``shards`` (``file``, ``episodes``,
+``bytes``, ``sha256`` of each), ``episodes`` (one entry per episode, in the
+order they were added: ``key`` [sequence_type, instance], ``shard``,
+``index`` in that shard, ``T``, ``actions`` as a letter string,
+``subseq_start``, ``duration_s``, and ``meta``: the autopilot's metadata) and
+``stats`` (``summarize`` of the episodes).
+
+A shard is a plain ``np.savez_compressed`` file (``np.load`` reads it) of
+``n`` episodes, each array concatenated along time; episode ``k`` of
+``actions`` int8 [sum T] and ``tau`` float32 [sum T] is ``[ao[k]:ao[k+1]]``
+with ``ao = action_offsets`` int64 [n+1]; of ``rgb`` uint8 [sum T+1, H, W, 3],
+``seg`` uint8 [sum T+1, H, W] and ``obj_pose`` float32 [sum T+1, n_obj, 7] it
+is ``[fo[k]:fo[k+1]]`` with ``fo = frame_offsets``; of ``subseq_start`` int16
+[sum n_sub] (index of each subsequence's first action) it is
+``[so[k]:so[k+1]]`` with ``so = subseq_offsets``.
+
+Frame ``i`` of an episode is what the camera shows when action ``i`` is issued;
+frame ``T`` is after the last action.  ``obj_pose`` is x, y, z (Y up) and a
+quaternion w x y z.
+
+Crash safety.  A shard is written to a temporary name and renamed; then the
+manifest (also written atomically) lists it with its sha256.  A shard the
+manifest does not list, or a temporary file, is debris of a killed writer:
+``DatasetWriter`` removes it when it reopens the folder, and readers never
+look at it.  Episodes added but not yet in a committed shard are lost on a
+kill and are simply not in ``done_keys()``, so a resumed run makes them again.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import zipfile
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from sats_jax import actions as A
+from sats_jax import fileio
+
+FORMAT = "sats_jax.dataset"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+DEFAULT_SHARD_SIZE = 64
+SHARD_RE = re.compile(r"^shard_(\d{5})\.npz$")
+TEMP_RE = re.compile(r"^\..+\.tmp$")  # fileio's temporary names: .<name>.<random>.tmp
+
+# Required per-episode metadata and the Python type each is stored as.
+META_FIELDS: dict[str, type] = {
+    "sequence_type": str, "dataset": str, "background": str, "yaw": float, "seed": int, "instance": int}
+
+# name -> (stored dtype, the offsets that split it into episodes); trailing shapes: _trailing_shape.
+_ARRAYS: dict[str, tuple[np.dtype, str]] = {
+    "actions": (np.dtype(np.int8), "action_offsets"),
+    "tau": (np.dtype(np.float32), "action_offsets"),
+    "rgb": (np.dtype(np.uint8), "frame_offsets"),
+    "seg": (np.dtype(np.uint8), "frame_offsets"),
+    "obj_pose": (np.dtype(np.float32), "frame_offsets"),
+    "subseq_start": (np.dtype(np.int16), "subseq_offsets"),
+}
+_ROWS_OF = {"action_offsets": "actions", "frame_offsets": "rgb", "subseq_offsets": "subseq_start"}
+EPISODE_ARRAYS = tuple(_ARRAYS)
+_SHARD_KEYS = {"file", "episodes", "bytes", "sha256"}
+_ENTRY_KEYS = {"key", "shard", "index", "T", "actions", "subseq_start", "duration_s", "meta"}
+
+SEG_OVERLAY = np.array([[0, 0, 0], [235, 140, 35], [60, 220, 90]], np.uint8)  # BG (unused), RA, FG
+
+
+class DatasetError(ValueError):
+  """A dataset folder that is missing, foreign, mismatched or corrupt (names the file)."""
+
+
+def episode_key(meta: dict) -> tuple[str, int]:
+  """The identity of an episode within a dataset: (sequence_type, instance)."""
+  return (str(meta["sequence_type"]), int(meta["instance"]))
+
+
+def _trailing_shape(name: str, image_size: tuple[int, int], n_objects: int) -> tuple[int, ...]:
+  return {"rgb": (*image_size, 3), "seg": tuple(image_size), "obj_pose": (n_objects, 7)}.get(name, ())
+
+
+def _image_size(image_size) -> tuple[int, int]:
+  if isinstance(image_size, (int, np.integer)):
+    image_size = (image_size, image_size)
+  h, w = (int(v) for v in image_size)
+  if h < 1 or w < 1:
+    raise ValueError(f"image_size must be positive, got {image_size}")
+  return (h, w)
+
+
+# --- validation of what goes in -------------------------------------------------
+
+def check_meta(meta: dict) -> dict:
+  """Validates episode metadata; returns a JSON-able copy with canonical types.
+
+  Raises:
+    ValueError: naming the missing or mistyped field.
+  """
+  if not isinstance(meta, dict):
+    raise ValueError(f"episode meta must be a dict, got {type(meta).__name__}")
+  missing = [k for k in META_FIELDS if k not in meta]
+  if missing:
+    raise ValueError(f"episode meta lacks {', '.join(missing)}; required: {', '.join(META_FIELDS)}")
+  out = dict(meta)
+  accepted = {str: (str,), int: (int, np.integer), float: (int, float, np.integer, np.floating)}
+  for key, kind in META_FIELDS.items():
+    value = meta[key]
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, accepted[kind]) or \
+        (kind is float and not math.isfinite(value)):
+      what = {str: "a str", int: "an int", float: "a finite number"}[kind]
+      raise ValueError(f"episode meta {key!r} must be {what}, got {value!r}")
+    out[key] = kind(value)
+  try:
+    return json.loads(json.dumps(out))
+  except (TypeError, ValueError) as e:
+    raise ValueError(f"episode meta must be JSON-able: {e}") from e
+
+
+def check_episode(episode: dict, image_size, n_objects: int | None = None) -> dict[str, np.ndarray]:
+  """Validates one episode's arrays; returns them as NumPy in the stored dtypes.
+
+  Args:
+    episode: ``actions`` [T], ``tau`` [T], ``rgb`` [T+1, H, W, 3] uint8, ``seg``
+      [T+1, H, W] (labels 0/1/2), ``obj_pose`` [T+1, n_obj, 7], ``subseq_start``
+      [n_sub] (NumPy or JAX arrays).
+    image_size: (H, W) the frames must have.
+    n_objects: the object count ``obj_pose`` must have (None: any).
+
+  Raises:
+    ValueError: naming the array and what is wrong with it.
+  """
+  image_size = _image_size(image_size)
+  missing = [k for k in EPISODE_ARRAYS if k not in episode]
+  if missing:
+    raise ValueError(f"episode lacks arrays {', '.join(missing)}; required: {', '.join(EPISODE_ARRAYS)}")
+  arrays = {k: np.asarray(episode[k]) for k in EPISODE_ARRAYS}
+  actions = arrays["actions"]
+  if actions.ndim != 1 or actions.size < 1 or not np.issubdtype(actions.dtype, np.integer):
+    raise ValueError(f"actions must be a non-empty 1-D integer array, got {actions.dtype} {actions.shape}")
+  t = actions.size
+  if t >= np.iinfo(np.int16).max:
+    raise ValueError(f"episode too long: {t} actions (subseq_start is int16)")
+  if actions.min() < 0 or actions.max() >= A.NUM_ACTIONS:
+    raise ValueError(f"actions must be indices in [0, {A.NUM_ACTIONS}), got range [{actions.min()}, {actions.max()}]")
+  if arrays["obj_pose"].ndim != 3:
+    raise ValueError(f"obj_pose must be [T+1, n_obj, 7], got shape {arrays['obj_pose'].shape}")
+  n_obj = arrays["obj_pose"].shape[1]
+  for name, (dtype, offsets) in _ARRAYS.items():
+    if name == "subseq_start":
+      continue
+    arr = arrays[name]
+    want = ((t if offsets == "action_offsets" else t + 1), *_trailing_shape(name, image_size, n_obj))
+    if arr.shape != want:
+      raise ValueError(f"{name} must have shape {want} (T={t}, image {image_size[0]}x{image_size[1]}), "
+                       f"got {arr.shape}")
+    if dtype == np.uint8 and arr.dtype != np.uint8:
+      raise ValueError(f"{name} must be uint8, got {arr.dtype} (convert it first; nothing is rescaled here)")
+    if dtype == np.float32 and not np.issubdtype(arr.dtype, np.floating):
+      raise ValueError(f"{name} must be floating point, got {arr.dtype}")
+  if n_objects is not None and n_obj != n_objects:
+    raise ValueError(f"obj_pose has {n_obj} objects but this dataset has {n_objects}")
+  if not np.all(np.isfinite(arrays["tau"])) or np.any(arrays["tau"] <= 0):
+    raise ValueError("tau must be positive and finite")
+  if arrays["seg"].max(initial=0) > A.FG:
+    raise ValueError(f"seg labels must be 0/1/2 (BG/RA/FG), found {arrays['seg'].max()}")
+  starts = arrays["subseq_start"]
+  if starts.ndim != 1 or starts.size < 1 or not np.issubdtype(starts.dtype, np.integer):
+    raise ValueError(f"subseq_start must be a non-empty 1-D integer array, got {starts.dtype} {starts.shape}")
+  if starts[0] != 0 or np.any(np.diff(starts) <= 0) or starts[-1] >= t:
+    raise ValueError(f"subseq_start must start at 0, increase strictly and stay below T={t}, got {starts.tolist()}")
+  run_id = np.cumsum(np.isin(np.arange(t), starts)) - 1
+  first_of_run = actions[starts][run_id]
+  if np.any(actions != first_of_run):
+    bad = int(np.argmax(actions != first_of_run))
+    raise ValueError(f"subsequence starting at {int(starts[run_id[bad]])} mixes actions "
+                     f"(action {bad} is {A.ACTIONS[actions[bad]]}); each subsequence is a run of one letter")
+  return {name: arrays[name].astype(dtype, copy=False) for name, (dtype, _) in _ARRAYS.items()}
+
+
+def _entry(arrays: dict[str, np.ndarray], meta: dict) -> dict:
+  return {
+      "key": list(episode_key(meta)),
+      "T": int(arrays["actions"].size),
+      "actions": "".join(A.ACTIONS[a] for a in arrays["actions"]),
+      "subseq_start": [int(s) for s in arrays["subseq_start"]],
+      "duration_s": round(float(np.sum(arrays["tau"], dtype=np.float64)), 6),
+      "meta": meta,
+  }
+
+
+# --- statistics -------------------------------------------------------------------
+
+def summarize(entries: list[dict], image_size) -> dict:
+  """Summary statistics of a dataset from its manifest entries (no shard is read).
+
+  Returns:
+    A JSON-able dict: ``sequences``, ``sequence_types`` (how many),
+    ``sequences_per_type``, ``actions_total``, ``frames_total``,
+    ``actions_per_letter`` (every letter of G F B L R D P N, in order),
+    ``sequence_length_mean/std``, ``subsequences_total``,
+    ``subsequence_length_mean/std`` (population std), ``subsequences_per_sequence_mean``
+    (subsequences: runs of the moves F/B/L/R),
+    ``duration_total_s``, ``tau_mean``, ``image_size`` [H, W], ``backgrounds``
+    (name -> sequences) and ``yaws`` (``min``, ``max``, ``distinct`` and the
+    first 32 distinct ``values``).
+  """
+  lengths = np.array([e["T"] for e in entries], np.int64)
+  # The paper's subsequences are the runs of F/B/L/R (the lines of Fig. 7); the
+  # single G, D, P, N between them are runs too, but not subsequences.
+  def move_runs(e):
+    starts = np.asarray(e["subseq_start"], np.int64)
+    runs = np.diff(np.append(starts, e["T"]))
+    return runs[[e["actions"][s] in "FBLR" for s in starts]] if len(starts) else runs
+  sub_lengths = np.concatenate([move_runs(e) for e in entries] or [np.zeros(0, np.int64)])
+  letters = collections.Counter("".join(e["actions"] for e in entries))
+  types = collections.Counter(e["meta"]["sequence_type"] for e in entries)
+  backgrounds = collections.Counter(e["meta"]["background"] for e in entries)
+  yaws = sorted({float(e["meta"]["yaw"]) for e in entries})
+  duration = float(sum(e["duration_s"] for e in entries))
+  mean = lambda x: float(np.mean(x)) if len(x) else 0.0  # noqa: E731
+  std = lambda x: float(np.std(x)) if len(x) else 0.0  # noqa: E731
+  return {
+      "sequences": len(entries),
+      "sequence_types": len(types),
+      "sequences_per_type": dict(sorted(types.items())),
+      "actions_total": int(lengths.sum()),
+      "frames_total": int(lengths.sum() + len(entries)),
+      "actions_per_letter": {a: int(letters.get(a, 0)) for a in A.ACTIONS},
+      "sequence_length_mean": mean(lengths),
+      "sequence_length_std": std(lengths),
+      "subsequences_total": int(sub_lengths.size),
+      "subsequence_length_mean": mean(sub_lengths),
+      "subsequence_length_std": std(sub_lengths),
+      "subsequences_per_sequence_mean": float(sub_lengths.size / len(entries)) if entries else 0.0,
+      "duration_total_s": round(duration, 6),
+      "tau_mean": duration / int(lengths.sum()) if entries else 0.0,
+      "image_size": list(_image_size(image_size)),
+      "backgrounds": dict(sorted(backgrounds.items())),
+      "yaws": {"min": yaws[0] if yaws else None, "max": yaws[-1] if yaws else None,
+               "distinct": len(yaws), "values": yaws[:32]},
+  }
+
+
+# --- manifest ------------------------------------------------------------------------
+
+def _new_manifest(name: str, image_size: tuple[int, int]) -> dict:
+  return {
+      "format": FORMAT,
+      "format_version": FORMAT_VERSION,
+      "dataset": name,
+      "actions": list(A.ACTIONS),
+      "labels": dict(A.LABEL_INDEX),
+      "acss_states": list(A.ACSS_STATES),
+      "image_size": list(image_size),
+      "n_objects": None,
+      "complete": False,
+      "shards": [],
+      "episodes": [],
+      "stats": summarize([], image_size),
+  }
+
+
+def _read_manifest(root: Path) -> dict:
+  path = root / MANIFEST
+  try:
+    manifest = json.loads(path.read_text())
+  except FileNotFoundError:
+    raise DatasetError(f"{root} is not a dataset: it has no {MANIFEST} (generate one first)") from None
+  except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    raise DatasetError(f"{path}: unreadable manifest ({e}); the dataset is damaged, regenerate it") from e
+  if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+    raise DatasetError(f"{path}: not a {FORMAT} manifest; this folder holds something else")
+  if manifest.get("format_version") != FORMAT_VERSION:
+    raise DatasetError(f"{path}: format version {manifest.get('format_version')!r}, this code reads "
+                       f"{FORMAT_VERSION}; regenerate the dataset with this version")
+  if manifest.get("actions") != list(A.ACTIONS) or manifest.get("labels") != dict(A.LABEL_INDEX):
+    raise DatasetError(f"{path}: its action alphabet {manifest.get('actions')} or label map "
+                       f"{manifest.get('labels')} differs from this code's; regenerate the dataset")
+  for key in ("dataset", "image_size", "shards", "episodes"):
+    if key not in manifest:
+      raise DatasetError(f"{path}: manifest lacks {key!r}; the dataset is damaged, regenerate it")
+  if any(not isinstance(s, dict) or not _SHARD_KEYS <= s.keys() for s in manifest["shards"]) or \
+      any(not isinstance(e, dict) or not _ENTRY_KEYS <= e.keys() for e in manifest["episodes"]):
+    raise DatasetError(f"{path}: a shard or episode entry lacks fields; the dataset is damaged, regenerate it")
+  shards = {s["file"]: s for s in manifest["shards"]}
+  seen = set()
+  for k, e in enumerate(manifest["episodes"]):
+    shard = shards.get(e.get("shard"))
+    if shard is None or not 0 <= e.get("index", -1) < shard["episodes"]:
+      raise DatasetError(f"{path}: episode {k} points at {e.get('shard')!r} index {e.get('index')!r}, "
+                         "which the manifest does not list; the dataset is damaged, regenerate it")
+    key = tuple(e["key"])
+    if key in seen:
+      raise DatasetError(f"{path}: episode key {key} appears twice; the dataset is damaged")
+    seen.add(key)
+  return manifest
+
+
+def _commit(root: Path, manifest: dict) -> None:
+  manifest["stats"] = summarize(manifest["episodes"], manifest["image_size"])
+  fileio.write_json(root / MANIFEST, manifest)
+
+
+# --- shards ----------------------------------------------------------------------------
+
+def _encode_shard(episodes: list[dict[str, np.ndarray]]) -> bytes:
+  out = {name: np.concatenate([ep[name] for ep in episodes], axis=0) for name in EPISODE_ARRAYS}
+  for offsets, name in _ROWS_OF.items():
+    out[offsets] = np.concatenate([[0], np.cumsum([len(ep[name]) for ep in episodes])]).astype(np.int64)
+  buf = io.BytesIO()
+  np.savez_compressed(buf, **out)
+  return buf.getvalue()
+
+
+def _read_verified(root: Path, shard: dict) -> bytes:
+  path = root / shard["file"]
+  try:
+    data = path.read_bytes()
+  except OSError as e:
+    raise DatasetError(f"{shard['file']}: cannot read the shard ({e}); regenerate the dataset") from e
+  digest = hashlib.sha256(data).hexdigest()
+  if digest != shard["sha256"] or len(data) != shard["bytes"]:
+    raise DatasetError(f"{shard['file']}: checksum mismatch (manifest sha256 {shard['sha256'][:12]}.., "
+                       f"{shard['bytes']} bytes; file {digest[:12]}.., {len(data)} bytes): the shard is "
+                       f"corrupt or was changed; regenerate the dataset")
+  return data
+
+
+def _check_header(file: str, name: str, npz, image_size, n_objects) -> tuple[int, ...]:
+  """Dtype and trailing shape of one array, read from its .npy header only."""
+  with npz.zip.open(name + ".npy") as f:
+    version = np.lib.format.read_magic(f)
+    reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, _, dtype = reader(f)
+  want_dtype = _ARRAYS[name][0] if name in _ARRAYS else np.dtype(np.int64)
+  trailing = _trailing_shape(name, image_size, n_objects) if name in _ARRAYS else ()
+  if dtype != want_dtype or len(shape) != 1 + len(trailing) or tuple(shape[1:]) != trailing:
+    raise DatasetError(f"{file}: array {name!r} is {dtype} {shape}, expected {want_dtype} [N, "
+                       f"{', '.join(map(str, trailing))}]; the shard does not match the manifest")
+  return shape
+
+
+def _check_shard(root: Path, shard: dict, entries: list[dict], image_size, n_objects,
+                 load: bool = False) -> dict[str, np.ndarray] | None:
+  """Validates a shard against the manifest (checksum, names, dtypes, shapes, offsets).
+
+  With ``load`` every array is read and checked (labels, action letters) and returned.
+  """
+  file = shard["file"]
+  data = _read_verified(root, shard)
+  try:
+    npz = np.load(io.BytesIO(data), allow_pickle=False)
+    want = set(EPISODE_ARRAYS) | set(_ROWS_OF)
+    if set(npz.files) != want:
+      raise DatasetError(f"{file}: holds arrays {sorted(npz.files)}, expected {sorted(want)}")
+    shapes = {name: _check_header(file, name, npz, image_size, n_objects) for name in sorted(want)}
+    offsets = {name: npz[name] for name in _ROWS_OF}
+    arrays = {name: npz[name] for name in EPISODE_ARRAYS} if load else None
+  except DatasetError:
+    raise
+  except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError) as e:
+    raise DatasetError(f"{file}: cannot read the shard ({e}); regenerate the dataset") from e
+  n = shard["episodes"]
+  for name, off in offsets.items():
+    rows = {shapes[a][0] for a, (_, o) in _ARRAYS.items() if o == name}
+    if len(rows) != 1 or off.shape != (n + 1,) or off[0] != 0 or off[-1] != rows.pop() or np.any(np.diff(off) < 1):
+      raise DatasetError(f"{file}: {name} does not split the arrays into {n} episodes")
+  ao, fo, so = offsets["action_offsets"], offsets["frame_offsets"], offsets["subseq_offsets"]
+  if np.any(np.diff(fo) != np.diff(ao) + 1):
+    raise DatasetError(f"{file}: an episode does not have one more frame than actions")
+  for e in entries:
+    i = e["index"]
+    if ao[i + 1] - ao[i] != e["T"] or so[i + 1] - so[i] != len(e["subseq_start"]):
+      raise DatasetError(f"{file}: episode {i} has {ao[i + 1] - ao[i]} actions, the manifest says {e['T']}")
+  if not load:
+    return None
+  for e in entries:
+    i = e["index"]
+    letters = arrays["actions"][ao[i]:ao[i + 1]]
+    if letters.min() < 0 or letters.max() >= A.NUM_ACTIONS or \
+        "".join(A.ACTIONS[a] for a in letters) != e["actions"] or \
+        arrays["subseq_start"][so[i]:so[i + 1]].tolist() != e["subseq_start"]:
+      raise DatasetError(f"{file}: episode {i}'s actions differ from the manifest's")
+  if arrays["seg"].max(initial=0) > A.FG:
+    raise DatasetError(f"{file}: seg holds label {arrays['seg'].max()}, labels are 0/1/2")
+  arrays.update(offsets)
+  for arr in arrays.values():
+    arr.setflags(write=False)
+  return arrays
+
+
+def _episodes_of(manifest: dict) -> dict[str, list[dict]]:
+  by_shard = collections.defaultdict(list)
+  for e in manifest["episodes"]:
+    by_shard[e["shard"]].append(e)
+  return by_shard
+
+
+# --- writing --------------------------------------------------------------------------
+
+class DatasetWriter:
+  """Adds episodes to a dataset folder, a shard at a time; resumes a killed run.
+
+  Opening a new or empty folder starts a dataset.  Opening a folder that holds a
+  (possibly partial) dataset of the same name and image size continues it:
+  debris of a killed writer is removed, and ``done_keys()`` says which
+  episodes need not be made again.  Any other folder content is an error and is
+  never touched.  One writer per folder at a time.
+
+  Usage::
+
+    with DatasetWriter(out, "gm", 64) as writer:
+      for meta, make in jobs:
+        if episode_key(meta) not in writer.done_keys():
+          writer.add(make(), meta)
+  """
+
+  def __init__(self, out_dir: str | os.PathLike, dataset_name: str, image_size,
+               shard_size: int = DEFAULT_SHARD_SIZE):
+    """Opens ``out_dir`` for writing.
+
+    Args:
+      out_dir: the dataset folder (created if missing).
+      dataset_name: the dataset's name, stored in the manifest; reopening needs the same.
+      image_size: H (square) or (H, W) of every frame.
+      shard_size: episodes per shard (the last shard of a run may hold fewer).
+
+    Raises:
+      DatasetError: the folder holds another dataset (name, image size or
+        format), something that is not a dataset, or a corrupt dataset.
+    """
+    if not isinstance(dataset_name, str) or not dataset_name:
+      raise ValueError(f"dataset_name must be a non-empty str, got {dataset_name!r}")
+    if int(shard_size) < 1:
+      raise ValueError(f"shard_size must be at least 1, got {shard_size}")
+    self.root = Path(out_dir)
+    self.image_size = _image_size(image_size)
+    self.shard_size = int(shard_size)
+    self._pending: list[tuple[dict[str, np.ndarray], dict]] = []
+    if self.root.exists() and not self.root.is_dir():
+      raise DatasetError(f"{self.root} exists and is not a folder; choose another output folder")
+    if (self.root / MANIFEST).exists():
+      self.manifest = _read_manifest(self.root)
+      theirs = (self.manifest["dataset"], tuple(self.manifest["image_size"]))
+      if theirs != (dataset_name, self.image_size):
+        raise DatasetError(
+            f"{self.root} holds dataset {theirs[0]!r} at {theirs[1][0]}x{theirs[1][1]}, not {dataset_name!r} at "
+            f"{self.image_size[0]}x{self.image_size[1]}; choose another output folder or delete that one")
+      by_shard = _episodes_of(self.manifest)
+      for shard in self.manifest["shards"]:
+        _check_shard(self.root, shard, by_shard[shard["file"]], self.image_size, self.manifest["n_objects"])
+      self._remove_debris()
+    else:
+      self.root.mkdir(parents=True, exist_ok=True)
+      # Shards without a manifest are not debris (the first manifest precedes any shard): refuse them too.
+      foreign = [p.name for p in self.root.iterdir() if not TEMP_RE.match(p.name)]
+      if foreign:
+        raise DatasetError(f"{self.root} is not empty and holds no dataset ({', '.join(sorted(foreign)[:5])}); "
+                           "choose another output folder")
+      self.manifest = _new_manifest(dataset_name, self.image_size)
+      self._remove_debris()
+    self.manifest["complete"] = False
+    _commit(self.root, self.manifest)
+    self._done = {tuple(e["key"]) for e in self.manifest["episodes"]}
+
+  def _remove_debris(self) -> None:
+    listed = {s["file"] for s in self.manifest["shards"]}
+    for path in self.root.iterdir():
+      if (TEMP_RE.match(path.name) or (SHARD_RE.match(path.name) and path.name not in listed)) and path.is_file():
+        path.unlink()
+
+  def done_keys(self) -> frozenset[tuple[str, int]]:
+    """Keys (sequence_type, instance) of the episodes committed to disk."""
+    return frozenset(self._done)
+
+  def add(self, episode: dict, meta: dict) -> None:
+    """Queues one episode; a full shard is written and committed at once.
+
+    Args:
+      episode: the arrays (see ``check_episode``).
+      meta: ``sequence_type``, ``dataset``, ``background``, ``yaw``, ``seed``,
+        ``instance`` and any other JSON-able fields.
+
+    Raises:
+      ValueError: a bad array or field, or a key already added.
+    """
+    meta = check_meta(meta)
+    key = episode_key(meta)
+    if key in self._done or any(episode_key(m) == key for _, m in self._pending):
+      raise ValueError(f"episode {key} is already in the dataset; skip the keys in done_keys()")
+    arrays = check_episode(episode, self.image_size, self.manifest["n_objects"])
+    if self.manifest["n_objects"] is None:
+      self.manifest["n_objects"] = int(arrays["obj_pose"].shape[1])
+    self._pending.append((arrays, meta))
+    if len(self._pending) >= self.shard_size:
+      self.flush()
+
+  def flush(self) -> None:
+    """Writes the queued episodes as one shard, then commits the manifest."""
+    if not self._pending:
+      return
+    file = f"shard_{len(self.manifest['shards']):05d}.npz"
+    data = _encode_shard([arrays for arrays, _ in self._pending])
+    fileio.write_bytes(self.root / file, data)
+    shard = {"file": file, "episodes": len(self._pending), "bytes": len(data),
+             "sha256": hashlib.sha256(data).hexdigest()}
+    entries = [{**_entry(arrays, meta), "shard": file, "index": i} for i, (arrays, meta) in enumerate(self._pending)]
+    manifest = {**self.manifest, "shards": self.manifest["shards"] + [shard],
+                "episodes": self.manifest["episodes"] + entries}
+    _commit(self.root, manifest)  # the commit point; before it the shard is debris
+    self.manifest = manifest
+    self._done.update(episode_key(m) for _, m in self._pending)
+    self._pending = []
+
+  def close(self) -> None:
+    """Flushes and marks the dataset complete."""
+    self.flush()
+    self.manifest["complete"] = True
+    _commit(self.root, self.manifest)
+
+  def __enter__(self) -> "DatasetWriter":
+    return self
+
+  def __exit__(self, exc_type, exc, tb) -> None:
+    if exc_type is None:
+      self.close()
+    else:
+      self.flush()  # the queued episodes are whole; keep them, but the run did not finish
+
+
+# --- reading --------------------------------------------------------------------------
+
+class Dataset:
+  """A validated dataset folder; shards are read on demand (the last two are cached)."""
+
+  def __init__(self, root: Path, manifest: dict):
+    self.root = root
+    self.manifest = manifest
+    self.name: str = manifest["dataset"]
+    self.image_size: tuple[int, int] = tuple(manifest["image_size"])
+    self.complete: bool = bool(manifest.get("complete", False))
+    self._shards = {s["file"]: s for s in manifest["shards"]}
+    self._by_shard = _episodes_of(manifest)
+    self._cache: collections.OrderedDict[str, dict] = collections.OrderedDict()
+
+  def __len__(self) -> int:
+    return len(self.manifest["episodes"])
+
+  def __iter__(self) -> Iterator[dict]:
+    return (self.episode(k) for k in range(len(self)))
+
+  @property
+  def meta(self) -> list[dict]:
+    """Per-episode metadata, in episode order (copies)."""
+    return [dict(e["meta"]) for e in self.manifest["episodes"]]
+
+  @property
+  def keys(self) -> list[tuple[str, int]]:
+    return [tuple(e["key"]) for e in self.manifest["episodes"]]
+
+  @property
+  def lengths(self) -> np.ndarray:
+    """[E] int64: actions T of each episode."""
+    return np.array([e["T"] for e in self.manifest["episodes"]], np.int64)
+
+  def stats(self) -> dict:
+    """``summarize`` of the episodes plus ``shards`` and ``complete``."""
+    return {**summarize(self.manifest["episodes"], self.image_size),
+            "shards": len(self._shards), "complete": self.complete}
+
+  def _shard(self, file: str) -> dict[str, np.ndarray]:
+    if file in self._cache:
+      self._cache.move_to_end(file)
+      return self._cache[file]
+    arrays = _check_shard(self.root, self._shards[file], self._by_shard[file], self.image_size,
+                          self.manifest["n_objects"], load=True)
+    self._cache[file] = arrays
+    while len(self._cache) > 2:
+      self._cache.popitem(last=False)
+    return arrays
+
+  def episode(self, k: int) -> dict[str, Any]:
+    """Episode ``k``: its arrays (read-only views, stored dtypes), ``meta`` and ``key``.
+
+    Raises:
+      IndexError: ``k`` out of range.
+      DatasetError: its shard is corrupt or does not match the manifest.
+    """
+    if not 0 <= k < len(self):
+      raise IndexError(f"episode {k} out of range: the dataset has {len(self)} episodes")
+    entry = self.manifest["episodes"][k]
+    arrays = self._shard(entry["shard"])
+    i = entry["index"]
+    out: dict[str, Any] = {}
+    for name, (_, offsets) in _ARRAYS.items():
+      off = arrays[offsets]
+      out[name] = arrays[name][off[i]:off[i + 1]]
+    out["meta"] = dict(entry["meta"])
+    out["key"] = tuple(entry["key"])
+    return out
+
+
+def load_dataset(root: str | os.PathLike, verify: bool = True) -> Dataset:
+  """Opens a dataset folder.
+
+  Args:
+    root: the folder.
+    verify: check every shard now (sha256, array names, dtypes, shapes,
+      offsets against the manifest).  Without it each shard is still fully
+      checked when it is first read.
+
+  Raises:
+    DatasetError: no dataset, another format version, or a corrupt or
+      mismatched shard (the message names the file).
+  """
+  root = Path(root)
+  if not root.is_dir():
+    raise DatasetError(f"{root} is not a folder; give a dataset folder (one with {MANIFEST})")
+  manifest = _read_manifest(root)
+  dataset = Dataset(root, manifest)
+  if verify:
+    for file, shard in dataset._shards.items():  # pylint: disable=protected-access
+      _check_shard(root, shard, dataset._by_shard[file], dataset.image_size,  # pylint: disable=protected-access
+                   manifest["n_objects"])
+  return dataset
+
+
+# --- pictures and the commands the CLI calls ---------------------------------------------
+
+def contact_sheet(dataset: Dataset, k: int, scale: int | None = None, per_row: int = 10,
+                  alpha: float = 0.45) -> np.ndarray:
+  """Episode ``k`` as a grid: every frame with its segmentation overlaid, the action under it.
+
+  RA pixels are tinted orange and FG pixels green; frame ``i`` is labelled with
+  action ``i`` (what is issued from that picture), the last frame with ``end``.
+
+  Returns:
+    uint8 [h, w, 3] RGB.
+  """
+  import cv2  # pylint: disable=g-import-not-at-top
+  ep = dataset.episode(k)
+  height, width = dataset.image_size
+  scale = scale or max(2, math.ceil(96 / width))
+  labels = [f"{i} {A.ACTIONS[a]}" for i, a in enumerate(ep["actions"])] + ["end"]
+  cells = []
+  for rgb, seg, label in zip(ep["rgb"], ep["seg"], labels):
+    tint = SEG_OVERLAY[seg].astype(np.float32)
+    mixed = np.where((seg != A.BG)[..., None], (1 - alpha) * rgb + alpha * tint, rgb)
+    cell = cv2.resize(mixed.round().astype(np.uint8), (width * scale, height * scale),
+                      interpolation=cv2.INTER_NEAREST)
+    strip = np.full((18, cell.shape[1], 3), 255, np.uint8)
+    cv2.putText(strip, label, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    cells.append(np.pad(np.concatenate([cell, strip], axis=0), ((2, 2), (2, 2), (0, 0)), constant_values=200))
+  per_row = min(per_row, len(cells))
+  cells += [np.full_like(cells[0], 200)] * (-len(cells) % per_row)
+  grid = np.concatenate([np.concatenate(cells[i:i + per_row], axis=1) for i in range(0, len(cells), per_row)])
+  m = ep["meta"]
+  title = (f"#{k}  {m['sequence_type']} instance {m['instance']}  bg {m['background']}  yaw {m['yaw']:g}  "
+           f"T={len(labels) - 1}")
+  header = np.full((22, grid.shape[1], 3), 255, np.uint8)
+  cv2.putText(header, title, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+  return np.concatenate([header, grid], axis=0)
+
+
+def stats_command(root: str | os.PathLike, as_json: bool = False) -> str:
+  """``sats datasets stats``: the statistics of a dataset, as text or JSON.
+
+  Raises:
+    DatasetError: not a dataset, or a corrupt one (names the file).
+  """
+  dataset = load_dataset(root)
+  s = dataset.stats()
+  if as_json:
+    return json.dumps({"dataset": dataset.name, "path": str(dataset.root), **s}, indent=2)
+  state = "complete" if s["complete"] else "INCOMPLETE (a writer is running or was killed; rerun generate to finish)"
+  yaws = s["yaws"]
+  lines = [
+      f"dataset {dataset.name} at {dataset.root}: {state}",
+      f"  {s['sequences']} sequences of {s['sequence_types']} types, {s['actions_total']} actions, "
+      f"{s['image_size'][0]}x{s['image_size'][1]} images, {s['shards']} shards",
+      "  actions per letter: " + "  ".join(f"{a} {n}" for a, n in s["actions_per_letter"].items()),
+      f"  sequence length {s['sequence_length_mean']:.2f} +- {s['sequence_length_std']:.2f} actions; "
+      f"{s['subsequences_per_sequence_mean']:.2f} subsequences per sequence, "
+      f"{s['subsequence_length_mean']:.2f} +- {s['subsequence_length_std']:.2f} actions each",
+      f"  tau mean {s['tau_mean']:.3f} s, {s['duration_total_s']:.1f} s in all",
+      "  backgrounds: " + ("  ".join(f"{b} {n}" for b, n in s["backgrounds"].items()) or "-"),
+      "  yaws: " + (f"{yaws['distinct']} distinct in [{yaws['min']:g}, {yaws['max']:g}]" if yaws["distinct"] else "-"),
+      "  sequences per type: " + ("  ".join(f"{t} {n}" for t, n in s["sequences_per_type"].items()) or "-"),
+  ]
+  return "\n".join(lines)
+
+
+def show_command(root: str | os.PathLike, episode: int, out_png: str | os.PathLike) -> str:
+  """``sats datasets show``: writes episode ``episode``'s contact sheet as a PNG.
+
+  Returns:
+    A one-line summary of what was written.
+
+  Raises:
+    DatasetError: not a dataset, or a corrupt one.
+    ValueError: the episode is out of range or the output is not a .png path.
+  """
+  out_png = Path(out_png)
+  if out_png.suffix.lower() != ".png":
+    raise ValueError(f"output {out_png} must end in .png")
+  dataset = load_dataset(root, verify=False)
+  if isinstance(episode, bool) or not isinstance(episode, (int, np.integer)) or not 0 <= episode < len(dataset):
+    have = f"{len(dataset)} episodes (0..{len(dataset) - 1})" if len(dataset) else "no episodes"
+    raise ValueError(f"episode {episode!r} is out of range: {dataset.root} has {have}; see `sats datasets stats`")
+  sheet = contact_sheet(dataset, int(episode))
+  out_png.parent.mkdir(parents=True, exist_ok=True)
+  fileio.write_png(out_png, sheet)
+  meta = dataset.meta[int(episode)]
+  return (f"wrote {out_png} ({sheet.shape[1]}x{sheet.shape[0]}): episode {episode}, "
+          f"{meta['sequence_type']} instance {meta['instance']}, T={dataset.lengths[int(episode)]}")

@@ -1,0 +1,136 @@
+"""Sequence types and the autopilot: statistics, junctions, reproducibility, MJX vs CPU."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sats_jax import actions as A
+from sats_jax.data import autopilot as AP
+from sats_jax.data import generate as G
+from sats_jax.data import sequences as Q
+from sats_jax.data import store
+from sats_jax.world import camera as K
+
+MOVES = {A.ACTION_INDEX[c] for c in "FBLR"}
+
+
+def run_lengths(actions, starts):
+  out = []
+  for s in starts:
+    n = 1
+    while s + n < len(actions) and actions[s + n] == actions[s]:
+      n += 1
+    out.append(n)
+  return out
+
+
+def test_type_counts_match_the_paper():
+  assert len(Q.SEQUENCE_TYPES["real"]) == 6
+  assert len(Q.SEQUENCE_TYPES["gm"]) == 22
+  assert all(t.background == "b" and "P" not in t.letters and "N" not in t.letters for t in Q.SEQUENCE_TYPES["real"])
+  assert all(t.letters[0] == "G" and t.letters[-1] == "D" for t in Q.SEQUENCE_TYPES["gm"])
+  rotated = [t for t in Q.SEQUENCE_TYPES["gm"] if t.letters[1] in "PN"]
+  assert len(rotated) == 12
+
+
+def test_types_share_prefixes_and_split_at_junctions():
+  junctions = Q.shared_prefixes(Q.SEQUENCE_TYPES["real"])
+  assert junctions["G"] == ["F", "R"]          # the root splits
+  assert set(junctions["GR"]) == {"D", "F"}     # after R: drop here or turn forward
+  assert len(junctions) >= 4
+
+
+def test_instance_statistics_match_the_model():
+  rng = np.random.default_rng(0)
+  lengths, taus = [], []
+  for _ in range(300):
+    for seq in Q.SEQUENCE_TYPES["gm"]:
+      actions, tau, starts = Q.sample_instance(seq, rng)
+      moves = [s for s in starts if actions[s] in MOVES]
+      singles = [s for s in starts if actions[s] not in MOVES]
+      assert run_lengths(actions, singles) == [1] * len(singles)
+      lengths += run_lengths(actions, moves)
+      taus.append(tau)
+  lengths, taus = np.asarray(lengths), np.concatenate(taus)
+  assert abs(lengths.mean() - 10.0) < 0.5 and abs(lengths.std() - 2.0) < 0.3
+  assert lengths.min() >= 1
+  assert taus.min() >= 0.9 and taus.max() <= 1.1 and abs(taus.mean() - 1.0) < 0.01
+
+
+def test_instances_are_reproducible_and_independent_of_order():
+  a = AP.plan_instances("gm", 3, seed=7)
+  b = AP.plan_instances("gm", 3, seed=7)
+  c = AP.plan_instances("gm", 3, seed=8)
+  assert all(np.array_equal(x.actions, y.actions) and np.array_equal(x.tau, y.tau) for x, y in zip(a, b))
+  assert any(not np.array_equal(x.tau, y.tau) for x, y in zip(a, c))
+  more = AP.plan_instances("gm", 5, seed=7)      # instance i of a type does not depend on how many
+  by_key = {i.key: i for i in more}
+  assert all(np.array_equal(by_key[x.key].actions, x.actions) for x in a)
+
+
+def test_unseen_looks_avoid_training_yaws_and_backgrounds():
+  insts = AP.plan_instances("real", 20, seed=0, unseen=True)
+  assert all(i.yaw not in (0.0, 10.0, 20.0) and -5 <= i.yaw <= 25 for i in insts)
+  assert all(i.background in K.UNSEEN_BACKGROUNDS for i in insts)
+  with pytest.raises(ValueError, match="positive"):
+    AP.plan_instances("gm", 0)
+
+
+def test_cpu_generate_then_resume(tmp_path):
+  cfg = G.GenerateConfig(dataset="real", instances=1, backend="cpu", image_size=16, shard_size=2)
+  stats = G.generate(cfg, tmp_path / "ds", progress=False)
+  assert stats["sequences"] == 6 and stats["sequence_types"] == 6
+  ds = store.load_dataset(tmp_path / "ds")
+  ep = ds.episode(0)
+  assert ep["rgb"].shape == (len(ep["actions"]) + 1, 16, 16, 3)
+  # The object ends where the path says: it was carried and dropped on the table.
+  final = ep["obj_pose"][-1, 0]
+  assert final[1] == pytest.approx(0.035, abs=3e-3)
+  cfg2 = G.GenerateConfig(dataset="real", instances=2, backend="cpu", image_size=16, shard_size=2)
+  stats2 = G.generate(cfg2, tmp_path / "ds", progress=False)    # resumes: adds only instance 1
+  assert stats2["sequences"] == 12
+  again = store.load_dataset(tmp_path / "ds").episode(0)
+  np.testing.assert_array_equal(again["rgb"], ep["rgb"])
+
+
+@pytest.mark.slow
+def test_mjx_batch_matches_cpu_rollout():
+  from sats_jax.world.c_world import CWorld      # pylint: disable=g-import-not-at-top
+  from sats_jax.world.mjx_world import MjxWorld  # pylint: disable=g-import-not-at-top
+  insts = [i for i in AP.plan_instances("real", 1, seed=3) if i.sequence_type in ("b0", "b3")]
+  cam = K.CameraConfig(height=16, width=16)
+  length = max(len(i.actions) for i in insts) + 2
+  batch = AP.rollout_batch(MjxWorld("real"), cam, insts, length)
+  cw = CWorld("real")
+  for inst, ep in zip(insts, batch):
+    ref = AP.rollout_cpu(cw, cam, inst)
+    assert ep["rgb"].shape == ref["rgb"].shape
+    np.testing.assert_allclose(ep["obj_pose"][:, :, :3], ref["obj_pose"][:, :, :3], atol=5e-3)
+    assert (ep["seg"] == ref["seg"]).mean() > 0.99
+
+
+@pytest.mark.parametrize("dataset", ["wb", "pb"])
+def test_builders_place_every_object_in_its_slot(dataset):
+  from sats_jax.world.c_world import CWorld      # pylint: disable=g-import-not-at-top
+  insts = AP.plan_instances(dataset, 1, seed=0)
+  assert len(insts) == 20 and len(Q.shared_prefixes(Q.SEQUENCE_TYPES[dataset])["G"]) == 2
+  world = CWorld(dataset)
+  cam = K.CameraConfig(height=8, width=8)
+  for inst in insts[-2:]:                   # the last slot: everything below is already built
+    slot = Q.SEQUENCE_TYPES[dataset][[t.name for t in Q.SEQUENCE_TYPES[dataset]].index(inst.sequence_type)].slot
+    ep = AP.rollout_cpu(world, cam, inst)
+    final = ep["obj_pose"][-1, :, :3]
+    np.testing.assert_allclose(final[:slot + 1], np.asarray(world.scene.slots[:slot + 1]), atol=6e-3)
+
+
+def test_real_look_differs_from_synthetic_and_moves():
+  from sats_jax.world.c_world import CWorld      # pylint: disable=g-import-not-at-top
+  inst = AP.plan_instances("real", 1, seed=0)[0]
+  assert inst.look is not None and abs(inst.look["fov_scale"] - 1) <= 0.03
+  world = CWorld("real")
+  cam = K.CameraConfig(height=32, width=32)
+  real = AP.rollout_cpu(world, cam, inst)
+  plain = AP.rollout_cpu(world, cam, dataclasses.replace(inst, look=None))
+  assert np.abs(real["rgb"].astype(int) - plain["rgb"]).mean() > 2.0       # shadows, cables, camera
+  assert (real["seg"] != plain["seg"]).any()                                 # the camera moved a little
