@@ -98,7 +98,9 @@ def main():
   parser.add_argument("--quick", action="store_true", help="small batches for a CPU smoke run")
   parser.add_argument("--repeats", type=int, default=5)
   parser.add_argument("--out", default=None)
+  parser.add_argument("--parts", default="physics,render,cpu", help="comma-separated subset of physics,render,cpu")
   args = parser.parse_args()
+  parts = set(args.parts.split(","))
   on_gpu = jax.devices()[0].platform == "gpu"
   if args.quick:
     phys = {"gm": [16, 64]}
@@ -118,20 +120,20 @@ def main():
   out = args.out or f"benchmarks/results/world_throughput_{common.device_slug()}{'_quick' if args.quick else ''}.json"
   results = {**common.header(), "physics": [], "render": [], "cpu_backend": [],
              "targets_h100": {"physics_steps_per_s": 5_000_000, "frames_per_s": 1_000_000}}
-  for name, batches in phys.items():
+  for name, batches in (phys.items() if "physics" in parts else []):
     for b in batches:
       r = mjx_physics(scene_of(name), b, args.repeats)
       print(f"physics {name:9s} B={b:6d}: {r['physics_steps_per_s']:,.0f} steps/s, "
             f"{r['actions_per_s']:,.0f} actions/s (compile {r['compile_s']} s)", flush=True)
       results["physics"].append(r)
       common.write_results(out, results)   # partial results survive a time-out
-  for name, batches in rend.items():
+  for name, batches in (rend.items() if "render" in parts else []):
     for b in batches:
       r = mjx_render(scene_of(name), b, args.repeats)
       print(f"render  {name:9s} B={b:6d}: {r['frames_per_s']:,.0f} frames/s", flush=True)
       results["render"].append(r)
       common.write_results(out, results)
-  for name in (["gm"] if args.quick else ["gm", "wb", "pb"]):
+  for name in (["gm"] if args.quick else ["gm", "wb", "pb"]) if "cpu" in parts else []:
     r = c_backend(scene_of(name))
     print(f"mujoco C {name}: {r['physics_steps_per_s']:,.0f} steps/s, {r['frames_per_s_jax_cpu']:,.0f} frames/s", flush=True)
     results["cpu_backend"].append(r)
