@@ -29,6 +29,9 @@ def device_slug() -> str:
 
 
 def git_commit() -> str:
+  """HEAD (with -dirty for modified tracked files), or $SATS_GIT_COMMIT where the tree has no .git."""
+  if os.environ.get("SATS_GIT_COMMIT"):
+    return os.environ["SATS_GIT_COMMIT"]
   try:
     out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
                          cwd=os.path.dirname(os.path.abspath(__file__)))
