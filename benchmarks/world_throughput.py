@@ -99,6 +99,8 @@ def main():
   parser.add_argument("--repeats", type=int, default=5)
   parser.add_argument("--out", default=None)
   parser.add_argument("--parts", default="physics,render,cpu", help="comma-separated subset of physics,render,cpu")
+  parser.add_argument("--scenes", default=None, help="comma-separated subset of the sweep's scenes (e.g. gm)")
+  parser.add_argument("--batches", default=None, help="comma-separated batch sizes replacing the sweep's")
   args = parser.parse_args()
   parts = set(args.parts.split(","))
   on_gpu = jax.devices()[0].platform == "gpu"
@@ -106,15 +108,24 @@ def main():
     phys = {"gm": [16, 64]}
     rend = {"gm": [64, 256]}
   elif on_gpu:
-    phys = {"gm": [2048, 8192, 32768], "gm_1weld": [32768], "wb": [8192], "pb": [8192]}
-    rend = {"gm": [1024, 8192, 32768], "wb": [8192]}
+    phys = {"gm": [8192, 32768, 65536], "gm_4weld": [32768], "wb": [8192], "pb": [8192]}
+    rend = {"gm": [8192, 32768, 65536], "wb": [8192]}
   else:
     phys = {"gm": [64, 256], "wb": [64]}
     rend = {"gm": [64, 256], "wb": [64]}
 
+  if args.scenes:
+    keep = set(args.scenes.split(","))
+    phys = {k: v for k, v in phys.items() if k in keep}
+    rend = {k: v for k, v in rend.items() if k in keep}
+  if args.batches:
+    sizes = [int(b) for b in args.batches.split(",")]
+    phys = {k: sizes for k in phys}
+    rend = {k: sizes for k in rend}
+
   def scene_of(name):
-    if name == "gm_1weld":   # ablation: one weld per object (objects would be yanked to yaw 0)
-      return dataclasses.replace(S.make_scene("gm"), name="gm_1weld", welds_per_object=1)
+    if name == "gm_4weld":   # ablation: four welds per object (only needed for non-square footprints)
+      return dataclasses.replace(S.make_scene("gm"), name="gm_4weld", welds_per_object=4)
     return S.make_scene(name)
 
   out = args.out or f"benchmarks/results/world_throughput_{common.device_slug()}{'_quick' if args.quick else ''}.json"

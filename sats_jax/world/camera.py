@@ -182,15 +182,12 @@ def background_index(name: str) -> int:
 
 
 def _hit_box(size, p, v):
-  """Slab test in the box frame: (t [N], local normal [N, 3]); t = inf on a miss."""
+  """Slab test in the box frame: distance [N], inf on a miss."""
   t1 = (-size - p) / v
   t2 = (size - p) / v
-  tmin = jnp.minimum(t1, t2)
-  t_near = jnp.max(tmin, axis=-1)
+  t_near = jnp.max(jnp.minimum(t1, t2), axis=-1)
   t_far = jnp.min(jnp.maximum(t1, t2), axis=-1)
-  hit = (t_near <= t_far) & (t_near > 0)
-  normal = -jnp.sign(v) * jax.nn.one_hot(jnp.argmax(tmin, axis=-1), 3)
-  return jnp.where(hit, t_near, jnp.inf), normal
+  return jnp.where((t_near <= t_far) & (t_near > 0), t_near, jnp.inf)
 
 
 def _hit_cylinder(size, p, v):
@@ -205,12 +202,7 @@ def _hit_cylinder(size, p, v):
   cap_sign = jnp.where(p[2] > 0, 1.0, -1.0)
   t_cap = (cap_sign * h - p[2]) / v[:, 2]
   cap_ok = (t_cap > 0) & ((p[0] + t_cap * v[:, 0]) ** 2 + (p[1] + t_cap * v[:, 1]) ** 2 <= r ** 2)
-  t_side = jnp.where(side_ok, t_side, jnp.inf)
-  t_cap = jnp.where(cap_ok, t_cap, jnp.inf)
-  side_n = jnp.stack([p[0] + t_side * v[:, 0], p[1] + t_side * v[:, 1], 0.0 * t_side], -1) / r
-  cap_n = jnp.stack([0.0 * t_cap, 0.0 * t_cap, cap_sign + 0.0 * t_cap], -1)
-  normal = jnp.where((t_side <= t_cap)[:, None], side_n, cap_n)
-  return jnp.minimum(t_side, t_cap), normal
+  return jnp.minimum(jnp.where(side_ok, t_side, jnp.inf), jnp.where(cap_ok, t_cap, jnp.inf))
 
 
 def _hit_plane(size, p, v):
@@ -218,24 +210,38 @@ def _hit_plane(size, p, v):
   t = -p[2] / v[:, 2]
   ok = ((v[:, 2] < 0) & (t > 0) & (jnp.abs(p[0] + t * v[:, 0]) <= size[0])
         & (jnp.abs(p[1] + t * v[:, 1]) <= size[1]))
-  normal = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), v.shape)
-  return jnp.where(ok, t, jnp.inf), normal
+  return jnp.where(ok, t, jnp.inf)
 
 
 _HIT = {BOX: _hit_box, CYLINDER: _hit_cylinder, PLANE: _hit_plane}
+
+
+def _local_normal(kind, size, hit_local):
+  """Outward normal [N, 3] at hit points [N, 3] in the geom frame, for per-ray kinds [N]."""
+  scaled = jnp.abs(hit_local) / jnp.maximum(size, 1e-9)
+  axis = jnp.argmax(scaled, axis=-1)
+  box_n = jnp.sign(hit_local) * jax.nn.one_hot(axis, 3)
+  r, h = size[:, 0:1], size[:, 1:2]
+  on_cap = jnp.abs(hit_local[:, 2:3]) >= h - 1e-5
+  side = jnp.concatenate([hit_local[:, :2] / jnp.maximum(r, 1e-9), 0.0 * hit_local[:, 2:3]], -1)
+  cap = jnp.concatenate([0.0 * hit_local[:, :2], jnp.sign(hit_local[:, 2:3])], -1)
+  cyl_n = jnp.where(on_cap, cap, side)
+  plane_n = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), hit_local.shape)
+  kind = kind[:, None]
+  return jnp.where(kind == BOX, box_n, jnp.where(kind == CYLINDER, cyl_n, plane_n))
 
 
 def _intersect(tables: GeomTables, geom_xpos, geom_xmat, origin, dirs):
   """Nearest hit per ray: (t [N], geom [N], world normal [N, 3]); t = inf on a miss.
 
   The loop over geoms is unrolled at trace time with each geom's own test
-  (its kind is static), keeping a running nearest hit: memory stays O(rays),
-  never O(rays x geoms), which is what lets large batches render at once.
+  (its kind is static), keeping only a running nearest distance and geom:
+  memory stays O(rays), never O(rays x geoms), and the normal is computed once,
+  for the winning geom, from the hit point in its frame.
   """
   n = dirs.shape[0]
   best_t = jnp.full((n,), jnp.inf)
   best_g = jnp.zeros((n,), jnp.int32)
-  best_n = jnp.zeros((n, 3))
   for g, kind in enumerate(tables.kind):
     if kind < 0:     # masked out (shadow rays skip the table)
       continue
@@ -243,12 +249,15 @@ def _intersect(tables: GeomTables, geom_xpos, geom_xmat, origin, dirs):
     p = rot.T @ (origin - geom_xpos[g])          # ray origin in the geom frame [3]
     v = dirs @ rot                               # directions in the geom frame [N, 3]
     v = jnp.where(jnp.abs(v) < 1e-9, 1e-9, v)
-    t, normal = _HIT[int(kind)](jnp.asarray(tables.size[g]), p, v)
+    t = _HIT[int(kind)](jnp.asarray(tables.size[g]), p, v)
     closer = t < best_t
     best_t = jnp.where(closer, t, best_t)
     best_g = jnp.where(closer, g, best_g)
-    best_n = jnp.where(closer[:, None], normal @ rot.T, best_n)
-  return best_t, best_g, best_n
+  rot = geom_xmat[best_g]                                            # [N, 3, 3]
+  hit = origin[None] + jnp.where(jnp.isfinite(best_t), best_t, 0.0)[:, None] * dirs
+  local = jnp.einsum("nji,nj->ni", rot, hit - geom_xpos[best_g])
+  n_local = _local_normal(jnp.asarray(tables.kind)[best_g], jnp.asarray(tables.size)[best_g], local)
+  return best_t, best_g, jnp.einsum("nij,nj->ni", rot, n_local)
 
 
 def _backdrop(origin, dirs, texture, look: Look | None = None):

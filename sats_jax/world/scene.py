@@ -94,10 +94,17 @@ class SceneConfig:
 
   @property
   def grip_yaws(self) -> int:
-    """Welds per object: one per multiple of 90 degrees when the gripper turns."""
+    """Welds per object: one per multiple of 90 degrees when the gripper turns.
+
+    Only objects whose footprint is not 4-fold symmetric need them: a cube or an
+    upright cylinder gripped at a relative yaw of 90 degrees and pulled to the
+    weld's yaw 0 ends in the same place and shape (the welds' rows cost the
+    solver even while inactive, so the gm scene of cubes and cylinders has one).
+    """
     if self.welds_per_object:
       return self.welds_per_object
-    return 4 if self.rotation else 1
+    symmetric = all(abs(o.half[0] - o.half[2]) < 1e-9 for o in self.objects)
+    return 4 if self.rotation and not symmetric else 1
 
   @property
   def substeps(self) -> int:
