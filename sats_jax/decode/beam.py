@@ -1,0 +1,333 @@
+"""The jitted fork/beam decoder: per-pixel ACSS transitions -> ``Suggestions``.
+
+The paper's heuristic (section III-D) as a ``lax.scan`` over the ``L`` future
+steps with a fixed-size beam that keeps the ``beam_per_state`` best branches
+for each FG state (a k-best Viterbi), the rules spelled out in
+``sats_jax/decode/__init__.py``.  ``reference.py`` is the same algorithm in
+NumPy + OpenCV and is the oracle of the tests.
+
+Layout.  A branch's per-pixel distribution after its last action ``a`` has all
+of its FG mass in FG-``a`` (that is what conditioning on ``a`` means), so a
+branch is three planes ``P(BG), P(RA), P(FG)`` plus its state ``a``, not ten.
+The planes are stored pixel-major, ``[H, W, E]`` with ``E = 8 *
+beam_per_state`` entries last: entry ``e`` is in state ``e // beam_per_state``,
+so that all the entries of one pixel read the same 400-byte block of
+``transitions[j, h, w]`` and a step can stream the transitions once.  Per step
+the decoder ranks the ``E * 8`` candidate children from their centroid rows
+alone (no pixel work) and propagates only the ``E`` it keeps.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from flax import struct
+import jax
+import jax.numpy as jnp
+
+from sats_jax.decode.suggestions import (
+    ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, INVALID_ACTION, NUM_ACTIONS, Suggestions,
+    check_inputs)
+
+
+@struct.dataclass
+class Beam:
+  """The live branches between two steps; entry ``e`` is in FG state ``e // beam_per_state``."""
+  bg: jax.Array        # [H, W, E] float32 P(BG) per pixel of each branch
+  ra: jax.Array        # [H, W, E] float32 P(RA)
+  fg: jax.Array        # [H, W, E] float32 P(FG-<state>): the branch's FG likelihood image
+  probs: jax.Array     # [E] float32 sequence probability (0 where invalid)
+  valid: jax.Array     # [E] bool
+  centroid: jax.Array  # [E, 2] float32 (row, col) latest waypoint
+  lex_rank: jax.Array  # [E] int32 rank of the action sequence in lexicographic order, valid first
+
+
+@struct.dataclass
+class StepTrace:
+  """What a step leaves behind for the backtrack (the scan's per-step output)."""
+  parent: jax.Array     # [E] int32 entry of the previous step each entry extends
+  images: jax.Array     # [H, W, E] float32 FG likelihood image of each entry
+  waypoints: jax.Array  # [E, 2] float32 centroid of each entry
+
+
+def gather_beams(x: jax.Array, index: jax.Array, axis: int) -> jax.Array:
+  """Entries ``index`` of ``x`` along its beam ``axis`` (indices always in range)."""
+  return jnp.take(x, index, axis=axis, mode="clip")
+
+
+def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array:
+  """P(FG)-weighted centroid of the thresholded FG mask, all blobs together.
+
+  Args:
+    fg: [H, W, E] FG likelihood images.
+    previous: [E, 2] centroid to keep where a mask is empty.
+    threshold: a pixel is in the mask when ``fg > threshold``.
+
+  Returns:
+    [E, 2] float32 (row, col) centroids.
+  """
+  height, width = fg.shape[:2]
+  weight = jnp.where(fg > threshold, fg, 0.0)
+  rows = jnp.arange(height, dtype=jnp.float32)[:, None, None]
+  cols = jnp.arange(width, dtype=jnp.float32)[None, :, None]
+  mass = weight.sum((0, 1))
+  moments = jnp.stack([(weight * rows).sum((0, 1)), (weight * cols).sum((0, 1))], axis=-1)
+  found = mass > 0
+  centroid = moments / jnp.where(found, mass, 1.0)[:, None]
+  return jnp.where(found[:, None], centroid, previous)
+
+
+def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Array, jax.Array]:
+  """The pixel a centroid reads its transition row from: rounded half up, clipped."""
+  pixel = jnp.floor(centroid + 0.5).astype(jnp.int32)
+  return jnp.clip(pixel[..., 0], 0, height - 1), jnp.clip(pixel[..., 1], 0, width - 1)
+
+
+def fork_distribution(row: jax.Array) -> jax.Array:
+  """A transition row's next-FG-state distribution: its FG columns renormalised.
+
+  Args:
+    row: [..., NUM_ACSS] transition row (or [..., NUM_ACTIONS] FG columns).
+
+  Returns:
+    [..., NUM_ACTIONS] probabilities summing to 1, or all 0 when the row has no
+    FG mass (the branch then ends).
+  """
+  fg = row[..., -NUM_ACTIONS:]
+  total = fg.sum(-1, keepdims=True)
+  return jnp.where(total > 0, fg / jnp.where(total > 0, total, 1.0), 0.0)
+
+
+def condition_on_action(q_bg, q_ra, q_fg):
+  """Conditions propagated pixels on the branch's action ``a``.
+
+  Each pixel is conditioned independently on "not in FG-b for any b != a":
+  ``(q_BG, q_RA, q_FG-a) / Z``.  Where ``Z = 0`` (every bit of the pixel's mass
+  went to other FG states) the pixel is taken as FG-a with probability 1.
+
+  Args:
+    q_bg, q_ra, q_fg: [...] propagated P(BG), P(RA), P(FG-a).
+
+  Returns:
+    The conditioned ``(bg, ra, fg)``, each [...] and summing to 1.
+  """
+  total = q_bg + q_ra + q_fg
+  ok = total > 0
+  inv = 1.0 / jnp.where(ok, total, 1.0)
+  return jnp.where(ok, q_bg * inv, 0.0), jnp.where(ok, q_ra * inv, 0.0), jnp.where(ok, q_fg * inv, 1.0)
+
+
+def lex_ranks(keys: jax.Array) -> jax.Array:
+  """Rank of each key in ascending order (keys are distinct)."""
+  order = jnp.argsort(keys)
+  return jnp.zeros_like(order).at[order].set(jnp.arange(keys.shape[0], dtype=order.dtype))
+
+
+def select_per_state(cand: jax.Array, ok: jax.Array, lex_rank: jax.Array, beam_per_state: int):
+  """The ``beam_per_state`` best candidates of each child state.
+
+  Order: probability descending, then the parent's lexicographic rank (so the
+  lexicographically smaller action sequence wins a tie).
+
+  Args:
+    cand: [E, A] probability of extending entry e by action a.
+    ok: [E, A] whether that extension survives (parent valid, fork > eps).
+    lex_rank: [E] the parents' lexicographic ranks.
+    beam_per_state: entries kept per state.
+
+  Returns:
+    ``(parent, probs, valid)``, each [A * beam_per_state]: entry ``a *
+    beam_per_state + i`` is the i-th best extension by ``a``.
+  """
+  num_entries = cand.shape[0]
+  key = jnp.where(ok, -cand, 1.0).T                       # [A, E]: invalid last
+  tie = jnp.broadcast_to(lex_rank, key.shape)
+  parent = jnp.broadcast_to(jnp.arange(num_entries, dtype=jnp.int32), key.shape)
+  key, _, parent = jax.lax.sort((key, tie, parent), dimension=-1, num_keys=2)
+  key, parent = key[:, :beam_per_state], parent[:, :beam_per_state]
+  valid = key <= 0
+  probs = jnp.where(valid, -key, 0.0)
+  return parent.reshape(-1), probs.reshape(-1), valid.reshape(-1)
+
+
+def _child_lex_ranks(parent_lex, valid, state):
+  num = valid.shape[0]
+  key = jnp.where(valid, parent_lex * NUM_ACTIONS + state, NUM_ACTIONS * (num + 1) + jnp.arange(num))
+  return lex_ranks(key.astype(jnp.int32))
+
+
+def _root(transitions0, init_states, eps, threshold, beam_per_state: int):
+  """Step 0: forks the current frame into the first beam."""
+  height, width = init_states.shape[:2]
+  num_entries = NUM_ACTIONS * beam_per_state
+  fg_states = init_states[..., FG_OFFSET:]                                 # [H, W, A]
+  centre = jnp.array([[(height - 1) / 2, (width - 1) / 2]], jnp.float32)
+  centroid = segment_centroid(fg_states.sum(-1)[..., None], centre, threshold)  # [1, 2]
+  # The object's FG state: the image's FG mass per state (uniform if none).
+  mass = fg_states.sum((0, 1))
+  total = mass.sum()
+  weight = jnp.where(total > 0, mass / jnp.where(total > 0, total, 1.0), 1.0 / NUM_ACTIONS)
+  r, c = centroid_pixel(centroid[0], height, width)
+  row = (weight[:, None] * transitions0[r, c, FG_OFFSET:, :]).sum(0)      # [S]
+  fork = fork_distribution(row)                                             # [A]
+  # Per-pixel Chapman-Kolmogorov step, then one child per action.
+  q = (init_states[..., :, None] * transitions0).sum(-2)                   # [H, W, S]
+  bg, ra, fg = condition_on_action(q[..., ACSS_BG, None], q[..., ACSS_RA, None], q[..., FG_OFFSET:])
+  centroids = segment_centroid(fg, centroid, threshold)                    # [A, 2]
+
+  def spread(x, fill=0):
+    """[..., A] (one child per action) -> [..., E], child a at entry a * beam_per_state."""
+    pad = [(0, 0)] * x.ndim + [(0, beam_per_state - 1)]
+    return jnp.pad(x[..., None], pad, constant_values=fill).reshape(x.shape[:-1] + (num_entries,))
+
+  valid = spread(fork > eps, False)
+  probs = jnp.where(valid, spread(fork), 0.0)
+  state = jnp.arange(num_entries) // beam_per_state
+  beam = Beam(
+      bg=spread(bg), ra=spread(ra),
+      fg=spread(fg), probs=probs, valid=valid,
+      centroid=spread(centroids.T).T,
+      lex_rank=_child_lex_ranks(jnp.zeros(num_entries, jnp.int32), valid, state))
+  return beam, StepTrace(parent=jnp.zeros(num_entries, jnp.int32), images=beam.fg, waypoints=beam.centroid)
+
+
+def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int):
+  """One future step: fork every branch at its centroid, keep the best per state, propagate."""
+  height, width = beam.fg.shape[:2]
+  num_entries = beam.probs.shape[0]
+  state = jnp.arange(num_entries) // beam_per_state
+  # Rank the children from their centroid rows alone.
+  r, c = centroid_pixel(beam.centroid, height, width)
+  fork = fork_distribution(transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:])  # [E, A]
+  cand = beam.probs[:, None] * fork
+  ok = beam.valid[:, None] & (fork > eps)
+  parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
+  # Propagate only the kept children: rows BG, RA, FG-<parent state> to
+  # columns BG, RA, FG-<child state>.
+  src = FG_OFFSET + parent // beam_per_state                               # [E]
+  dst = FG_OFFSET + state                                                  # [E]
+  p_bg = gather_beams(beam.bg, parent, axis=-1)
+  p_ra = gather_beams(beam.ra, parent, axis=-1)
+  p_fg = gather_beams(beam.fg, parent, axis=-1)
+
+  def plane(source, to):  # transitions_j[h, w, source, to] as [H, W, E] or [H, W, 1]
+    x = transitions_j[:, :, source, to]
+    return x if x.ndim == 3 else x[..., None]
+
+  def column(to):  # propagated P(state ``to``) of each kept child, [H, W, E]
+    return p_bg * plane(ACSS_BG, to) + p_ra * plane(ACSS_RA, to) + p_fg * plane(src, to)
+
+  bg, ra, fg = condition_on_action(column(ACSS_BG), column(ACSS_RA), column(dst))
+  centroid = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold)
+  new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid,
+             lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state))
+  return new, StepTrace(parent=parent, images=fg, waypoints=centroid)
+
+
+def _best(beam: Beam, k: int):
+  """The k best entries of the final beam (probability, then lexicographic)."""
+  key = jnp.where(beam.valid, -beam.probs, 1.0)
+  index = jnp.arange(key.shape[0], dtype=jnp.int32)
+  _, _, index = jax.lax.sort((key, beam.lex_rank, index), num_keys=2)
+  return index[:k]
+
+
+def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
+  """Follows parent pointers from the final entries back to step 0."""
+
+  def back(entry, trace: StepTrace):
+    out = (entry // beam_per_state, gather_beams(trace.images, entry, axis=-1),
+           gather_beams(trace.waypoints, entry, axis=0))
+    return gather_beams(trace.parent, entry, axis=0), out
+
+  entry, (actions, images, waypoints) = jax.lax.scan(back, index, steps, reverse=True)
+  first = (entry // beam_per_state, gather_beams(root.images, entry, axis=-1),
+           gather_beams(root.waypoints, entry, axis=0))
+  actions = jnp.concatenate([first[0][None], actions], 0).T                  # [k, L]
+  images = jnp.concatenate([first[1][None], images], 0).transpose(3, 0, 1, 2)  # [k, L, H, W]
+  waypoints = jnp.concatenate([first[2][None], waypoints], 0).transpose(1, 0, 2)  # [k, L, 2]
+  return actions, images, waypoints
+
+
+def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int) -> Suggestions:
+  """Decodes one robot (traced; see ``decode``)."""
+  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state)
+
+  def step(beam, j):
+    # Index the transitions inside the loop: scanning over ``transitions[1:]``
+    # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
+    transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state)
+
+  beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]))
+  index = _best(beam, k)
+  actions, images, waypoints = _backtrack(root, steps, index, beam_per_state)
+  valid = gather_beams(beam.valid, index, axis=0)
+  return Suggestions(
+      actions=jnp.where(valid[:, None], actions, INVALID_ACTION).astype(jnp.int32),
+      probs=jnp.where(valid, gather_beams(beam.probs, index, axis=0), 0.0),
+      images=jnp.where(valid[:, None, None, None], images, 0.0),
+      waypoints=jnp.where(valid[:, None, None], waypoints, 0.0),
+      valid=valid)
+
+
+_decode_one = jax.jit(_decode, static_argnames=("k", "beam_per_state"))
+
+
+@functools.partial(jax.jit, static_argnames=("k", "beam_per_state"))
+def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int):
+  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state)
+  return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
+
+
+def _scalars(eps, fg_threshold):
+  # Arrays of one dtype, so that a Python float, a NumPy scalar or a new value
+  # never starts a new trace.
+  return jnp.asarray(eps, jnp.float32), jnp.asarray(fg_threshold, jnp.float32)
+
+
+def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
+           fg_threshold=FG_THRESHOLD) -> Suggestions:
+  """The ``k`` most probable futures of one robot (jitted; vmap it or use ``decode_batch``).
+
+  Args:
+    transitions: [L, H, W, S, S] per-pixel ACSS transition rows (rows sum to 1):
+      ``transitions[0]`` takes ``init_states`` to the first predicted step.
+    init_states: [H, W, S] per-pixel distribution of the current ACSS state.
+    k: number of suggestions (static).
+    eps: a branch forks to a next FG state whose fork probability exceeds eps.
+    beam_per_state: branches kept per FG state (static; default ``k``).  With
+      ``beam_per_state >= k`` and FG rows shared by all pixels the result is
+      the exact top-k (``brute_force_topk``).
+    fg_threshold: a pixel is in the FG segment when P(FG) > fg_threshold.
+
+  Returns:
+    ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
+    ``waypoints [k, L, 2]`` and ``valid [k]``.
+  """
+  beam = check_inputs(jnp.shape(transitions), jnp.shape(init_states), k, beam_per_state)
+  eps, fg_threshold = _scalars(eps, fg_threshold)
+  return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
+                     eps, fg_threshold, k=k, beam_per_state=beam)
+
+
+def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
+                 fg_threshold=FG_THRESHOLD) -> Suggestions:
+  """``decode`` for a batch of robots in one jitted call.
+
+  Args:
+    transitions: [B, L, H, W, S, S].
+    init_states: [B, H, W, S].
+    k, eps, beam_per_state, fg_threshold: as for ``decode``, shared by the batch.
+
+  Returns:
+    ``Suggestions`` whose fields have a leading batch axis ``B``.
+  """
+  if jnp.ndim(transitions) != 6 or jnp.ndim(init_states) != 4 or (
+      jnp.shape(transitions)[0] != jnp.shape(init_states)[0]):
+    raise ValueError(f"decode_batch wants [B, L, H, W, S, S] and [B, H, W, S], got "
+                     f"{jnp.shape(transitions)} and {jnp.shape(init_states)}")
+  beam = check_inputs(jnp.shape(transitions)[1:], jnp.shape(init_states)[1:], k, beam_per_state)
+  eps, fg_threshold = _scalars(eps, fg_threshold)
+  return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
+                      eps, fg_threshold, k=k, beam_per_state=beam)

@@ -1,0 +1,253 @@
+"""Tests of the fork/beam decoder: hand-made tables, brute force, the NumPy reference.
+
+Everything runs on the CPU with tiny images; the NumPy/OpenCV reference and the
+brute-force enumerator are the oracles.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sats_jax.actions import ACTION_INDEX, FG_OFFSET, NUM_ACSS, NUM_ACTIONS, parse_actions
+from sats_jax import decode as dec
+from sats_jax.decode import beam as beam_lib
+from sats_jax.decode import synthetic
+
+BG, RA = 0, 1
+G, F, B, L, R, D, P, N = (ACTION_INDEX[a] for a in "GFBLRDPN")
+
+
+def fg(action: int) -> int:
+  return FG_OFFSET + action
+
+
+def identity_table(length: int, height: int, width: int) -> np.ndarray:
+  """Every state stays where it is (a valid table to edit rows into)."""
+  return np.broadcast_to(np.eye(NUM_ACSS, dtype=np.float32), (length, height, width, NUM_ACSS, NUM_ACSS)).copy()
+
+
+def both(transitions, init_states, **kwargs):
+  """The jitted result (as NumPy) and the reference result."""
+  got = jax.tree.map(np.asarray, dec.decode(transitions, init_states, **kwargs))
+  want = dec.decode_reference(transitions, init_states, **kwargs)
+  return got, want
+
+
+def assert_same(got, want, *, atol_images=1e-5, atol_waypoints=1e-4):
+  np.testing.assert_array_equal(got.valid, want.valid)
+  np.testing.assert_array_equal(got.actions, want.actions)
+  np.testing.assert_allclose(got.probs, want.probs, rtol=1e-5, atol=1e-7)
+  np.testing.assert_allclose(got.images, want.images, atol=atol_images)
+  np.testing.assert_allclose(got.waypoints, want.waypoints, atol=atol_waypoints)
+
+
+# --- a table to check by hand -------------------------------------------------
+
+def toy_table():
+  """One pixel, two steps, the object is FG-G now.
+
+  step 0, row FG-G:  BG .2  FG-G .4  FG-F .2  FG-L .2   -> fork G .5, F .25, L .25
+  step 1, row FG-G:  FG-G 1
+          row FG-F:  FG-F .5  FG-R .5
+          row FG-L:  FG-L .75 FG-D .25
+  (all other rows identity)
+
+  Sequences: GG .5, LL .1875, FF .125, FR .125 (tie: F < R), LD .0625; sum 1.
+  Images (P(FG) of the pixel): after G .4/.6 = 2/3, after F .2/.4 = 1/2,
+  after L 1/2; GG: BG 1/3 stays, FG-G 2/3 stays -> 2/3; FF: (BG .5, F .25,
+  R .25) -> .25/.75 = 1/3, FR 1/3; LL: (BG .5, L .375, D .125) -> 3/7;
+  LD: .125/.625 = 1/5.
+  """
+  t = identity_table(2, 1, 1)
+  t[0, :, :, fg(G)] = 0
+  t[0, :, :, fg(G), BG], t[0, :, :, fg(G), fg(G)] = 0.2, 0.4
+  t[0, :, :, fg(G), fg(F)], t[0, :, :, fg(G), fg(L)] = 0.2, 0.2
+  t[1, :, :, fg(F)] = 0
+  t[1, :, :, fg(F), fg(F)], t[1, :, :, fg(F), fg(R)] = 0.5, 0.5
+  t[1, :, :, fg(L)] = 0
+  t[1, :, :, fg(L), fg(L)], t[1, :, :, fg(L), fg(D)] = 0.75, 0.25
+  init = np.zeros((1, 1, NUM_ACSS), np.float32)
+  init[..., fg(G)] = 1
+  return t, init
+
+
+def test_toy_table_by_hand():
+  got, want = both(*toy_table(), k=5, eps=0.1)
+  expected = [parse_actions(s) for s in ("GG", "LL", "FF", "FR", "LD")]
+  np.testing.assert_array_equal(got.actions, expected)
+  np.testing.assert_allclose(got.probs, [0.5, 0.1875, 0.125, 0.125, 0.0625], rtol=1e-6)
+  np.testing.assert_allclose(got.images[:, :, 0, 0],
+                             [[2 / 3, 2 / 3], [0.5, 3 / 7], [0.5, 1 / 3], [0.5, 1 / 3], [0.5, 0.2]], atol=1e-6)
+  np.testing.assert_array_equal(got.waypoints, 0.0)
+  assert got.valid.all() and got.probs.sum() == pytest.approx(1.0)
+  assert_same(got, want)
+
+
+def test_toy_table_eps_cuts_and_invalid_rows():
+  # eps = .3 leaves only G at step 0 (F and L have .25), so one row is valid.
+  got, want = both(*toy_table(), k=3, eps=0.3)
+  np.testing.assert_array_equal(got.valid, [True, False, False])
+  np.testing.assert_array_equal(got.actions, [[G, G], [-1, -1], [-1, -1]])
+  np.testing.assert_allclose(got.probs, [0.5, 0.0, 0.0])
+  assert not got.images[1:].any() and not got.waypoints[1:].any()
+  assert_same(got, want)
+
+
+def test_toy_table_small_beam_keeps_the_best():
+  # One branch per state still finds the top 3 (the FG rows are pixel-independent).
+  got, want = both(*toy_table(), k=3, eps=0.1, beam_per_state=1)
+  np.testing.assert_array_equal(got.actions, [[G, G], [L, L], [F, F]])
+  assert_same(got, want)
+
+
+def test_frame_without_fg_keeps_the_waypoint_and_forks_there():
+  """3x3 image, the object at pixel (0, 2).
+
+  Step 0: every FG row is BG .7, FG-F .3: the only fork is F (prob 1), and the
+  object's P(FG) drops to .3 < .5, so the frame has no FG and the waypoint
+  stays (0, 2).  Step 1: at (0, 2) the FG rows say R .6, L .4, everywhere else
+  G 1; the branch reads (0, 2), not the image centre.
+  """
+  t = identity_table(2, 3, 3)
+  t[0, :, :, FG_OFFSET:] = 0
+  t[0, :, :, FG_OFFSET:, BG], t[0, :, :, FG_OFFSET:, fg(F)] = 0.7, 0.3
+  t[1, :, :, FG_OFFSET:] = 0
+  t[1, :, :, FG_OFFSET:, fg(G)] = 1.0
+  t[1, 0, 2, FG_OFFSET:] = 0
+  t[1, 0, 2, FG_OFFSET:, fg(R)], t[1, 0, 2, FG_OFFSET:, fg(L)] = 0.6, 0.4
+  init = np.zeros((3, 3, NUM_ACSS), np.float32)
+  init[..., BG] = 1
+  init[0, 2, BG], init[0, 2, fg(G)] = 0, 1
+  got, want = both(t, init, k=3, eps=0.1)
+  np.testing.assert_array_equal(got.actions, [[F, R], [F, L], [-1, -1]])
+  np.testing.assert_allclose(got.probs, [0.6, 0.4, 0.0], rtol=1e-6)
+  np.testing.assert_allclose(got.waypoints[:2], np.broadcast_to([0.0, 2.0], (2, 2, 2)))
+  np.testing.assert_allclose(got.images[:2, 0, 0, 2], [0.3, 0.3], rtol=1e-6)
+  np.testing.assert_allclose(got.images[:2, 1, 0, 2], [0.18 / 0.88, 0.12 / 0.82], rtol=1e-5)
+  assert got.images[:2].sum() == pytest.approx(got.images[:2, :, 0, 2].sum())
+  assert_same(got, want)
+
+
+def test_current_frame_without_fg_forks_at_the_centre():
+  # No FG now: the centroid defaults to the centre (1, 1), the state to uniform.
+  t = identity_table(1, 3, 3)
+  t[0, :, :, FG_OFFSET:] = 0
+  t[0, :, :, FG_OFFSET:, fg(N)] = 1.0
+  t[0, 1, 1, FG_OFFSET:] = 0
+  t[0, 1, 1, FG_OFFSET:, fg(P)] = 1.0
+  init = np.zeros((3, 3, NUM_ACSS), np.float32)
+  init[..., BG] = 1
+  got, want = both(t, init, k=2, eps=0.1)
+  np.testing.assert_array_equal(got.actions, [[P], [-1]])
+  np.testing.assert_allclose(got.probs, [1.0, 0.0])
+  np.testing.assert_allclose(got.waypoints[0], [[1.0, 1.0]])
+  assert_same(got, want)
+
+
+# --- exactness against brute force and the reference ---------------------------
+
+# ``prunes``: more sequences survive eps than the beam (8 * k) holds, so the
+# per-state beam, not plain enumeration, is what makes the result exact.
+@pytest.mark.parametrize("length,k,eps,seed,prunes", [
+    (2, 5, 0.0, 0, True), (3, 5, 0.1, 1, False), (4, 3, 0.05, 2, True), (5, 2, 0.02, 3, True),
+    (4, 8, 0.15, 4, False)])
+def test_shared_rows_equal_brute_force(length, k, eps, seed, prunes):
+  transitions, init = synthetic.shared_rows(np.random.default_rng(seed), length=length, height=4, width=4)
+  fg_rows, init_fg = transitions[:, 0, 0, FG_OFFSET:, FG_OFFSET:], init[..., FG_OFFSET:].sum((0, 1))
+  want_actions, want_probs, want_valid = dec.brute_force_topk(fg_rows, init_fg, k=k, eps=eps)
+  got = dec.decode(transitions, init, k=k, eps=eps)
+  np.testing.assert_array_equal(got.valid, want_valid)
+  np.testing.assert_array_equal(got.actions, want_actions)
+  np.testing.assert_allclose(got.probs, want_probs, rtol=2e-5)
+  surviving = dec.brute_force_topk(fg_rows, init_fg, k=10**5, eps=eps)[2].sum()
+  assert (surviving > NUM_ACTIONS * k) == prunes
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_equals_exhaustive_reference_when_the_beam_holds_every_branch(seed):
+  transitions, init = synthetic.moving_blob(np.random.default_rng(seed), length=3, height=10, width=10)
+  got = jax.tree.map(np.asarray, dec.decode(transitions, init, k=8, eps=0.1, beam_per_state=64))
+  want = dec.decode_reference(transitions, init, k=8, eps=0.1, beam_per_state=10**9)
+  assert want.valid.all()
+  assert_same(got, want)
+
+
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_equals_reference_with_the_same_beam(seed):
+  transitions, init = synthetic.moving_blob(np.random.default_rng(seed), length=6, height=14, width=12)
+  got, want = both(transitions, init, k=5, eps=0.1)
+  assert_same(got, want)
+
+
+def test_probabilities_sum_to_one_with_eps_zero():
+  transitions, init = synthetic.moving_blob(np.random.default_rng(5), length=2, height=8, width=8)
+  got = dec.decode(transitions, init, k=64, eps=0.0, beam_per_state=8)  # all 8**2 sequences
+  assert bool(got.valid.all())
+  assert float(got.probs.sum()) == pytest.approx(1.0, abs=1e-5)
+  assert np.all(np.diff(np.asarray(got.probs)) <= 0)
+  want = dec.decode_reference(transitions, init, k=64, eps=0.0, beam_per_state=8)
+  assert_same(jax.tree.map(np.asarray, got), want)
+
+
+# --- the jitted decoder as a program --------------------------------------------
+
+def test_shapes_dtypes_and_eval_shape():
+  length, height, width, k = 3, 5, 6, 4
+  transitions = jax.ShapeDtypeStruct((length, height, width, NUM_ACSS, NUM_ACSS), jnp.float32)
+  init = jax.ShapeDtypeStruct((height, width, NUM_ACSS), jnp.float32)
+  out = jax.eval_shape(functools.partial(dec.decode, k=k), transitions, init)
+  assert out.actions.shape == (k, length) and out.actions.dtype == jnp.int32
+  assert out.probs.shape == (k,) and out.probs.dtype == jnp.float32
+  assert out.images.shape == (k, length, height, width) and out.images.dtype == jnp.float32
+  assert out.waypoints.shape == (k, length, 2) and out.waypoints.dtype == jnp.float32
+  assert out.valid.shape == (k,) and out.valid.dtype == jnp.bool_
+
+
+def test_vmap_and_decode_batch_equal_one_robot_at_a_time():
+  rngs = [np.random.default_rng(10 + i) for i in range(3)]
+  pairs = [synthetic.moving_blob(r, length=4, height=8, width=8) for r in rngs]
+  transitions = np.stack([p[0] for p in pairs])
+  init = np.stack([p[1] for p in pairs])
+  batched = dec.decode_batch(transitions, init, k=3)
+  mapped = jax.vmap(lambda t, s: dec.decode(t, s, k=3))(transitions, init)
+  for i in range(3):
+    one = dec.decode(transitions[i], init[i], k=3)
+    for out in (batched, mapped):
+      chex.assert_trees_all_close(jax.tree.map(lambda x: x[i], out), one, rtol=1e-6, atol=1e-6)
+
+
+def test_decode_inside_an_outer_jit():
+  transitions, init = synthetic.moving_blob(np.random.default_rng(9), length=3, height=6, width=6)
+  outer = jax.jit(lambda t, s: dec.decode(t, s, k=2, eps=0.1))
+  chex.assert_trees_all_close(outer(transitions, init), dec.decode(transitions, init, k=2), atol=1e-6)
+
+
+def test_one_trace_for_repeated_calls(monkeypatch):
+  counted = jax.jit(chex.assert_max_traces(beam_lib._decode, n=1), static_argnames=("k", "beam_per_state"))
+  monkeypatch.setattr(beam_lib, "_decode_one", counted)
+  rng = np.random.default_rng(7)
+  for eps in (0.1, np.float32(0.2), jnp.float32(0.05), np.float64(0.1)):
+    transitions, init = synthetic.moving_blob(rng, length=3, height=6, width=6)
+    out = dec.decode(transitions.astype(np.float64), init, k=2, eps=eps, fg_threshold=0.5)
+    jax.block_until_ready(out)
+
+
+def test_deterministic():
+  transitions, init = synthetic.moving_blob(np.random.default_rng(8), length=3, height=6, width=6)
+  chex.assert_trees_all_equal(dec.decode(transitions, init, k=2), dec.decode(transitions, init, k=2))
+
+
+def test_bad_inputs_are_refused():
+  transitions, init = toy_table()
+  with pytest.raises(ValueError, match="init_states"):
+    dec.decode(transitions, init[..., :5], k=2)
+  with pytest.raises(ValueError, match="transitions"):
+    dec.decode(transitions[..., :5], init, k=2)
+  with pytest.raises(ValueError, match="beam_per_state"):
+    dec.decode(transitions, init, k=9, beam_per_state=1)
