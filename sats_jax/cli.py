@@ -51,12 +51,15 @@ def _cmd_generate(args) -> int:
     raise UsageError(f"--instances must be positive, got {args.instances}")
   if args.image_size < 8:
     raise UsageError(f"--image-size must be at least 8, got {args.image_size}")
+  if args.batch_size < 1 or args.shard_size < 1:
+    raise UsageError("--batch-size and --shard-size must be positive")
   try:
     yaws = tuple(float(y) for y in args.yaws.split(","))
   except ValueError as e:
     raise UsageError(f"--yaws must be comma-separated degrees, got {args.yaws!r}") from e
   config = G.GenerateConfig(dataset=args.dataset, instances=args.instances, seed=args.seed, backend=args.backend,
-                            image_size=args.image_size, unseen=args.unseen, yaws=yaws, batch_size=args.batch_size)
+                            image_size=args.image_size, unseen=args.unseen, yaws=yaws, batch_size=args.batch_size,
+                            shard_size=args.shard_size)
   try:
     stats = G.generate(config, args.out)
   except (ValueError, store.DatasetError) as e:
@@ -112,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
   gen.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   gen.add_argument("--image-size", type=int, default=64)
   gen.add_argument("--batch-size", type=int, default=256, help="episodes per device call (mjx)")
+  gen.add_argument("--shard-size", type=int, default=64, help="episodes per shard (the unit of resume)")
   gen.add_argument("--out", required=True)
   gen.set_defaults(func=_cmd_generate)
 
