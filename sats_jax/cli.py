@@ -142,10 +142,14 @@ def _plugins():
   """Subcommands that live beside their library code (registered if present)."""
   import importlib  # pylint: disable=g-import-not-at-top
   out = []
-  for module, fn in (("sats_jax.robot.cli", "add_robot_commands"),):
+  for module, fn in (("sats_jax.robot.cli", "add_robot_commands"),
+                     ("sats_jax.model.cli", "add_model_commands"),
+                     ("sats_jax.assist.cli", "add_assist_commands")):
     try:
       out.append(getattr(importlib.import_module(module), fn))
-    except ModuleNotFoundError:
+    except ModuleNotFoundError as e:
+      if e.name != module:   # the plugin exists but something it imports is missing: say so
+        raise
       continue
   return out
 
