@@ -148,8 +148,8 @@ def _plugins():
     try:
       out.append(getattr(importlib.import_module(module), fn))
     except ModuleNotFoundError as e:
-      if e.name != module:   # the plugin exists but something it imports is missing: say so
-        raise
+      if not (module == e.name or module.startswith(f"{e.name}.")):
+        raise                # the plugin exists but something it imports is missing: say so
       continue
   return out
 
