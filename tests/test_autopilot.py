@@ -37,8 +37,9 @@ def test_type_counts_match_the_paper():
 def test_types_share_prefixes_and_split_at_junctions():
   junctions = Q.shared_prefixes(Q.SEQUENCE_TYPES["real"])
   assert junctions["G"] == ["F", "R"]          # the root splits
-  assert set(junctions["GR"]) == {"D", "F"}     # after R: drop here or turn forward
-  assert len(junctions) >= 4
+  assert junctions["GRF"] == ["D", "R"]         # after R then F: drop here or go right again
+  assert junctions["GFRB"] == ["D", "R"]
+  assert len(junctions) >= 5
 
 
 def test_instance_statistics_match_the_model():
@@ -51,6 +52,8 @@ def test_instance_statistics_match_the_model():
       singles = [s for s in starts if actions[s] not in MOVES]
       assert run_lengths(actions, singles) == [1] * len(singles)
       lengths += run_lengths(actions, moves)
+      runs = run_lengths(actions, list(starts))
+      assert Q._inside([A.ACTIONS[actions[s]] for s in starts], runs, Q.START, Q.LIMITS)  # never clamps
       taus.append(tau)
   lengths, taus = np.asarray(lengths), np.concatenate(taus)
   assert abs(lengths.mean() - 10.0) < 0.5 and abs(lengths.std() - 2.0) < 0.3

@@ -18,9 +18,9 @@ the grip: 4 + 18 = 22 types.
 ``wb``/``pb``: one type per slot of the wall / pyramid and per path order
 (right first or forward first): 20 types each (``builder_types``).
 
-Geometry (``sats_jax.world.scene``): S is at (x, z) = (-0.30, 0.15), a move
-action travels 0.025 m, so a mean subsequence travels 0.25 m; the paths stay
-six or more steps inside the rails at two sigma.
+Geometry (``sats_jax.world.scene``): S is at (x, z) = (-0.30, 0.10), a move
+action travels 0.025 m, so a mean subsequence travels 0.25 m; at two sigma the
+paths stay inside the rails (x in [-0.45, 0.45], z in [-0.30, 0.30]).
 """
 
 from __future__ import annotations
@@ -54,12 +54,13 @@ class SequenceType:
     return [(c, 1.0 if c in SINGLE else self.mu) for c in self.letters]
 
 
-# The six paths of background b (Fig. 7, right): a tree rooted at G with
-# junctions after R and after F.
-_B_PATHS = ("GRD", "GRFD", "GRFRD", "GFD", "GFRD", "GFRBD")
+# The six paths of background b (Fig. 7, right): 2 to 4 moves (3 on average,
+# as the paper's ~3 subsequences of ~11 actions), a tree rooted at G with
+# junctions after G, GRF, GRFR, GFR and GFRB.
+_B_PATHS = ("GRFD", "GRFRD", "GRFRBD", "GFRD", "GFRBD", "GFRBRD")
 # The four of background a: two repeat b paths' actions on the other
-# background (the paper's Fig. 8 pairs), two are new.
-_A_PATHS = ("GRFLD", "GFRD", "GRFRBD", "GFD")
+# background (the paper's Fig. 8 pairs: same actions, other scene), two are new.
+_A_PATHS = ("GRFLD", "GFRD", "GRFRBD", "GRFLBD")
 
 
 def builder_types(scene) -> tuple[SequenceType, ...]:
@@ -99,26 +100,55 @@ def _types(dataset: str) -> tuple[SequenceType, ...]:
 SEQUENCE_TYPES: dict[str, tuple[SequenceType, ...]] = {name: _types(name) for name in ("real", "gm", "wb", "pb")}
 
 
-def sample_instance(seq: SequenceType, rng: np.random.Generator, tau_noise: float = 0.1):
+START = (-0.30, 0.10)                   # S of the gm / real scenes (x, z)
+LIMITS = ((-0.45, 0.45), (-0.30, 0.30))  # the carriage's reach (x, z)
+_MOVES = {"R": (1, 0), "L": (-1, 0), "F": (0, -1), "B": (0, 1)}
+
+
+def _inside(letters, lengths, start, limits, step=0.025) -> bool:
+  x, z = start
+  for c, n in zip(letters, lengths):
+    dx, dz = _MOVES.get(c, (0, 0))
+    x, z = x + dx * n * step, z + dz * n * step
+    if not (limits[0][0] - 1e-9 <= x <= limits[0][1] + 1e-9 and limits[1][0] - 1e-9 <= z <= limits[1][1] + 1e-9):
+      return False
+  return True
+
+
+def sample_instance(seq: SequenceType, rng: np.random.Generator, tau_noise: float = 0.1,
+                    start=START, limits=LIMITS):
   """One noisy instance of ``seq``.
+
+  Run lengths whose path would leave the carriage's reach are drawn again
+  (rejection sampling: an autopilot does not drive into the rail ends; it cuts
+  the far tails, below 1.5% of draws for the worst type, and leaves the mean
+  at 10).
 
   Args:
     seq: the sequence type.
     rng: NumPy generator (the caller seeds it per instance, so instances are
       reproducible independently of generation order).
     tau_noise: per-step tau is uniform in [1 - tau_noise, 1 + tau_noise] s.
+    start: (x, z) where the path starts; limits: ((x_lo, x_hi), (z_lo, z_hi)).
 
   Returns:
     (actions int8 [T], tau float32 [T], subseq_start int16 [n_sub]): the
     start of every run of one letter, G, D, P and N (single actions) included.
     The paper's "subsequences" (the lines of Fig. 7) are the F/B/L/R runs.
   """
+  for _ in range(1000):
+    lengths = []
+    for letter, mean in seq.subsequences:
+      if seq.lengths is not None or letter in SINGLE:
+        lengths.append(int(mean))
+      else:
+        lengths.append(max(1, int(round(rng.normal(mean, seq.sigma)))))
+    if seq.lengths is not None or _inside(seq.letters, lengths, start, limits):
+      break
+  else:
+    raise ValueError(f"sequence type {seq.name} cannot be drawn inside the rails")
   actions, starts = [], []
-  for letter, mean in seq.subsequences:
-    if seq.lengths is not None:
-      n = int(mean)
-    else:
-      n = 1 if letter in SINGLE else max(1, int(round(rng.normal(mean, seq.sigma))))
+  for letter, n in zip(seq.letters, lengths):
     starts.append(len(actions))
     actions += [A.ACTION_INDEX[letter]] * n
   actions = np.asarray(actions, np.int8)
@@ -135,13 +165,12 @@ def shared_prefixes(types) -> dict[str, list[str]]:
   return {p: sorted(nxt) for p, nxt in out.items() if len(nxt) > 1}
 
 
-def path_xz(seq: SequenceType, start=(-0.30, 0.15), step: float = 0.025) -> np.ndarray:
+def path_xz(seq: SequenceType, start=START, step: float = 0.025) -> np.ndarray:
   """Mean X-Z path of a type: [n_points, 2] corners of the carriage track."""
-  moves = {"R": (1, 0), "L": (-1, 0), "F": (0, -1), "B": (0, 1)}
   pts = [np.asarray(start, float)]
   for c, mean in seq.subsequences:
-    if c in moves:
-      pts.append(pts[-1] + np.asarray(moves[c]) * step * mean)
+    if c in _MOVES:
+      pts.append(pts[-1] + np.asarray(_MOVES[c]) * step * mean)
   return np.stack(pts)
 
 
@@ -165,8 +194,8 @@ def plot_patterns(dataset: str = "gm", size: int = 640) -> np.ndarray:
     label = ",".join(sorted(x.name for x in SEQUENCE_TYPES[dataset] if tuple(np.round(path_xz(x), 3).ravel()) == key))
     cv2.putText(img, label[:28], to_px(pts[-1] + np.array([0.01, 0.012 * (k % 4)])), cv2.FONT_HERSHEY_SIMPLEX,
                 0.35, (0, 0, 0), 1)
-  cv2.circle(img, to_px(np.array([-0.30, 0.15])), 6, (0, 0, 0), -1)
-  cv2.putText(img, "S", to_px(np.array([-0.33, 0.19])), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 2)
+  cv2.circle(img, to_px(np.asarray(START)), 6, (0, 0, 0), -1)
+  cv2.putText(img, "S", to_px(np.array([-0.33, 0.14])), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 2)
   cv2.putText(img, f"{dataset}: X right, Z toward camera (Fig. 7 style)", (10, 20),
               cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
   return img

@@ -123,14 +123,14 @@ def _cylinder(name, pos, rgb):
 
 def _gm(rotation: bool, name: str) -> SceneConfig:
   """General missions: two blocks and a cylinder; S at the front left, five T areas."""
-  source = (-0.30, 0.15)
+  source = (-0.30, 0.10)
   objects = (
       _block("block0", source, OBJECT_RGB[0]),
       _cylinder("cylinder0", (-0.42, 0.25), OBJECT_RGB[1]),
       _block("block1", (-0.42, 0.05), OBJECT_RGB[2]),
   )
   # Ten steps (0.25 m) apart, so the dataset's ~10-step subsequences end on them.
-  targets = ((-0.05, 0.15), (-0.05, -0.10), (0.20, -0.10), (-0.30, -0.10), (0.20, 0.15))
+  targets = ((-0.05, 0.10), (-0.05, -0.15), (0.20, -0.15), (0.20, 0.10), (-0.30, -0.15))
   return SceneConfig(name, objects, source, targets, rotation=rotation)
 
 
