@@ -1,0 +1,124 @@
+"""Checkpoints of a training run: orbax step folders with the config JSON beside the state.
+
+A workdir holds::
+
+  config.json               the run's config (written once, at the first start)
+  checkpoints/<step>/state  the TrainState (orbax StandardSave: params, Adam state, step)
+  checkpoints/<step>/config the same config, so each step folder stands alone
+  metrics.jsonl, training_curve.png   (``report``)
+
+Orbax writes each step folder under a temporary name and renames it when
+complete, so a killed save leaves no half checkpoint.  ``save`` never replaces
+a step that exists; ``check_workdir`` refuses a workdir whose run has another
+architecture before anything is written; ``restore`` reads into an abstract
+target that carries the shardings, so the arrays land where the step wants them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import orbax.checkpoint as ocp
+
+from sats_jax import fileio
+from sats_jax.model.configs import Config, config_from_dict, incompatible_fields
+
+CHECKPOINT_DIR = "checkpoints"
+CONFIG_FILE = "config.json"
+
+
+class CheckpointError(ValueError):
+  """A workdir that holds an incompatible or unreadable run (names the folder and the cause)."""
+
+
+def manager(workdir: str | os.PathLike, max_to_keep: int = 3) -> ocp.CheckpointManager:
+  """The run's checkpoint manager (synchronous saves; creates ``<workdir>/checkpoints``)."""
+  options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False)
+  return ocp.CheckpointManager(Path(workdir).resolve() / CHECKPOINT_DIR, options=options)
+
+
+def _saved_config_dict(workdir: Path, max_to_keep: int) -> tuple[dict | None, str]:
+  """The config of the latest checkpoint, else of config.json, else None; and where it came from."""
+  step = None
+  if (workdir / CHECKPOINT_DIR).is_dir():
+    mngr = manager(workdir, max_to_keep)
+    step = mngr.latest_step()
+  if step is not None:
+    where = workdir / CHECKPOINT_DIR / str(step)
+    try:
+      restored = mngr.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
+      return dict(restored["config"]), str(where)
+    except Exception as e:  # pylint: disable=broad-except
+      raise CheckpointError(f"checkpoint {where} cannot be read ({type(e).__name__}: {e}); "
+                            "move it away to resume from an earlier step, or use another --workdir") from e
+  path = workdir / CONFIG_FILE
+  if path.exists():
+    try:
+      return json.loads(path.read_text()), str(path)
+    except (OSError, ValueError) as e:
+      raise CheckpointError(f"{path} is not a readable config ({e}); use another --workdir") from e
+  return None, ""
+
+
+def check_workdir(workdir: str | os.PathLike, config: Config) -> None:
+  """Refuses a workdir whose saved run has another architecture (or is not a run at all).
+
+  Raises:
+    CheckpointError: naming the saved config's file and the fields that differ.
+  """
+  workdir = Path(workdir)
+  if workdir.exists() and not workdir.is_dir():
+    raise CheckpointError(f"--workdir {workdir} exists and is not a folder")
+  if not workdir.exists():
+    return
+  saved, where = _saved_config_dict(workdir, config.train.max_checkpoints)
+  if saved is None:
+    return
+  try:
+    saved_config = config_from_dict(saved)
+  except ValueError as e:
+    raise CheckpointError(f"{where} holds no config of this version ({e}); use another --workdir") from e
+  diff = incompatible_fields(saved_config.model, config.model)
+  if diff:
+    raise CheckpointError(
+        f"--workdir {workdir} holds a run of config {saved_config.name!r} ({where}) whose architecture differs "
+        f"from config {config.name!r}: {'; '.join(diff)}; use another --workdir (nothing was changed)")
+
+
+def write_config(workdir: str | os.PathLike, config: Config) -> None:
+  """Writes ``<workdir>/config.json`` unless it exists (it is never replaced)."""
+  path = Path(workdir) / CONFIG_FILE
+  if not path.exists():
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fileio.write_json(path, config.to_dict())
+
+
+def save(mngr: ocp.CheckpointManager, step: int, state: Any, config: Config) -> bool:
+  """Saves ``state`` as step ``step`` with the config beside it; False if that step exists."""
+  if step in mngr.all_steps():
+    return False
+  mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                          config=ocp.args.JsonSave(config.to_dict())))
+  mngr.wait_until_finished()
+  return True
+
+
+def latest_step(mngr: ocp.CheckpointManager) -> int | None:
+  return mngr.latest_step()
+
+
+def restore(mngr: ocp.CheckpointManager, step: int, abstract_state: Any) -> Any:
+  """The state of step ``step``, restored into ``abstract_state`` (ShapeDtypeStructs with shardings).
+
+  Raises:
+    CheckpointError: the step folder cannot be read or does not fit the target.
+  """
+  try:
+    restored = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract_state)))
+  except Exception as e:  # pylint: disable=broad-except
+    raise CheckpointError(f"checkpoint step {step} in {mngr.directory} cannot be restored "
+                          f"({type(e).__name__}: {e})") from e
+  return restored["state"]

@@ -1,0 +1,81 @@
+"""The ``sats train`` subcommand: parse, call ``train.train_and_evaluate``, print the result.
+
+``add_model_commands(subparsers)`` registers it on the main ``sats`` parser
+(``func`` returns the exit code: 0 success, 2 bad input: data, config or
+workdir, 1 training failed: a non-finite loss).  Errors are printed as
+``sats train: error: <cause>`` on stderr.  ``python -m sats_jax.model.cli train
+...`` runs it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _positive_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    value = 0
+  if value < 1:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+  return value
+
+
+def _fail(message: str, code: int) -> int:
+  print(f"sats train: error: {message}", file=sys.stderr)
+  return code
+
+
+def _cmd_train(args) -> int:
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs, train  # pylint: disable=g-import-not-at-top
+  overrides = {}
+  if args.bf16:
+    overrides["dtype"] = "bfloat16"
+  if args.image_size is not None:
+    overrides["image_size"] = args.image_size
+  try:
+    config = configs.get_config(args.config, **overrides)
+    result = train.train_and_evaluate(config, args.data, args.workdir, steps=args.steps,
+                                      batch_size=args.batch_size, seed=args.seed,
+                                      distributed=args.distributed, progress=not args.quiet)
+  except (ValueError, store.DatasetError, FileNotFoundError, NotADirectoryError, PermissionError) as e:
+    return _fail(str(e), 2)
+  except train.TrainingError as e:
+    return _fail(str(e), 1)
+  summary = {"step": result.config.train.steps, "train": result.train_metrics, "eval": result.eval_metrics}
+  print(json.dumps({k: v for k, v in summary.items() if v}, indent=None, default=float))
+  print(f"wrote checkpoints, metrics.jsonl and training_curve.png to {args.workdir}")
+  return 0
+
+
+def add_model_commands(subparsers) -> None:
+  """Registers ``sats train`` on the main parser's subparsers."""
+  p = subparsers.add_parser("train", help="train the network N on a dataset (resumes from --workdir by itself)")
+  p.add_argument("--data", required=True, help="dataset folder (sats generate --out)")
+  p.add_argument("--config", required=True, choices=("paper", "small"))
+  p.add_argument("--workdir", required=True, help="checkpoints, metrics.jsonl, training_curve.png")
+  p.add_argument("--steps", type=_positive_int, default=None, help="total steps (default: the config's)")
+  p.add_argument("--batch-size", type=_positive_int, default=None, help="global batch (default: the config's)")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--bf16", action="store_true", help="bfloat16 compute (params stay float32)")
+  p.add_argument("--image-size", type=_positive_int, default=None,
+                 help="frame size the model is built for (default: the config's: paper 64, small 32)")
+  p.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
+  p.add_argument("--quiet", action="store_true", help="no progress bar")
+  p.set_defaults(func=_cmd_train)
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="sats")
+  sub = parser.add_subparsers(dest="command", required=True)
+  add_model_commands(sub)
+  args = parser.parse_args(argv)
+  return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,222 @@
+"""Configs of the network N and its training: ``paper`` and ``small``, frozen dataclasses.
+
+``paper`` is section III-C of the paper: 3 conv layers of 128 5x5 filters, each
+followed by 2x2/2 max-pooling, an MLP of 2048 then 96 units, a 4-layer LSTM of
+512 units over c = 10 observed steps, L = 20 future rows, each decoded by an MLP
+of 2048 then 96 units and 3 transposed convolutions of 128 5x5 filters; Adam
+(b1 0.9, b2 0.999, lr 1e-4), lambda = 1, 64x64 frames::
+
+  sats train --data data/gm --config paper --workdir runs/gm_paper      # GPU
+  # The paper trains 30-35 h on a GTX 1080 Ti; our time and accuracy: see
+  # benchmarks/results/train_throughput_<device>.json (not yet measured here).
+
+``small`` keeps the structure (3 conv + pool, 2-layer MLPs, a 4-layer LSTM, 3
+transposed convs, c = 10, L = 20) with fewer filters and units on 32x32 frames,
+so it trains on a CPU in minutes (a few hundred steps of batch 16; it learns the
+future actions of the autopilot's sequence types well before their pixels)::
+
+  sats train --data data/gm32 --config small --workdir runs/gm_small --steps 300
+
+``get_config(name, **overrides)`` returns a ``Config`` (``model`` and ``train``);
+overrides name fields of either (``image_size=(64, 64)``, ``batch_size=8``).
+``Config.to_dict`` / ``config_from_dict`` are the JSON saved beside checkpoints;
+``incompatible_fields`` says which architecture fields two model configs differ in
+(the compute ``dtype`` is not one: params are float32 either way).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from sats_jax.actions import NUM_ACSS, NUM_ACTIONS
+
+DTYPES = ("float32", "bfloat16")
+POOLINGS = 3  # conv + 2x2/2 max-pool layers: H and W must be multiples of 2**3
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+  """The network's sizes (static; closed over by the jitted functions).
+
+  Attributes:
+    image_size: (H, W) of the frames; both multiples of 8 (three 2x2 poolings).
+    c: observed steps fed to the LSTM.
+    L: future steps (rows) predicted.
+    conv_features: filters of each of the 3 conv layers and of the first two
+      transposed convs (the last one has S * S = 100 outputs).
+    kernel_size: conv and transposed-conv kernels are kernel_size x kernel_size.
+    mlp_features: hidden units of the encoder's and the decoder's 2-layer MLPs.
+    visual_features: the MLPs' second layer (the paper's 96 units).
+    lstm_layers: stacked LSTM cells.
+    lstm_features: units of each cell.
+    dtype: compute dtype, ``float32`` or ``bfloat16``; params are float32.
+  """
+  image_size: tuple[int, int] = (64, 64)
+  c: int = 10
+  L: int = 20
+  conv_features: int = 128
+  kernel_size: int = 5
+  mlp_features: int = 2048
+  visual_features: int = 96
+  lstm_layers: int = 4
+  lstm_features: int = 512
+  dtype: str = "float32"
+
+  @property
+  def num_actions(self) -> int:
+    return NUM_ACTIONS
+
+  @property
+  def num_states(self) -> int:
+    return NUM_ACSS
+
+  def validate(self) -> "ModelConfig":
+    """Returns self, or raises ValueError naming the bad field."""
+    h, w = self.image_size
+    step = 2 ** POOLINGS
+    if h < step or w < step or h % step or w % step:
+      raise ValueError(f"image_size must be positive multiples of {step} (three 2x2 poolings), got {h}x{w}")
+    for name in ("c", "L", "conv_features", "kernel_size", "mlp_features", "visual_features",
+                 "lstm_layers", "lstm_features"):
+      value = getattr(self, name)
+      if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"model config {name} must be a positive int, got {value!r}")
+    if self.dtype not in DTYPES:
+      raise ValueError(f"model config dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+    return self
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+  """Optimisation and loop settings.
+
+  Attributes:
+    learning_rate, b1, b2: Adam's (paper: 1e-4, 0.9, 0.999).
+    action_weight: lambda of eq. 4, the weight of the action loss.
+    batch_size: global batch (split over all devices; a multiple of their count).
+    steps: optimisation steps in all (a resumed run counts from its checkpoint).
+    log_every: steps between progress lines and ``metrics.jsonl`` train records.
+    eval_every: steps between evaluations on the held-out split (and at the end).
+    checkpoint_every: steps between checkpoints (and at the end).
+    eval_examples: held-out windows evaluated (evenly spaced; all if fewer).
+    max_checkpoints: step folders kept.
+    test_fraction: held-out share of the sequence instances (paper: 20%).
+  """
+  learning_rate: float = 1e-4
+  b1: float = 0.9
+  b2: float = 0.999
+  action_weight: float = 1.0
+  batch_size: int = 32
+  steps: int = 100_000
+  log_every: int = 50
+  eval_every: int = 2000
+  checkpoint_every: int = 2000
+  eval_examples: int = 1024
+  max_checkpoints: int = 3
+  test_fraction: float = 0.2
+
+  def validate(self) -> "TrainConfig":
+    """Returns self, or raises ValueError naming the bad field."""
+    for name in ("batch_size", "log_every", "eval_every", "checkpoint_every", "eval_examples", "max_checkpoints"):
+      value = getattr(self, name)
+      if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"train config {name} must be a positive int, got {value!r}")
+    if not isinstance(self.steps, int) or self.steps < 0:
+      raise ValueError(f"train config steps must be an int >= 0, got {self.steps!r}")
+    if not self.learning_rate > 0:
+      raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+    if not (0 <= self.b1 < 1 and 0 <= self.b2 < 1):
+      raise ValueError(f"Adam b1 and b2 must be in [0, 1), got {self.b1}, {self.b2}")
+    if not self.action_weight >= 0:
+      raise ValueError(f"action_weight (lambda) must be >= 0, got {self.action_weight}")
+    if not 0 < self.test_fraction < 1:
+      raise ValueError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
+    return self
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+  """A named pair of model and train configs."""
+  name: str
+  model: ModelConfig
+  train: TrainConfig
+
+  def to_dict(self) -> dict[str, Any]:
+    out = dataclasses.asdict(self)
+    out["model"]["image_size"] = list(self.model.image_size)
+    return out
+
+  def validate(self) -> "Config":
+    self.model.validate()
+    self.train.validate()
+    return self
+
+
+PAPER = Config("paper", ModelConfig(), TrainConfig())
+
+SMALL = Config(
+    "small",
+    ModelConfig(image_size=(32, 32), conv_features=16, kernel_size=3, mlp_features=256, visual_features=32,
+                lstm_layers=4, lstm_features=64),
+    TrainConfig(learning_rate=1e-3, batch_size=8, steps=600, log_every=10, eval_every=100,
+                checkpoint_every=100, eval_examples=256),
+)
+
+CONFIGS = {"paper": PAPER, "small": SMALL}
+_MODEL_FIELDS = {f.name for f in dataclasses.fields(ModelConfig)}
+_TRAIN_FIELDS = {f.name for f in dataclasses.fields(TrainConfig)}
+
+
+def get_config(name: str, **overrides) -> Config:
+  """The named config with fields of its model or train part replaced.
+
+  Args:
+    name: ``paper`` or ``small``.
+    **overrides: field names of ``ModelConfig`` or ``TrainConfig``.
+
+  Returns:
+    A validated ``Config``.
+
+  Raises:
+    ValueError: an unknown name or field, or a bad value.
+  """
+  if name not in CONFIGS:
+    raise ValueError(f"unknown config {name!r}; choose one of {', '.join(CONFIGS)}")
+  base = CONFIGS[name]
+  unknown = sorted(set(overrides) - _MODEL_FIELDS - _TRAIN_FIELDS)
+  if unknown:
+    raise ValueError(f"unknown config fields {', '.join(unknown)}")
+  model_over = {k: v for k, v in overrides.items() if k in _MODEL_FIELDS}
+  if "image_size" in model_over:
+    size = model_over["image_size"]
+    model_over["image_size"] = (int(size), int(size)) if isinstance(size, int) else tuple(int(v) for v in size)
+  train_over = {k: v for k, v in overrides.items() if k in _TRAIN_FIELDS}
+  return Config(name, dataclasses.replace(base.model, **model_over),
+                dataclasses.replace(base.train, **train_over)).validate()
+
+
+def config_from_dict(d: dict[str, Any]) -> Config:
+  """Inverse of ``Config.to_dict`` (unknown keys are an error: a config of another version)."""
+  try:
+    model = dict(d["model"])
+    model["image_size"] = tuple(model["image_size"])
+    return Config(str(d["name"]), ModelConfig(**model), TrainConfig(**d["train"]))
+  except (KeyError, TypeError) as e:
+    raise ValueError(f"not a sats_jax model config: {e}") from e
+
+
+def incompatible_fields(a: ModelConfig, b: ModelConfig) -> list[str]:
+  """Architecture fields in which ``a`` and ``b`` differ, as ``name: a vs b`` (dtype excluded)."""
+  out = []
+  for f in dataclasses.fields(ModelConfig):
+    if f.name == "dtype":
+      continue
+    va, vb = _plain(getattr(a, f.name)), _plain(getattr(b, f.name))
+    if va != vb:
+      out.append(f"{f.name}: {va} vs {vb}")
+  return out
+
+
+def _plain(value):
+  return tuple(value) if isinstance(value, (list, tuple)) else value

@@ -1,0 +1,381 @@
+"""Training N: the train state, the one jitted data-parallel step, and ``train_and_evaluate``.
+
+The step.  ``train_step(state, batch, key) -> (state, metrics)`` is one
+``jax.jit`` with the state donated: forward (``jax.vmap`` of the one-example
+network over the batch), the loss of ``losses``, Adam (optax), and the metrics.
+The Python loop only feeds, logs, evaluates and checkpoints.
+
+Data parallel.  ``make_mesh`` puts every device (of every host) on one ``data``
+axis; params and Adam state are replicated, the batch is sharded on its leading
+axis; XLA inserts the gradient all-reduce.  The same code runs on 1, 2 or 8
+devices and across hosts (``jax.distributed.initialize`` only when asked); the
+global batch size must be a multiple of the device count.  The loss is a mean
+over the global batch, so a step on n devices equals the step on one (up to
+float summation order).
+
+Data order.  The batch of step s is a pure function of (seed, s): the windows
+of epoch e are ``permutation(fold_in(data_key, e), N)`` and step s takes
+positions ``s*B .. s*B + B - 1`` of their concatenation.  Batches are gathered
+on device from the replicated source arrays (one jit, its output sharded like
+the step's input).  So a run restarted from its checkpoint at step s sees the
+same batches as one that never stopped, and ends with the same parameters.
+
+Numerics.  Params and Adam are float32; ``ModelConfig.dtype = "bfloat16"``
+runs the convs, dense layers and LSTM gates in bfloat16 (the loss's softmax in
+float32).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, NamedTuple
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from sats_jax.model import checkpoints as ckpt
+from sats_jax.model import evaluate as E
+from sats_jax.model import input_pipeline as I
+from sats_jax.model import losses
+from sats_jax.model import report
+from sats_jax.model.configs import Config, ModelConfig, TrainConfig, get_config
+from sats_jax.model.network import SatsNetwork, init_params
+
+DATA_AXIS = "data"
+# Traces of the step functions (a Python side effect that runs once per trace, not per call):
+# the retrace detector of the tests.
+TRACE_COUNTS: collections.Counter = collections.Counter()
+
+
+class TrainingError(RuntimeError):
+  """Training cannot go on (a non-finite loss); names the step.  Nothing bad is saved."""
+
+
+@flax.struct.dataclass
+class TrainState:
+  """Everything a step changes (a pytree of arrays)."""
+  step: jax.Array   # [] int32 steps taken
+  params: Any       # float32 pytree of SatsNetwork params
+  opt_state: Any    # optax Adam state (float32 mu, nu; int32 count)
+
+
+def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+  """Adam of the paper (b1 0.9, b2 0.999, lr 1e-4 by default)."""
+  return optax.adam(config.learning_rate, b1=config.b1, b2=config.b2)
+
+
+def create_train_state(config: Config, key) -> TrainState:
+  """A fresh state: params from ``key``, Adam's zero moments, step 0 (traceable: jit or eval_shape it)."""
+  params = init_params(config.model, key)
+  return TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                    opt_state=make_optimizer(config.train).init(params))
+
+
+def train_step_fn(config: Config) -> Callable:
+  """The pure ``train_step(state, batch, key) -> (state, metrics)`` (jit it with ``jit_train_step``).
+
+  ``key`` is the run's step key; the step folds in ``state.step``.  N has no
+  stochastic layer, so the key is unused today (it is the slot for one).
+  ``metrics`` are float32 scalars: the loss terms and accuracies of
+  ``losses.loss_and_metrics`` and ``grad_norm``.
+  """
+  model = SatsNetwork(config.model)
+  tx = make_optimizer(config.train)
+  action_weight = config.train.action_weight
+
+  def train_step(state: TrainState, batch: dict, key):
+    TRACE_COUNTS["train_step"] += 1
+    del key  # jax.random.fold_in(key, state.step) here once a layer needs randomness
+
+    def loss_fn(params):
+      action_logits, transition_logits = jax.vmap(model.apply, in_axes=(None, 0, 0))(
+          {"params": params}, batch["obs_frames"], batch["obs_actions"])
+      return losses.loss_and_metrics(action_logits, transition_logits, batch, action_weight)
+
+    (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    grad_norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
+    metrics = {**metrics, "grad_norm": grad_norm}
+    return state.replace(step=state.step + 1, params=params, opt_state=opt_state), metrics
+
+  return train_step
+
+
+# --- devices --------------------------------------------------------------------------------
+
+class Shardings(NamedTuple):
+  mesh: Mesh
+  replicated: NamedSharding  # params, optimizer state, keys, metrics
+  batch: NamedSharding       # leading axis split over 'data'
+
+
+def make_mesh(devices=None) -> Shardings:
+  """All devices (of all processes) on one ``data`` axis."""
+  devices = np.asarray(jax.devices() if devices is None else devices)
+  mesh = Mesh(devices.reshape(-1), (DATA_AXIS,))
+  return Shardings(mesh, NamedSharding(mesh, P()), NamedSharding(mesh, P(DATA_AXIS)))
+
+
+def jit_train_step(step_fn: Callable, shardings: Shardings) -> Callable:
+  """``step_fn`` jitted: state replicated and donated, batch sharded on ``data``."""
+  rep = shardings.replicated
+  return jax.jit(step_fn, in_shardings=(rep, shardings.batch, rep), out_shardings=(rep, rep),
+                 donate_argnums=(0,))
+
+
+class Steps(NamedTuple):
+  init: Callable        # (key) -> TrainState, replicated
+  train_step: Callable  # (state, batch, key) -> (state, metrics), state donated
+  eval_step: Callable   # (params, batch) -> sums (evaluate.eval_step_fn)
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted_steps(step_config: Config, shardings: Shardings) -> Steps:
+  rep = shardings.replicated
+  return Steps(
+      init=jax.jit(functools.partial(create_train_state, step_config), in_shardings=rep, out_shardings=rep),
+      train_step=jit_train_step(train_step_fn(step_config), shardings),
+      eval_step=jax.jit(E.eval_step_fn(step_config.model, step_config.train.action_weight),
+                        in_shardings=(rep, shardings.batch), out_shardings=rep))
+
+
+def jitted_steps(config: Config, shardings: Shardings) -> Steps:
+  """The jitted init, train and eval steps for ``shardings``; one set per architecture and optimiser.
+
+  Cached, so calling ``train_and_evaluate`` again in one process (a resumed run,
+  a test, a notebook) reuses the compiled steps: the key holds only the fields
+  they depend on.
+  """
+  tc = config.train
+  key = Config("", config.model, TrainConfig(learning_rate=tc.learning_rate, b1=tc.b1, b2=tc.b2,
+                                              action_weight=tc.action_weight))
+  return _jitted_steps(key, shardings)
+
+
+def replicate(tree, shardings: Shardings):
+  """Host arrays -> the same values on every device (works across processes)."""
+  def put(x):
+    x = np.asarray(x)
+    return jax.make_array_from_callback(x.shape, shardings.replicated, lambda index: x[index])
+  return jax.tree.map(put, tree)
+
+
+def replicate_key(key, shardings: Shardings):
+  """A PRNG key on every device, built from its raw data (so it also works across processes)."""
+  return jax.random.wrap_key_data(replicate(np.asarray(jax.random.key_data(key)), shardings),
+                                  impl=jax.random.key_impl(key))
+
+
+def abstract_state(config: Config, shardings: Shardings):
+  """ShapeDtypeStructs of the train state, carrying the replicated sharding (restore target)."""
+  shapes = jax.eval_shape(functools.partial(create_train_state, config), jax.random.key(0))
+  return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=shardings.replicated), shapes)
+
+
+def init_state(config: Config, key, shardings: Shardings) -> TrainState:
+  """A fresh train state, replicated over the mesh (the key is replicated first: one compile for all callers)."""
+  return jitted_steps(config, shardings).init(replicate_key(key, shardings))
+
+
+# --- the data order --------------------------------------------------------------------------
+
+def batch_ids(data_key, epoch0, offset0, *, batch_size: int, size: int):
+  """Window ids of one batch: positions offset0 .. offset0 + B - 1 of epochs epoch0, epoch0 + 1, ...
+
+  Args:
+    data_key: the run's data key.
+    epoch0, offset0: [] int32, ``divmod(step * batch_size, size)``.
+    batch_size, size: static.
+
+  Returns:
+    [batch_size] int32 ids in [0, size).
+  """
+  spans = batch_size // size + 2  # epochs one batch can touch
+  keys = jax.vmap(lambda e: jax.random.fold_in(data_key, e))(epoch0 + jnp.arange(spans, dtype=jnp.int32))
+  perms = jax.vmap(lambda k: jax.random.permutation(k, size))(keys)        # [spans, size]
+  position = offset0 + jnp.arange(batch_size, dtype=jnp.int32)
+  return perms[position // size, position % size].astype(jnp.int32)
+
+
+def epoch_offset(step: int, batch_size: int, size: int) -> tuple[np.int32, np.int32]:
+  """Host-side ``divmod(step * batch_size, size)`` in Python ints (no int32 overflow)."""
+  epoch, offset = divmod(int(step) * batch_size, size)
+  return np.int32(epoch), np.int32(offset)
+
+
+def make_fetchers(source: I.Source, batch_size: int, shardings: Shardings):
+  """(fetch_train(arrays, data_key, epoch0, offset0), fetch_ids(arrays, ids, weight)), both jitted.
+
+  Their outputs are sharded like the train step's batch input.  Cached by
+  (gather function, size, batch size, shardings).
+  """
+  return _fetchers(source.gather, source.size, batch_size, shardings)
+
+
+@functools.lru_cache(maxsize=16)
+def _fetchers(gather: Callable, size: int, batch_size: int, shardings: Shardings):
+  def fetch_train(arrays, data_key, epoch0, offset0):
+    return gather(arrays, batch_ids(data_key, epoch0, offset0, batch_size=batch_size, size=size))
+
+  def fetch_ids(arrays, ids, weight):
+    return {**gather(arrays, ids), "weight": weight}
+
+  return (jax.jit(fetch_train, out_shardings=shardings.batch),
+          jax.jit(fetch_ids, out_shardings=shardings.batch))
+
+
+# --- the loop -----------------------------------------------------------------------------------
+
+class TrainResult(NamedTuple):
+  state: TrainState        # the final state (on the devices)
+  config: Config
+  start_step: int          # where this call began (0, or the restored checkpoint's step)
+  train_metrics: dict      # the last logged train record ({} if no step ran)
+  eval_metrics: dict       # the last evaluation ({} if none ran or nothing is held out)
+
+
+def _resolve_config(config, steps, batch_size, overrides) -> Config:
+  if isinstance(config, str):
+    config = get_config(config)
+  if not isinstance(config, Config):
+    raise ValueError(f"config must be a Config or one of 'paper', 'small'; got {type(config).__name__}")
+  train_over = {k: v for k, v in dict(steps=steps, batch_size=batch_size, **overrides).items() if v is not None}
+  return dataclasses.replace(config, train=dataclasses.replace(config.train, **train_over)).validate()
+
+
+def _finite_or_raise(metrics: dict, step: int) -> None:
+  loss = float(metrics["loss"])
+  if not math.isfinite(loss):
+    raise TrainingError(f"the loss is {loss} at step {step} (diverged: lower the learning rate, or check the "
+                        "data); no checkpoint was written for it, the last good one is kept")
+
+
+def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | None = None,
+                       batch_size: int | None = None, seed: int = 0, *, eval_data: Mapping | None = None,
+                       distributed: bool = False, progress: bool = True, **train_overrides) -> TrainResult:
+  """Trains N, evaluating and checkpointing on the way; resumes from ``workdir`` by itself.
+
+  Args:
+    config: a ``Config``, or ``"paper"`` / ``"small"``.
+    data: a dataset folder (``sats_jax.data.store``) or a dict of stacked
+      examples (``input_pipeline.BATCH_FIELDS`` with a leading [N]).
+    workdir: where checkpoints, ``config.json``, ``metrics.jsonl`` and
+      ``training_curve.png`` go; a run found there is resumed.
+    steps, batch_size: override the config's (None keeps them).
+    seed: the run's seed: params, data order.
+    eval_data: held-out examples for in-memory ``data`` (default: split off).
+    distributed: call ``jax.distributed.initialize()`` first (multi-host).
+    progress: draw the progress bar on stderr.
+    **train_overrides: other ``TrainConfig`` fields (``eval_every=10``, ...).
+
+  Returns:
+    ``TrainResult``.
+
+  Raises:
+    ValueError: bad config, data (missing, corrupt, wrong image size) or
+      workdir (a run of another architecture); raised before anything is written.
+    TrainingError: the loss became NaN or infinite.
+  """
+  if distributed:
+    jax.distributed.initialize()
+  config = _resolve_config(config, steps, batch_size, train_overrides)
+  tc = config.train
+  workdir = Path(workdir)
+  if workdir.exists() and not workdir.is_dir():
+    raise ckpt.CheckpointError(f"--workdir {workdir} exists and is not a folder")
+  shardings = make_mesh()
+  n_dev = shardings.mesh.size
+  if tc.batch_size % n_dev:
+    raise ValueError(f"batch size {tc.batch_size} is not a multiple of the {n_dev} devices")
+  ckpt.check_workdir(workdir, config)  # before any write: refuse another architecture's run
+  train_src, test_src = I.load_sources(data, config.model, eval_data, tc.test_fraction, seed=0)
+
+  is_main = jax.process_index() == 0
+  mngr = ckpt.manager(workdir, tc.max_checkpoints)
+  params_key, data_key, step_key = (replicate_key(k, shardings) for k in jax.random.split(jax.random.key(seed), 3))
+  start = ckpt.latest_step(mngr)
+  if start is None:
+    start = 0
+    state = init_state(config, params_key, shardings)
+  else:
+    state = ckpt.restore(mngr, start, abstract_state(config, shardings))
+  if is_main:
+    ckpt.write_config(workdir, config)
+    report.truncate_metrics(workdir, start)
+
+  bar = report.Progress(tc.steps, enabled=progress and is_main)
+  bar.message(f"sats train: config {config.name}, {n_dev} {jax.devices()[0].platform} device(s), batch "
+              f"{tc.batch_size}; {train_src.description}; "
+              f"{test_src.description if test_src else 'nothing held out'}; "
+              + (f"resuming at step {start}" if start else "starting at step 0"))
+  train_arrays = replicate(train_src.arrays, shardings)
+  fetch_train, _ = make_fetchers(train_src, tc.batch_size, shardings)
+  compiled = jitted_steps(config, shardings)
+  step_fn, eval_step = compiled.train_step, compiled.eval_step
+  evaluator = None
+  if test_src is not None:
+    _, fetch_eval = make_fetchers(test_src, tc.batch_size, shardings)
+    test_arrays = replicate(test_src.arrays, shardings)
+    evaluator = lambda params: E.evaluate(eval_step, fetch_eval, params, test_arrays, test_src.size,
+                                          tc.batch_size, tc.eval_examples, tc.action_weight)
+
+  train_record, eval_record = {}, {}
+  # samples/s counts step time only: evaluations and checkpoints in a window are subtracted.
+  pending, window_start, window_steps, paused = [], time.perf_counter(), 0, 0.0
+  last_metrics = None
+  try:
+    for step in range(start, tc.steps):
+      batch = fetch_train(train_arrays, data_key, *epoch_offset(step, tc.batch_size, train_src.size))
+      state, last_metrics = step_fn(state, batch, step_key)
+      pending.append(last_metrics)
+      window_steps += 1
+      done = step + 1
+      if step == start:  # the first step includes the compile: time it apart
+        jax.block_until_ready(last_metrics)
+        bar.message(f"first step (compile + run) took {time.perf_counter() - window_start:.1f} s")
+        window_start, window_steps = time.perf_counter(), 0
+        pending = [last_metrics]
+      if done % tc.log_every == 0 or done == tc.steps:
+        host = jax.device_get(pending)
+        elapsed = time.perf_counter() - window_start - paused
+        rate = window_steps * tc.batch_size / elapsed if window_steps and elapsed > 0 else None
+        train_record = {"split": "train", "step": done,
+                        **{k: float(np.mean([m[k] for m in host])) for k in host[-1]},
+                        "samples_per_s": rate}
+        if is_main:
+          report.append_metrics(workdir, train_record)
+        bar.update(done, train_record, rate)
+        _finite_or_raise(host[-1], done)
+        pending, window_start, window_steps, paused = [], time.perf_counter(), 0, 0.0
+      if evaluator is not None and (done % tc.eval_every == 0 or done == tc.steps):
+        t0 = time.perf_counter()
+        eval_record = {"split": "eval", "step": done, **evaluator(state.params)}
+        if is_main:
+          report.append_metrics(workdir, eval_record)
+          report.plot_curves(report.read_metrics(workdir), workdir / report.CURVE_FILE)
+        bar.message(f"eval at step {done}: action acc {eval_record['action_accuracy']:.3f}, ACSS pixel acc "
+                    f"{eval_record['acss_pixel_accuracy']:.3f}, FG dice {eval_record['fg_dice']:.3f}")
+        paused += time.perf_counter() - t0
+      if done % tc.checkpoint_every == 0 or done == tc.steps:
+        t0 = time.perf_counter()
+        _finite_or_raise(jax.device_get(last_metrics), done)
+        ckpt.save(mngr, done, state, config)
+        paused += time.perf_counter() - t0
+  finally:
+    bar.close()
+    mngr.close()
+  if is_main and start >= tc.steps:
+    bar.message(f"nothing to do: the checkpoint in {workdir} is at step {start} >= --steps {tc.steps}")
+  if is_main and last_metrics is not None and evaluator is None:
+    report.plot_curves(report.read_metrics(workdir), workdir / report.CURVE_FILE)
+  return TrainResult(state, config, start, train_record, eval_record)

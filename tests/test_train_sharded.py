@@ -1,0 +1,76 @@
+"""Data parallelism: the sharded step on 4 (fake CPU) devices equals the step on one.
+
+Runs in a subprocess, because ``--xla_force_host_platform_device_count`` must be
+set before JAX starts.  Same init, same batches (the data order does not depend
+on the device count), three steps; then the whole loop (``train_and_evaluate``,
+a checkpoint, a resume) on the 4-device mesh.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+SCRIPT = textwrap.dedent("""
+    import os, sys, tempfile
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    import jax, numpy as np
+    from jax.sharding import PartitionSpec as P
+    from sats_jax.model import configs as C, input_pipeline as I, toy, train as T
+
+    assert jax.device_count() == 4, jax.devices()
+    cfg = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
+                       lstm_layers=2, lstm_features=32, batch_size=8, log_every=1, eval_every=1000,
+                       checkpoint_every=1000, eval_examples=8, learning_rate=3e-3)
+    examples = toy.toy_examples(8, size=16, context=3, future=4, seed=0)
+    train_src, _ = I.array_sources(examples, cfg.model)
+    runs = {}
+    for n in (1, 4):
+      sh = T.make_mesh(jax.devices()[:n])
+      step = T.jitted_steps(cfg, sh).train_step
+      state = T.init_state(cfg, jax.random.key(0), sh)
+      arrays = T.replicate(train_src.arrays, sh)
+      fetch, _ = T.make_fetchers(train_src, 8, sh)
+      data_key = jax.device_put(jax.random.key(1), sh.replicated)
+      batches = []
+      for s in range(3):
+        batch = fetch(arrays, data_key, *T.epoch_offset(s, 8, train_src.size))
+        assert batch["obs_frames"].sharding.spec == P("data") and len(batch["obs_frames"].sharding.device_set) == n
+        batches.append(jax.device_get(batch))
+        state, metrics = step(state, batch, data_key)
+      assert len(state.params["encoder"]["conv0"]["kernel"].sharding.device_set) == n
+      runs[n] = (jax.device_get(state.params), jax.device_get(metrics), batches)
+    (p1, m1, b1), (p4, m4, b4) = runs[1], runs[4]
+    for x, y in zip(jax.tree.leaves(b1), jax.tree.leaves(b4)):
+      np.testing.assert_array_equal(x, y)
+    np.testing.assert_allclose(m1["loss"], m4["loss"], rtol=1e-5)
+    worst = max(float(np.max(np.abs(x - y))) for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p4)))
+    assert worst < 1e-5, worst
+    for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p4)):
+      np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+
+    # The whole loop on 4 devices: a run, then a resume from its checkpoint.
+    work = tempfile.mkdtemp()
+    T.train_and_evaluate(cfg, examples, work, steps=2, progress=False)
+    resumed = T.train_and_evaluate(cfg, examples, work, steps=3, progress=False)
+    assert resumed.start_step == 2 and int(resumed.state.step) == 3 and resumed.eval_metrics["examples"] > 0
+    try:
+      T.train_and_evaluate(cfg, examples, tempfile.mkdtemp(), steps=1, batch_size=6, progress=False)
+      raise AssertionError("batch 6 on 4 devices must be refused")
+    except ValueError as e:
+      assert "not a multiple of the 4 devices" in str(e), e
+    print("OK", worst)
+""")
+
+
+def test_four_devices_equal_one():
+  root = Path(__file__).resolve().parents[1]
+  env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+  proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, cwd=root,
+                        timeout=300)
+  assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+  assert proc.stdout.strip().splitlines()[-1].startswith("OK")
