@@ -1,0 +1,106 @@
+"""Table 1 (command automation rate, CAR) with simulated operators: one mission per dataset.
+
+  python experiments/car.py --checkpoint runs/gm_paper --datasets gm --episodes 100       # GPU, minutes
+  python experiments/car.py --quick                                                      # CPU, ~1 min
+
+For each dataset a ``visual`` simulated operator (``sats_jax.assist.operators``,
+assumptions recorded in the JSON) runs ``--episodes`` tasks of its sequence
+types with SATS in the loop (``sats_jax.assist.evaluate.evaluate_car``).
+``--checkpoint`` may be given once per dataset (``--checkpoint gm=DIR``) or
+once for all.  ``--quick`` uses an UNTRAINED tiny model on 2 gm tasks: it
+checks the runner, nothing else.  Writes ``car.json`` and ``car.md``.
+
+The paper's Table 1 gives CAR per dataset and action for five volunteers; the
+per-cell values are not in the text we have, only the headline figures
+(93.42 % overall; wall builder 96.27 %; pyramid builder 96.14 %), so those are
+what ``car.md`` sets beside ours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import common  # noqa: E402
+from sats_jax.actions import ACTIONS  # noqa: E402
+from sats_jax.assist import evaluate as E  # noqa: E402
+from sats_jax.assist import operators as O  # noqa: E402
+from sats_jax.assist import predictor as P  # noqa: E402
+
+PAPER_CAR = {"all datasets (mean)": 0.9342, "wb": 0.9627, "pb": 0.9614}
+
+
+def _checkpoints(values, datasets) -> dict:
+  if not values:
+    return {}
+  if len(values) == 1 and "=" not in values[0]:
+    return {d: values[0] for d in datasets}
+  out = dict(v.split("=", 1) for v in values)
+  missing = [d for d in datasets if d not in out]
+  if missing:
+    raise SystemExit(f"car.py: error: no --checkpoint for {', '.join(missing)} (give NAME=DIR per dataset)")
+  return out
+
+
+def markdown(record: dict) -> str:
+  lines = ["# CAR (paper Table 1), simulated operators", "",
+           f"Operator: {record['operator']['name']} (simulated; assumptions in car.json). "
+           f"Episodes per dataset: {record['episodes']}, seed {record['seed']}.", "",
+           "| dataset | " + " | ".join(ACTIONS) + " | CAR (ours) | CAR (paper) |",
+           "|---|" + "---|" * (len(ACTIONS) + 2)]
+  for name, r in record["results"].items():
+    per = r["car_per_action"]
+    paper = PAPER_CAR.get(name)
+    lines.append(f"| {name} | " + " | ".join(common.fmt(per[a]) for a in ACTIONS)
+                 + f" | {common.fmt(r['car'])} | {common.fmt(paper) if paper else 'n/a (cells not in our text)'} |")
+  lines.append(f"| all datasets (mean) | " + " | ".join("" for _ in ACTIONS)
+               + f" | {common.fmt(record['car_mean'])} | {common.fmt(PAPER_CAR['all datasets (mean)'])} |")
+  lines += ["", "The paper's CARs are five volunteers; ours come from a simulated operator "
+            "(`sats_jax/assist/operators.py`), so they measure the suggestions under stated assumptions, "
+            "not people."]
+  return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument("--checkpoint", action="append", default=[], help="DIR, or NAME=DIR per dataset")
+  parser.add_argument("--datasets", default="gm", help="comma-separated: gm, real, wb, pb")
+  parser.add_argument("--episodes", type=int, default=100)
+  parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--yaw", type=float, default=None)
+  parser.add_argument("--operator", default="visual", choices=("visual", "text-only"))
+  parser.add_argument("--quick", action="store_true", help="untrained tiny model, 2 gm tasks (plumbing only)")
+  parser.add_argument("--out-dir", default=None, help="default: experiments/results (quick: out/experiments)")
+  args = parser.parse_args(argv)
+  datasets = ["gm"] if args.quick else [d.strip() for d in args.datasets.split(",") if d.strip()]
+  episodes = 2 if args.quick else args.episodes
+  checkpoints = _checkpoints(args.checkpoint, datasets)
+  tmp = None
+  if not checkpoints:
+    if not args.quick:
+      parser.error("--checkpoint is required (or --quick)")
+    tmp = tempfile.TemporaryDirectory()
+    checkpoints = {"gm": str(common.untrained_checkpoint(Path(tmp.name) / "tiny"))}
+  operator = O.operator_config(args.operator)
+  results = {}
+  for name in datasets:
+    predictor = P.load_predictor(checkpoints[name])
+    results[name] = {"checkpoint": checkpoints[name],
+                     **E.evaluate_car(predictor, name, episodes, seed=args.seed, yaw=args.yaw, operator=operator)}
+    print(f"{name}: CAR {results[name]['car']:.3f} ({results[name]['autonomous_commands']} autonomous of "
+          f"{results[name]['autonomous_commands'] + results[name]['manual_commands']})")
+  cars = [r["car"] for r in results.values()]
+  record = {**common.header(args.quick), **E.operator_record(operator), "episodes": episodes, "seed": args.seed,
+            "results": results, "car_mean": sum(cars) / len(cars), "paper": PAPER_CAR}
+  common.write("car", record, markdown(record), args.quick, args.out_dir)
+  if tmp is not None:
+    tmp.cleanup()
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

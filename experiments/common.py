@@ -1,0 +1,106 @@
+"""Shared helpers of the experiment runners: the results header, JSON + Markdown output, quick-mode models.
+
+Every runner writes ``<name>.json`` (with the command, git commit, device
+kind, date, ``"operators": "simulated"`` where operators are involved, and the
+assumptions) and ``<name>.md`` (our numbers beside the paper's).  Full runs
+write under ``experiments/results/``; ``--quick`` runs (tiny settings, to
+check that a runner works) write under ``out/experiments/`` (git-ignored), so
+a CPU toy run is never mistaken for the paper comparison.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+
+from sats_jax import fileio
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+QUICK_RESULTS = ROOT / "out" / "experiments"
+
+
+def device_kind() -> str:
+  d = jax.devices()[0]
+  return d.device_kind if d.platform != "cpu" else "cpu"
+
+
+def git_commit() -> str:
+  """HEAD (with -dirty for modified tracked files), or $SATS_GIT_COMMIT where the tree has no .git."""
+  if os.environ.get("SATS_GIT_COMMIT"):
+    return os.environ["SATS_GIT_COMMIT"]
+  try:
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=ROOT)
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                           text=True, cwd=ROOT).stdout.strip()
+    return head.stdout.strip() + ("-dirty" if dirty else "")
+  except (OSError, subprocess.CalledProcessError):
+    return "unknown"
+
+
+def header(quick: bool) -> dict:
+  return {
+      "command": " ".join(["python"] + sys.argv),
+      "git_commit": git_commit(),
+      "device_kind": device_kind(),
+      "device_count": jax.device_count(),
+      "jax_version": jax.__version__,
+      "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+      "quick": quick,
+      **({"note": "--quick: tiny settings to check the runner; NOT a comparison with the paper"} if quick else {}),
+  }
+
+
+def write(name: str, record: dict, markdown: str, quick: bool, out_dir: str | None = None) -> Path:
+  """Writes ``<name>.json`` and ``<name>.md``; returns the folder."""
+  folder = Path(out_dir) if out_dir else (QUICK_RESULTS if quick else RESULTS)
+  folder.mkdir(parents=True, exist_ok=True)
+  fileio.write_json(folder / f"{name}.json", _plain(record))
+  text = markdown if not quick else "> --quick run: tiny settings, not the paper comparison.\n\n" + markdown
+  fileio.write_bytes(folder / f"{name}.md", (text.rstrip() + "\n").encode())
+  print(f"wrote {folder / (name + '.json')} and {name}.md")
+  return folder
+
+
+def _plain(x):
+  """NumPy scalars and arrays -> JSON types."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  if isinstance(x, dict):
+    return {str(k): _plain(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_plain(v) for v in x]
+  if isinstance(x, np.ndarray):
+    return x.tolist()
+  if isinstance(x, np.generic):
+    return x.item()
+  return x
+
+
+def fmt(value, digits: int = 3) -> str:
+  if value is None:
+    return "-"
+  if isinstance(value, float) and value != value:
+    return "nan"
+  return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def untrained_checkpoint(workdir: Path, image_size: int = 16, c: int = 3, L: int = 4) -> Path:
+  """A tiny, UNTRAINED model saved as ``sats train`` would: for --quick plumbing checks only."""
+  from sats_jax.model import checkpoints as ckpt  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
+  config = C.get_config("small", image_size=image_size, c=c, L=L, conv_features=8, mlp_features=32,
+                        visual_features=16, lstm_layers=2, lstm_features=32)
+  workdir = Path(workdir)
+  if not (workdir / ckpt.CONFIG_FILE).is_file():
+    state = T.init_state(config, jax.random.key(0), T.make_mesh())
+    ckpt.write_config(workdir, config)
+    mngr = ckpt.manager(workdir)
+    ckpt.save(mngr, 0, state, config)
+    mngr.close()
+  return workdir

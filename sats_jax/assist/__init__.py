@@ -1,0 +1,14 @@
+"""The assistant layer: SATS in the loop, simulated robots and operators, metrics, the HMM baseline.
+
+Data flows ``robot -> assistant -> predictor (model) -> decoder -> operator``:
+
+* ``sim_robot``: ``SimRobot``, the ``Robot`` interface on the MuJoCo C world and the camera;
+* ``predictor``: the one adapter to the model (``Predictor``, ``ModelPredictor``, ``load_predictor``);
+* ``assistant``: ``Assistant``, the runtime that watches every command, keeps the windows,
+  suggests (batched over robots) and executes accepted suggestions;
+* ``operators``: simulated operators and their written-down assumptions, missions;
+* ``mission``: ``run_mission``, one operator and several robots on a simulated clock;
+* ``metrics``: CAR, future-action accuracy, Dice, waypoint error;
+* ``hmm``: the HMM baseline (counts + Viterbi);
+* ``evaluate``, ``demo``, ``cli``: ``sats evaluate car`` and ``sats demo``.
+"""

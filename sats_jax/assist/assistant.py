@@ -1,0 +1,362 @@
+"""The assistant: SATS in the teleoperation loop (paper Fig. 1 right, Fig. 9, section IV-D).
+
+Every command to a robot goes through the ``Assistant``, so it sees every
+(action, frame) pair of every robot:
+
+1. Manual control (Fig. 9a).  ``command(i, action)`` executes an operator's
+   action on robot ``i`` and records it in the robot's observation window
+   (the last ``c`` pairs; ``frames[j]`` is the frame shown when ``actions[j]``
+   was issued, the convention of ``sats_jax.data.windows``).
+2. Suggestions (Fig. 9b).  Once the window holds ``c`` pairs, and after every
+   new step, the robot's suggestions are stale; ``refresh()`` recomputes the
+   stale ones of ALL robots in one batched ``Predictor.predict`` and one
+   ``decode_batch`` call (the batch is always the number of robots, padded,
+   so the jitted functions trace once).  With ``eager=True`` that happens
+   after every step (always in the loop); otherwise on the first
+   ``suggestions(i)`` after a step (the same result, computed later).
+3. Choice (Fig. 9c).  ``accept(i, index)`` queues the suggestion's actions for
+   autonomous execution.  A suggestion's executable actions are its actions up
+   to and including its first D (a drop ends a task: every sequence type ends
+   with its only D), or all ``L``; they stop before the first action the robot
+   cannot do (P/N on 3 DoF).  ``steps`` keeps only the first ``steps``.
+4. Autonomous execution (Fig. 9d).  ``advance(i)`` executes the next queued
+   action (nominal tau) and keeps observing, as in manual control.  When the
+   queue is empty, or on ``interrupt(i)``, or when the operator issues a
+   ``command(i, ...)`` (taking over interrupts), control returns to the
+   operator and fresh suggestions follow from the window.
+
+``counts()`` tallies manual and autonomous commands per action letter (the
+CAR's numerator and denominator, ``metrics.car``).  ``reset(i)`` starts a new
+task on robot ``i``: the window restarts, because the model was trained on
+windows inside one episode (the datasets do not record the return to S), so
+the first ``c`` commands of every task are manual.
+
+The assistant talks to robots only through ``Robot`` and to the model only
+through ``Predictor``.  The current ACSS state needs the segmentation of the
+last observed frame: from ``observation.seg`` when the robot has it
+(``SimRobot``), else from ``segment_fn(frame)``.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from typing import Callable, Sequence
+
+import jax
+import numpy as np
+
+from sats_jax import decode as dec
+from sats_jax.actions import ACTION_INDEX, ACTIONS, NUM_ACTIONS
+
+MANUAL, AUTONOMOUS = "manual", "autonomous"
+DROP = ACTION_INDEX["D"]
+TURNS = (ACTION_INDEX["P"], ACTION_INDEX["N"])
+
+
+@dataclasses.dataclass(frozen=True)
+class ShownSuggestions:
+  """One robot's suggestion list, as the operator sees it (host arrays)."""
+  robot: int
+  step: int                       # actions done in the robot's task when it was made
+  actions: np.ndarray             # [k, L] int32 (-1 in invalid rows)
+  probs: np.ndarray               # [k] float32 sequence probabilities, descending
+  valid: np.ndarray               # [k] bool
+  images: np.ndarray              # [k, L, H, W] float32 predicted P(FG)
+  waypoints: np.ndarray           # [k, L, 2] float32 (row, col)
+  action_probs: np.ndarray        # [L, 8] float32 the network's per-step action distribution
+  executable: tuple[np.ndarray, ...]  # per row: the actions accept() would run (empty if invalid)
+  frame: np.ndarray               # [H, W, 3] uint8 the current frame (to draw them on)
+
+  def as_decoder_output(self) -> dec.Suggestions:
+    """The rows as ``decode.Suggestions`` (for ``render_suggestions`` / ``suggestions_to_json``)."""
+    return dec.Suggestions(actions=self.actions, probs=self.probs, images=self.images,
+                           waypoints=self.waypoints, valid=self.valid)
+
+  def letters(self, row: int) -> str:
+    """The executable actions of ``row`` as letters, e.g. ``"RRRFFD"``."""
+    return "".join(ACTIONS[a] for a in self.executable[row])
+
+
+@dataclasses.dataclass(frozen=True)
+class Event:
+  """One executed command."""
+  robot: int
+  step: int             # index of the action in the robot's task
+  action: int
+  source: str           # MANUAL or AUTONOMOUS
+  suggestion: int       # row of the accepted suggestion (-1 for manual)
+  clamped: bool
+  noop: bool
+
+
+def executable_actions(actions: np.ndarray, dof: int = 4) -> np.ndarray:
+  """The actions ``accept`` runs for one suggestion row.
+
+  Args:
+    actions: [L] int action indices (-1 marks an invalid row).
+    dof: the robot's degrees of freedom (3: P and N cannot be executed).
+
+  Returns:
+    int32 [n]: the prefix up to and including the first D, cut before the
+    first -1, and (3 DoF) before the first P or N.
+  """
+  out = []
+  for a in np.asarray(actions).tolist():
+    if a < 0 or (dof == 3 and a in TURNS):
+      break
+    out.append(int(a))
+    if a == DROP:
+      break
+  return np.asarray(out, np.int32)
+
+
+class _Slot:
+  """One robot's runtime state on the host (it holds the robot, so it is not a pytree)."""
+
+  def __init__(self, robot, context: int):
+    self.robot = robot
+    self.frames = collections.deque(maxlen=context)   # [H, W, 3] uint8 frame when each action was issued
+    self.actions = collections.deque(maxlen=context)  # int
+    self.last_seg = None       # [H, W] labels of frames[-1]
+    self.obs = None            # the latest Observation
+    self.steps = 0             # actions done in the current task
+    self.mode = MANUAL
+    self.queue: collections.deque = collections.deque()
+    self.accepted = -1         # row of the suggestion being executed
+    self.stale = True
+    self.shown: ShownSuggestions | None = None
+    self.manual = np.zeros(NUM_ACTIONS, np.int64)
+    self.autonomous = np.zeros(NUM_ACTIONS, np.int64)
+
+
+class Assistant:
+  """SATS for several robots at once (see the module docstring)."""
+
+  def __init__(self, robots: Sequence, predictor, *, k: int = 5, eps: float = 0.1,
+               beam_per_state: int | None = None, eager: bool = False, autonomous_tau: float = 1.0,
+               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None):
+    """Puts the assistant between an operator and ``robots``.
+
+    Args:
+      robots: the ``Robot`` implementations, one slot each (index = robot id).
+      predictor: a ``predictor.Predictor``.
+      k: suggestions per list (the paper shows 5).
+      eps: the decoder's fork threshold (paper: 0.1).
+      beam_per_state: the decoder's beam per FG state (default k).
+      eager: recompute suggestions after every step (else lazily, on demand).
+      autonomous_tau: seconds per autonomous action (the paper's tau = 1 s).
+      segment_fn: frame [H, W, 3] -> labels [H, W], for robots whose
+        observations carry no ``seg``.
+    """
+    if not robots:
+      raise ValueError("the assistant needs at least one robot")
+    self.robots = list(robots)
+    self.predictor = predictor
+    self.context = int(predictor.context)
+    self.horizon = int(predictor.horizon)
+    self.k, self.eps, self.beam_per_state = int(k), float(eps), beam_per_state
+    self.eager = eager
+    self.autonomous_tau = float(autonomous_tau)
+    self.segment_fn = segment_fn
+    self._slots = [_Slot(r, self.context) for r in self.robots]
+    self.events: list[Event] = []
+    self.predict_calls = 0
+
+  @property
+  def num_robots(self) -> int:
+    return len(self._slots)
+
+  # --- commands ---------------------------------------------------------------------------
+
+  def reset(self, i: int, **reset_kwargs):
+    """Starts a new task on robot ``i``: homes it, empties its window, returns control.
+
+    Args:
+      i: robot id.
+      **reset_kwargs: passed to the robot's ``reset`` (``SimRobot``: positions,
+        background, yaw, look).
+
+    Returns:
+      The robot's first observation.
+    """
+    slot = self._slots[i]
+    obs = slot.robot.reset(**reset_kwargs)
+    slot.frames.clear()
+    slot.actions.clear()
+    slot.last_seg, slot.obs, slot.steps = None, obs, 0
+    self._to_manual(slot)
+    slot.stale, slot.shown = True, None
+    return obs
+
+  def command(self, i: int, action: int, tau: float = 1.0):
+    """A manual command; it interrupts an autonomous execution of robot ``i`` first.
+
+    Returns:
+      The robot's ``StepResult``.
+    """
+    slot = self._slots[i]
+    if slot.mode == AUTONOMOUS:
+      self.interrupt(i)
+    return self._execute(i, int(action), float(tau), MANUAL, -1)
+
+  def accept(self, i: int, index: int, steps: int | None = None) -> np.ndarray:
+    """Chooses row ``index`` of robot ``i``'s current suggestions for autonomous execution.
+
+    Args:
+      i: robot id.
+      index: row of ``suggestions(i)`` (must be valid).
+      steps: run only the first ``steps`` executable actions (the operator's
+        planned stop), or None for all of them.
+
+    Returns:
+      int32 [n] the queued actions.
+
+    Raises:
+      ValueError: no current suggestions, an invalid row, or nothing to run.
+    """
+    slot = self._slots[i]
+    if slot.stale or slot.shown is None:
+      raise ValueError(f"robot {i} has no current suggestions: call suggestions({i}) after its last step")
+    shown = slot.shown
+    if not 0 <= index < len(shown.valid) or not shown.valid[index]:
+      raise ValueError(f"suggestion {index} of robot {i} is not a valid row")
+    queue = shown.executable[index]
+    if steps is not None:
+      if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+      queue = queue[:steps]
+    if not len(queue):
+      raise ValueError(f"suggestion {index} of robot {i} has no executable action")
+    slot.mode, slot.queue, slot.accepted = AUTONOMOUS, collections.deque(int(a) for a in queue), int(index)
+    return np.asarray(queue, np.int32)
+
+  def advance(self, i: int):
+    """Executes robot ``i``'s next queued action autonomously.
+
+    Returns:
+      The ``StepResult``.  After the last queued action the robot is back in
+      manual mode.
+
+    Raises:
+      ValueError: robot ``i`` is not executing a suggestion.
+    """
+    slot = self._slots[i]
+    if slot.mode != AUTONOMOUS or not slot.queue:
+      raise ValueError(f"robot {i} is not executing a suggestion")
+    action = slot.queue.popleft()
+    result = self._execute(i, action, self.autonomous_tau, AUTONOMOUS, slot.accepted)
+    if not slot.queue:
+      self._to_manual(slot)
+    return result
+
+  def run_autonomous(self, i: int) -> list:
+    """``advance(i)`` until robot ``i`` returns to manual control; the ``StepResult`` list."""
+    out = []
+    while self._slots[i].mode == AUTONOMOUS:
+      out.append(self.advance(i))
+    return out
+
+  def interrupt(self, i: int) -> np.ndarray:
+    """Stops robot ``i``'s autonomous execution; returns the actions left unexecuted (int32 [n])."""
+    slot = self._slots[i]
+    left = np.asarray(list(slot.queue), np.int32)
+    self._to_manual(slot)
+    return left
+
+  # --- what the operator sees -----------------------------------------------------------------
+
+  def mode(self, i: int) -> str:
+    return self._slots[i].mode
+
+  def queued(self, i: int) -> np.ndarray:
+    """The actions robot ``i`` still has to execute autonomously (int32 [n])."""
+    return np.asarray(list(self._slots[i].queue), np.int32)
+
+  def steps(self, i: int) -> int:
+    """Actions done in robot ``i``'s current task."""
+    return self._slots[i].steps
+
+  def observation(self, i: int):
+    return self._slots[i].obs
+
+  def window_full(self, i: int) -> bool:
+    return len(self._slots[i].actions) == self.context
+
+  def suggestions(self, i: int) -> ShownSuggestions | None:
+    """Robot ``i``'s current suggestions (recomputed if stale), or None before ``c`` steps."""
+    slot = self._slots[i]
+    if not self.window_full(i):
+      return None
+    if slot.stale:
+      self.refresh()
+    return slot.shown
+
+  def refresh(self) -> list[int]:
+    """Recomputes the stale suggestions of every robot with a full window, in one batched call.
+
+    Returns:
+      The robot ids whose suggestions were recomputed.
+    """
+    todo = [i for i, s in enumerate(self._slots) if s.stale and self.window_full(i)]
+    if not todo:
+      return []
+    rows = [todo[0]] * self.num_robots          # padding: a fixed batch (one trace)
+    for n, i in enumerate(todo):
+      rows[n] = i
+    frames = np.stack([np.stack(self._slots[i].frames) for i in rows])
+    actions = np.asarray([list(self._slots[i].actions) for i in rows], np.int32)
+    segs = np.stack([self._slots[i].last_seg for i in rows]).astype(np.uint8)
+    prediction = self.predictor.predict(frames, actions, segs)
+    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=self.k, eps=self.eps,
+                               beam_per_state=self.beam_per_state)
+    self.predict_calls += 1
+    decoded, action_probs = jax.device_get((decoded, prediction.action_probs))
+    for n, i in enumerate(todo):
+      slot = self._slots[i]
+      row = jax.tree.map(lambda x: np.asarray(x[n]), decoded)
+      dof = int(getattr(slot.robot, "dof", 4))
+      slot.shown = ShownSuggestions(
+          robot=i, step=slot.steps, actions=row.actions, probs=row.probs, valid=row.valid, images=row.images,
+          waypoints=row.waypoints, action_probs=np.asarray(action_probs[n]),
+          executable=tuple(executable_actions(a, dof) if v else np.zeros(0, np.int32)
+                           for a, v in zip(row.actions, row.valid)),
+          frame=np.asarray(slot.obs.frame))
+      slot.stale = False
+    return todo
+
+  def counts(self, i: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(manual [8], autonomous [8]) int64 command counts per action, of robot ``i`` or of all."""
+    slots = self._slots if i is None else [self._slots[i]]
+    return (np.sum([s.manual for s in slots], axis=0), np.sum([s.autonomous for s in slots], axis=0))
+
+  # --- internals --------------------------------------------------------------------------------
+
+  def _to_manual(self, slot: _Slot) -> None:
+    slot.mode, slot.queue, slot.accepted = MANUAL, collections.deque(), -1
+
+  def _segmentation(self, obs) -> np.ndarray:
+    seg = getattr(obs, "seg", None)
+    if seg is not None:
+      return np.asarray(seg)
+    if self.segment_fn is None:
+      raise ValueError("the robot's observations carry no segmentation: pass segment_fn to the Assistant")
+    return np.asarray(self.segment_fn(obs.frame))
+
+  def _execute(self, i: int, action: int, tau: float, source: str, suggestion: int):
+    slot = self._slots[i]
+    if slot.obs is None:
+      raise ValueError(f"robot {i} was never reset: call reset({i}) first")
+    frame, seg = slot.obs.frame, self._segmentation(slot.obs)
+    result = slot.robot.act(action, tau)
+    slot.frames.append(np.asarray(frame, np.uint8))
+    slot.actions.append(action)
+    slot.last_seg = seg
+    slot.obs = result.observation
+    (slot.manual if source == MANUAL else slot.autonomous)[action] += 1
+    self.events.append(Event(i, slot.steps, action, source, suggestion, bool(result.clamped), bool(result.noop)))
+    slot.steps += 1
+    slot.stale, slot.shown = True, None
+    if self.eager:
+      self.refresh()
+    return result

@@ -1,0 +1,113 @@
+"""``sats demo`` and ``sats evaluate car``: parse, call one library function, print.
+
+``add_assist_commands(subparsers)`` registers both on the main ``sats``
+parser (each ``func(args)`` returns the exit code: 0 success, 2 bad input,
+printed as ``sats <cmd>: error: ...`` on stderr, 1 anything else).
+``python -m sats_jax.assist.cli ...`` runs them alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _fail(command: str, message: str, code: int = 2) -> int:
+  print(f"sats {command}: error: {message}", file=sys.stderr)
+  return code
+
+
+def _positive_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    value = 0
+  if value < 1:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+  return value
+
+
+def _cmd_demo(args) -> int:
+  from sats_jax.assist import demo  # pylint: disable=g-import-not-at-top
+  config = demo.DemoConfig(seed=args.seed, tasks=args.tasks,
+                           **({"train_steps": args.steps} if args.steps is not None else {}))
+  try:
+    demo.run_demo(args.out, checkpoint=args.checkpoint, config=config, force=args.force)
+  except (FileExistsError, FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
+    return _fail("demo", str(e))
+  return 0
+
+
+def _cmd_evaluate(args) -> int:
+  import json  # pylint: disable=g-import-not-at-top
+  from sats_jax import fileio  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import demo  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import evaluate as E  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import operators as O  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import autopilot as AP  # pylint: disable=g-import-not-at-top
+  if args.dataset not in AP.SCENE_OF:
+    return _fail("evaluate", f"unknown --dataset {args.dataset!r}; choose one of {', '.join(AP.SCENE_OF)}")
+  try:
+    operator = O.operator_config(args.operator)
+    checkpoint = args.checkpoint
+    if checkpoint is None:
+      if args.dataset != "gm":
+        raise ValueError(f"no --checkpoint: the built-in demo model knows only gm, not {args.dataset}")
+      checkpoint = demo.demo_model(demo.DemoConfig(), log=lambda text: print(text, file=sys.stderr))
+    predictor = P.load_predictor(checkpoint)
+    record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator)
+  except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
+    return _fail("evaluate", str(e))
+  record = {"checkpoint": str(checkpoint), **record}
+  print(f"CAR on {args.episodes} {args.dataset} tasks, {operator.name} operator (SIMULATED: "
+        f"sats_jax.assist.operators), seed {args.seed}:")
+  print(demo.format_car_table(record))
+  print(f"manual {record['manual_commands']}, autonomous {record['autonomous_commands']} "
+        f"(wrong {record['wrong_autonomous']}), {record['accepted']} suggestions accepted of {record['looks']} looks")
+  if args.json:
+    try:
+      fileio.write_json(args.json, json.loads(json.dumps(record, default=float)))
+    except OSError as e:
+      return _fail("evaluate", f"cannot write --json {args.json}: {e}")
+    print(f"wrote {args.json}")
+  return 0
+
+
+def add_assist_commands(subparsers) -> None:
+  """Registers ``sats demo`` and ``sats evaluate car`` on the main parser's subparsers."""
+  d = subparsers.add_parser("demo", help="an assisted gm mission with a simulated operator (trains a small model "
+                                         "first if none is given; a few minutes on a CPU)")
+  d.add_argument("--out", default="out/demo", help="output folder: mission.mp4, suggestions/, mission.json")
+  d.add_argument("--checkpoint", default=None, help="a `sats train` workdir (default: the demo's own model)")
+  d.add_argument("--steps", type=_positive_int, default=None,
+                 help="training steps of the demo's own model (default 600; ignored with --checkpoint)")
+  d.add_argument("--tasks", type=_positive_int, default=3, help="tasks in the mission (default 3)")
+  d.add_argument("--seed", type=int, default=0)
+  d.add_argument("--force", action="store_true", help="replace a non-empty --out that is not a demo output")
+  d.set_defaults(func=_cmd_demo)
+
+  ev = subparsers.add_parser("evaluate", help="evaluate SATS with simulated operators")
+  ev_sub = ev.add_subparsers(dest="evaluate_command", required=True)
+  car = ev_sub.add_parser("car", help="command automation rate (paper Table 1) on a simulated mission")
+  car.add_argument("--checkpoint", default=None, help="a `sats train` workdir (default: the demo's gm model)")
+  car.add_argument("--dataset", required=True, help="sequence types of the tasks: gm, real, wb or pb")
+  car.add_argument("--episodes", type=_positive_int, default=20, help="tasks in the mission (default 20)")
+  car.add_argument("--seed", type=int, default=0)
+  car.add_argument("--yaw", type=float, default=None, help="camera yaw, degrees (default 0)")
+  car.add_argument("--operator", default="visual", choices=("visual", "text-only"),
+                   help="the simulated operator's assumptions (default visual)")
+  car.add_argument("--json", default=None, help="also write the result as JSON here")
+  ev.set_defaults(func=_cmd_evaluate)
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="sats")
+  sub = parser.add_subparsers(dest="command", required=True)
+  add_assist_commands(sub)
+  args = parser.parse_args(argv)
+  return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+  sys.exit(main())

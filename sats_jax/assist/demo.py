@@ -1,0 +1,289 @@
+"""``sats demo``: an assisted mission on the ``gm`` tasks, with a simulated operator, start to finish on a CPU.
+
+What it does:
+
+1. The model.  ``--checkpoint DIR`` (a ``sats train`` workdir) is used as is.
+   Otherwise the demo's own model is built once and cached (under
+   ``$SATS_CACHE_DIR``, default ``~/.cache/sats_jax``, keyed by the recipe):
+   a small ``gm`` dataset on the MuJoCo C backend (``DemoConfig.instances``
+   per sequence type, 16x16 frames), then the ``small`` network trained on it
+   (``--steps`` steps, c = 10 observed steps, L = 10 predicted: the CPU budget),
+   both with progress bars.  A second run reuses the cache.
+2. The mission.  ``DemoConfig.tasks`` tasks drawn from the 22 ``gm`` sequence
+   types (fresh instances), one ``SimRobot``, the ``Assistant`` in the loop and
+   the ``visual`` simulated operator (``operators``: its rule and times are
+   assumptions).  Every step is printed: manual and autonomous commands, the
+   suggestion lists it looked at and the ones it accepted, with their
+   probabilities; at the end the CAR.
+3. The output folder (``--out``, written atomically: staged, then renamed):
+   ``mission.mp4`` (the camera and the last suggestion list, one video frame
+   per action, mp4v), ``suggestions/*.png`` (every list it looked at, drawn as
+   the paper's Fig. 9; ``*_accepted<row>.png`` where it chose one),
+   ``mission.json`` (the counts, the CAR, the timings, the operator's
+   assumptions) and ``log.txt`` (what was printed).
+
+On a shared 2-core CPU the first run took 117 s (dataset 23 s, training 83 s, mission 7 s);
+the measured time is in ``mission.json`` (``wall_s``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sats_jax import fileio
+from sats_jax.actions import ACTIONS
+from sats_jax.assist import evaluate as E
+from sats_jax.assist import mission as M
+from sats_jax.assist import operators as O
+from sats_jax.assist.assistant import Assistant
+from sats_jax.assist.sim_robot import SimRobot, SimRobotConfig
+
+MARKER = "mission.json"   # a folder holding it is a demo output (replaced without --force)
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+  """The demo's recipe (the model part is the cache key).
+
+  Attributes:
+    image_size: frames of the dataset, the model and the robot.
+    context: c, observed steps.
+    horizon: L, predicted steps.
+    instances: dataset instances per gm sequence type (22 types).
+    train_steps: optimisation steps of the ``small`` network (batch 8).
+    tasks: tasks in the mission.
+    seed: dataset, training, mission and operator seed.
+    fps: video frames per second (one per action).
+  """
+  image_size: int = 16
+  context: int = 10
+  horizon: int = 10
+  instances: int = 4
+  train_steps: int = 600
+  tasks: int = 3
+  seed: int = 0
+  fps: int = 4
+
+  def model_key(self) -> str:
+    """The cache key: the recipe, and a hash of it with the gm sequence types (a new type set retrains)."""
+    from sats_jax.data import sequences as Q  # pylint: disable=g-import-not-at-top
+    recipe = f"gm{self.image_size}-c{self.context}-L{self.horizon}-i{self.instances}-s{self.train_steps}-seed{self.seed}"
+    types = ";".join(f"{t.name}:{t.letters}:{t.background}:{t.mu}:{t.sigma}" for t in Q.SEQUENCE_TYPES["gm"])
+    return recipe + "-" + hashlib.sha1((recipe + types).encode()).hexdigest()[:8]
+
+
+def cache_dir() -> Path:
+  return Path(os.environ.get("SATS_CACHE_DIR", Path.home() / ".cache" / "sats_jax"))
+
+
+def demo_model(config: DemoConfig, cache: Path | None = None, progress: bool = True, log=print) -> Path:
+  """The demo model's workdir, generated and trained if not cached (resumes a killed build).
+
+  Returns:
+    The training workdir (pass it to ``predictor.load_predictor``).
+  """
+  from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
+  root = (cache or cache_dir()) / "demo" / config.model_key()
+  data, workdir = root / "data", root / "run"
+  done = root / "done.json"
+  if done.is_file():
+    log(f"model: cached in {workdir}")
+    return workdir
+  root.mkdir(parents=True, exist_ok=True)
+  log(f"model: none given or cached; building one in {root} "
+      f"(gm dataset, {config.instances} instances x 22 types, {config.image_size}x{config.image_size}, CPU)")
+  t0 = time.perf_counter()
+  G.generate(G.GenerateConfig(dataset="gm", instances=config.instances, seed=config.seed, backend="cpu",
+                              image_size=config.image_size), data, progress=progress)
+  t1 = time.perf_counter()
+  log(f"model: dataset in {t1 - t0:.1f} s; training the small network for {config.train_steps} steps")
+  model_config = C.get_config("small", image_size=config.image_size, c=config.context, L=config.horizon,
+                              steps=config.train_steps, log_every=50, eval_every=config.train_steps,
+                              checkpoint_every=config.train_steps)
+  result = T.train_and_evaluate(model_config, str(data), str(workdir), seed=config.seed, progress=progress)
+  t2 = time.perf_counter()
+  ev = result.eval_metrics
+  fileio.write_json(done, {"recipe": dataclasses.asdict(config), "dataset_s": t1 - t0, "train_s": t2 - t1,
+                           "eval": {k: ev[k] for k in ("action_accuracy", "acss_pixel_accuracy", "fg_dice") if k in ev}})
+  if ev:
+    log(f"model: trained in {t2 - t1:.1f} s; held-out action accuracy {ev['action_accuracy']:.3f}, "
+        f"FG Dice {ev['fg_dice']:.3f}")
+  return workdir
+
+
+def runs(letters: str) -> str:
+  """``"GPFFFFRRD"`` -> ``"G P F×4 R×2 D"``."""
+  out, i = [], 0
+  while i < len(letters):
+    j = i
+    while j < len(letters) and letters[j] == letters[i]:
+      j += 1
+    out.append(letters[i] if j - i == 1 else f"{letters[i]}×{j - i}")
+    i = j
+  return " ".join(out)
+
+
+class _Recorder:
+  """Prints the mission step by step and collects the video frames and suggestion images."""
+
+  def __init__(self, n_tasks: int, log, scale: int = 16, panel_height: int = 256):
+    self.n_tasks, self.log = n_tasks, log
+    self.scale, self.panel_height = scale, panel_height
+    self.task = 0
+    self.video: list[np.ndarray] = []
+    self.pngs: dict[str, np.ndarray] = {}
+    self.panel = None
+    self.status = ""
+
+  def __call__(self, e: dict) -> None:
+    from sats_jax.decode import render_suggestions  # pylint: disable=g-import-not-at-top
+    kind = e["kind"]
+    if kind == "task_start":
+      self.task += 1
+      self.log(f"\n[t={e['time']:7.1f} s] task {self.task}/{self.n_tasks} {e['task']}: plan {runs(e['plan'])} "
+               f"({len(e['plan'])} actions)")
+      self.panel = None
+      self._frame(e["frame"], f"task {self.task}/{self.n_tasks} {e['task']}: start", (255, 255, 255))
+    elif kind == "look":
+      shown = e["suggestions"]
+      rows = [f"#{i + 1} {shown.probs[i]:.2f} {shown.letters(i) or '-'}" for i in range(len(shown.valid))
+              if shown.valid[i]]
+      choice = e["choice"]
+      verdict = (f"-> accept #{choice.index + 1} for {choice.steps} steps" if choice is not None
+                 else "-> none agrees with the plan; go on by hand")
+      self.log(f"  step {shown.step:3d}  suggestions  {' | '.join(rows) or 'none'}  {verdict}")
+      image = render_suggestions(shown.frame, shown.as_decoder_output(), scale=6)
+      name = f"task{self.task:02d}_step{shown.step:03d}" + (f"_accepted{choice.index + 1}" if choice else "")
+      self.pngs[name] = image
+      self.panel = image
+    elif kind == "accept":
+      self.log(f"  step {e['suggestions'].step:3d}  accepted     #{e['index'] + 1} (p={e['prob']:.3f}): "
+               f"{runs(e['actions'])} -> autonomous")
+    elif kind in ("manual", "autonomous"):
+      tag = "manual    " if kind == "manual" else f"autonomous (suggestion #{e['suggestion'] + 1})"
+      flag = "" if e["planned"] else "  (not the plan's: will be undone)"
+      self.log(f"  step {e['step']:3d}  {tag}  {e['action']}{flag}")
+      colour = (255, 255, 255) if kind == "manual" else (80, 255, 80)
+      self._frame(e["frame"], f"task {self.task}/{self.n_tasks} step {e['step']} {kind.upper()} {e['action']}", colour)
+    elif kind == "task_done":
+      self.log(f"[t={e['time']:7.1f} s] task {self.task} done")
+
+  def _frame(self, frame, text: str, colour) -> None:
+    import cv2  # pylint: disable=g-import-not-at-top
+    cam = cv2.resize(np.asarray(frame, np.uint8), None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_NEAREST)
+    cam = cv2.resize(cam, (self.panel_height, self.panel_height), interpolation=cv2.INTER_NEAREST)
+    width = 640
+    side = np.full((self.panel_height, width, 3), 255, np.uint8)
+    if self.panel is not None:
+      f = min(self.panel_height / self.panel.shape[0], width / self.panel.shape[1])
+      small = cv2.resize(self.panel, (max(1, int(self.panel.shape[1] * f)), max(1, int(self.panel.shape[0] * f))),
+                         interpolation=cv2.INTER_AREA)
+      side[:small.shape[0], :small.shape[1]] = small
+    body = np.concatenate([cam, np.full((self.panel_height, 8, 3), 255, np.uint8), side], axis=1)
+    banner = np.zeros((36, body.shape[1], 3), np.uint8)
+    cv2.putText(banner, text, (8, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.7, colour, 2, cv2.LINE_AA)
+    self.video.append(np.concatenate([banner, body], axis=0))
+
+
+def write_mp4(path: Path, frames: list[np.ndarray], fps: int) -> None:
+  """RGB frames (one size) -> an MP4 (mp4v) at ``path``."""
+  import cv2  # pylint: disable=g-import-not-at-top
+  height, width = frames[0].shape[:2]
+  writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (width, height))
+  if not writer.isOpened():
+    raise OSError(f"OpenCV cannot write MP4 (mp4v) to {path}")
+  try:
+    for frame in frames:
+      writer.write(np.ascontiguousarray(frame[..., ::-1]))
+  finally:
+    writer.release()
+
+
+def run_demo(out, checkpoint=None, config: DemoConfig = DemoConfig(), force: bool = False, stream=None) -> dict:
+  """Runs the demo (see the module docstring) and writes its folder.
+
+  Args:
+    out: the output folder (new, empty, a previous demo's, or any with ``force``).
+    checkpoint: a ``sats train`` workdir, or None for the demo's own model.
+    config: the recipe.
+    force: replace a non-empty ``out`` that is not a demo's.
+    stream: where to print (default stdout).
+
+  Returns:
+    The ``mission.json`` dict.
+
+  Raises:
+    FileExistsError: ``out`` holds something else and ``force`` is off.
+    FileNotFoundError / ValueError: a bad checkpoint.
+  """
+  from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  t_start = time.perf_counter()
+  stream = stream or sys.stdout
+  lines: list[str] = []
+
+  def log(text: str = "") -> None:
+    lines.append(text)
+    print(text, file=stream, flush=True)
+
+  out = Path(out)
+  if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MARKER).is_file() and not force)):
+    raise FileExistsError(f"{out} exists and is not a demo output; pass --force to replace it, or choose another --out")
+  log("sats demo: SATS assisting a SIMULATED operator (sats_jax.assist.operators: its decisions and timings "
+      "are assumptions, not measurements)")
+  workdir = Path(checkpoint) if checkpoint is not None else demo_model(config, log=log)
+  predictor = P.load_predictor(workdir)
+  t_model = time.perf_counter()
+  size = predictor.image_size[0]
+  tasks = O.mission_tasks("gm", config.tasks, seed=config.seed)
+  robot = SimRobot(SimRobotConfig(scene="gm", image_size=size, background=tasks[0].background))
+  assistant = Assistant([robot], predictor)
+  operator = O.SimulatedOperator(O.VISUAL, seed=config.seed)
+  log(f"mission: {config.tasks} gm tasks, 1 robot ({size}x{size} camera), c={predictor.context} observed steps "
+      f"before the first suggestions of each task, top-5 suggestions of L={predictor.horizon} steps")
+  recorder = _Recorder(config.tasks, log)
+  result = M.run_mission(assistant, operator, [tasks], on_event=recorder)
+  t_mission = time.perf_counter()
+  summary = result.to_dict()
+  log(f"\nCAR {summary['car']:.3f}: {summary['autonomous_commands']} autonomous / "
+      f"{summary['manual_commands'] + summary['autonomous_commands']} commands "
+      f"({summary['accepted']} suggestions accepted, mean p {summary['mean_accepted_prob'] or 0:.2f}); per action: "
+      + ", ".join(f"{a} {v:.2f}" for a, v in summary["car_per_action"].items() if v is not None))
+  record = {**summary, "tasks": [t.name for t in tasks], "checkpoint": str(workdir),
+            "image_size": [size, size], "context": predictor.context, "horizon": predictor.horizon,
+            "config": dataclasses.asdict(config), **E.operator_record(O.VISUAL),
+            "timings_s": {"model": t_model - t_start, "mission": t_mission - t_model}}
+  with fileio.staged_dir(out, force=True) as tmp:
+    (tmp / "suggestions").mkdir()
+    for name, image in recorder.pngs.items():
+      fileio.write_png(tmp / "suggestions" / f"{name}.png", image)
+    if recorder.video:
+      write_mp4(tmp / "mission.mp4", recorder.video, config.fps)
+    record["wall_s"] = time.perf_counter() - t_start
+    fileio.write_bytes(tmp / "log.txt", ("\n".join(lines) + "\n").encode())
+    fileio.write_json(tmp / MARKER, record)
+  print(f"wrote mission.mp4 ({len(recorder.video)} frames), {len(recorder.pngs)} suggestion images, "
+        f"mission.json and log.txt to {out} in {record['wall_s']:.1f} s", file=stream, flush=True)
+  return record
+
+
+def format_car_table(record: dict) -> str:
+  """The CAR result as a text table (``sats evaluate car``)."""
+  per = record["car_per_action"]
+  head = "| " + " | ".join(ACTIONS) + " | all |"
+  sep = "|" + "---|" * (len(ACTIONS) + 1)
+  row = "| " + " | ".join("-" if per[a] is None else f"{per[a]:.3f}" for a in ACTIONS) + f" | {record['car']:.3f} |"
+  return "\n".join([head, sep, row])
+
+
+def load_record(path) -> dict:
+  return json.loads(Path(path).read_text())

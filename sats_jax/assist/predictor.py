@@ -1,0 +1,188 @@
+"""The one adapter between the assistant and the model: windows in, decoder inputs out.
+
+The assistant needs, for each robot with a full observation window, the
+decoder's inputs.  ``Predictor`` is that contract; everything the assistant
+knows of ``sats_jax.model`` goes through this file, so a change in the model's
+API is fixed here alone:
+
+* ``predict(frames [B, c, H, W, 3] uint8, actions [B, c] int32, segs [B, H, W]
+  uint8) -> Prediction``: ``frames[b, i]`` is the frame shown when
+  ``actions[b, i]`` was issued (the oldest first), ``segs[b]`` the
+  segmentation of the last of them (``frames[b, -1]``);
+* ``Prediction.action_probs [B, L, 8]`` (softmax of the action logits),
+  ``transitions [B, L, H, W, S, S]`` (row-stochastic, softmax over the last
+  axis), ``init_states [B, H, W, S]``: the one-hot of ``acss_state(segs,
+  actions[:, -1])``, the state the first transition starts from (the
+  convention of ``sats_jax.data.windows``).
+
+``ModelPredictor`` wraps trained params and a ``ModelConfig``: one jitted,
+vmapped forward pass for the whole batch (one trace per batch size).
+``load_predictor(dir)`` restores it from a ``sats train`` workdir (or one of its
+step folders) into an abstract target built with ``jax.eval_shape``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sats_jax.actions import NUM_ACSS, acss_state
+
+
+class Prediction(NamedTuple):
+  """What the decoder needs for a batch of robots."""
+  action_probs: jax.Array  # [B, L, 8] float32 per-step action distribution
+  transitions: jax.Array   # [B, L, H, W, S, S] float32 rows sum to 1
+  init_states: jax.Array   # [B, H, W, S] float32 one-hot current ACSS state
+
+
+@runtime_checkable
+class Predictor(Protocol):
+  """Anything that turns observation windows into a ``Prediction``.
+
+  Attributes:
+    context: c, the observed steps a window holds.
+    horizon: L, the predicted steps.
+    image_size: (H, W) of the frames.
+  """
+  context: int
+  horizon: int
+  image_size: tuple[int, int]
+
+  def predict(self, frames, actions, segs) -> Prediction:
+    """[B, c, H, W, 3] uint8, [B, c] int32, [B, H, W] uint8 -> ``Prediction`` (batch B)."""
+    ...
+
+
+def init_states_from(segs, last_actions):
+  """One-hot ACSS state of each pixel: ``acss_state(seg, last action)``.
+
+  Args:
+    segs: [B, H, W] int labels BG=0 RA=1 FG=2 of the last observed frame.
+    last_actions: [B] int the action issued at that frame.
+
+  Returns:
+    [B, H, W, S] float32.
+  """
+  segs = jnp.asarray(segs, jnp.int32)
+  last = jnp.asarray(last_actions, jnp.int32)[:, None, None]
+  return jax.nn.one_hot(acss_state(segs, last), NUM_ACSS, dtype=jnp.float32)
+
+
+def check_window_shapes(predictor, frames, actions, segs) -> None:
+  """Raises ValueError naming the first input that does not fit ``predictor``."""
+  c, (h, w) = predictor.context, predictor.image_size
+  frames, actions, segs = np.shape(frames), np.shape(actions), np.shape(segs)
+  if len(frames) != 5 or frames[1:] != (c, h, w, 3):
+    raise ValueError(f"frames must be [B, {c}, {h}, {w}, 3] uint8, got {frames}")
+  if actions != frames[:2]:
+    raise ValueError(f"actions must be [B, {c}] = {frames[:2]}, got {actions}")
+  if segs != (frames[0], h, w):
+    raise ValueError(f"segs must be [B, {h}, {w}] = {(frames[0], h, w)}, got {segs}")
+
+
+class ModelPredictor:
+  """A trained ``SatsNetwork`` as a ``Predictor`` (jitted, batched over robots)."""
+
+  def __init__(self, params, model_config):
+    """Wraps ``params`` of ``SatsNetwork(model_config)``.
+
+    Args:
+      params: the network's params (the ``params`` collection).
+      model_config: its ``sats_jax.model.ModelConfig``.
+    """
+    self.model_config = model_config
+    self.context = int(model_config.c)
+    self.horizon = int(model_config.L)
+    self.image_size = tuple(int(v) for v in model_config.image_size)
+    self.params = params
+    self._forward = _jitted_forward(model_config)
+
+  @property
+  def traces(self) -> int:
+    """How many times the forward pass of this architecture was traced in this process."""
+    return self._forward.traces
+
+  def predict(self, frames, actions, segs) -> Prediction:
+    """See ``Predictor.predict``; inputs may be NumPy (copied to the device once)."""
+    check_window_shapes(self, frames, actions, segs)
+    return self._forward(self.params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
+                         jnp.asarray(segs, jnp.uint8))
+
+
+class _Forward:
+  """The jitted forward pass of one architecture, shared by every predictor of it (one compile)."""
+
+  def __init__(self, model_config):
+    from sats_jax.model import network  # pylint: disable=g-import-not-at-top
+    self.traces = 0
+    model = network.SatsNetwork(model_config)
+
+    def forward(params, frames, actions, segs):
+      self.traces += 1   # a Python side effect: runs once per trace, not per call
+      action_logits, transition_logits = jax.vmap(model.apply, in_axes=(None, 0, 0))(
+          {"params": params}, frames, actions)
+      return Prediction(action_probs=jax.nn.softmax(action_logits.astype(jnp.float32), axis=-1),
+                        transitions=network.transition_probs(transition_logits),
+                        init_states=init_states_from(segs, actions[:, -1]))
+
+    self._jitted = jax.jit(forward)
+
+  def __call__(self, *args):
+    return self._jitted(*args)
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted_forward(model_config) -> _Forward:
+  return _Forward(model_config)
+
+
+def _workdir_and_step(path: Path) -> tuple[Path, int | None]:
+  """A workdir and an optional step from a workdir, its ``checkpoints`` folder or a step folder."""
+  if path.name.isdigit() and path.parent.name == "checkpoints":
+    return path.parent.parent, int(path.name)
+  if path.name == "checkpoints":
+    return path.parent, None
+  return path, None
+
+
+def load_predictor(checkpoint_dir, step: int | None = None) -> ModelPredictor:
+  """Restores a ``ModelPredictor`` from what ``sats train`` left in its workdir.
+
+  Args:
+    checkpoint_dir: the training workdir (``config.json`` + ``checkpoints/``),
+      its ``checkpoints`` folder, or one step folder ``checkpoints/<step>``.
+    step: the step to restore (default: the one named by the path, else the latest).
+
+  Returns:
+    The predictor.
+
+  Raises:
+    FileNotFoundError: no config or no checkpoint there (the message says what to pass).
+    ValueError: a config or checkpoint this version cannot read.
+  """
+  from sats_jax.model import checkpoints as ckpt  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import train  # pylint: disable=g-import-not-at-top
+  workdir, path_step = _workdir_and_step(Path(checkpoint_dir))
+  config_file = workdir / ckpt.CONFIG_FILE
+  if not config_file.is_file():
+    raise FileNotFoundError(f"{workdir} holds no {ckpt.CONFIG_FILE}: pass the --workdir of a `sats train` run")
+  config = configs.config_from_dict(json.loads(config_file.read_text()))
+  if not (workdir / ckpt.CHECKPOINT_DIR).is_dir():
+    raise FileNotFoundError(f"{workdir} holds no {ckpt.CHECKPOINT_DIR}/ folder: the run saved no checkpoint yet")
+  mngr = ckpt.manager(workdir, config.train.max_checkpoints)
+  try:
+    chosen = step if step is not None else path_step if path_step is not None else ckpt.latest_step(mngr)
+    if chosen is None:
+      raise FileNotFoundError(f"{workdir / ckpt.CHECKPOINT_DIR} holds no checkpoint step")
+    state = ckpt.restore(mngr, int(chosen), train.abstract_state(config, train.make_mesh()))
+  finally:
+    mngr.close()
+  return ModelPredictor(state.params, config.model)

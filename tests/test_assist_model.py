@@ -1,0 +1,124 @@
+"""The assistant with a real (tiny, barely trained) model on the simulated crane, and the CLI.
+
+A tiny network (16x16 frames, c = 3, L = 4) is initialised and saved the way
+``sats train`` saves it (``config.json`` + an orbax step folder), so that the
+tests restore it with ``load_predictor`` and run the whole loop on a
+``SimRobot``.  What an untrained model suggests is arbitrary, so the checks
+are about the loop (every command counted once, tasks finished, one trace),
+not its CAR; ``test_assist.py`` checks the CAR with known transitions.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from sats_jax.assist import assistant as AS
+from sats_jax.assist import cli
+from sats_jax.assist import demo
+from sats_jax.assist import mission as M
+from sats_jax.assist import operators as O
+from sats_jax.assist import predictor as PR
+from sats_jax.assist.sim_robot import SimObservation, SimRobot, SimRobotConfig
+from sats_jax.model import configs as C
+from sats_jax.model import checkpoints as ckpt
+from sats_jax.model import train as T
+from sats_jax.robot import interface as I
+
+TINY = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
+                    lstm_layers=2, lstm_features=32, batch_size=8, log_every=1, eval_every=1000,
+                    checkpoint_every=1000)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+  workdir = tmp_path_factory.mktemp("tiny_run")
+  state = T.init_state(TINY, jax.random.key(0), T.make_mesh())
+  ckpt.write_config(workdir, TINY)
+  mngr = ckpt.manager(workdir)
+  assert ckpt.save(mngr, 2, state, TINY)
+  mngr.close()
+  return workdir
+
+
+@pytest.fixture(scope="module")
+def robot():
+  return SimRobot(SimRobotConfig(scene="gm", image_size=16))
+
+
+def test_sim_robot_is_a_robot(robot):
+  assert isinstance(robot, I.Robot) and robot.dof == 4
+  obs = robot.reset()
+  assert isinstance(obs, SimObservation) and obs.frame.shape == (16, 16, 3) and obs.frame.dtype == np.uint8
+  assert obs.seg.shape == (16, 16) and (obs.seg == 2).any()
+  step = robot.act(4, 1.0)                             # R: the carriage moves 2.5 cm right
+  assert step.action == 4 and not step.noop and step.observation.state.x == pytest.approx(obs.state.x + 0.025)
+  assert robot.act(5).noop                              # D holding nothing
+  with pytest.raises(ValueError):
+    robot.act(4, tau=2.0)
+  with pytest.raises(ValueError):
+    robot.act(9)
+  real = SimRobot(SimRobotConfig(scene="real", image_size=16, background="b"))
+  real.reset()
+  with pytest.raises(I.UnsupportedActionError):
+    real.act(6)                                         # P on the 3-DoF crane
+  real.close()
+  with pytest.raises(I.RobotError):
+    real.observe()
+
+
+def test_loop_with_a_restored_model_counts_every_command_once(checkpoint, robot):
+  predictor = PR.load_predictor(checkpoint)
+  assert (predictor.context, predictor.horizon, predictor.image_size) == (3, 4, (16, 16))
+  assistant = AS.Assistant([robot], predictor, eager=True)
+  tasks = O.mission_tasks("gm", 2, seed=3)
+  traces = predictor.traces
+  result = M.run_mission(assistant, O.SimulatedOperator(O.operator_config("visual", match_steps=1)), [tasks])
+  assert predictor.traces - traces <= 1                 # at most one trace (the first) for the whole mission
+  executed = len(assistant.events)
+  assert result.manual.sum() + result.autonomous.sum() == executed
+  assert executed == sum(len(t.actions) for t in tasks) + result.wrong_autonomous + result.undo_commands
+  assert result.tasks_completed == 2 and result.looks > 0
+  shown = assistant.suggestions(0) or None
+  assert shown is None or shown.images.shape[-2:] == (16, 16)
+  step = PR.load_predictor(checkpoint / "checkpoints" / "2")   # a step folder works too
+  frames = np.zeros((2, 3, 16, 16, 3), np.uint8)
+  out = step.predict(frames, np.zeros((2, 3), np.int32), np.zeros((2, 16, 16), np.uint8))
+  assert out.transitions.shape == (2, 4, 16, 16, 10, 10)
+  np.testing.assert_allclose(np.asarray(out.transitions).sum(-1), 1.0, rtol=1e-5)
+  np.testing.assert_allclose(np.asarray(out.action_probs).sum(-1), 1.0, rtol=1e-5)
+  with pytest.raises(FileNotFoundError):
+    PR.load_predictor(checkpoint / "nowhere")
+
+
+def test_cli_evaluate_car_and_demo(checkpoint, tmp_path, capsys):
+  out_json = tmp_path / "car.json"
+  rc = cli.main(["evaluate", "car", "--checkpoint", str(checkpoint), "--dataset", "gm", "--episodes", "1",
+                 "--seed", "1", "--json", str(out_json)])
+  assert rc == 0
+  record = json.loads(out_json.read_text())
+  for key in ("car", "car_per_action", "manual_commands", "autonomous_commands", "episodes", "seed", "operators"):
+    assert key in record
+  assert record["operators"] == "simulated" and record["episodes"] == 1 and record["seed"] == 1
+  assert set(record["car_per_action"]) == set("GFBLRDPN")
+  assert "| G | F |" in capsys.readouterr().out
+  assert cli.main(["evaluate", "car", "--checkpoint", str(checkpoint), "--dataset", "xx"]) == 2
+  assert "sats evaluate: error: unknown --dataset" in capsys.readouterr().err
+
+  out = tmp_path / "demo"
+  rc = cli.main(["demo", "--checkpoint", str(checkpoint), "--out", str(out), "--tasks", "1"])
+  assert rc == 0
+  record = json.loads((out / demo.MARKER).read_text())
+  assert record["operators"] == "simulated" and len(record["tasks"]) == 1
+  assert (out / "mission.mp4").stat().st_size > 1000 and (out / "log.txt").is_file()
+  assert list((out / "suggestions").glob("*.png"))
+  assert "CAR" in capsys.readouterr().out
+  assert cli.main(["demo", "--checkpoint", str(checkpoint), "--out", str(out), "--tasks", "1"]) == 0  # replaces a demo
+  other = tmp_path / "other"
+  other.mkdir()
+  (other / "keep.txt").write_text("x")
+  assert cli.main(["demo", "--checkpoint", str(checkpoint), "--out", str(other)]) == 2
+  assert (other / "keep.txt").read_text() == "x"
