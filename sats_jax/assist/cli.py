@@ -1,4 +1,4 @@
-"""``sats demo`` and ``sats evaluate car``: parse, call one library function, print.
+"""``sats demo``, ``sats suggest`` and ``sats evaluate car``: parse, call one library function, print.
 
 ``add_assist_commands(subparsers)`` registers both on the main ``sats``
 parser (each ``func(args)`` returns the exit code: 0 success, 2 bad input,
@@ -74,6 +74,23 @@ def _cmd_evaluate(args) -> int:
   return 0
 
 
+def _cmd_suggest(args) -> int:
+  from sats_jax.assist import suggest as SG  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  try:
+    payload = SG.suggest(args.checkpoint, args.data, args.episode, args.t, args.out, k=args.k, eps=args.eps,
+                         force=args.force)
+  except (ValueError, FileNotFoundError, FileExistsError, store.DatasetError) as e:
+    return _fail("suggest", str(e))
+  rows = zip(payload["actions_letters"], payload["probs"], payload["valid"])
+  for rank, (letters, p, valid) in enumerate(rows, 1):
+    if valid:
+      print(f"#{rank}  p={p:.3f}  {letters}")
+  print(f"truth     {payload['ground_truth_actions']}")
+  print(f"wrote suggestions.json and suggestions.png to {args.out}")
+  return 0
+
+
 def add_assist_commands(subparsers) -> None:
   """Registers ``sats demo`` and ``sats evaluate car`` on the main parser's subparsers."""
   d = subparsers.add_parser("demo", help="an assisted gm mission with a simulated operator (trains a small model "
@@ -86,6 +103,17 @@ def add_assist_commands(subparsers) -> None:
   d.add_argument("--seed", type=int, default=0)
   d.add_argument("--force", action="store_true", help="replace a non-empty --out that is not a demo output")
   d.set_defaults(func=_cmd_demo)
+
+  sg = subparsers.add_parser("suggest", help="the suggestion list of a trained model at one step of an episode")
+  sg.add_argument("--checkpoint", required=True, help="a `sats train` workdir")
+  sg.add_argument("--data", required=True, help="a dataset folder (same image size as the model)")
+  sg.add_argument("--episode", type=int, required=True)
+  sg.add_argument("--t", type=int, required=True, help="the current step: c <= t <= T-1")
+  sg.add_argument("--k", type=_positive_int, default=5)
+  sg.add_argument("--eps", type=float, default=0.1)
+  sg.add_argument("--out", required=True)
+  sg.add_argument("--force", action="store_true")
+  sg.set_defaults(func=_cmd_suggest)
 
   ev = subparsers.add_parser("evaluate", help="evaluate SATS with simulated operators")
   ev_sub = ev.add_subparsers(dest="evaluate_command", required=True)

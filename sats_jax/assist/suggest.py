@@ -1,0 +1,62 @@
+"""``sats suggest``: the suggestion list a trained model gives at one moment of a stored episode.
+
+Observed window: actions and frames ``t-c .. t-1`` of the episode; the current
+ACSS state is the segmentation of frame ``t-1`` under action ``t-1`` (the
+windowing convention).  Writes ``suggestions.json`` (the decoder's fields as
+lists, plus the ground-truth future actions) and ``suggestions.png`` (the
+Fig. 9-style list with the ground-truth future as its first row), atomically.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from sats_jax import actions as A
+from sats_jax import fileio
+from sats_jax.assist.predictor import load_predictor
+from sats_jax.data import store
+from sats_jax.decode import decode_batch, render_suggestions, suggestions_to_json
+
+
+def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: float = 0.1,
+            force: bool = False) -> dict:
+  """Predicts and decodes at step ``t`` of ``episode``; writes the JSON and PNG into ``out``.
+
+  Returns:
+    The JSON dict written.
+
+  Raises:
+    ValueError: an episode or step out of range, or a dataset whose image size
+      is not the model's (the message says which range is valid).
+  """
+  predictor = load_predictor(checkpoint)
+  dataset = store.load_dataset(data_dir)
+  if not 0 <= episode < len(dataset):
+    raise ValueError(f"--episode must be in [0, {len(dataset) - 1}], got {episode}")
+  if tuple(dataset.image_size) != tuple(predictor.image_size):
+    raise ValueError(f"the dataset's images are {tuple(dataset.image_size)} but the model takes "
+                     f"{tuple(predictor.image_size)}: use data generated with --image-size {predictor.image_size[0]}")
+  ep = dataset.episode(episode)
+  c, horizon = predictor.context, predictor.horizon
+  n = len(ep["actions"])
+  if not c <= t <= n - 1:
+    raise ValueError(f"--t must be in [{c}, {n - 1}] for episode {episode} (T={n}, c={c}), got {t}")
+  actions = np.asarray(ep["actions"], np.int32)
+  pred = predictor.predict(ep["rgb"][None, t - c:t], actions[None, t - c:t], ep["seg"][None, t - 1])
+  suggestions = jax.device_get(jax.tree.map(lambda x: x[0], decode_batch(pred.transitions, pred.init_states,
+                                                                        k=k, eps=eps)))
+  steps = min(horizon, n - t)
+  truth_actions = actions[t:t + steps]
+  truth_images = (np.asarray(ep["seg"][t:t + steps]) == A.FG).astype(np.float32)
+  payload = {
+      "episode": episode, "t": t, "sequence_type": ep["meta"]["sequence_type"], "k": k, "eps": eps,
+      **suggestions_to_json(suggestions, include_images=True),
+      "actions_letters": ["".join(A.ACTIONS[a] for a in row if a >= 0) for row in np.asarray(suggestions.actions)],
+      "ground_truth_actions": "".join(A.ACTIONS[a] for a in truth_actions),
+  }
+  image = render_suggestions(ep["rgb"][t - 1], suggestions, ground_truth=(truth_actions, truth_images))
+  with fileio.staged_dir(out, force=force) as tmp:
+    fileio.write_json(tmp / "suggestions.json", payload)
+    fileio.write_png(tmp / "suggestions.png", image)
+  return payload
