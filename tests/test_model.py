@@ -35,9 +35,17 @@ def _forward(config):
   return jax.jit(functools.partial(_apply, config))
 
 
+def _random_params(config, seed=0):
+  """Params of the right shapes drawn by NumPy (compiling the initialisers costs seconds on a CPU)."""
+  rng = np.random.default_rng(seed)
+  shapes = jax.eval_shape(lambda k: N.init_params(config, k), jax.random.key(0))
+  scale = lambda s: 1.0 / np.sqrt(max(int(np.prod(s.shape[:-1])), 1))
+  return jax.tree.map(lambda s: (scale(s) * rng.normal(size=s.shape)).astype(np.float32), shapes)
+
+
 @pytest.fixture(scope="module")
 def tiny_params():
-  return N.init_params(TINY, jax.random.key(0))
+  return _random_params(TINY)
 
 
 @pytest.fixture(scope="module")
@@ -84,14 +92,6 @@ def test_paper_shapes_without_compute():
   assert outs[1].shape == (20, 64, 64, S, S)
 
 
-def _random_params(config, seed=0):
-  """Params of the right shapes drawn by NumPy (compiling the initialisers costs seconds on a CPU)."""
-  rng = np.random.default_rng(seed)
-  shapes = jax.eval_shape(lambda k: N.init_params(config, k), jax.random.key(0))
-  scale = lambda s: 1.0 / np.sqrt(max(int(np.prod(s.shape[:-1])), 1))
-  return jax.tree.map(lambda s: (scale(s) * rng.normal(size=s.shape)).astype(np.float32), shapes)
-
-
 def test_small_config_runs_and_rows_are_stochastic():
   config = C.get_config("small").model
   assert config.image_size == (32, 32) and (config.c, config.L, config.lstm_layers) == (10, 20, 4)
@@ -120,13 +120,6 @@ def test_split_api_equals_call(tiny_params, tiny_example):
   for g, w in zip(got, want):
     np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-5)
   assert want[1].shape == (TINY.L, 16, 16, S, S)
-
-
-def test_forget_gate_bias_starts_at_one(tiny_params):
-  for i in range(TINY.lstm_layers):
-    cell = tiny_params["recurrent"][f"cells_{i}"]
-    np.testing.assert_array_equal(cell["hf"]["bias"], N.FORGET_BIAS)
-    np.testing.assert_array_equal(cell["hi"]["bias"], 0.0)
 
 
 def test_batched_by_vmap_equals_one_by_one(tiny_params):

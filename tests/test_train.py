@@ -14,6 +14,7 @@ import pytest
 
 from sats_jax.model import checkpoints as ckpt
 from sats_jax.model import configs as C
+from sats_jax.model import network as N
 from sats_jax.model import report
 from sats_jax.model import toy
 from sats_jax.model import train as T
@@ -40,6 +41,10 @@ def test_overfits_one_batch_and_traces_once(examples):
   traces = T.TRACE_COUNTS["train_step"]
   step = T.jitted_steps(TINY, shardings).train_step  # the one train_and_evaluate uses
   state = T.init_state(TINY, jax.random.key(0), shardings)
+  for i in range(TINY.model.lstm_layers):  # init_params: forget-gate biases at 1, the other biases 0
+    cell = state.params["recurrent"][f"cells_{i}"]
+    np.testing.assert_array_equal(cell["hf"]["bias"], N.FORGET_BIAS)
+    np.testing.assert_array_equal(cell["hi"]["bias"], 0.0)
   batch = jax.device_put({k: v[:8] for k, v in examples.items() if k != "episode"}, shardings.batch)
   key = jax.device_put(jax.random.key(1), shardings.replicated)
   first = None

@@ -1,9 +1,10 @@
 """Data parallelism: the sharded step on 4 (fake CPU) devices equals the step on one.
 
 Runs in a subprocess, because ``--xla_force_host_platform_device_count`` must be
-set before JAX starts.  Same init, same batches (the data order does not depend
-on the device count), three steps; then the whole loop (``train_and_evaluate``,
-a checkpoint, a resume) on the 4-device mesh.
+set before JAX starts.  Same initial state, same batches (the data order does not
+depend on the device count), three steps; then the whole loop
+(``train_and_evaluate`` resuming from a checkpoint of that state) on the
+4-device mesh.
 """
 
 from __future__ import annotations
@@ -29,10 +30,11 @@ SCRIPT = textwrap.dedent("""
     examples = toy.toy_examples(8, size=16, context=3, future=4, seed=0)
     train_src, _ = I.array_sources(examples, cfg.model)
     runs = {}
+    init = jax.device_get(T.init_state(cfg, jax.random.key(0), T.make_mesh(jax.devices()[:1])))
     for n in (1, 4):
       sh = T.make_mesh(jax.devices()[:n])
       step = T.jitted_steps(cfg, sh).train_step
-      state = T.init_state(cfg, jax.random.key(0), sh)
+      state = T.replicate(init, sh)  # the same initial state, placed on n devices
       arrays = T.replicate(train_src.arrays, sh)
       fetch, _ = T.make_fetchers(train_src, 8, sh)
       data_key = jax.device_put(jax.random.key(1), sh.replicated)
@@ -44,6 +46,7 @@ SCRIPT = textwrap.dedent("""
         state, metrics = step(state, batch, data_key)
       assert len(state.params["encoder"]["conv0"]["kernel"].sharding.device_set) == n
       runs[n] = (jax.device_get(state.params), jax.device_get(metrics), batches)
+      last_state = state
     (p1, m1, b1), (p4, m4, b4) = runs[1], runs[4]
     for x, y in zip(jax.tree.leaves(b1), jax.tree.leaves(b4)):
       np.testing.assert_array_equal(x, y)
@@ -53,11 +56,13 @@ SCRIPT = textwrap.dedent("""
     for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p4)):
       np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
 
-    # The whole loop on 4 devices: a run, then a resume from its checkpoint.
+    # The whole loop on 4 devices, resuming from a checkpoint of the state above (restored sharded).
+    from sats_jax.model import checkpoints as ckpt
     work = tempfile.mkdtemp()
-    T.train_and_evaluate(cfg, examples, work, steps=2, progress=False)
-    resumed = T.train_and_evaluate(cfg, examples, work, steps=3, progress=False)
-    assert resumed.start_step == 2 and int(resumed.state.step) == 3 and resumed.eval_metrics["examples"] > 0
+    ckpt.save(ckpt.manager(work), 3, last_state, cfg)
+    resumed = T.train_and_evaluate(cfg, examples, work, steps=5, progress=False)
+    assert resumed.start_step == 3 and int(resumed.state.step) == 5 and resumed.eval_metrics["examples"] > 0
+    assert len(resumed.state.params["encoder"]["conv0"]["kernel"].sharding.device_set) == 4
     try:
       T.train_and_evaluate(cfg, examples, tempfile.mkdtemp(), steps=1, batch_size=6, progress=False)
       raise AssertionError("batch 6 on 4 devices must be refused")

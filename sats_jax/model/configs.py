@@ -11,11 +11,16 @@ of 2048 then 96 units and 3 transposed convolutions of 128 5x5 filters; Adam
   # benchmarks/results/train_throughput_<device>.json (not yet measured here).
 
 ``small`` keeps the structure (3 conv + pool, 2-layer MLPs, a 4-layer LSTM, 3
-transposed convs, c = 10, L = 20) with fewer filters and units on 32x32 frames,
-so it trains on a CPU in minutes (a few hundred steps of batch 16; it learns the
-future actions of the autopilot's sequence types well before their pixels)::
+transposed convs, c = 10, L = 20) with fewer filters and units, 3x3 kernels
+(the 5x5 transposed convs cost 4.5x as much on a CPU) and 32x32 frames, and
+Adam at lr 1e-3, so it trains on a CPU in minutes: about 0.9 s per step of
+batch 8 on 2 busy cores, so its 600 steps take 9-15 minutes.  Measured so far:
+on the toy world (``model.toy``) the 4-layer LSTM leaves its initial plateau
+(future-action accuracy ~0.4) after 200-300 steps; 30 steps on a 32x32 gm
+dataset of 88 episodes gave held-out action accuracy 0.52 (a smoke run, not a
+result)::
 
-  sats train --data data/gm32 --config small --workdir runs/gm_small --steps 300
+  sats train --data data/gm32 --config small --workdir runs/gm_small
 
 ``get_config(name, **overrides)`` returns a ``Config`` (``model`` and ``train``);
 overrides name fields of either (``image_size=(64, 64)``, ``batch_size=8``).

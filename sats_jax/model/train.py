@@ -20,6 +20,14 @@ on device from the replicated source arrays (one jit, its output sharded like
 the step's input).  So a run restarted from its checkpoint at step s sees the
 same batches as one that never stopped, and ends with the same parameters.
 
+The held-out split does not depend on ``seed`` (it is the data's 80/20 split
+with seed 0), so runs of different seeds are evaluated on the same windows.
+
+Multi-host: every process loads the whole dataset (the source arrays are
+replicated), computes the same batch ids and runs the same jitted functions;
+only process 0 writes ``metrics.jsonl``, the curve and ``config.json``; orbax
+saves from all.  This path has not been run on more than one host yet.
+
 Numerics.  Params and Adam are float32; ``ModelConfig.dtype = "bfloat16"``
 runs the convs, dense layers and LSTM gates in bfloat16 (the loss's softmax in
 float32).
@@ -140,10 +148,18 @@ class Steps(NamedTuple):
 
 
 @functools.lru_cache(maxsize=8)
+def _jitted_init(model_config: ModelConfig, shardings: Shardings) -> Callable:
+  # Adam's initial state (zero moments, count 0) does not depend on its hyperparameters.
+  config = Config("", model_config, TrainConfig())
+  rep = shardings.replicated
+  return jax.jit(functools.partial(create_train_state, config), in_shardings=rep, out_shardings=rep)
+
+
+@functools.lru_cache(maxsize=8)
 def _jitted_steps(step_config: Config, shardings: Shardings) -> Steps:
   rep = shardings.replicated
   return Steps(
-      init=jax.jit(functools.partial(create_train_state, step_config), in_shardings=rep, out_shardings=rep),
+      init=_jitted_init(step_config.model, shardings),
       train_step=jit_train_step(train_step_fn(step_config), shardings),
       eval_step=jax.jit(E.eval_step_fn(step_config.model, step_config.train.action_weight),
                         in_shardings=(rep, shardings.batch), out_shardings=rep))
