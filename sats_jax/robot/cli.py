@@ -116,8 +116,8 @@ def add_robot_commands(subparsers) -> None:
   emulate.add_argument("--time-scale", type=_positive, default=1.0,
                        help="wall seconds per nominal second of motion (0.01 = 100x faster)")
   emulate.add_argument("--watchdog-ms", type=int, default=3000, help="stop motions after this silence; 0 = off")
-  emulate.add_argument("--world", choices=("none", "toy"), default="none",
-                       help="simulated world behind the camera (FRAME): none or toy")
+  emulate.add_argument("--world", choices=("none", "toy", "mujoco"), default="none",
+                       help="simulated world behind the camera (FRAME): none, toy or mujoco")
   emulate.set_defaults(func=_cmd_emulate)
 
   send = sub.add_parser("send", help="send actions to a crane and print where it ends up")

@@ -444,7 +444,8 @@ def serve(host: str = "127.0.0.1", port: int = P.DEFAULT_PORT, *, faults: str | 
     dof: 3 or 4.
     time_scale: wall seconds per nominal second of motion.
     watchdog_ms: the controller's watchdog, 0 for none.
-    world: ``none`` (no camera) or ``toy`` (``ToyWorld``).
+    world: ``none`` (no camera), ``toy`` (``ToyWorld``) or ``mujoco`` (the
+      MuJoCo crane, ``world_backend.WorldBackend``: gm with 4 DoF, real with 3).
     announce: where the listening line goes.
 
   Returns:
@@ -453,11 +454,16 @@ def serve(host: str = "127.0.0.1", port: int = P.DEFAULT_PORT, *, faults: str | 
   Raises:
     ValueError: for a bad fault spec, config or a wide address without token.
   """
-  if world not in ("none", "toy"):
-    raise ValueError(f"unknown world {world!r}: give none or toy")
+  if world not in ("none", "toy", "mujoco"):
+    raise ValueError(f"unknown world {world!r}: give none, toy or mujoco")
   config = C.ControllerConfig(dof=dof, watchdog_ms=watchdog_ms, token=token, time_scale=time_scale)
-  emu = Emulator(host, port, config=config, faults=FaultSpec.parse(faults),
-                 backend=ToyWorld() if world == "toy" else None)
+  backend = None
+  if world == "toy":
+    backend = ToyWorld()
+  elif world == "mujoco":
+    from sats_jax.robot.world_backend import WorldBackend  # pylint: disable=g-import-not-at-top
+    backend = WorldBackend("gm" if dof == 4 else "real")
+  emu = Emulator(host, port, config=config, faults=FaultSpec.parse(faults), backend=backend)
   emu.bind()
   bound_host, bound_port = emu.address
   announce(f"sats robot emulator: protocol {P.PROTOCOL_VERSION}, dof {dof}, listening on "
