@@ -7,39 +7,20 @@ timed from the third call (the second can recompile on weak types).
 
 from __future__ import annotations
 
-import datetime
 import os
 import statistics
-import subprocess
-import sys
 import time
 
 import jax
 
 from sats_jax import fileio
+from sats_jax import provenance
 
 
-def device_kind() -> str:
-  d = jax.devices()[0]
-  return d.device_kind if d.platform != "cpu" else "cpu"
-
-
-def device_slug() -> str:
-  return "".join(c if c.isalnum() else "_" for c in device_kind().lower()).strip("_")
-
-
-def git_commit() -> str:
-  """HEAD (with -dirty for modified tracked files), or $SATS_GIT_COMMIT where the tree has no .git."""
-  if os.environ.get("SATS_GIT_COMMIT"):
-    return os.environ["SATS_GIT_COMMIT"]
-  try:
-    out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                         cwd=os.path.dirname(os.path.abspath(__file__)))
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                           text=True, cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
-    return out.stdout.strip() + ("-dirty" if dirty else "")
-  except (OSError, subprocess.CalledProcessError):
-    return os.environ.get("SATS_GIT_COMMIT", "unknown")
+device_kind = provenance.device_kind
+device_slug = provenance.device_slug
+git_commit = provenance.git_commit
+header = provenance.header
 
 
 def timed(fn, *args, repeats: int = 5, warmup: int = 2):
@@ -55,17 +36,6 @@ def timed(fn, *args, repeats: int = 5, warmup: int = 2):
     out = jax.block_until_ready(fn(*args))
     times.append(time.perf_counter() - t0)
   return first, statistics.median(times), out
-
-
-def header() -> dict:
-  return {
-      "command": " ".join(["python"] + sys.argv),
-      "git_commit": git_commit(),
-      "device_kind": device_kind(),
-      "device_count": jax.device_count(),
-      "jax_version": jax.__version__,
-      "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-  }
 
 
 def write_results(path: str, results: dict) -> None:

@@ -10,47 +10,21 @@ a CPU toy run is never mistaken for the paper comparison.
 
 from __future__ import annotations
 
-import datetime
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
 
 from sats_jax import fileio
+from sats_jax import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
 QUICK_RESULTS = ROOT / "out" / "experiments"
 
 
-def device_kind() -> str:
-  d = jax.devices()[0]
-  return d.device_kind if d.platform != "cpu" else "cpu"
-
-
-def git_commit() -> str:
-  """HEAD (with -dirty for modified tracked files), or $SATS_GIT_COMMIT where the tree has no .git."""
-  if os.environ.get("SATS_GIT_COMMIT"):
-    return os.environ["SATS_GIT_COMMIT"]
-  try:
-    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=ROOT)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                           text=True, cwd=ROOT).stdout.strip()
-    return head.stdout.strip() + ("-dirty" if dirty else "")
-  except (OSError, subprocess.CalledProcessError):
-    return "unknown"
-
-
 def header(quick: bool) -> dict:
   return {
-      "command": " ".join(["python"] + sys.argv),
-      "git_commit": git_commit(),
-      "device_kind": device_kind(),
-      "device_count": jax.device_count(),
-      "jax_version": jax.__version__,
-      "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+      **provenance.header(),
       "quick": quick,
       **({"note": "--quick: tiny settings to check the runner; NOT a comparison with the paper"} if quick else {}),
   }

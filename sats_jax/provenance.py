@@ -1,0 +1,51 @@
+"""Where a number came from: the command, git commit, device kind and date of a run.
+
+Every results JSON (benchmarks and experiments) starts with ``header()``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def device_kind() -> str:
+  d = jax.devices()[0]
+  return d.device_kind if d.platform != "cpu" else "cpu"
+
+
+def device_slug() -> str:
+  """``device_kind()`` as a file-name part, e.g. ``nvidia_h100_80gb_hbm3``."""
+  return "".join(c if c.isalnum() else "_" for c in device_kind().lower()).strip("_")
+
+
+def git_commit() -> str:
+  """HEAD (with -dirty for modified tracked files), or $SATS_GIT_COMMIT where the tree has no .git."""
+  if os.environ.get("SATS_GIT_COMMIT"):
+    return os.environ["SATS_GIT_COMMIT"]
+  try:
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=ROOT)
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                           text=True, cwd=ROOT).stdout.strip()
+    return head.stdout.strip() + ("-dirty" if dirty else "")
+  except (OSError, subprocess.CalledProcessError):
+    return "unknown"
+
+
+def header() -> dict:
+  """command, git_commit, device_kind, device_count, jax_version, date (UTC)."""
+  return {
+      "command": " ".join(["python"] + sys.argv),
+      "git_commit": git_commit(),
+      "device_kind": device_kind(),
+      "device_count": jax.device_count(),
+      "jax_version": jax.__version__,
+      "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+  }
