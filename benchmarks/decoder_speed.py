@@ -15,9 +15,6 @@ apart as compile time.  Writes ``benchmarks/results/decoder_speed_<device>.json`
 from __future__ import annotations
 
 import argparse
-import datetime
-import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sats_jax import fileio
+from sats_jax import provenance
 from sats_jax.decode import decode, decode_batch, decode_reference, synthetic
 
 FULL = dict(height=64, width=64, length=20, k=5, robots=(64, 1024))
@@ -56,20 +54,6 @@ def _tile(pool: jax.Array, robots: int) -> jax.Array:
 
 def _ms(times: np.ndarray, q: float) -> float:
   return float(np.percentile(times, q) * 1e3)
-
-
-def _device_name() -> tuple[str, str]:
-  device = jax.devices()[0]
-  kind = device.device_kind if device.platform != "cpu" else "cpu"
-  return kind, re.sub(r"[^a-z0-9]+", "_", kind.lower()).strip("_") or "unknown"
-
-
-def _git_commit() -> str:
-  try:
-    return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                          cwd=Path(__file__).resolve().parent).stdout.strip()
-  except (OSError, subprocess.CalledProcessError):
-    return "unknown"
 
 
 def run(sizes: dict, repeats: int, reference_repeats: int, eps: float) -> dict:
@@ -103,10 +87,7 @@ def run(sizes: dict, repeats: int, reference_repeats: int, eps: float) -> dict:
                            robots_per_s=robots / float(np.median(times)))
     del batch_t, batch_s
 
-  kind, _ = _device_name()
   return {
-      "device_kind": kind,
-      "jax_version": jax.__version__,
       "sizes": dict(height=sizes["height"], width=sizes["width"], length=sizes["length"], k=k,
                     eps=eps, beam_per_state=k, states=10),
       "jax_p50_ms": _ms(jax_times, 50),
@@ -137,13 +118,10 @@ def main(argv=None) -> int:
   args = parser.parse_args(argv)
   sizes = QUICK if args.quick else FULL
   results = run(sizes, args.repeats, args.reference_repeats, args.eps)
-  _, tag = _device_name()
   out = args.out or Path(__file__).resolve().parent / "results" / (
-      f"decoder_speed_{tag}{'_quick' if args.quick else ''}.json")
-  results.update(
-      command="python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:])),
-      git_commit=_git_commit(),
-      date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+      f"decoder_speed_{provenance.device_slug()}{'_quick' if args.quick else ''}.json")
+  results = {**provenance.header(), **results,
+             "command": "python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))}
   out.parent.mkdir(parents=True, exist_ok=True)
   fileio.write_json(out, results)
   print(f"jax {results['jax_p50_ms']:.2f} ms p50, reference {results['reference_p50_ms']:.1f} ms p50, "

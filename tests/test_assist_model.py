@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from sats_jax.assist import assistant as AS
-from sats_jax.assist import cli
+from sats_jax import cli  # the sats command (assist registers demo, suggest, evaluate on it)
 from sats_jax.assist import demo
 from sats_jax.assist import mission as M
 from sats_jax.assist import operators as O
@@ -125,18 +125,18 @@ def test_cli_evaluate_car_and_demo(checkpoint, tmp_path, capsys):
 
 
 def test_cli_suggest_writes_json_and_png(checkpoint, tmp_path, capsys):
-  from sats_jax import cli as main_cli                      # pylint: disable=g-import-not-at-top
+
   from sats_jax.data import generate as G                   # pylint: disable=g-import-not-at-top
   data = tmp_path / "data"
   G.generate(G.GenerateConfig(dataset="real", instances=1, backend="cpu", image_size=16), data, progress=False)
   out = tmp_path / "sg"
   args = ["suggest", "--checkpoint", str(checkpoint), "--data", str(data), "--episode", "0", "--out", str(out)]
-  assert main_cli.main(args + ["--t", "5"]) == 0
+  assert cli.main(args + ["--t", "5"]) == 0
   payload = json.loads((out / "suggestions.json").read_text())
   assert len(payload["probs"]) == 5 and np.array(payload["actions"]).shape == (5, TINY.model.L)
   assert np.array(payload["images"]).shape == (5, TINY.model.L, 16, 16)
   assert payload["probs"] == sorted(payload["probs"], reverse=True)
   assert payload["ground_truth_actions"] and (out / "suggestions.png").stat().st_size > 0
   capsys.readouterr()
-  assert main_cli.main(args[:-2] + ["--out", str(tmp_path / "bad"), "--t", "1"]) == 2   # t < c
+  assert cli.main(args[:-2] + ["--out", str(tmp_path / "bad"), "--t", "1"]) == 2   # t < c
   assert "--t must be in" in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -46,7 +46,7 @@ def test_an_unreachable_crane_exits_1(capsys):
 
 def test_emulate_send_status_end_to_end(capsys):
   emulator = subprocess.Popen(
-      [sys.executable, "-m", "sats_jax.robot.cli", "robot", "emulate", "--port", "0", "--time-scale", "0.01"],
+      [sys.executable, "-m", "sats_jax.cli", "robot", "emulate", "--port", "0", "--time-scale", "0.01"],
       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
   try:
     banner = emulator.stdout.readline()

@@ -3,7 +3,6 @@
 ``add_assist_commands(subparsers)`` registers both on the main ``sats``
 parser (each ``func(args)`` returns the exit code: 0 success, 2 bad input,
 printed as ``sats <cmd>: error: ...`` on stderr, 1 anything else).
-``python -m sats_jax.assist.cli ...`` runs them alone.
 """
 
 from __future__ import annotations
@@ -127,15 +126,3 @@ def add_assist_commands(subparsers) -> None:
                    help="the simulated operator's assumptions (default visual)")
   car.add_argument("--json", default=None, help="also write the result as JSON here")
   ev.set_defaults(func=_cmd_evaluate)
-
-
-def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="sats")
-  sub = parser.add_subparsers(dest="command", required=True)
-  add_assist_commands(sub)
-  args = parser.parse_args(argv)
-  return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-  sys.exit(main())

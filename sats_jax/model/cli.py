@@ -3,8 +3,7 @@
 ``add_model_commands(subparsers)`` registers it on the main ``sats`` parser
 (``func`` returns the exit code: 0 success, 2 bad input: data, config or
 workdir, 1 training failed: a non-finite loss).  Errors are printed as
-``sats train: error: <cause>`` on stderr.  ``python -m sats_jax.model.cli train
-...`` runs it alone.
+``sats train: error: <cause>`` on stderr.
 """
 
 from __future__ import annotations
@@ -67,15 +66,3 @@ def add_model_commands(subparsers) -> None:
   p.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
   p.set_defaults(func=_cmd_train)
-
-
-def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="sats")
-  sub = parser.add_subparsers(dest="command", required=True)
-  add_model_commands(sub)
-  args = parser.parse_args(argv)
-  return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-  sys.exit(main())

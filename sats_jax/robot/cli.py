@@ -4,7 +4,7 @@
 parser (each sets ``func``, which returns the exit code: 0 success, 2 bad
 input, 1 a crane or link failure).  Each handler parses, calls one library
 function (``emulator.serve``, ``client.send_actions``, ``client.read_status``)
-and prints.  ``python -m sats_jax.robot.cli robot ...`` runs them alone.
+and prints.
 """
 
 from __future__ import annotations
@@ -130,15 +130,3 @@ def add_robot_commands(subparsers) -> None:
   status = sub.add_parser("status", help="print a crane's positions, magnet, busy flag and last error")
   _link_arguments(status)
   status.set_defaults(func=_cmd_status)
-
-
-def main(argv=None) -> int:
-  """``python -m sats_jax.robot.cli robot ...`` (the same as ``sats robot ...``)."""
-  parser = argparse.ArgumentParser(prog="sats")
-  add_robot_commands(parser.add_subparsers(dest="command", required=True))
-  args = parser.parse_args(argv)
-  return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-  sys.exit(main())
