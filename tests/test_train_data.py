@@ -13,7 +13,7 @@ import pytest
 
 from sats_jax.data import store
 from sats_jax.model import checkpoints as ckpt
-from sats_jax.model import cli
+from sats_jax import cli  # the sats command (model registers train on it)
 from sats_jax.model import configs as C
 from sats_jax.model import toy
 from sats_jax.model import train as T
