@@ -1,0 +1,218 @@
+"""One robot's prediction per new frame, on device: streaming model -> transitions -> decoder.
+
+``predictor.ModelPredictor`` takes whole windows and re-encodes all ``c``
+frames on every call, and the assistant then decodes in a second call.  A
+robot loop that wants suggestions after every action (the paper's ~250 ms,
+our target 2 ms p50 on one H100) calls ``step`` instead: one jitted function
+that
+
+1. encodes ONLY the new frame and shifts it into the robot's buffer of encoded
+   features (``sats_jax.model.incremental``),
+2. runs the LSTM over the ``c`` buffered steps and predicts the ``L`` rows,
+3. turns them into the decoder's inputs exactly as ``predictor`` does
+   (``transition_probs``, ``init_states_from(seg, last action)``), and
+4. decodes them (``sats_jax.decode.decode``),
+
+with nothing going back to the host in between.  The composition lives here,
+in the assist layer, because the model must not import the decoder (data flows
+model -> decoder -> operator); ``predictor.py`` is this layer's other adapter
+to the model and ``assistant.py`` already imports both.
+
+* ``step(params, state, frame, action, seg, *, config, k, eps) -> (state,
+  Suggestions)``: push + predict + decode, the call per new frame;
+* ``predict_and_decode(params, state, seg, ...) -> Suggestions``: the same on the
+  buffer as it is (no push);
+* ``step_batch``: ``step`` vmapped over robots (``chunk`` bounds the robots in
+  flight at once: the transitions of 1024 robots at 64x64, L = 20 are 33 GB);
+* ``predict_window_and_decode(params, frames, actions, seg, ...)``: the same
+  prediction from a whole window without reuse (all ``c`` frames encoded), in
+  one jit too: the baseline the benchmark compares with.
+
+``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
+state the first transition starts from is ``acss(seg, last pushed action)``,
+the convention of ``sats_jax.data.windows``.  Until ``c`` pairs were pushed
+the window is not full and every suggestion row is invalid (the contract's
+fill: ``valid`` False, ``probs`` 0, ``actions`` -1, zero images and waypoints).
+
+Each jitted entry point traces once per (config, k, beam_per_state, shapes):
+``eps`` is always passed as a float32 array, so a new value does not
+retrace; ``trace_counts()`` tells how often each was traced.
+"""
+
+from __future__ import annotations
+
+import collections
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from sats_jax import decode as dec
+from sats_jax.assist.predictor import init_states_from
+from sats_jax.model import incremental, network
+from sats_jax.model.configs import ModelConfig
+from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
+
+_TRACES: collections.Counter = collections.Counter()
+_STATIC = ("config", "k", "beam_per_state")
+
+
+def trace_counts() -> dict[str, int]:
+  """How many times each jitted entry point was traced in this process (name -> count)."""
+  return dict(_TRACES)
+
+
+def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
+  """All rows invalid (the contract's fill values) where ``ready`` is False; unchanged where True."""
+  valid = suggestions.valid & ready
+  return suggestions.replace(
+      actions=jnp.where(valid[..., None], suggestions.actions, dec.INVALID_ACTION),
+      probs=jnp.where(valid, suggestions.probs, 0.0),
+      images=jnp.where(valid[..., None, None, None], suggestions.images, 0.0),
+      waypoints=jnp.where(valid[..., None, None], suggestions.waypoints, 0.0),
+      valid=valid)
+
+
+def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state):
+  """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do)."""
+  transitions = network.transition_probs(transition_logits)
+  init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
+  return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state)
+
+
+def _predict(params, state, seg, eps, *, config, k, beam_per_state):
+  _, transition_logits = incremental.window_logits(params, state, config=config)
+  suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state)
+  return mask_unready(suggestions, is_ready(state))
+
+
+def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state):
+  state = incremental.push(params, state, frame, action, config=config)
+  return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state):
+  _TRACES["predict_and_decode"] += 1  # a Python side effect: runs once per trace
+  return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state):
+  _TRACES["step"] += 1
+  return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC + ("chunk",))
+def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, chunk):
+  _TRACES["step_batch"] += 1
+
+  def one(inputs):
+    state, frame, action, seg = inputs
+    return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+
+  inputs = (states, frames, actions, segs)
+  if chunk is None or chunk >= frames.shape[0]:
+    return jax.vmap(one)(inputs)
+  return jax.lax.map(one, inputs, batch_size=chunk)  # vmap over chunks of robots, the chunks in sequence
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _window_jit(params, frames, actions, seg, eps, *, config, k, beam_per_state):
+  _TRACES["predict_window_and_decode"] += 1
+  _, transition_logits = network.SatsNetwork(config).apply({"params": params}, frames, actions)
+  return _decode_logits(transition_logits, seg, actions[-1], eps, k=k, beam_per_state=beam_per_state)
+
+
+def _eps(eps):
+  # One dtype whatever the caller passes (a Python float, a NumPy scalar), so a
+  # new value never starts a new trace.
+  return jnp.asarray(eps, jnp.float32)
+
+
+def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
+                       beam_per_state: int | None = None) -> dec.Suggestions:
+  """Suggestions from the buffered window (jitted; no push).
+
+  Args:
+    params: the network's params (the ``params`` collection).
+    state: the robot's ``StreamState``.
+    seg: [H, W] uint8 segmentation of the frame pushed last.
+    config: the network's ``ModelConfig`` (static).
+    k: suggestions (static).
+    eps: the decoder's fork threshold (traced: a new value does not retrace).
+    beam_per_state: the decoder's branches per FG state (static; default k).
+
+  Returns:
+    ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
+    ``waypoints [k, L, 2]``, ``valid [k]``); all invalid until ``is_ready(state)``.
+  """
+  return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
+                      beam_per_state=beam_per_state)
+
+
+def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
+         beam_per_state: int | None = None) -> tuple[StreamState, dec.Suggestions]:
+  """The call per new frame: push (encode one frame) + predict + decode, one jit.
+
+  Args:
+    params: the network's params.
+    state: the robot's ``StreamState``.
+    frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
+    action: [] int, that action.
+    seg: [H, W] uint8 segmentation of ``frame``.
+    config, k, eps, beam_per_state: as for ``predict_and_decode``.
+
+  Returns:
+    ``(new state, Suggestions)``; the suggestions are those of
+    ``predict_and_decode`` on the new state.
+  """
+  return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
+                   jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state)
+
+
+def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
+               beam_per_state: int | None = None, chunk: int | None = None) -> tuple[StreamState, dec.Suggestions]:
+  """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
+
+  Args:
+    params: the network's params, shared by the robots.
+    states: ``StreamState`` with a leading [B] (``jax.vmap(lambda _: init_stream(config))``
+      or a stack of single states).
+    frames: [B, H, W, 3] uint8.
+    actions: [B] int.
+    segs: [B, H, W] uint8.
+    config, k, eps, beam_per_state: as for ``step``, shared by the batch.
+    chunk: at most this many robots in flight at once (static; None: all B).
+      The chunks run one after the other inside the same call, which bounds
+      the memory of the [chunk, L, H, W, S, S] transitions.
+
+  Returns:
+    ``(new states, Suggestions)``, each with a leading [B].
+  """
+  return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
+                         jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
+                         beam_per_state=beam_per_state, chunk=chunk)
+
+
+def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
+  """``init_stream`` for ``robots`` robots (a leading [B] on every field)."""
+  return jax.tree.map(lambda x: jnp.broadcast_to(x, (robots,) + x.shape), init_stream(config))
+
+
+def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
+                              beam_per_state: int | None = None) -> dec.Suggestions:
+  """The same prediction from a whole window, without reuse: all c frames encoded (one jit).
+
+  Args:
+    params: the network's params.
+    frames: [c, H, W, 3] uint8, the window ``f[t-c .. t-1]``, oldest first.
+    actions: [c] int, ``a[t-c .. t-1]``.
+    seg: [H, W] uint8 segmentation of ``frames[-1]``.
+    config, k, eps, beam_per_state: as for ``predict_and_decode``.
+
+  Returns:
+    ``Suggestions``.
+  """
+  return _window_jit(params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
+                     jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state)

@@ -1,0 +1,148 @@
+"""The network N as a stream: encode each frame once, keep the last c features.
+
+A robot shows one new frame per action, and a prediction needs the last ``c``
+(frame, action) pairs.  ``SatsNetwork.__call__`` encodes all ``c`` frames on
+every call, although ``c - 1`` of them were encoded by the previous call: in
+``paper`` the encoder is most of a window's FLOPs (three 5x5 convolutions of
+128 filters per frame).  This module keeps a buffer of the encoded features
+instead, so a new step encodes ONE frame:
+
+* ``init_stream(config) -> StreamState``: an empty buffer (a new task);
+* ``push(params, state, frame, action, *, config) -> StreamState``: encodes
+  ``frame`` (``SatsNetwork.encode`` on one frame) and shifts it and ``action``
+  into the buffer, the oldest pair out;
+* ``window_logits(params, state, *, config) -> (action_logits [L, A],
+  transition_logits [L, H, W, S, S])``: ``observe_sequence`` over the ``c``
+  buffered steps from ``initial_carry``, then ``predict``.  Once ``c`` pairs
+  were pushed (``is_ready``) this is ``SatsNetwork.__call__`` on the window of
+  the last ``c`` pushed frames and actions, up to float rounding of the
+  encoder's batch size (tested to 1e-5 in float32).
+
+The window convention is ``sats_jax.data.windows``'s and ``assist.predictor``'s:
+push ``(f[i], a[i])``, the frame shown when action ``i`` was issued, so after
+pushing step ``t - 1`` the buffer holds ``f[t-c .. t-1]`` and ``a[t-c .. t-1]``,
+oldest first, and the prediction is of ``a[t ..]``.
+
+Why the LSTM is not carried over too: the network was trained on windows that
+start from the zero carry, so the LSTM must re-run the ``c`` observed steps
+from ``initial_carry`` each time (c steps of small matmuls; the encoder's
+convolutions are what is saved).  Why a shift and not a ring index: the buffer
+is ``c x F`` numbers (960 in ``paper``), so shifting it costs nothing next to
+one encoder pass, and it stays oldest-first, which is the order
+``observe_sequence`` reads.
+
+Everything here is pure and written for ONE robot: ``jax.jit`` it with
+``config`` static, ``jax.vmap`` it over robots (``state``, ``frame`` and
+``action`` mapped, ``params`` not).  The features are kept in the compute
+dtype (``config.dtype``), as ``encode`` returns them inside ``__call__``, so a
+bfloat16 config streams exactly what its full forward computes.  This module
+does not import the decoder (``sats_jax.decode`` is downstream of the model);
+``sats_jax.assist.streaming`` composes the two into one jitted step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from sats_jax.model import network
+from sats_jax.model.configs import ModelConfig
+
+
+class StreamState(NamedTuple):
+  """One robot's observation buffer (a batch of robots adds a leading [B] to every field)."""
+  features: jax.Array  # [c, F] compute dtype: encoded frames of the last c pushes, oldest first
+  actions: jax.Array   # [c] int32: the actions issued at those frames
+  count: jax.Array     # [] int32: pushes since init_stream (the buffer is full when >= c)
+
+
+def init_stream(config: ModelConfig) -> StreamState:
+  """An empty buffer: zero features, action 0, nothing pushed yet.
+
+  Args:
+    config: the network's ``ModelConfig``.
+
+  Returns:
+    A ``StreamState`` with ``count`` 0.
+  """
+  return StreamState(
+      features=jnp.zeros((config.c, config.visual_features), network.compute_dtype(config)),
+      actions=jnp.zeros((config.c,), jnp.int32),
+      count=jnp.zeros((), jnp.int32))
+
+
+def is_ready(state: StreamState) -> jax.Array:
+  """[] bool: at least c pairs were pushed, so the buffer is a full window."""
+  return state.count >= state.actions.shape[-1]
+
+
+def encode_frame(params, frame, *, config: ModelConfig) -> jax.Array:
+  """``SatsNetwork.encode`` on one frame.
+
+  Args:
+    params: the network's params (the ``params`` collection).
+    frame: [H, W, 3] uint8.
+    config: the network's ``ModelConfig`` (static).
+
+  Returns:
+    [F] features in the compute dtype.
+  """
+  frames = jnp.asarray(frame, jnp.uint8)[None]
+  features = network.SatsNetwork(config).apply({"params": params}, frames, method=network.SatsNetwork.encode)
+  return features[0]
+
+
+def push_features(state: StreamState, features, action) -> StreamState:
+  """Shifts already-encoded ``features`` [F] and ``action`` [] into the buffer (the oldest pair out)."""
+  return StreamState(
+      features=jnp.concatenate([state.features[1:], features.astype(state.features.dtype)[None]], axis=0),
+      actions=jnp.concatenate([state.actions[1:], jnp.asarray(action, jnp.int32).reshape(1)], axis=0),
+      count=state.count + 1)
+
+
+def push(params, state: StreamState, frame, action, *, config: ModelConfig) -> StreamState:
+  """Encodes ONLY the new frame and shifts it into the buffer.
+
+  Args:
+    params: the network's params.
+    state: the robot's buffer.
+    frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
+    action: [] int, the action issued (an index into G F B L R D P N).
+    config: the network's ``ModelConfig`` (static).
+
+  Returns:
+    The new ``StreamState`` (``count`` + 1).
+  """
+  return push_features(state, encode_frame(params, frame, config=config), action)
+
+
+def window_carry(params, state: StreamState, *, config: ModelConfig) -> network.RecurrentState:
+  """The LSTM carry after the c buffered steps, from ``initial_carry`` (as ``__call__`` does)."""
+  return network.SatsNetwork(config).apply(
+      {"params": params}, network.initial_carry(config), state.features, state.actions,
+      method=network.SatsNetwork.observe_sequence)
+
+
+def window_logits(params, state: StreamState, *, config: ModelConfig):
+  """The network's output on the buffered window: observe the c steps, then predict.
+
+  Args:
+    params: the network's params.
+    state: a buffer with ``is_ready(state)`` (before that the window is
+      zero-padded at the oldest end and the output means nothing).
+    config: the network's ``ModelConfig`` (static).
+
+  Returns:
+    ``(action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute
+    dtype)``, as ``SatsNetwork.__call__`` on the window.
+  """
+  carry = window_carry(params, state, config=config)
+  return network.SatsNetwork(config).apply({"params": params}, carry, method=network.SatsNetwork.predict)
+
+
+def step_logits(params, state: StreamState, frame, action, *, config: ModelConfig):
+  """``push`` then ``window_logits``: (new state, (action_logits, transition_logits))."""
+  state = push(params, state, frame, action, config=config)
+  return state, window_logits(params, state, config=config)

@@ -1,0 +1,174 @@
+"""The streaming predictor: the buffer of encoded frames equals the full forward on the same window.
+
+``sats_jax.model.incremental`` encodes each frame once and keeps the last c
+features; ``sats_jax.assist.streaming`` adds the decoder in one jit.  The
+oracle is the existing full path: ``SatsNetwork.__call__`` on the window of
+the last c pushed (frame, action) pairs for the logits, and what the
+assistant does (``ModelPredictor.predict`` then ``decode_batch``) for the
+suggestions.  A tiny network with random params on the CPU; float32 to 1e-5.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sats_jax import decode as dec
+from sats_jax.assist import predictor as PR
+from sats_jax.assist import streaming as ST
+from sats_jax.model import configs as C
+from sats_jax.model import incremental as INC
+from sats_jax.model import network as N
+
+TINY = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
+                    lstm_layers=2, lstm_features=32).model
+TOL = dict(rtol=1e-5, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def params():
+  return N.init_params(TINY, jax.random.key(0))
+
+
+def _episode(seed: int, steps: int, config=TINY):
+  """Random frames [n, H, W, 3] uint8, actions [n] int32 and segmentations [n, H, W] uint8 with an FG blob."""
+  rng = np.random.default_rng(seed)
+  h, w = config.image_size
+  frames = rng.integers(0, 256, (steps, h, w, 3), dtype=np.uint8)
+  actions = rng.integers(0, config.num_actions, (steps,)).astype(np.int32)
+  segs = rng.integers(0, 2, (steps, h, w)).astype(np.uint8)
+  for i in range(steps):
+    r, c = rng.integers(2, h - 6), rng.integers(2, w - 6)
+    segs[i, r:r + 4, c:c + 4] = 2
+  return frames, actions, segs
+
+
+def _pushed(params, frames, actions, config=TINY):
+  push = jax.jit(functools.partial(INC.push, config=config))
+  state = INC.init_stream(config)
+  for frame, action in zip(frames, actions):
+    state = push(params, state, frame, action)
+  return state
+
+
+def _full_logits(params, frames, actions, config=TINY):
+  return jax.jit(N.SatsNetwork(config).apply)({"params": params}, frames, actions)
+
+
+@pytest.mark.parametrize("steps", [3, 7])   # exactly c pushes, and more than c
+def test_window_logits_equal_the_full_forward_on_the_last_c(params, steps):
+  frames, actions, _ = _episode(steps, steps)
+  state = _pushed(params, frames, actions)
+  got = jax.jit(functools.partial(INC.window_logits, config=TINY))(params, state)
+  want = _full_logits(params, frames[-TINY.c:], actions[-TINY.c:])
+  np.testing.assert_allclose(got[0], want[0], **TOL)  # action logits [L, A]
+  np.testing.assert_allclose(got[1], want[1], **TOL)  # transition logits [L, H, W, S, S]
+  assert got[1].shape == (TINY.L, 16, 16, 10, 10) and got[1].dtype == jnp.float32
+
+
+def test_buffer_holds_exactly_the_last_c(params):
+  frames, actions, _ = _episode(1, 8)
+  encode = jax.jit(functools.partial(N.SatsNetwork(TINY).apply, method=N.SatsNetwork.encode))
+  for n in (1, 2, 3, 8):
+    state = _pushed(params, frames[:n], actions[:n])
+    assert int(state.count) == n and bool(INC.is_ready(state)) == (n >= TINY.c)
+    held = min(n, TINY.c)
+    np.testing.assert_array_equal(state.actions[TINY.c - held:], actions[n - held:n])
+    np.testing.assert_allclose(state.features[TINY.c - held:], encode({"params": params}, frames[n - held:n]),
+                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(state.features[:TINY.c - held], 0)   # not yet pushed: still empty
+    assert state.features.shape == (TINY.c, TINY.visual_features)
+
+
+def test_bfloat16_compute_streams_what_its_full_forward_computes(params):
+  config = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
+                        lstm_layers=2, lstm_features=32, dtype="bfloat16").model
+  frames, actions, _ = _episode(2, 5)
+  state = _pushed(params, frames, actions, config)        # float32 params, bfloat16 compute
+  assert state.features.dtype == jnp.bfloat16
+  got = jax.jit(functools.partial(INC.window_logits, config=config))(params, state)
+  want = _full_logits(params, frames[-3:], actions[-3:], config)
+  assert got[1].dtype == jnp.bfloat16
+  np.testing.assert_allclose(got[0], want[0], rtol=1e-2, atol=1e-2)
+  np.testing.assert_allclose(np.asarray(got[1], np.float32), np.asarray(want[1], np.float32), rtol=1e-2, atol=1e-2)
+
+
+def _assert_same_suggestions(got, want):
+  np.testing.assert_array_equal(got.valid, want.valid)
+  np.testing.assert_array_equal(got.actions, want.actions)
+  np.testing.assert_allclose(got.probs, want.probs, **TOL)
+  np.testing.assert_allclose(got.images, want.images, **TOL)
+  np.testing.assert_allclose(got.waypoints, want.waypoints, rtol=1e-5, atol=1e-4)
+
+
+def test_step_suggests_what_the_assistant_path_suggests(params):
+  frames, actions, segs = _episode(3, 6)
+  state = ST.init_stream(TINY)
+  for frame, action, seg in zip(frames, actions, segs):
+    state, got = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1)
+  window = frames[None, -3:], actions[None, -3:], segs[None, -1]
+  prediction = PR.ModelPredictor(params, TINY).predict(*window)   # the assistant: predict, then decode_batch
+  want = jax.tree.map(lambda x: x[0], dec.decode_batch(prediction.transitions, prediction.init_states, k=5, eps=0.1))
+  assert bool(got.valid.any())
+  _assert_same_suggestions(got, want)
+  _assert_same_suggestions(ST.predict_and_decode(params, state, segs[-1], config=TINY, k=5, eps=0.1), want)
+  no_reuse = ST.predict_window_and_decode(params, frames[-3:], actions[-3:], segs[-1], config=TINY, k=5, eps=0.1)
+  _assert_same_suggestions(no_reuse, want)
+
+
+def test_no_suggestions_before_the_window_is_full(params):
+  frames, actions, segs = _episode(4, 2)
+  state = ST.init_stream(TINY)
+  for frame, action, seg in zip(frames, actions, segs):
+    state, got = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1)
+    assert not bool(got.valid.any())
+    np.testing.assert_array_equal(got.actions, dec.INVALID_ACTION)
+    np.testing.assert_array_equal(got.probs, 0)
+    np.testing.assert_array_equal(got.images, 0)
+
+
+def test_step_traces_once(params):
+  frames, actions, segs = _episode(5, 5)
+  before = ST.trace_counts().get("step", 0)
+  state = ST.init_stream(TINY)
+  for i, eps in enumerate([0.1, 0.05, np.float64(0.2), np.float32(0.0), 0.1]):   # k=3: this test's own cache entry
+    state, out = ST.step(params, state, frames[i], int(actions[i]), segs[i], config=TINY, k=3, eps=eps)
+  jax.block_until_ready(out)
+  assert ST.trace_counts()["step"] - before == 1
+
+
+def test_vmap_over_robots_is_step_per_robot(params):
+  robots = 3
+  episodes = [_episode(10 + r, 4) for r in range(robots)]
+  frames, actions, segs = (np.stack([e[i] for e in episodes], axis=1) for i in range(3))   # [T, B, ...]
+  singles = [ST.init_stream(TINY) for _ in range(robots)]
+  batched = {chunk: ST.init_stream_batch(TINY, robots) for chunk in (None, 2)}   # 2: chunks of 2 and 1
+  before = ST.trace_counts().get("step_batch", 0)
+  for t in range(frames.shape[0]):
+    outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, k=5, eps=0.1)
+            for r in range(robots)]
+    singles = [o[0] for o in outs]
+    for chunk in batched:
+      batched[chunk], got = ST.step_batch(params, batched[chunk], frames[t], actions[t], segs[t], config=TINY,
+                                          k=5, eps=0.1, chunk=chunk)
+      for r in range(robots):
+        _assert_same_suggestions(jax.tree.map(lambda x: x[r], got), outs[r][1])
+        np.testing.assert_allclose(batched[chunk].features[r], singles[r].features, rtol=1e-6, atol=1e-6)
+  assert ST.trace_counts()["step_batch"] - before == 2   # one per chunk setting, none per call
+  assert bool(got.valid.any())
+
+
+def test_push_vmaps_over_robots(params):
+  frames, actions, _ = _episode(20, 3)      # 3 robots, one push each
+  states = jax.vmap(lambda _: INC.init_stream(TINY))(jnp.arange(3))
+  pushed = jax.jit(jax.vmap(functools.partial(INC.push, config=TINY), in_axes=(None, 0, 0, 0)))(
+      params, states, frames, actions)
+  for r in range(3):
+    one = _pushed(params, frames[r:r + 1], actions[r:r + 1])
+    np.testing.assert_allclose(pushed.features[r], one.features, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(pushed.actions[r], one.actions)
+  np.testing.assert_array_equal(pushed.count, 1)
