@@ -120,6 +120,46 @@ def test_jax_equals_reference(context, future):
   assert got.future_states.max() < NUM_ACSS
 
 
+def test_warm_start_window_by_hand():
+  """t = 1 with c = 2: one padded slot (NO_ACTION, frame f0), then the real G at f0."""
+  episodes = [hand_episode()]
+  packed = W.pack_episodes(episodes)
+  index = W.window_index(packed.length, context=2, min_context=1)
+  np.testing.assert_array_equal(index, [[0, 1], [0, 2], [0, 3], [0, 4]])
+  rgb = hand_episode()["rgb"]
+  for impl in ("jax", "numpy"):
+    if impl == "jax":
+      got = as_numpy(W.gather_windows(jax.device_put(packed), index[:, 0], index[:, 1], context=2, future=3))
+    else:
+      got = W.windows_reference(episodes, index, context=2, future=3)
+    np.testing.assert_array_equal(got.obs_actions[0], [W.NO_ACTION, G], err_msg=impl)
+    np.testing.assert_array_equal(got.obs_frames[0], rgb[[0, 0]], err_msg=impl)
+    np.testing.assert_array_equal(got.future_actions[0], [R, R, F], err_msg=impl)
+    np.testing.assert_array_equal(got.init_state[0], [[S_BG, 2], [S_RA, S_BG]], err_msg=impl)  # acss(f0, G)
+    for row, t in enumerate([2, 3, 4], start=1):   # the full windows are unchanged
+      np.testing.assert_array_equal(got.obs_actions[row], EXPECTED[t]["obs_actions"], err_msg=impl)
+
+
+@pytest.mark.parametrize("context,min_context", [(4, 1), (W.CONTEXT, 3)])
+def test_warm_start_jax_equals_reference(context, min_context):
+  lengths = [1, 2, context, context + 1, 9, 30]
+  episodes = [other_episode(t, seed=k, size=4) for k, t in enumerate(lengths)]
+  packed = W.pack_episodes(episodes)
+  index = W.window_index(packed.length, context=context, min_context=min_context)
+  assert len(index) == sum(max(0, t - min_context) for t in lengths)
+  assert index[:, 1].min() == min_context
+  got = as_numpy(W.gather_windows(jax.device_put(packed), index[:, 0], index[:, 1], context=context, future=5))
+  assert_windows_equal(got, W.windows_reference(episodes, index, context, 5))
+  assert (got.obs_actions[got.t < context] == W.NO_ACTION).any()
+  assert (got.obs_actions[got.t >= context] >= 0).all()
+
+
+def test_window_index_rejects_a_bad_min_context():
+  for bad in (0, 11):
+    with pytest.raises(ValueError, match="min_context"):
+      W.window_index([20], context=10, min_context=bad)
+
+
 def test_gather_traces_once():
   episodes = [other_episode(t, seed=t, size=4) for t in (12, 15, 30)]
   packed = jax.device_put(W.pack_episodes(episodes))

@@ -13,6 +13,11 @@ with ``context <= t <= T - 1``:
   init_state`` (``transition_pairs``): ``transitions[0]`` takes the current
   state to the first predicted step, and the action of the FG state reached by
   transition ``j`` is ``future_actions[j]``;
+* warm start: a window may also start early, ``min_context <= t < context``
+  (``window_index(..., min_context=m)``, m >= 1).  Observed slots before the
+  episode's start are padding: action ``NO_ACTION`` (-1; its one-hot is all
+  zeros) and the episode's first frame ``f[0]``.  So the model can suggest
+  right after the first command of a task instead of after ``c`` of them.
 * ``future_valid[j]`` is ``t + j <= T - 1``.  Past the end the targets are
   padding (they repeat the last valid step, so every value is a valid index)
   and the loss must mask them.  The frame after the last action, ``f[T]``, has
@@ -41,13 +46,14 @@ import numpy as np
 from sats_jax.actions import acss_state
 
 CONTEXT = 10  # c: observed steps (paper, section IV-E)
+NO_ACTION = -1  # an observed slot before the episode's start (warm-start windows)
 FUTURE = 20   # L: predicted steps
 
 
 class Windows(NamedTuple):
   """Training examples; a batch adds a leading [B] to every field."""
-  obs_actions: Any     # [c] int32 action indices a[t-c .. t-1]
-  obs_frames: Any      # [c, H, W, 3] uint8 frames f[t-c .. t-1] (normalize_frames is the model's)
+  obs_actions: Any     # [c] int32 action indices a[t-c .. t-1] (NO_ACTION before the start)
+  obs_frames: Any      # [c, H, W, 3] uint8 frames f[t-c .. t-1] (f[0] before the start)
   future_actions: Any  # [L] int32 a[t .. t+L-1] (padding past the end)
   future_valid: Any    # [L] bool t + j <= T - 1
   init_state: Any      # [H, W] int32 ACSS index acss(seg[t-1], a[t-1])
@@ -133,22 +139,29 @@ def pack_episodes(episodes, ids: Sequence[int] | None = None) -> PackedEpisodes:
   )
 
 
-def window_index(lengths, context: int = CONTEXT) -> np.ndarray:
-  """Every window (e, t), ``context <= t <= T_e - 1``, episode by episode, t ascending.
+def window_index(lengths, context: int = CONTEXT, min_context: int | None = None) -> np.ndarray:
+  """Every window (e, t), ``m <= t <= T_e - 1``, episode by episode, t ascending.
 
   Args:
     lengths: [E] actions per episode (``PackedEpisodes.length``), or a
       ``PackedEpisodes``; ``e`` indexes these episodes.
-    context: c, observed steps.  An episode with ``T_e <= c`` has no window.
+    context: c, observed steps.
+    min_context: m, the fewest real observed steps a window has (1 <= m <= c;
+      default c: full windows only).  Windows with ``t < c`` are warm-start
+      windows, padded before the episode's start (module docstring).  An
+      episode with ``T_e <= m`` has no window.
 
   Returns:
-    [N, 2] int32 rows (e, t), N = sum_e max(0, T_e - c).
+    [N, 2] int32 rows (e, t), N = sum_e max(0, T_e - m).
   """
+  first = context if min_context is None else int(min_context)
+  if not 1 <= first <= context:
+    raise ValueError(f"min_context must be in [1, c={context}], got {min_context}")
   if isinstance(lengths, PackedEpisodes):
     lengths = lengths.length
   lengths = np.asarray(lengths, np.int64).reshape(-1)
-  rows = [np.stack([np.full(t - context, e), np.arange(context, t)], axis=1)
-          for e, t in enumerate(lengths) if t > context]
+  rows = [np.stack([np.full(t - first, e), np.arange(first, t)], axis=1)
+          for e, t in enumerate(lengths) if t > first]
   if not rows:
     return np.zeros((0, 2), np.int32)
   return np.concatenate(rows).astype(np.int32)
@@ -194,9 +207,10 @@ def _window(packed: PackedEpisodes, episode, t, context: int, future: int) -> Wi
   """One example from packed episodes (no batch axis)."""
   start = packed.start[episode]
   length = packed.length[episode]
-  first = start + t - context
-  obs_actions = jax.lax.dynamic_slice(packed.actions, (first,), (context,))
-  obs_frames = jax.lax.dynamic_slice(packed.rgb, (first, 0, 0, 0), (context, *packed.rgb.shape[1:]))
+  obs_steps = t - context + jnp.arange(context, dtype=jnp.int32)   # < 0: before the start (padding)
+  obs_slots = start + jnp.maximum(obs_steps, 0)
+  obs_actions = jnp.where(obs_steps >= 0, packed.actions[obs_slots], NO_ACTION)
+  obs_frames = packed.rgb[obs_slots]
   steps = t + jnp.arange(future, dtype=jnp.int32)
   valid = steps < length
   slots = start + jnp.minimum(steps, length - 1)
@@ -224,7 +238,8 @@ def batch_windows(packed: PackedEpisodes, episode, t, *, context: int = CONTEXT,
     packed: ``PackedEpisodes`` (device arrays; NumPy works but is copied each call).
     episode: [B] int32 packed-episode positions (``window_index`` column 0).
     t: [B] int32 current times (column 1); each must satisfy
-      ``context <= t <= T - 1`` (not checked on device).
+      ``1 <= t <= T - 1`` (not checked on device); ``t < context`` is a
+      warm-start window, padded before the episode's start.
     context: c, static.
     future: L, static.
 
@@ -261,11 +276,13 @@ def windows_reference(episodes, index, context: int = CONTEXT, future: int = FUT
     a = np.asarray(ep["actions"], np.int32)
     seg = np.asarray(ep["seg"], np.int32)
     big_t = len(a)
-    assert context <= t <= big_t - 1, (e, t, big_t)
+    assert 1 <= t <= big_t - 1, (e, t, big_t)
     steps = [min(t + j, big_t - 1) for j in range(future)]
+    pad = max(context - t, 0)
+    rgb = np.asarray(ep["rgb"], np.uint8)
     examples.append(Windows(
-        obs_actions=a[t - context:t],
-        obs_frames=np.asarray(ep["rgb"], np.uint8)[t - context:t],
+        obs_actions=np.concatenate([np.full(pad, NO_ACTION, np.int32), a[max(t - context, 0):t]]),
+        obs_frames=np.concatenate([np.repeat(rgb[:1], pad, axis=0), rgb[max(t - context, 0):t]]),
         future_actions=a[steps],
         future_valid=np.array([t + j <= big_t - 1 for j in range(future)]),
         init_state=acss_state(seg[t - 1], a[t - 1]).astype(np.int32),
