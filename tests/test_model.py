@@ -159,6 +159,17 @@ def test_config_validation_and_json_round_trip():
   assert not C.incompatible_fields(C.get_config("paper").model, C.get_config("paper", dtype="bfloat16").model)
 
 
+def test_min_context_defaults_validation_and_old_configs():
+  assert C.get_config("paper").train.min_context == 1       # warm-start windows by default
+  with pytest.raises(ValueError, match="min_context"):
+    C.get_config("small", c=4, min_context=5)
+  with pytest.raises(ValueError, match="min_context"):
+    C.get_config("small", min_context=0)
+  old = C.get_config("small", c=6).to_dict()
+  del old["train"]["min_context"]                            # a config.json saved before the field
+  assert C.config_from_dict(old).train.min_context == 6      # reads as full windows only
+
+
 # --- the loss, by hand -------------------------------------------------------------------------
 
 def _toy_batch():

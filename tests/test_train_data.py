@@ -63,6 +63,30 @@ def test_trains_from_a_dataset_folder(tmp_path, dataset_dir):
   assert ckpt.latest_step(ckpt.manager(tmp_path / "run")) == 3
 
 
+def test_time_limit_stops_evaluated_and_checkpointed_and_resumes(tmp_path, dataset_dir):
+  from sats_jax.model import report
+  run = tmp_path / "run"
+  first = T.train_and_evaluate(TINY, str(dataset_dir), run, steps=6, progress=False, time_limit_s=0.0)
+  assert int(first.state.step) == 1 and first.eval_metrics["step"] == 1
+  assert ckpt.latest_step(ckpt.manager(run)) == 1
+  records = report.read_metrics(run)
+  assert all(r["elapsed_s"] >= 0 for r in records) and {r["split"] for r in records} == {"train", "eval"}
+  rest = T.train_and_evaluate(TINY, str(dataset_dir), run, steps=6, progress=False)
+  assert rest.start_step == 1 and int(rest.state.step) == 6
+
+
+def test_warm_start_windows_are_trained_on_but_not_evaluated(dataset_dir):
+  from sats_jax.model import input_pipeline as I
+  full_train, full_test = I.dataset_sources(str(dataset_dir), TINY.model)
+  warm_train, warm_test = I.dataset_sources(str(dataset_dir), TINY.model, min_context=1)
+  episodes = full_train.arrays[0].length
+  assert full_train.size == int(np.sum(np.maximum(episodes - 3, 0)))
+  assert warm_train.size == int(np.sum(np.maximum(episodes - 1, 0)))  # t = 1, 2 added per episode
+  assert warm_test.size == full_test.size                            # held-out: full windows only
+  batch = jax.jit(warm_train.gather)(warm_train.arrays, np.arange(4, dtype=np.int32))
+  assert (np.asarray(batch["obs_actions"])[0, :2] == -1).all()        # the first window is t = 1
+
+
 def test_incompatible_workdir_is_refused_untouched(tmp_path, dataset_dir):
   workdir = tmp_path / "run"
   T.train_and_evaluate(TINY, str(dataset_dir), workdir, steps=1, progress=False)

@@ -36,16 +36,20 @@ def _cmd_train(args) -> int:
     overrides["dtype"] = "bfloat16"
   if args.image_size is not None:
     overrides["image_size"] = args.image_size
+  for name in ("min_context", "learning_rate", "eval_every", "checkpoint_every", "eval_examples"):
+    if getattr(args, name) is not None:
+      overrides[name] = getattr(args, name)
   try:
     config = configs.get_config(args.config, **overrides)
     result = train.train_and_evaluate(config, args.data, args.workdir, steps=args.steps,
                                       batch_size=args.batch_size, seed=args.seed,
-                                      distributed=args.distributed, progress=not args.quiet)
+                                      distributed=args.distributed, progress=not args.quiet,
+                                      time_limit_s=args.time_limit)
   except (ValueError, store.DatasetError, FileNotFoundError, NotADirectoryError, PermissionError) as e:
     return _fail(str(e), 2)
   except train.TrainingError as e:
     return _fail(str(e), 1)
-  summary = {"step": result.config.train.steps, "train": result.train_metrics, "eval": result.eval_metrics}
+  summary = {"step": int(result.state.step), "train": result.train_metrics, "eval": result.eval_metrics}
   print(json.dumps({k: v for k, v in summary.items() if v}, indent=None, default=float))
   print(f"wrote checkpoints, metrics.jsonl and training_curve.png to {args.workdir}")
   return 0
@@ -63,6 +67,15 @@ def add_model_commands(subparsers) -> None:
   p.add_argument("--bf16", action="store_true", help="bfloat16 compute (params stay float32)")
   p.add_argument("--image-size", type=_positive_int, default=None,
                  help="frame size the model is built for (default: the config's: paper 64, small 32)")
+  p.add_argument("--min-context", type=_positive_int, default=None,
+                 help="train on windows from t >= M (1: warm start, suggestions after the first command; "
+                      "c: full windows only); default: the config's (1)")
+  p.add_argument("--learning-rate", type=float, default=None, help="Adam's step size (default: the config's)")
+  p.add_argument("--eval-every", type=_positive_int, default=None, help="steps between held-out evaluations")
+  p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="steps between checkpoints")
+  p.add_argument("--eval-examples", type=_positive_int, default=None, help="held-out windows per evaluation")
+  p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                 help="stop after this many seconds (evaluated and checkpointed; rerun to resume)")
   p.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
   p.set_defaults(func=_cmd_train)

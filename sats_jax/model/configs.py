@@ -107,6 +107,13 @@ class TrainConfig:
     eval_examples: held-out windows evaluated (evenly spaced; all if fewer).
     max_checkpoints: step folders kept.
     test_fraction: held-out share of the sequence instances (paper: 20%).
+    min_context: training windows start at ``t >= min_context`` (1 <= m <= c):
+      the ones with ``t < c`` are warm-start windows, padded before the
+      episode's start (``sats_jax.data.windows``), so the trained model can
+      suggest after the first command of a task rather than after c of them.
+      m = c trains on full windows only (the paper's).  The held-out
+      evaluation always uses full windows (t >= c), the paper's metric.
+      A config saved before this field existed reads as m = c.
   """
   learning_rate: float = 1e-4
   b1: float = 0.9
@@ -120,6 +127,7 @@ class TrainConfig:
   eval_examples: int = 1024
   max_checkpoints: int = 3
   test_fraction: float = 0.2
+  min_context: int = 1
 
   def validate(self) -> "TrainConfig":
     """Returns self, or raises ValueError naming the bad field."""
@@ -137,6 +145,8 @@ class TrainConfig:
       raise ValueError(f"action_weight (lambda) must be >= 0, got {self.action_weight}")
     if not 0 < self.test_fraction < 1:
       raise ValueError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
+    if not isinstance(self.min_context, int) or isinstance(self.min_context, bool) or self.min_context < 1:
+      raise ValueError(f"train config min_context must be an int >= 1, got {self.min_context!r}")
     return self
 
 
@@ -155,6 +165,8 @@ class Config:
   def validate(self) -> "Config":
     self.model.validate()
     self.train.validate()
+    if self.train.min_context > self.model.c:
+      raise ValueError(f"min_context ({self.train.min_context}) must be at most c ({self.model.c})")
     return self
 
 
@@ -206,7 +218,9 @@ def config_from_dict(d: dict[str, Any]) -> Config:
   try:
     model = dict(d["model"])
     model["image_size"] = tuple(model["image_size"])
-    return Config(str(d["name"]), ModelConfig(**model), TrainConfig(**d["train"]))
+    train = dict(d["train"])
+    train.setdefault("min_context", int(model.get("c", ModelConfig.c)))  # saved before warm start: full windows
+    return Config(str(d["name"]), ModelConfig(**model), TrainConfig(**train))
   except (KeyError, TypeError) as e:
     raise ValueError(f"not a sats_jax model config: {e}") from e
 

@@ -13,10 +13,18 @@ instead, so a new step encodes ONE frame:
   into the buffer, the oldest pair out;
 * ``window_logits(params, state, *, config) -> (action_logits [L, A],
   transition_logits [L, H, W, S, S])``: ``observe_sequence`` over the ``c``
-  buffered steps from ``initial_carry``, then ``predict``.  Once ``c`` pairs
-  were pushed (``is_ready``) this is ``SatsNetwork.__call__`` on the window of
-  the last ``c`` pushed frames and actions, up to float rounding of the
-  encoder's batch size (tested to 1e-5 in float32).
+  buffered steps from ``initial_carry``, then ``predict``.  This is
+  ``SatsNetwork.__call__`` on the window of the last ``c`` pushed frames and
+  actions, up to float rounding of the encoder's batch size (tested to 1e-5
+  in float32).
+
+Before ``c`` pushes the buffer is a warm-start window as
+``sats_jax.data.windows`` pads one: the slots before the task's first step
+hold action ``NO_ACTION`` (-1, an all-zero one-hot) and the features of the
+task's first frame (the first push fills every slot with them).  So after
+``n < c`` pushes ``window_logits`` is the full forward on
+``predictor.pad_window(f[0 .. n-1], a[0 .. n-1])``; whether the model may be
+asked that is the training's ``min_context`` (``is_ready``).
 
 The window convention is ``sats_jax.data.windows``'s and ``assist.predictor``'s:
 push ``(f[i], a[i])``, the frame shown when action ``i`` was issued, so after
@@ -51,15 +59,18 @@ from sats_jax.model import network
 from sats_jax.model.configs import ModelConfig
 
 
+NO_ACTION = -1  # sats_jax.data.windows' padding action: a slot before the task's first step
+
+
 class StreamState(NamedTuple):
   """One robot's observation buffer (a batch of robots adds a leading [B] to every field)."""
   features: jax.Array  # [c, F] compute dtype: encoded frames of the last c pushes, oldest first
-  actions: jax.Array   # [c] int32: the actions issued at those frames
+  actions: jax.Array   # [c] int32: the actions issued at those frames (NO_ACTION before the first)
   count: jax.Array     # [] int32: pushes since init_stream (the buffer is full when >= c)
 
 
 def init_stream(config: ModelConfig) -> StreamState:
-  """An empty buffer: zero features, action 0, nothing pushed yet.
+  """An empty buffer (a new task): nothing pushed, every action ``NO_ACTION``.
 
   Args:
     config: the network's ``ModelConfig``.
@@ -69,13 +80,19 @@ def init_stream(config: ModelConfig) -> StreamState:
   """
   return StreamState(
       features=jnp.zeros((config.c, config.visual_features), network.compute_dtype(config)),
-      actions=jnp.zeros((config.c,), jnp.int32),
+      actions=jnp.full((config.c,), NO_ACTION, jnp.int32),
       count=jnp.zeros((), jnp.int32))
 
 
-def is_ready(state: StreamState) -> jax.Array:
-  """[] bool: at least c pairs were pushed, so the buffer is a full window."""
-  return state.count >= state.actions.shape[-1]
+def is_ready(state: StreamState, min_context: int | None = None) -> jax.Array:
+  """[] bool: at least ``min_context`` pairs were pushed (default c: a full window).
+
+  Args:
+    state: the buffer (a batch gives a [B] result).
+    min_context: the fewest real steps the model was trained to see (the
+      train config's ``min_context``; 1 with warm-start windows).
+  """
+  return state.count >= (state.actions.shape[-1] if min_context is None else min_context)
 
 
 def encode_frame(params, frame, *, config: ModelConfig) -> jax.Array:
@@ -95,9 +112,15 @@ def encode_frame(params, frame, *, config: ModelConfig) -> jax.Array:
 
 
 def push_features(state: StreamState, features, action) -> StreamState:
-  """Shifts already-encoded ``features`` [F] and ``action`` [] into the buffer (the oldest pair out)."""
+  """Shifts already-encoded ``features`` [F] and ``action`` [] into the buffer (the oldest pair out).
+
+  The first push of a task also writes ``features`` into every older slot:
+  the warm-start padding repeats the task's first frame.
+  """
+  features = features.astype(state.features.dtype)
+  older = jnp.where(state.count == 0, features[None], state.features)
   return StreamState(
-      features=jnp.concatenate([state.features[1:], features.astype(state.features.dtype)[None]], axis=0),
+      features=jnp.concatenate([older[1:], features[None]], axis=0),
       actions=jnp.concatenate([state.actions[1:], jnp.asarray(action, jnp.int32).reshape(1)], axis=0),
       count=state.count + 1)
 
@@ -130,8 +153,8 @@ def window_logits(params, state: StreamState, *, config: ModelConfig):
 
   Args:
     params: the network's params.
-    state: a buffer with ``is_ready(state)`` (before that the window is
-      zero-padded at the oldest end and the output means nothing).
+    state: a buffer with at least one push (before ``c`` pushes the window is
+      the warm-start padding of the module docstring).
     config: the network's ``ModelConfig`` (static).
 
   Returns:

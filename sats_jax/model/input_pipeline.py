@@ -178,12 +178,13 @@ def _dataset_split(dataset, test_fraction: float, seed: int) -> tuple[np.ndarray
   return W.split_episodes(dataset.meta, test_fraction=test_fraction, seed=seed)
 
 
-def _packed_source(dataset, ids: np.ndarray, config: ModelConfig, what: str) -> Source | None:
-  """Episodes ``ids`` packed on one time axis, with their (e, t) window table."""
+def _packed_source(dataset, ids: np.ndarray, config: ModelConfig, what: str,
+                   min_context: int | None = None) -> Source | None:
+  """Episodes ``ids`` packed on one time axis, with their (e, t) window table (t >= min_context)."""
   if not len(ids):
     return None
   packed = W.pack_episodes(dataset, ids)
-  table = W.window_index(packed.length, context=config.c)
+  table = W.window_index(packed.length, context=config.c, min_context=min_context)
   if not len(table):
     return None
   c, big_l = config.c, config.L
@@ -199,8 +200,12 @@ def _packed_source(dataset, ids: np.ndarray, config: ModelConfig, what: str) -> 
 
 
 def dataset_sources(data_dir: str | os.PathLike, config: ModelConfig, test_fraction: float = 0.2,
-                    seed: int = 0) -> tuple[Source, Source | None]:
+                    seed: int = 0, min_context: int | None = None) -> tuple[Source, Source | None]:
   """(train, test) sources from a dataset folder, split by sequence instance.
+
+  Training windows start at ``t >= min_context`` (default c; smaller adds the
+  warm-start windows of ``sats_jax.data.windows``); held-out windows are
+  always full (t >= c), the paper's evaluation.
 
   Raises:
     sats_jax.data.store.DatasetError: a missing, incomplete or corrupt folder.
@@ -218,19 +223,20 @@ def dataset_sources(data_dir: str | os.PathLike, config: ModelConfig, test_fract
                      "or use data of the config's size")
   train_ids, test_ids = _dataset_split(dataset, test_fraction, seed)
   name = dataset.name
-  train = _packed_source(dataset, train_ids, config, f"{name} train")
+  train = _packed_source(dataset, train_ids, config, f"{name} train", min_context)
   if train is None:
-    raise ValueError(f"{data_dir}: no training window: every training episode has at most c={config.c} actions")
+    raise ValueError(f"{data_dir}: no training window: every training episode has at most "
+                     f"{config.c if min_context is None else min_context} actions")
   return train, _packed_source(dataset, test_ids, config, f"{name} test")
 
 
 def load_sources(data, config: ModelConfig, eval_data=None, test_fraction: float = 0.2,
-                 seed: int = 0) -> tuple[Source, Source | None]:
+                 seed: int = 0, min_context: int | None = None) -> tuple[Source, Source | None]:
   """A dataset folder (str / PathLike) or a dict of stacked examples -> (train, test) sources."""
   if isinstance(data, Mapping):
     return array_sources(data, config, eval_data, test_fraction, seed)
   if isinstance(data, (str, os.PathLike)):
     if eval_data is not None:
       raise ValueError("eval_data goes with in-memory examples; a dataset folder is split by itself")
-    return dataset_sources(data, config, test_fraction, seed)
+    return dataset_sources(data, config, test_fraction, seed, min_context)
   raise ValueError(f"data must be a dataset folder or a dict of stacked examples, got {type(data).__name__}")

@@ -278,7 +278,8 @@ def _finite_or_raise(metrics: dict, step: int) -> None:
 
 def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | None = None,
                        batch_size: int | None = None, seed: int = 0, *, eval_data: Mapping | None = None,
-                       distributed: bool = False, progress: bool = True, **train_overrides) -> TrainResult:
+                       distributed: bool = False, progress: bool = True, time_limit_s: float | None = None,
+                       **train_overrides) -> TrainResult:
   """Trains N, evaluating and checkpointing on the way; resumes from ``workdir`` by itself.
 
   Args:
@@ -292,6 +293,10 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
     eval_data: held-out examples for in-memory ``data`` (default: split off).
     distributed: call ``jax.distributed.initialize()`` first (multi-host).
     progress: draw the progress bar on stderr.
+    time_limit_s: stop early, once this many seconds of this process's loop
+      (compile included) have passed: the step reached is evaluated and
+      checkpointed as a last step is, and a rerun resumes from it.  Every
+      record in ``metrics.jsonl`` carries ``elapsed_s`` on the same clock.
     **train_overrides: other ``TrainConfig`` fields (``eval_every=10``, ...).
 
   Returns:
@@ -314,7 +319,8 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
   if tc.batch_size % n_dev:
     raise ValueError(f"batch size {tc.batch_size} is not a multiple of the {n_dev} devices")
   ckpt.check_workdir(workdir, config)  # before any write: refuse another architecture's run
-  train_src, test_src = I.load_sources(data, config.model, eval_data, tc.test_fraction, seed=0)
+  train_src, test_src = I.load_sources(data, config.model, eval_data, tc.test_fraction, seed=0,
+                                       min_context=tc.min_context)
 
   is_main = jax.process_index() == 0
   mngr = ckpt.manager(workdir, tc.max_checkpoints)
@@ -348,6 +354,7 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
   train_record, eval_record = {}, {}
   # samples/s counts step time only: evaluations and checkpoints in a window are subtracted.
   pending, window_start, window_steps, paused = [], time.perf_counter(), 0, 0.0
+  run_start = window_start
   last_metrics = None
   try:
     for step in range(start, tc.steps):
@@ -361,32 +368,40 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
         bar.message(f"first step (compile + run) took {time.perf_counter() - window_start:.1f} s")
         window_start, window_steps = time.perf_counter(), 0
         pending = [last_metrics]
-      if done % tc.log_every == 0 or done == tc.steps:
+      last = done == tc.steps
+      if time_limit_s is not None and not last and time.perf_counter() - run_start >= time_limit_s:
+        last = True
+        jax.block_until_ready(last_metrics)
+        bar.message(f"time limit of {time_limit_s:.0f} s reached at step {done}: evaluating and checkpointing")
+      if done % tc.log_every == 0 or last:
         host = jax.device_get(pending)
         elapsed = time.perf_counter() - window_start - paused
         rate = window_steps * tc.batch_size / elapsed if window_steps and elapsed > 0 else None
         train_record = {"split": "train", "step": done,
                         **{k: float(np.mean([m[k] for m in host])) for k in host[-1]},
-                        "samples_per_s": rate}
+                        "samples_per_s": rate, "elapsed_s": time.perf_counter() - run_start}
         if is_main:
           report.append_metrics(workdir, train_record)
         bar.update(done, train_record, rate)
         _finite_or_raise(host[-1], done)
         pending, window_start, window_steps, paused = [], time.perf_counter(), 0, 0.0
-      if evaluator is not None and (done % tc.eval_every == 0 or done == tc.steps):
+      if evaluator is not None and (done % tc.eval_every == 0 or last):
         t0 = time.perf_counter()
         eval_record = {"split": "eval", "step": done, **evaluator(state.params)}
+        eval_record["elapsed_s"] = time.perf_counter() - run_start
         if is_main:
           report.append_metrics(workdir, eval_record)
           report.plot_curves(report.read_metrics(workdir), workdir / report.CURVE_FILE)
         bar.message(f"eval at step {done}: action acc {eval_record['action_accuracy']:.3f}, ACSS pixel acc "
                     f"{eval_record['acss_pixel_accuracy']:.3f}, FG dice {eval_record['fg_dice']:.3f}")
         paused += time.perf_counter() - t0
-      if done % tc.checkpoint_every == 0 or done == tc.steps:
+      if done % tc.checkpoint_every == 0 or last:
         t0 = time.perf_counter()
         _finite_or_raise(jax.device_get(last_metrics), done)
         ckpt.save(mngr, done, state, config)
         paused += time.perf_counter() - t0
+      if last:
+        break
   finally:
     bar.close()
     mngr.close()
