@@ -273,3 +273,43 @@ def test_mission_tasks_are_fresh_instances_of_the_types():
   train = {(i.key, tuple(i.tau)) for i in AP.plan_instances("gm", 2, seed=0)}   # tau noise tells instances apart
   assert not {(t.name, tuple(t.tau)) for t in tasks} & train
   assert [t.letters for t in O.mission_tasks("gm", 25, seed=0)] == [t.letters for t in tasks]
+
+
+def test_pad_window_puts_no_action_and_the_first_frame_in_front():
+  frames = np.arange(2 * 2 * 2 * 3, dtype=np.uint8).reshape(2, 2, 2, 3)
+  padded_frames, padded_actions = PR.pad_window(frames, [G, R], context=4)
+  np.testing.assert_array_equal(padded_actions, [PR.NO_ACTION, PR.NO_ACTION, G, R])
+  np.testing.assert_array_equal(padded_frames, frames[[0, 0, 0, 1]])
+  full_frames, full_actions = PR.pad_window(frames, [G, R], context=2)
+  np.testing.assert_array_equal(full_actions, [G, R])
+  with pytest.raises(ValueError, match="1..4 steps"):
+    PR.pad_window(frames[:0], [], context=4)
+
+
+def test_warm_start_predictor_suggests_after_the_first_command():
+  # c = 3, L = 4, m = 3, persistence predictor, plan G R5 F4 D (11 actions).
+  # min_context = 1: G by hand; GGGG agrees 0: R by hand; RRRR (window [-1, G, R]) agrees 4:
+  #   accepted; at F: F by hand; FFFF agrees 3 (F3 D left): accepted; D by hand -> 7 / 11.
+  # min_context = c = 3: G R R by hand; RRRR agrees 3: accepted; F by hand; FFFF 3; D -> 6 / 11.
+  plan = "G" + "R" * 5 + "F" * 4 + "D"
+  cars = {}
+  for min_context in (1, 3):
+    predictor = RowsPredictor(persist)
+    predictor.min_context = min_context
+    windows = []
+    real_predict = predictor.predict
+
+    def spy(frames, actions, segs, real_predict=real_predict, windows=windows):
+      windows.append(np.asarray(actions).copy())
+      return real_predict(frames, actions, segs)
+
+    predictor.predict = spy
+    robot = FakeRobot()
+    assistant = AS.Assistant([robot], predictor)
+    result = M.run_mission(assistant, O.SimulatedOperator(O.VISUAL), [[task(plan)]])
+    assert robot.done == parse_actions(plan) and result.tasks_completed == 1
+    cars[min_context] = result.car
+    if min_context == 1:
+      np.testing.assert_array_equal(windows[0][0], [PR.NO_ACTION, PR.NO_ACTION, G])
+      np.testing.assert_array_equal(windows[1][0], [PR.NO_ACTION, G, R])
+  assert cars[1] == pytest.approx(7 / 11) and cars[3] == pytest.approx(6 / 11)

@@ -7,8 +7,11 @@ Every command to a robot goes through the ``Assistant``, so it sees every
    action on robot ``i`` and records it in the robot's observation window
    (the last ``c`` pairs; ``frames[j]`` is the frame shown when ``actions[j]``
    was issued, the convention of ``sats_jax.data.windows``).
-2. Suggestions (Fig. 9b).  Once the window holds ``c`` pairs, and after every
-   new step, the robot's suggestions are stale; ``refresh()`` recomputes the
+2. Suggestions (Fig. 9b).  Once the window holds the predictor's
+   ``min_context`` pairs (``ready``; 1 for a model trained with warm-start
+   windows, c for one trained on full windows only; a shorter window is padded
+   as in training, ``predictor.pad_window``), and after every new step, the
+   robot's suggestions are stale; ``refresh()`` recomputes the
    stale ones of ALL robots in one batched ``Predictor.predict`` and one
    ``decode_batch`` call (the batch is always the number of robots, padded,
    so the jitted functions trace once).  With ``eager=True`` that happens
@@ -29,7 +32,8 @@ Every command to a robot goes through the ``Assistant``, so it sees every
 CAR's numerator and denominator, ``metrics.car``).  ``reset(i)`` starts a new
 task on robot ``i``: the window restarts, because the model was trained on
 windows inside one episode (the datasets do not record the return to S), so
-the first ``c`` commands of every task are manual.
+the first ``min_context`` commands of every task are manual (with warm-start
+training: only the first, the grip).
 
 The assistant talks to robots only through ``Robot`` and to the model only
 through ``Predictor``.  The current ACSS state needs the segmentation of the
@@ -48,6 +52,7 @@ import numpy as np
 
 from sats_jax import decode as dec
 from sats_jax.actions import ACTION_INDEX, ACTIONS, NUM_ACTIONS
+from sats_jax.assist.predictor import pad_window
 
 MANUAL, AUTONOMOUS = "manual", "autonomous"
 DROP = ACTION_INDEX["D"]
@@ -154,6 +159,7 @@ class Assistant:
     self.robots = list(robots)
     self.predictor = predictor
     self.context = int(predictor.context)
+    self.min_context = int(getattr(predictor, "min_context", self.context))
     self.horizon = int(predictor.horizon)
     self.k, self.eps, self.beam_per_state = int(k), float(eps), beam_per_state
     self.eager = eager
@@ -283,29 +289,35 @@ class Assistant:
   def window_full(self, i: int) -> bool:
     return len(self._slots[i].actions) == self.context
 
+  def ready(self, i: int) -> bool:
+    """Whether robot ``i`` has seen enough steps of its task for suggestions (the predictor's ``min_context``)."""
+    return len(self._slots[i].actions) >= self.min_context
+
   def suggestions(self, i: int) -> ShownSuggestions | None:
-    """Robot ``i``'s current suggestions (recomputed if stale), or None before ``c`` steps."""
+    """Robot ``i``'s current suggestions (recomputed if stale), or None before ``min_context`` steps."""
     slot = self._slots[i]
-    if not self.window_full(i):
+    if not self.ready(i):
       return None
     if slot.stale:
       self.refresh()
     return slot.shown
 
   def refresh(self) -> list[int]:
-    """Recomputes the stale suggestions of every robot with a full window, in one batched call.
+    """Recomputes the stale suggestions of every ready robot (``ready``), in one batched call.
 
     Returns:
       The robot ids whose suggestions were recomputed.
     """
-    todo = [i for i, s in enumerate(self._slots) if s.stale and self.window_full(i)]
+    todo = [i for i, s in enumerate(self._slots) if s.stale and self.ready(i)]
     if not todo:
       return []
     rows = [todo[0]] * self.num_robots          # padding: a fixed batch (one trace)
     for n, i in enumerate(todo):
       rows[n] = i
-    frames = np.stack([np.stack(self._slots[i].frames) for i in rows])
-    actions = np.asarray([list(self._slots[i].actions) for i in rows], np.int32)
+    windows = [pad_window(np.stack(self._slots[i].frames), list(self._slots[i].actions), self.context)
+               for i in rows]
+    frames = np.stack([w[0] for w in windows])
+    actions = np.stack([w[1] for w in windows])
     segs = np.stack([self._slots[i].last_seg for i in rows]).astype(np.uint8)
     prediction = self.predictor.predict(frames, actions, segs)
     decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=self.k, eps=self.eps,

@@ -56,6 +56,8 @@ class DemoConfig:
   Attributes:
     image_size: frames of the dataset, the model and the robot.
     context: c, observed steps.
+    min_context: train on warm-start windows from t >= this (1: suggestions
+      after the first command of a task).
     horizon: L, predicted steps.
     instances: dataset instances per gm sequence type (22 types).
     train_steps: optimisation steps of the ``small`` network (batch 8).
@@ -65,6 +67,7 @@ class DemoConfig:
   """
   image_size: int = 16
   context: int = 10
+  min_context: int = 1
   horizon: int = 10
   instances: int = 4
   train_steps: int = 600
@@ -75,7 +78,8 @@ class DemoConfig:
   def model_key(self) -> str:
     """The cache key: the recipe, and a hash of it with the gm sequence types (a new type set retrains)."""
     from sats_jax.data import sequences as Q  # pylint: disable=g-import-not-at-top
-    recipe = f"gm{self.image_size}-c{self.context}-L{self.horizon}-i{self.instances}-s{self.train_steps}-seed{self.seed}"
+    recipe = (f"gm{self.image_size}-c{self.context}-m{self.min_context}-L{self.horizon}-i{self.instances}"
+              f"-s{self.train_steps}-seed{self.seed}")
     types = ";".join(f"{t.name}:{t.letters}:{t.background}:{t.mu}:{t.sigma}" for t in Q.SEQUENCE_TYPES["gm"])
     return recipe + "-" + hashlib.sha1((recipe + types).encode()).hexdigest()[:8]
 
@@ -108,6 +112,7 @@ def demo_model(config: DemoConfig, cache: Path | None = None, progress: bool = T
   t1 = time.perf_counter()
   log(f"model: dataset in {t1 - t0:.1f} s; training the small network for {config.train_steps} steps")
   model_config = C.get_config("small", image_size=config.image_size, c=config.context, L=config.horizon,
+                              min_context=config.min_context,
                               steps=config.train_steps, log_every=50, eval_every=config.train_steps,
                               checkpoint_every=config.train_steps)
   result = T.train_and_evaluate(model_config, str(data), str(workdir), seed=config.seed, progress=progress)

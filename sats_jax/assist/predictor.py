@@ -34,6 +34,8 @@ import numpy as np
 
 from sats_jax.actions import NUM_ACSS, acss_state
 
+NO_ACTION = -1  # sats_jax.data.windows.NO_ACTION: a padded slot of a warm-start window
+
 
 class Prediction(NamedTuple):
   """What the decoder needs for a batch of robots."""
@@ -50,6 +52,9 @@ class Predictor(Protocol):
     context: c, the observed steps a window holds.
     horizon: L, the predicted steps.
     image_size: (H, W) of the frames.
+    min_context: (optional; default c) the fewest real steps a window may
+      hold: a shorter one is padded in front with ``NO_ACTION`` (-1) and the
+      oldest frame (``pad_window``), as the model was trained.
   """
   context: int
   horizon: int
@@ -75,6 +80,29 @@ def init_states_from(segs, last_actions):
   return jax.nn.one_hot(acss_state(segs, last), NUM_ACSS, dtype=jnp.float32)
 
 
+def pad_window(frames, actions, context: int) -> tuple[np.ndarray, np.ndarray]:
+  """A window of ``n <= c`` real steps -> ``c`` slots: ``NO_ACTION`` and the first frame in front.
+
+  The warm-start convention of ``sats_jax.data.windows`` (its first frame is
+  the task's first, the reset view).
+
+  Args:
+    frames: [n, H, W, 3] uint8, oldest first, 1 <= n <= c.
+    actions: [n] int.
+    context: c.
+
+  Returns:
+    ``(frames [c, H, W, 3] uint8, actions [c] int32)``.
+  """
+  frames, actions = np.asarray(frames, np.uint8), np.asarray(actions, np.int32)
+  n = len(actions)
+  if not 1 <= n <= context or len(frames) != n:
+    raise ValueError(f"a window needs 1..{context} steps with one frame each, got {n} actions and {len(frames)} frames")
+  pad = context - n
+  return (np.concatenate([np.repeat(frames[:1], pad, axis=0), frames]),
+          np.concatenate([np.full(pad, NO_ACTION, np.int32), actions]))
+
+
 def check_window_shapes(predictor, frames, actions, segs) -> None:
   """Raises ValueError naming the first input that does not fit ``predictor``."""
   c, (h, w) = predictor.context, predictor.image_size
@@ -90,15 +118,20 @@ def check_window_shapes(predictor, frames, actions, segs) -> None:
 class ModelPredictor:
   """A trained ``SatsNetwork`` as a ``Predictor`` (jitted, batched over robots)."""
 
-  def __init__(self, params, model_config):
+  def __init__(self, params, model_config, min_context: int | None = None):
     """Wraps ``params`` of ``SatsNetwork(model_config)``.
 
     Args:
       params: the network's params (the ``params`` collection).
       model_config: its ``sats_jax.model.ModelConfig``.
+      min_context: the fewest real steps of a window it was trained on (the
+        train config's ``min_context``; default c: full windows only).
     """
     self.model_config = model_config
     self.context = int(model_config.c)
+    self.min_context = self.context if min_context is None else int(min_context)
+    if not 1 <= self.min_context <= self.context:
+      raise ValueError(f"min_context must be in [1, c={self.context}], got {min_context}")
     self.horizon = int(model_config.L)
     self.image_size = tuple(int(v) for v in model_config.image_size)
     self.params = params
@@ -185,4 +218,4 @@ def load_predictor(checkpoint_dir, step: int | None = None) -> ModelPredictor:
     state = ckpt.restore(mngr, int(chosen), train.abstract_state(config, train.make_mesh()))
   finally:
     mngr.close()
-  return ModelPredictor(state.params, config.model)
+  return ModelPredictor(state.params, config.model, min_context=config.train.min_context)
