@@ -70,18 +70,35 @@ def test_window_logits_equal_the_full_forward_on_the_last_c(params, steps):
   assert got[1].shape == (TINY.L, 16, 16, 10, 10) and got[1].dtype == jnp.float32
 
 
+def _padded(frames, actions, c=TINY.c):
+  """The warm-start window of sats_jax.data.windows: NO_ACTION and the first frame before the first step."""
+  pad = c - len(actions)
+  return (np.concatenate([np.repeat(frames[:1], pad, axis=0), frames]),
+          np.concatenate([np.full(pad, INC.NO_ACTION, np.int32), actions]))
+
+
 def test_buffer_holds_exactly_the_last_c(params):
   frames, actions, _ = _episode(1, 8)
   encode = jax.jit(functools.partial(N.SatsNetwork(TINY).apply, method=N.SatsNetwork.encode))
-  for n in (1, 2, 3, 8):
+  assert INC.init_stream(TINY).actions.tolist() == [INC.NO_ACTION] * TINY.c
+  for n in (1, 2, 3, 4, 8):
     state = _pushed(params, frames[:n], actions[:n])
     assert int(state.count) == n and bool(INC.is_ready(state)) == (n >= TINY.c)
-    held = min(n, TINY.c)
-    np.testing.assert_array_equal(state.actions[TINY.c - held:], actions[n - held:n])
-    np.testing.assert_allclose(state.features[TINY.c - held:], encode({"params": params}, frames[n - held:n]),
-                               rtol=1e-6, atol=1e-6)
-    np.testing.assert_array_equal(state.features[:TINY.c - held], 0)   # not yet pushed: still empty
+    assert bool(INC.is_ready(state, min_context=1))
+    window_frames, window_actions = _padded(frames[max(0, n - TINY.c):n], actions[max(0, n - TINY.c):n])
+    np.testing.assert_array_equal(state.actions, window_actions)
+    np.testing.assert_allclose(state.features, encode({"params": params}, window_frames), rtol=1e-6, atol=1e-6)
     assert state.features.shape == (TINY.c, TINY.visual_features)
+
+
+@pytest.mark.parametrize("steps", [1, 2])
+def test_warm_start_window_logits_equal_the_full_forward_on_the_padded_window(params, steps):
+  frames, actions, _ = _episode(30 + steps, steps)
+  state = _pushed(params, frames, actions)
+  got = jax.jit(functools.partial(INC.window_logits, config=TINY))(params, state)
+  want = _full_logits(params, *_padded(frames, actions))
+  np.testing.assert_allclose(got[0], want[0], **TOL)
+  np.testing.assert_allclose(got[1], want[1], **TOL)
 
 
 def test_bfloat16_compute_streams_what_its_full_forward_computes(params):
@@ -120,15 +137,20 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
   _assert_same_suggestions(no_reuse, want)
 
 
-def test_no_suggestions_before_the_window_is_full(params):
+def test_no_suggestions_before_min_context(params):
   frames, actions, segs = _episode(4, 2)
   state = ST.init_stream(TINY)
-  for frame, action, seg in zip(frames, actions, segs):
+  for frame, action, seg in zip(frames, actions, segs):   # fewer than c = 3 pushes, min_context default c
     state, got = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1)
     assert not bool(got.valid.any())
     np.testing.assert_array_equal(got.actions, dec.INVALID_ACTION)
     np.testing.assert_array_equal(got.probs, 0)
     np.testing.assert_array_equal(got.images, 0)
+  warm = ST.predict_and_decode(params, state, segs[-1], config=TINY, k=5, eps=0.1, min_context=1)
+  padded_frames, padded_actions = _padded(frames, actions)
+  want = ST.predict_window_and_decode(params, padded_frames, padded_actions, segs[-1], config=TINY, k=5, eps=0.1)
+  assert bool(warm.valid.any())
+  _assert_same_suggestions(warm, want)
 
 
 def test_step_traces_once(params):

@@ -30,9 +30,12 @@ to the model and ``assistant.py`` already imports both.
 
 ``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
 state the first transition starts from is ``acss(seg, last pushed action)``,
-the convention of ``sats_jax.data.windows``.  Until ``c`` pairs were pushed
-the window is not full and every suggestion row is invalid (the contract's
-fill: ``valid`` False, ``probs`` 0, ``actions`` -1, zero images and waypoints).
+the convention of ``sats_jax.data.windows``.  A window of fewer than ``c``
+pushes is padded as that module's warm-start windows are
+(``incremental``'s docstring); until ``min_context`` pairs were pushed (default
+``c``; pass the train config's ``min_context`` for a model trained with
+warm-start windows) every suggestion row is invalid (the contract's fill:
+``valid`` False, ``probs`` 0, ``actions`` -1, zero images and waypoints).
 
 Each jitted entry point traces once per (config, k, beam_per_state, shapes):
 ``eps`` is always passed as a float32 array, so a new value does not
@@ -54,7 +57,8 @@ from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
 _TRACES: collections.Counter = collections.Counter()
-_STATIC = ("config", "k", "beam_per_state")
+_STATIC = ("config", "k", "beam_per_state", "min_context")
+_WINDOW_STATIC = ("config", "k", "beam_per_state")
 
 
 def trace_counts() -> dict[str, int]:
@@ -80,36 +84,40 @@ def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per
   return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state)
 
 
-def _predict(params, state, seg, eps, *, config, k, beam_per_state):
+def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context):
   _, transition_logits = incremental.window_logits(params, state, config=config)
   suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state)
-  return mask_unready(suggestions, is_ready(state))
+  return mask_unready(suggestions, is_ready(state, min_context))
 
 
-def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state):
+def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context):
   state = incremental.push(params, state, frame, action, config=config)
-  return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+  return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
+                         min_context=min_context)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state):
+def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context):
   _TRACES["predict_and_decode"] += 1  # a Python side effect: runs once per trace
-  return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+  return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
+                  min_context=min_context)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state):
+def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context):
   _TRACES["step"] += 1
-  return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+  return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
+               min_context=min_context)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("chunk",))
-def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, chunk):
+def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, min_context, chunk):
   _TRACES["step_batch"] += 1
 
   def one(inputs):
     state, frame, action, seg = inputs
-    return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state)
+    return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
+                 min_context=min_context)
 
   inputs = (states, frames, actions, segs)
   if chunk is None or chunk >= frames.shape[0]:
@@ -117,7 +125,7 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
   return jax.lax.map(one, inputs, batch_size=chunk)  # vmap over chunks of robots, the chunks in sequence
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@functools.partial(jax.jit, static_argnames=_WINDOW_STATIC)
 def _window_jit(params, frames, actions, seg, eps, *, config, k, beam_per_state):
   _TRACES["predict_window_and_decode"] += 1
   _, transition_logits = network.SatsNetwork(config).apply({"params": params}, frames, actions)
@@ -131,7 +139,7 @@ def _eps(eps):
 
 
 def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-                       beam_per_state: int | None = None) -> dec.Suggestions:
+                       beam_per_state: int | None = None, min_context: int | None = None) -> dec.Suggestions:
   """Suggestions from the buffered window (jitted; no push).
 
   Args:
@@ -142,17 +150,19 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
     k: suggestions (static).
     eps: the decoder's fork threshold (traced: a new value does not retrace).
     beam_per_state: the decoder's branches per FG state (static; default k).
+    min_context: suggest once this many pairs were pushed (static; default c).
 
   Returns:
     ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
-    ``waypoints [k, L, 2]``, ``valid [k]``); all invalid until ``is_ready(state)``.
+    ``waypoints [k, L, 2]``, ``valid [k]``); all invalid until
+    ``is_ready(state, min_context)``.
   """
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
-                      beam_per_state=beam_per_state)
+                      beam_per_state=beam_per_state, min_context=min_context)
 
 
 def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-         beam_per_state: int | None = None) -> tuple[StreamState, dec.Suggestions]:
+         beam_per_state: int | None = None, min_context: int | None = None) -> tuple[StreamState, dec.Suggestions]:
   """The call per new frame: push (encode one frame) + predict + decode, one jit.
 
   Args:
@@ -161,18 +171,20 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
     frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
     action: [] int, that action.
     seg: [H, W] uint8 segmentation of ``frame``.
-    config, k, eps, beam_per_state: as for ``predict_and_decode``.
+    config, k, eps, beam_per_state, min_context: as for ``predict_and_decode``.
 
   Returns:
     ``(new state, Suggestions)``; the suggestions are those of
     ``predict_and_decode`` on the new state.
   """
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
-                   jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state)
+                   jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
+                   min_context=min_context)
 
 
 def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
-               beam_per_state: int | None = None, chunk: int | None = None) -> tuple[StreamState, dec.Suggestions]:
+               beam_per_state: int | None = None, min_context: int | None = None,
+               chunk: int | None = None) -> tuple[StreamState, dec.Suggestions]:
   """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
 
   Args:
@@ -182,7 +194,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
     frames: [B, H, W, 3] uint8.
     actions: [B] int.
     segs: [B, H, W] uint8.
-    config, k, eps, beam_per_state: as for ``step``, shared by the batch.
+    config, k, eps, beam_per_state, min_context: as for ``step``, shared by the batch.
     chunk: at most this many robots in flight at once (static; None: all B).
       The chunks run one after the other inside the same call, which bounds
       the memory of the [chunk, L, H, W, S, S] transitions.
@@ -192,7 +204,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
   """
   return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                          jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
-                         beam_per_state=beam_per_state, chunk=chunk)
+                         beam_per_state=beam_per_state, min_context=min_context, chunk=chunk)
 
 
 def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
