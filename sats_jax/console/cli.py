@@ -1,0 +1,80 @@
+"""``sats console``: parse, call ``launch.run_console``, report errors.
+
+``add_console_commands(subparsers)`` registers it on the main ``sats`` parser
+(``func(args)`` returns the exit code: 0 after a clean stop, 2 bad input, 1 a
+robot link or the address failed; errors are printed as ``sats console:
+error: ...`` on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _positive_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    value = 0
+  if value < 1:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+  return value
+
+
+def _port(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    value = -1
+  if not 0 <= value <= 65535:
+    raise argparse.ArgumentTypeError(f"a TCP port is an integer in [0, 65535], got {text!r}")
+  return value
+
+
+def _pace(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    value = -1.0
+  if not 0 <= value <= 60:
+    raise argparse.ArgumentTypeError(f"expected seconds in [0, 60], got {text!r}")
+  return value
+
+
+def _fail(message: str, code: int) -> int:
+  print(f"sats console: error: {message}", file=sys.stderr)
+  return code
+
+
+def _cmd_console(args) -> int:
+  from sats_jax.console import launch  # pylint: disable=g-import-not-at-top
+  from sats_jax.robot import interface as I  # pylint: disable=g-import-not-at-top
+  try:
+    for link in args.robot_link:
+      launch.parse_link(link)
+    return launch.run_console(args.robots, args.checkpoint, args.robot_link, host=args.host, port=args.port,
+                              token=args.robot_token, pace_s=args.pace)
+  except (ValueError, FileNotFoundError, NotADirectoryError) as e:
+    return _fail(str(e), 2)
+  except I.RobotError as e:
+    return _fail(f"robot link: {e}", 1)
+  except OSError as e:
+    return _fail(f"cannot serve on {args.host}:{args.port}: {e}", 1)
+
+
+def add_console_commands(subparsers) -> None:
+  """Registers ``sats console`` on the main parser's subparsers."""
+  c = subparsers.add_parser("console", help="the browser operator console: drive robots with SATS suggestions")
+  c.add_argument("--robots", type=_positive_int, default=1, help="simulated gm robots (default 1)")
+  c.add_argument("--checkpoint", default=None,
+                 help="a `sats train` workdir (default: the demo's model, trained and cached on first use)")
+  c.add_argument("--robot-link", action="append", default=[], metavar="HOST:PORT",
+                 help="drive this crane controller (`sats robot emulate` or the real one) instead of simulated "
+                      "robots; repeat for several")
+  c.add_argument("--robot-token", default=None, help="the robot link's shared token, if it needs one")
+  c.add_argument("--host", default="127.0.0.1", help="address to serve on (default: %(default)s, this machine only)")
+  c.add_argument("--port", type=_port, default=8000, help="TCP port, 0 for a free one (default: %(default)s)")
+  c.add_argument("--pace", type=_pace, default=0.5,
+                 help="seconds between two autonomous actions of a robot (default: %(default)s)")
+  c.set_defaults(func=_cmd_console)

@@ -1,0 +1,211 @@
+"""Putting a console together: the model, the robots (simulated or over the link), the session, the server.
+
+``run_console`` is what ``sats console`` calls.  The model is ``--checkpoint``
+(a ``sats train`` workdir) or the demo's own ``gm`` model, found in the cache
+or built there first (``assist.demo.demo_model``: a small dataset and a short
+training run on the CPU, with progress on the terminal).  The robots are
+``SimRobot``s on the ``gm`` scene at the model's image size, one per
+``--robots``, or one ``CraneClient`` per ``--robot-link HOST:PORT`` (the
+emulator or the real crane); a link's frames are resized to the model's size
+(``FrameFitter``) and segmented by colour (``assist.segment``), since the wire
+carries RGB only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import sys
+from typing import Callable, Sequence
+
+import cv2
+import numpy as np
+
+from sats_jax.robot import interface as I
+
+
+def parse_link(text: str) -> tuple[str, int]:
+  """``"HOST:PORT"`` (or ``"[v6]:PORT"``) -> ``(host, port)``.
+
+  Raises:
+    ValueError: no port, or a port outside 1..65535.
+  """
+  host, sep, port = text.rpartition(":")
+  host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+  if not sep or not host:
+    raise ValueError(f"a robot link is HOST:PORT, got {text!r}")
+  try:
+    number = int(port)
+  except ValueError:
+    number = 0
+  if not 1 <= number <= 65535:
+    raise ValueError(f"the port of robot link {text!r} must be an integer in 1..65535")
+  return host, number
+
+
+def is_loopback(host: str) -> bool:
+  """Whether binding ``host`` keeps the console on this machine."""
+  if host == "localhost":
+    return True
+  try:
+    return ipaddress.ip_address(host).is_loopback
+  except ValueError:
+    return False
+
+
+class FrameFitter:
+  """A ``Robot`` whose observations' frames are resized to the model's image size (area interpolation).
+
+  The emulator's camera renders 64x64 while the demo model sees 16x16; the
+  console shows and predicts from what the model can take.
+  """
+
+  def __init__(self, robot, size: tuple[int, int]):
+    self.robot, self.size = robot, tuple(int(v) for v in size)
+    self.dof = robot.dof
+
+  def _fit(self, obs):
+    frame = obs.frame
+    if frame is None or tuple(frame.shape[:2]) == self.size:
+      return obs
+    small = cv2.resize(np.asarray(frame, np.uint8), (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
+    return dataclasses.replace(obs, frame=small)
+
+  def reset(self, **kwargs):
+    return self._fit(self.robot.reset(**kwargs))
+
+  def act(self, action: int, tau: float = 1.0) -> I.StepResult:
+    step = self.robot.act(action, tau)
+    return dataclasses.replace(step, observation=self._fit(step.observation))
+
+  def observe(self):
+    return self._fit(self.robot.observe())
+
+  def close(self) -> None:
+    self.robot.close()
+
+
+def connect_links(links: Sequence[str], token: str | None = None) -> list:
+  """One ``CraneClient`` per ``HOST:PORT`` (frames as RGB), connected.
+
+  Raises:
+    ValueError: a malformed link.
+    RobotError: a crane cannot be reached (the ones already connected are closed).
+  """
+  from sats_jax.robot.client import CraneClient  # pylint: disable=g-import-not-at-top
+  addresses = [parse_link(link) for link in links]
+  clients = []
+  try:
+    for host, port in addresses:
+      clients.append(CraneClient(host, port, token=token, fetch_frames=True, frame_format="RGB"))
+  except I.RobotError:
+    for client in clients:
+      client.close()
+    raise
+  return clients
+
+
+def make_robots(count: int, image_size: int, clients: Sequence = (), links: Sequence[str] = ()):
+  """The console's robots: the link's cranes (``clients``), or ``count`` simulated ones.
+
+  Args:
+    count: simulated robots (used when ``clients`` is empty).
+    image_size: the model's frames (``image_size x image_size``).
+    clients: connected robots of the link (``connect_links``).
+    links: their ``HOST:PORT`` (for the page).
+
+  Returns:
+    ``(robots, descriptions, segment_fn)``: ``segment_fn`` labels RGB frames
+    of link robots (None for simulated ones, whose observations carry labels).
+  """
+  if clients:
+    from sats_jax.assist.segment import palette_segmenter  # pylint: disable=g-import-not-at-top
+    robots = [FrameFitter(client, (image_size, image_size)) for client in clients]
+    scene = "gm" if all(r.dof == 4 for r in robots) else "real"
+    return robots, [f"crane {link}" for link in links], palette_segmenter(scene)
+  if count < 1:
+    raise ValueError(f"--robots must be >= 1, got {count}")
+  from sats_jax.assist.sim_robot import SimRobot, SimRobotConfig  # pylint: disable=g-import-not-at-top
+  first = SimRobot(SimRobotConfig(scene="gm", image_size=image_size))
+  robots = [first] + [SimRobot(first.config, world=first.world) for _ in range(count - 1)]
+  return robots, ["simulated gm"] * count, None
+
+
+def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *, token: str | None = None,
+                  pace_s: float = 0.5, predictor=None, warm_up: bool = True,
+                  log: Callable[[str], None] = print):
+  """The ``Session`` of a console: model, robots, assistant (started, and warmed up if asked).
+
+  Args:
+    robots: simulated robots (ignored with ``links``).
+    checkpoint: a ``sats train`` workdir, or None for the demo's model.
+    links: ``HOST:PORT`` of cranes to drive instead of simulated ones.
+    token: the link's shared token.
+    pace_s: wall seconds between autonomous actions.
+    predictor: a ready ``Predictor`` (tests), instead of loading one.
+    warm_up: compile the model and the decoder before serving.
+    log: where progress and the session's log lines go.
+
+  Returns:
+    The started ``session.Session``.
+
+  Raises:
+    ValueError, FileNotFoundError: bad arguments or checkpoint.
+    RobotError: a crane of ``links`` cannot be reached (tried before any model is loaded).
+  """
+  from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist.assistant import Assistant  # pylint: disable=g-import-not-at-top
+  from sats_jax.console.session import Session  # pylint: disable=g-import-not-at-top
+  clients = connect_links(links, token) if links else []
+  try:
+    if predictor is None:
+      if checkpoint is None:
+        from sats_jax.assist import demo  # pylint: disable=g-import-not-at-top
+        checkpoint = demo.demo_model(demo.DemoConfig(), log=log)
+      predictor = P.load_predictor(checkpoint)
+      log(f"model: {checkpoint} ({predictor.image_size[0]}x{predictor.image_size[1]} frames, "
+          f"c={predictor.context}, L={predictor.horizon})")
+    height, width = predictor.image_size
+    if height != width:
+      raise ValueError(f"the console's robots have square cameras; the model takes {height}x{width}")
+    robot_list, descriptions, segment_fn = make_robots(robots, height, clients, links)
+  except BaseException:
+    for client in clients:
+      client.close()
+    raise
+  assistant = Assistant(robot_list, predictor, segment_fn=segment_fn)
+  session = Session(assistant, links=descriptions, pace_s=pace_s, log=log)
+  if warm_up:
+    log(f"model: compiling the prediction and the decoder for {len(robot_list)} robot(s)...")
+    log(f"model: ready in {session.warm_up():.1f} s")
+  session.start()
+  return session
+
+
+def run_console(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *, host: str = "127.0.0.1",
+                port: int = 8000, token: str | None = None, pace_s: float = 0.5, stream=None) -> int:
+  """``sats console``: builds the session and serves it until Ctrl-C (see the module docstring).
+
+  Returns:
+    0 once stopped cleanly.
+
+  Raises:
+    ValueError, FileNotFoundError: bad arguments or checkpoint.
+    RobotError: a robot link cannot be reached.
+    OSError: the address cannot be bound.
+  """
+  from sats_jax.console.server import ConsoleServer  # pylint: disable=g-import-not-at-top
+  stream = stream or sys.stdout
+
+  def say(text: str) -> None:
+    print(text, file=stream, flush=True)
+
+  if not is_loopback(host):
+    say(f"sats console: WARNING: binding {host}: anyone who can reach this port can drive the robots")
+  session = build_session(robots, checkpoint, links, token=token, pace_s=pace_s, log=say)
+  server = ConsoleServer(session, host, port, announce=say)
+  try:
+    server.serve_forever()
+  finally:
+    session.close()   # idempotent: also when binding failed
+  return 0

@@ -1,0 +1,348 @@
+"""The console session and its server, on fake robots and a predictor whose suggestions are known.
+
+``Crane`` is an 8x8 stand-in for a robot (a 2x2 object the moves push
+around, a magnet that G and D switch) and ``PersistPredictor`` says every
+branch repeats the last action, so after ``G R R`` the only suggestion is
+``R R R R`` (as in ``test_assist.py``): the modes, the pacing, the tally and
+the attention marks can be checked by hand.  The server tests run a real
+``ConsoleServer`` on a free loopback port with aiohttp's WebSocket client:
+bad messages, two browsers at once, a browser that comes back, and a stop in
+the middle of an autonomous execution.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sats_jax import cli
+from sats_jax.actions import ACTION_INDEX, FG_OFFSET, NUM_ACSS, NUM_ACTIONS
+from sats_jax.assist import predictor as PRD
+from sats_jax.assist.assistant import Assistant
+from sats_jax.assist.sim_robot import SimObservation
+from sats_jax.console import launch
+from sats_jax.console import protocol as PR
+from sats_jax.console.server import ConsoleServer
+from sats_jax.console.session import NEEDS_ATTENTION, Session
+from sats_jax.robot import interface as I
+
+aiohttp = pytest.importorskip("aiohttp")
+SIZE = 8
+MOVES = {ACTION_INDEX["F"]: (-1, 0), ACTION_INDEX["B"]: (1, 0), ACTION_INDEX["L"]: (0, -1), ACTION_INDEX["R"]: (0, 1)}
+
+
+class Crane:
+  """A fake crane: the object sits under the magnet; moves push it, G and D switch the magnet."""
+
+  dof = 4
+
+  def __init__(self):
+    self.done: list[int] = []
+    self.row = self.col = 3
+    self.held = self.closed = False
+    self.fail_next = False
+
+  def _obs(self):
+    seg = np.zeros((SIZE, SIZE), np.uint8)
+    seg[self.row:self.row + 2, self.col:self.col + 2] = 2
+    frame = np.stack([seg * 100, np.full_like(seg, 40 + 10 * len(self.done) % 200), seg * 50], axis=-1)
+    state = I.CraneState(x=self.col, z=self.row, hoist=0.0, yaw=0.0, magnet=self.held, held=self.held)
+    return SimObservation(frame=frame.astype(np.uint8), state=state, seg=seg)
+
+  def reset(self, **_):
+    self.row = self.col = 3
+    self.held = False
+    return self._obs()
+
+  def act(self, action, tau=1.0):
+    if self.closed:
+      raise I.RobotError("closed")
+    if self.fail_next:
+      self.fail_next = False
+      raise I.RobotError("the link dropped")
+    self.done.append(int(action))
+    noop = False
+    if action in MOVES:
+      dr, dc = MOVES[action]
+      self.row, self.col = int(np.clip(self.row + dr, 0, SIZE - 2)), int(np.clip(self.col + dc, 0, SIZE - 2))
+    elif action == ACTION_INDEX["G"]:
+      noop, self.held = self.held, True
+    elif action == ACTION_INDEX["D"]:
+      noop, self.held = not self.held, False
+    return I.StepResult(self._obs(), int(action), False, noop)
+
+  def observe(self):
+    return self._obs()
+
+  def close(self):
+    self.closed = True
+
+
+class PersistPredictor:
+  """Every branch repeats the window's last action (shared FG rows; BG and RA stay put)."""
+
+  context, horizon, image_size = 3, 4, (SIZE, SIZE)
+
+  def predict(self, frames, actions, segs):
+    PRD.check_window_shapes(self, frames, actions, segs)
+    t = np.zeros((len(frames), self.horizon, SIZE, SIZE, NUM_ACSS, NUM_ACSS), np.float32)
+    t[..., 0, 0] = t[..., 1, 1] = 1.0
+    for b, window in enumerate(np.asarray(actions)):
+      t[b, ..., FG_OFFSET:, FG_OFFSET + max(int(window[-1]), 0)] = 1.0
+    probs = jnp.zeros((len(frames), self.horizon, NUM_ACTIONS))
+    return PRD.Prediction(probs, jnp.asarray(t), PRD.init_states_from(segs, np.asarray(actions)[:, -1]))
+
+
+class Clock:
+  def __init__(self):
+    self.now = 100.0
+
+  def __call__(self):
+    return self.now
+
+
+def make_session(n=2, pace_s=1.0, clock=None):
+  robots = [Crane() for _ in range(n)]
+  session = Session(Assistant(robots, PersistPredictor()), pace_s=pace_s, clock=clock or Clock())
+  session.start()
+  return session, robots
+
+
+def send(session, **message):
+  handled = session.handle(json.dumps(message))
+  session.refresh()
+  return handled
+
+
+def drive(session, robot, letters):
+  for letter in letters:
+    assert send(session, type="act", robot=robot, action=letter).replies[0]["type"] == "ack"
+
+
+def test_manual_then_accept_then_paced_autonomous_execution_by_hand():
+  clock = Clock()
+  session, robots = make_session(clock=clock)
+  snap = session.snapshot()
+  assert [r["mode"] for r in snap["robots"]] == ["manual", NEEDS_ATTENTION] and snap["attention"] == 1
+  drive(session, 0, "GR")
+  assert session.snapshot()["robots"][0]["suggestions"] is None        # 2 of c = 3 steps seen
+  drive(session, 0, "R")
+  rows = session.snapshot()["robots"][0]["suggestions"]["rows"]
+  assert [(r["row"], r["letters"], r["steps"]) for r in rows] == [(0, "RRRR", 4)]
+  assert rows[0]["prob"] == pytest.approx(1.0) and rows[0]["colour"] == "rgb(255, 0, 0)"
+  assert rows[0]["strip"].startswith("data:image/png;base64,")
+  list_id = session.snapshot()["robots"][0]["suggestions"]["list"]
+  assert send(session, type="accept", robot=0, row=0, list=list_id).replies[0]["type"] == "ack"
+  assert session.snapshot()["robots"][0]["mode"] == PR.AUTONOMOUS
+  assert session.tick() and robots[0].done[-1] == ACTION_INDEX["R"] and len(robots[0].done) == 4
+  assert not session.tick()                           # the next action waits pace_s
+  clock.now += 0.5
+  assert not session.tick()
+  for n in (2, 3, 4):
+    clock.now += 1.0
+    assert session.tick()
+    expected = {"done": n, "total": 4, "left": "R" * (4 - n)} if n < 4 else None
+    assert session.snapshot()["robots"][0]["progress"] == expected
+  snap = session.snapshot()
+  assert snap["robots"][0]["mode"] == NEEDS_ATTENTION and snap["robots"][0]["progress"] is None
+  assert robots[0].done == [ACTION_INDEX[a] for a in "GRRRRRR"]
+  assert snap["tally"]["manual"] == 3 and snap["tally"]["autonomous"] == 4
+  assert snap["tally"]["car"] == pytest.approx(4 / 7) and snap["tally"]["accepted"] == 1
+  assert snap["attention"] == 1                        # robot 2 has waited longer than robot 1
+  send(session, type="select", robot=1)
+  assert session.snapshot()["attention"] == 0          # robot 1 waits now; robot 2 is attended
+
+
+def test_interrupt_stops_between_actions_and_a_manual_command_takes_over():
+  clock = Clock()
+  session, robots = make_session(clock=clock)
+  drive(session, 0, "GRR")
+  send(session, type="accept", robot=0, row=0)
+  session.tick()
+  send(session, type="interrupt", robot=0)
+  clock.now += 5
+  assert not session.tick() and len(robots[0].done) == 4
+  snap = session.snapshot()
+  assert snap["robots"][0]["mode"] == "manual" and snap["tally"]["interrupts"] == 1
+  send(session, type="accept", robot=0, row=0)
+  drive(session, 0, "F")                               # taking over interrupts the execution
+  clock.now += 5
+  assert not session.tick() and robots[0].done[-1] == ACTION_INDEX["F"]
+  assert session.snapshot()["tally"]["autonomous"] == 1
+
+
+def test_bad_messages_and_stale_accepts_change_nothing():
+  session, _ = make_session()
+  drive(session, 0, "GRR")
+  before = session.snapshot()
+  stale = before["robots"][0]["suggestions"]["list"] - 1
+  for message in ("nonsense", '{"type": "act", "robot": 5, "action": "R"}', '{"type": "fly", "robot": 0}',
+                  json.dumps({"type": "accept", "robot": 0, "row": 0, "list": stale}),
+                  json.dumps({"type": "accept", "robot": 0, "row": 4}),
+                  json.dumps({"type": "select", "robot": 1, "extra": 1})):
+    handled = session.handle(message)
+    assert [r["type"] for r in handled.replies] == ["error"] and not handled.changed
+  assert session.snapshot() == before
+
+
+def test_a_drop_of_the_held_object_ends_the_task_and_homes_the_robot():
+  session, robots = make_session(n=1)
+  drive(session, 0, "D")                               # holding nothing: a no-op, no task
+  assert session.snapshot()["tally"]["tasks_done"] == 0
+  drive(session, 0, "GRFD")
+  snap = session.snapshot()
+  assert snap["tally"]["tasks_done"] == 1 and snap["robots"][0]["tasks_done"] == 1
+  assert snap["robots"][0]["steps"] == 0 and (robots[0].row, robots[0].col) == (3, 3)
+
+
+def test_a_robot_failure_is_an_error_reply_and_stops_its_execution():
+  session, robots = make_session(n=1)
+  drive(session, 0, "GRR")
+  send(session, type="accept", robot=0, row=0)
+  robots[0].fail_next = True
+  session.tick()
+  snap = session.snapshot()
+  assert snap["robots"][0]["mode"] == NEEDS_ATTENTION and "the link dropped" in snap["robots"][0]["error"]
+  robots[0].fail_next = True
+  handled = session.handle(json.dumps({"type": "act", "robot": 0, "action": "R"}))
+  assert handled.replies[0]["type"] == "error" and "the link dropped" in handled.replies[0]["message"]
+  assert session.assistant.steps(0) == 3
+
+
+def test_close_halts_autonomous_execution_and_closes_the_robots():
+  clock = Clock()
+  session, robots = make_session(clock=clock)
+  drive(session, 0, "GRR")
+  send(session, type="accept", robot=0, row=0)
+  assert session.close() == [0] and session.close() == []
+  assert all(r.closed for r in robots) and session.assistant.mode(0) == "manual"
+  clock.now += 10
+  assert not session.tick() and len(robots[0].done) == 3
+  assert session.handle('{"type": "hello"}').replies[0]["type"] == "error"
+
+
+# --- the server -------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def server():
+  session, robots = make_session(n=2, pace_s=0.3, clock=None)
+  srv = ConsoleServer(session, port=0, tick_s=0.02).start()
+  yield srv, session, robots
+  srv.stop()
+
+
+async def _receive(ws, kind, predicate=lambda msg: True, timeout=10.0):
+  while True:
+    msg = json.loads((await asyncio.wait_for(ws.receive(), timeout)).data)
+    if msg["type"] == kind and predicate(msg):
+      return msg
+
+
+def _state(srv):
+  async def get():
+    async with aiohttp.ClientSession() as http:
+      async with http.get(srv.url + "state") as response:
+        return await response.json()
+  return asyncio.run(get())
+
+
+def test_server_binds_loopback_and_serves_the_page(server):
+  srv, _, _ = server
+  assert srv.address[0] == "127.0.0.1"
+
+  async def main():
+    async with aiohttp.ClientSession() as http:
+      async with http.get(srv.url) as page:
+        assert page.status == 200 and "SATS operator console" in await page.text()
+      async with http.get(srv.url + "static/console.js") as script:
+        assert script.status == 200 and "WebSocket" in await script.text()
+  asyncio.run(main())
+
+
+def test_bad_messages_over_the_socket_get_errors_and_change_nothing(server):
+  srv, _, robots = server
+  before = _state(srv)
+
+  async def main():
+    async with aiohttp.ClientSession() as http:
+      async with http.ws_connect(srv.url + "ws") as ws:
+        await _receive(ws, "state")
+        for bad in ("{", '{"type": "act", "robot": 0, "action": "Z", "id": 9}', '{"type": "accept", "robot": 0, '
+                    '"row": 0}'):
+          await ws.send_str(bad)
+          assert (await _receive(ws, "error"))["message"]
+        await ws.send_bytes(b"\x00\x01")
+        assert "binary" in (await _receive(ws, "error"))["message"]
+  asyncio.run(main())
+  after = _state(srv)
+  assert after["version"] == before["version"] and after["robots"] == before["robots"]
+  assert all(r.done == [] for r in robots)
+
+
+def test_two_browsers_are_serialised_and_a_returning_browser_sees_the_session(server):
+  srv, session, robots = server
+
+  async def browser(robot, letters):
+    async with aiohttp.ClientSession() as http:
+      async with http.ws_connect(srv.url + "ws") as ws:
+        await _receive(ws, "state")
+        for n, letter in enumerate(letters):
+          await ws.send_json({"type": "act", "robot": robot, "action": letter, "id": n})
+        for n in range(len(letters)):
+          await _receive(ws, "ack", lambda msg, n=n: msg.get("id") == n)
+
+  async def main():
+    await asyncio.gather(browser(0, "GRRRFF"), browser(1, "GLLB"), browser(0, "BBL"))
+  asyncio.run(main())
+  assert len(robots[0].done) == 9 and len(robots[1].done) == 4
+  assert session.assistant.steps(0) == 9 and int(session.assistant.counts()[0].sum()) == 13
+
+  async def come_back():
+    async with aiohttp.ClientSession() as http:
+      async with http.ws_connect(srv.url + "ws") as ws:
+        first = await _receive(ws, "state")
+        await ws.send_json({"type": "hello"})
+        again = await _receive(ws, "state")
+        return first, again
+  first, again = asyncio.run(come_back())
+  assert first["tally"]["manual"] == 13 and [r["steps"] for r in first["robots"]] == [9, 4]
+  assert first["robots"] == again["robots"] and first["robots"][0]["suggestions"] is not None
+
+
+def test_stopping_the_server_halts_autonomous_execution(server):
+  srv, session, robots = server
+  session.pace_s = 30.0                                   # the second action would come much later
+
+  async def main():
+    async with aiohttp.ClientSession() as http:
+      async with http.ws_connect(srv.url + "ws") as ws:
+        for letter in "GRR":
+          await ws.send_json({"type": "act", "robot": 0, "action": letter})
+        snap = await _receive(ws, "state", lambda m: m["robots"][0]["suggestions"] is not None)
+        await ws.send_json({"type": "accept", "robot": 0, "row": 0, "list": snap["robots"][0]["suggestions"]["list"]})
+        await _receive(ws, "state", lambda m: m["robots"][0]["progress"] is not None and m["robots"][0]["progress"]["done"] == 1)
+        srv.stop()
+        closed = await asyncio.wait_for(ws.receive(), 10)
+        assert closed.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+  asyncio.run(main())
+  assert session.closed and all(r.closed for r in robots)
+  assert session.assistant.mode(0) == "manual" and len(robots[0].done) == 4
+
+
+# --- the command -----------------------------------------------------------------------------------
+
+
+def test_cli_rejects_bad_input_before_loading_a_model(capsys, tmp_path):
+  assert cli.main(["console", "--robot-link", "nowhere"]) == 2
+  assert "HOST:PORT" in capsys.readouterr().err
+  assert cli.main(["console", "--checkpoint", str(tmp_path / "none")]) == 2
+  assert "config.json" in capsys.readouterr().err
+  with pytest.raises(SystemExit):
+    cli.main(["console", "--robots", "0"])
+  assert launch.parse_link("[::1]:5005") == ("::1", 5005) and launch.is_loopback("127.0.0.1")
+  assert not launch.is_loopback("0.0.0.0")
