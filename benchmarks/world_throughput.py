@@ -11,6 +11,7 @@ backend on the CPU (one world) beside it.  Writes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import time
 
@@ -76,6 +77,30 @@ def mjx_render(scene: S.SceneConfig, batch: int, repeats: int, size: int = 64) -
           "run_s": run_s, "frames_per_s": batch / run_s}
 
 
+def _render_impl(name: str):
+  """A context manager that installs ray-caster formulation ``name`` (``aos``: the library's own)."""
+  if name == "aos":
+    return contextlib.nullcontext
+  if name == "soa":
+    from benchmarks import render_soa  # pylint: disable=g-import-not-at-top
+    return render_soa.installed
+  raise SystemExit(f"--render-impl: unknown formulation {name!r}; choose from aos, soa")
+
+
+def _sample_images(scene: S.SceneConfig) -> list[np.ndarray]:
+  """Frames of the reset state at three yaws with the installed ray caster (to compare formulations)."""
+  world = MjxWorld(scene)
+  tables = K.geom_tables(world.sm)
+  texture = jnp.asarray(K.make_backgrounds()[0])
+  cam = K.CameraConfig(height=64, width=64)
+  xpos, xmat = world.geom_poses(world.reset(jax.random.key(0)))
+  out = []
+  for yaw in (-5.0, 10.0, 25.0):
+    frame = K.render(tables, xpos, xmat, cam, yaw, texture)
+    out += [np.asarray(frame[k], np.int32) for k in ("rgb", "seg", "obj")]
+  return out
+
+
 def c_backend(scene: S.SceneConfig, n_actions: int = 40) -> dict:
   world = CWorld(scene)
   script = A.parse_actions(SCRIPT) * (n_actions // len(SCRIPT))
@@ -101,6 +126,9 @@ def main():
   parser.add_argument("--parts", default="physics,render,cpu", help="comma-separated subset of physics,render,cpu")
   parser.add_argument("--scenes", default=None, help="comma-separated subset of the sweep's scenes (e.g. gm)")
   parser.add_argument("--batches", default=None, help="comma-separated batch sizes replacing the sweep's")
+  parser.add_argument("--render-impl", default="aos",
+                      help="comma-separated ray-caster formulations to time: aos (the library's), soa "
+                           "(benchmarks/render_soa.py); each is checked to give the library's images first")
   args = parser.parse_args()
   parts = set(args.parts.split(","))
   on_gpu = jax.devices()[0].platform == "gpu"
@@ -138,12 +166,21 @@ def main():
             f"{r['actions_per_s']:,.0f} actions/s (compile {r['compile_s']} s)", flush=True)
       results["physics"].append(r)
       common.write_results(out, results)   # partial results survive a time-out
-  for name, batches in (rend.items() if "render" in parts else []):
-    for b in batches:
-      r = mjx_render(scene_of(name), b, args.repeats)
-      print(f"render  {name:9s} B={b:6d}: {r['frames_per_s']:,.0f} frames/s", flush=True)
-      results["render"].append(r)
-      common.write_results(out, results)
+  impls = args.render_impl.split(",")
+  for impl in (impls if "render" in parts else []):
+    context = _render_impl(impl)
+    for name, batches in rend.items():
+      want = _sample_images(scene_of(name))
+      with context():
+        got = _sample_images(scene_of(name))
+        worst = max(int(np.abs(g - w).max()) for g, w in zip(got, want))
+        if worst > 1:
+          raise SystemExit(f"render formulation {impl} differs from the library's on {name} by {worst}")
+        for b in batches:
+          r = {**mjx_render(scene_of(name), b, args.repeats), "impl": impl}
+          print(f"render  {name:9s} B={b:6d} {impl}: {r['frames_per_s']:,.0f} frames/s", flush=True)
+          results["render"].append(r)
+          common.write_results(out, results)
   for name in (["gm"] if args.quick else ["gm", "wb", "pb"]) if "cpu" in parts else []:
     r = c_backend(scene_of(name))
     print(f"mujoco C {name}: {r['physics_steps_per_s']:,.0f} steps/s, {r['frames_per_s_jax_cpu']:,.0f} frames/s", flush=True)
