@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# The GPU runs of one session, in parts that each fit the device tool's 10-minute command.
+#
+#   bash benchmarks/gpu_session.sh bench        # dataset generation, world physics/render, decoder speed
+#   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, then CAR + HMM
+#   bash benchmarks/gpu_session.sh throughput   # train step throughput, both configs, fp32 and bf16
+#
+# Every part writes its JSON where the scripts put it (benchmarks/results/, experiments/results/)
+# and copies it to $OUT (the device tool brings $OUT back).  Each step has its own timeout so
+# one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
+# On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
+set -u
+part="${1:?usage: gpu_session.sh bench|train|throughput}"
+OUT="${OUT:-out/gpu_session}"
+mkdir -p "$OUT"
+export PYTHONPATH="${PYTHONPATH:-}:$PWD"
+export XLA_PYTHON_CLIENT_PREALLOCATE=false   # several processes in a row; peak memory is reported per run
+
+step() {   # step SECONDS NAME COMMAND...
+  local limit="$1" name="$2"; shift 2
+  echo "=== $name (limit ${limit}s): $*"
+  local t0=$SECONDS
+  timeout "$limit" "$@" > >(tee "$OUT/$name.log") 2>&1
+  local rc=$?
+  echo "=== $name: exit $rc after $((SECONDS - t0)) s"
+}
+
+case "$part" in
+  bench)
+    step 150 dataset_generation python benchmarks/dataset_generation.py
+    step 200 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
+      --batches 32768,65536 --render-impl aos,soa --repeats 3 \
+      --out benchmarks/results/world_throughput_gpu_gm.json
+    step 120 world_builders python benchmarks/world_throughput.py --parts physics --scenes wb,pb \
+      --batches 8192 --repeats 3 --out benchmarks/results/world_throughput_gpu_builders.json
+    step 200 decoder_speed python benchmarks/decoder_speed.py
+    ;;
+  train)
+    step 590 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
+      --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-330}" --eval-every 500 --car-episodes 40
+    ;;
+  throughput)
+    step 400 train_throughput python benchmarks/train_throughput.py
+    ;;
+  *)
+    echo "unknown part $part" >&2; exit 2 ;;
+esac
+cp benchmarks/results/*.json experiments/results/*.json experiments/results/*.md experiments/results/*.png \
+  "$OUT"/ 2>/dev/null
+nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv > "$OUT/nvidia_smi.txt" 2>&1
+ls -la "$OUT"
