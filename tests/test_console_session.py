@@ -346,3 +346,21 @@ def test_cli_rejects_bad_input_before_loading_a_model(capsys, tmp_path):
     cli.main(["console", "--robots", "0"])
   assert launch.parse_link("[::1]:5005") == ("::1", 5005) and launch.is_loopback("127.0.0.1")
   assert not launch.is_loopback("0.0.0.0")
+
+
+def test_a_console_on_the_robot_link_drives_the_emulator():
+  from sats_jax.robot import controller as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.robot import emulator as EM  # pylint: disable=g-import-not-at-top
+  with EM.Emulator(config=C.ControllerConfig(dof=4, time_scale=0.001), backend=EM.ToyWorld()) as emu:
+    host, port = emu.address
+    session = launch.build_session(links=[f"{host}:{port}"], predictor=PersistPredictor(), warm_up=False,
+                                   log=lambda text: None)
+    snap = session.snapshot()
+    assert snap["robots"][0]["link"] == f"crane {host}:{port}" and snap["robots"][0]["frame"]
+    assert session.assistant.observation(0).frame.shape == (SIZE, SIZE, 3)   # 48x64 fitted to the model
+    for letter in "GRRR":
+      send(session, type="act", robot=0, action=letter)
+    snap = session.snapshot()
+    assert snap["robots"][0]["steps"] == 4 and snap["robots"][0]["error"] is None
+    assert session.assistant.observation(0).state.x == pytest.approx(3 * 0.025, abs=1e-3)
+    assert session.close() == [] and not session.assistant.robots[0].robot.connected

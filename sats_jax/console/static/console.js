@@ -211,5 +211,6 @@ $("new-task").addEventListener("click", () => {
   const robot = selected();
   if (robot) send({type: "new_task", robot: robot.id});
 });
+window.consoleState = () => state;   // the last state message (for scripts and tests)
 setInterval(drawClock, 1000);
 connect();

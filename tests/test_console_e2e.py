@@ -1,0 +1,119 @@
+"""The console end to end: headless Chromium against a console on a tiny model and two simulated cranes.
+
+The console is started by the test on a free loopback port (``--port 0``'s
+library form) with a tiny, untrained network (16x16 frames, c = 3, L = 4, as
+``test_assist_model.py``), so its suggestions are arbitrary: the checks are
+about the operator's loop, not the model.  The browser is Debian's ``chromium`` driven by Playwright's Python
+package (``.ci/run`` installs both); without them the test is skipped and
+says why.  The page's screenshot is saved under the test's ``tmp_path``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sats_jax.console import screenshot as SH
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="the console e2e test needs `pip install playwright`")
+CHROMIUM = SH.find_chromium()
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="the console e2e test needs Chromium: "
+                                                         "apt-get install chromium (or set SATS_CHROMIUM)")
+
+
+@pytest.fixture(scope="module")
+def predictor():
+  """A tiny untrained network as a ``ModelPredictor``: shapes by ``eval_shape``, weights drawn by NumPy.
+
+  (Flax's jitted init of even this network compiles for 15-20 s on a busy 2-core CPU; the forward
+  pass the console runs compiles in a few.  Restoring from a checkpoint is ``test_assist_model.py``'s.)
+  """
+  from sats_jax.assist.predictor import ModelPredictor  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import network  # pylint: disable=g-import-not-at-top
+  tiny = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
+                      lstm_layers=2, lstm_features=32, batch_size=8)
+  shapes = jax.eval_shape(lambda key: network.init_params(tiny.model, key), jax.random.key(0))
+  rng = np.random.default_rng(0)
+  params = jax.tree.map(lambda s: jnp.asarray(rng.normal(0.0, 0.1, s.shape).astype(s.dtype)), shapes)
+  return ModelPredictor(params, tiny.model)
+
+
+@pytest.fixture
+def console(predictor):
+  from sats_jax.console.launch import build_session  # pylint: disable=g-import-not-at-top
+  from sats_jax.console.server import ConsoleServer  # pylint: disable=g-import-not-at-top
+  session = build_session(2, predictor=predictor, pace_s=0.5, log=lambda text: None)
+  server = ConsoleServer(session, port=0).start()
+  yield server, session
+  server.stop()
+  assert session.closed
+
+
+def _text(page, selector):
+  return page.inner_text(selector).strip()
+
+
+def test_operator_drives_accepts_watches_and_interrupts_in_chromium(console, tmp_path):
+  server, session = console
+  assert server.address[0] == "127.0.0.1"
+  errors = []
+  with sync_api.sync_playwright() as p:
+    browser = SH.launch_browser(p, CHROMIUM)
+    page = browser.new_page(viewport=SH.VIEWPORT)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url)
+
+    # The page loads: two robots, robot 1 selected, robot 2 waiting and marked as needing attention.
+    SH.wait_for_state(page, "state.version >= 0")
+    page.wait_for_selector("#camera[src^='data:image/png']")
+    assert page.locator(".robot").count() == 2
+    assert "attention" in page.get_attribute(".robot[data-robot='1']", "class")
+    assert _text(page, "#mode") == "manual"
+
+    # A key press moves the robot: its frame changes.
+    frame = page.get_attribute("#camera", "src")
+    SH.press(page, "ArrowRight")
+    page.wait_for_function(f"document.getElementById('camera').getAttribute('src') !== {frame!r}")
+    assert page.get_attribute("#camera", "data-step") == "1" and _text(page, "#tally-manual") == "1"
+    for key in ("g", "ArrowUp", "ArrowUp"):
+      SH.press(page, key)
+
+    # Suggestions appear, best first, each a strip of predicted frames with its probability.
+    page.wait_for_selector(".suggestion img[src^='data:image/png']")
+    rows = session.snapshot()["robots"][0]["suggestions"]["rows"]
+    probs = [row["prob"] for row in rows]
+    assert probs == sorted(probs, reverse=True) and page.locator(".suggestion").count() == len(rows)
+
+    # Clicking one runs it autonomously; its actions are executed and control comes back.
+    first = rows[0]
+    page.click(".suggestion >> nth=0")
+    page.wait_for_function("document.getElementById('mode').textContent === 'autonomous'")
+    SH.wait_for_state(page, "state.robots[0].progress === null", timeout_ms=30_000)
+    assert int(_text(page, "#tally-autonomous")) == first["steps"]
+    assert session.assistant.counts()[1].sum() == first["steps"]
+    assert _text(page, "#mode") in ("needs attention", "manual")
+
+    # Key 1-5 accepts the longest suggestion; Escape interrupts it between two actions.
+    SH.wait_for_state(page, "state.robots[0].suggestions !== null && state.robots[0].suggestions.rows.length > 0")
+    rows = session.snapshot()["robots"][0]["suggestions"]["rows"]
+    position = max(range(len(rows)), key=lambda n: rows[n]["steps"])
+    assert rows[position]["steps"] >= 2
+    done = int(_text(page, "#tally-autonomous"))
+    page.keyboard.press(str(position + 1))
+    page.wait_for_function("document.getElementById('mode').textContent === 'autonomous'")
+    page.keyboard.press("Escape")
+    SH.wait_for_state(page, "state.robots[0].control === 'manual' && state.tally.interrupts === 1")
+    assert _text(page, "#mode") == "manual" and _text(page, "#tally-interrupts") == "1"
+    ran = int(_text(page, "#tally-autonomous")) - done
+    assert 0 <= ran < rows[position]["steps"]
+
+    # Control is back: a manual command goes through.
+    SH.press(page, "ArrowDown")
+    assert session.assistant.counts()[0].sum() == 5
+    page.screenshot(path=str(tmp_path / "console.png"))
+    browser.close()
+  assert (tmp_path / "console.png").stat().st_size > 10_000
+  assert not errors
