@@ -106,7 +106,7 @@ class ConsoleServer:
     halted = await self._call(self.session.close)
     await self._runner.cleanup()
     self._worker.shutdown(wait=True)
-    self.announce(f"sats console: stopped; robots closed"
+    self.announce("sats console: stopped; robots closed"
                   + (f", autonomous execution halted on {', '.join(str(i + 1) for i in halted)}" if halted else ""))
 
   async def _serve(self, stop: asyncio.Event, ready: Callable[[BaseException | None], None]) -> None:
