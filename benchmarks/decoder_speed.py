@@ -1,20 +1,49 @@
-"""How fast is the fork/beam decoder?  Jitted vs the NumPy/OpenCV reference, and batched.
+"""How fast is a prediction?  The decoder alone (jitted vs reference, batched) and end to end.
 
-Measures, on the same model-like inputs (``synthetic.moving_blob``, 64x64,
-L=20, k=5): the latency p50/p99 of ``decode`` for one robot and of
-``decode_reference`` on the host, and the throughput of ``decode_batch`` for
-64 and 1024 robots.  Inputs are on the device before timing; every timed call
-ends in ``block_until_ready``; the first call (compile + one run) is reported
-apart as compile time.  Writes ``benchmarks/results/decoder_speed_<device>.json``
-(``..._quick.json`` with ``--quick``), atomically.
+Part ``decoder``: on the same model-like inputs (``synthetic.moving_blob``,
+64x64, L=20, k=5), the latency p50/p99 of ``decode`` for one robot and of
+``decode_reference`` on the host, and the throughput of ``decode_batch`` for 64
+and 1024 robots.
 
-  python benchmarks/decoder_speed.py                 # GPU: about a minute
-  JAX_PLATFORMS=cpu python benchmarks/decoder_speed.py --quick   # smoke run, seconds
+Part ``e2e``: a prediction as a robot loop makes it, model forward + decode,
+with the ``paper`` network (64x64, c=10, L=20; random params, ``random_params``:
+the shapes are fixed, so the latency does not depend on the weights).  ``streaming.step``
+(push ONE new frame into the buffer of encoded features, LSTM over the c
+buffered steps, predict, decode; one jit) for one robot in float32 (the
+config's dtype: ``e2e_p50_ms``) and with bfloat16 compute; the push alone; the
+same prediction without reuse (``predict_window_and_decode``: all c frames
+encoded, also one jit: ``e2e_full_p50_ms``); and ``step_batch`` (vmap over
+robots) for 64 and 1024 robots, in chunks of at most ``--chunk`` (256) robots
+in flight: the 1024 robots' transitions alone are 33 GB in float32, and XLA's
+memory analysis (CPU compiler) gives 82 GB of temporaries for 1024 robots at
+once, 20 GB in chunks of 256.  The
+decoder's own latency is ``jax_p50_ms`` of the first part (the same shapes), so
+the model's share is about ``e2e_p50_ms - jax_p50_ms``.
+
+Timing: inputs are on the device before timing; every timed call ends in
+``block_until_ready`` on all its outputs; the first call (compile + one run)
+is reported apart as compile time, the second is a warm-up (an e2e step loop
+also fills its buffer first), and the percentiles are of the later calls.
+Writes ``benchmarks/results/decoder_speed_<device>.json`` (``..._quick.json``
+with ``--quick``), atomically; a run of some ``--parts`` only updates their
+keys of an existing file (``part_provenance`` says which run wrote which part).
+
+  python benchmarks/decoder_speed.py                      # GPU: ~3 min (estimated, not yet run)
+  python benchmarks/decoder_speed.py --parts e2e          # the paper network only
+  python benchmarks/decoder_speed.py --parts decoder      # the decoder only
+
+The estimate counts compiles: 3 of the decoder alone, 6 of the paper network +
+decoder (step fp32 and bf16, push, full window, 64 and 1024 robots), each
+4-7 s on the CPU compiler of a 2-core machine.
+  JAX_PLATFORMS=cpu python benchmarks/decoder_speed.py --quick   # smoke run: small config, tiny sizes
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
+import json
 import sys
 import time
 from pathlib import Path
@@ -25,18 +54,30 @@ import numpy as np
 
 from sats_jax import fileio
 from sats_jax import provenance
+from sats_jax.assist import streaming
 from sats_jax.decode import decode, decode_batch, decode_reference, synthetic
+from sats_jax.model import configs, incremental, network
 
-FULL = dict(height=64, width=64, length=20, k=5, robots=(64, 1024))
-QUICK = dict(height=16, width=16, length=5, k=5, robots=(4, 16))
-POOL = 8  # distinct robots, tiled to the batch sizes on the device
+PARTS = ("decoder", "e2e")
+FULL = dict(height=64, width=64, length=20, k=5, robots=(64, 1024),
+            model="paper", model_overrides={}, chunk=256)
+QUICK = dict(height=16, width=16, length=5, k=5, robots=(4, 16), model="small", chunk=8,
+             model_overrides=dict(image_size=16, c=3, L=5, conv_features=8, mlp_features=32, visual_features=16,
+                                  lstm_layers=2, lstm_features=32))   # fewer layers: fewer ops to compile
+POOL = 8    # distinct robots (or frames), tiled to the batch sizes on the device
+WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the 3rd call
+DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
+                "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
+                "reference_repeats")
 
 
-def _timed(fn, repeats: int) -> tuple[float, np.ndarray]:
-  """Seconds of the first call, and of ``repeats`` later calls."""
+def _timed(fn, repeats: int, warmup: int = WARMUP) -> tuple[float, np.ndarray]:
+  """Seconds of the first call (compile + run), and of ``repeats`` calls after ``warmup`` untimed ones."""
   start = time.perf_counter()
   jax.block_until_ready(fn())
   first = time.perf_counter() - start
+  for _ in range(warmup - 1):
+    jax.block_until_ready(fn())
   times = []
   for _ in range(repeats):
     start = time.perf_counter()
@@ -56,8 +97,12 @@ def _ms(times: np.ndarray, q: float) -> float:
   return float(np.percentile(times, q) * 1e3)
 
 
-def run(sizes: dict, repeats: int, reference_repeats: int, eps: float) -> dict:
-  """Runs the measurements and returns the results dict."""
+def _latency(first: float, times: np.ndarray) -> dict:
+  return dict(p50_ms=_ms(times, 50), p99_ms=_ms(times, 99), compile_s=first - float(np.median(times)))
+
+
+def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float) -> dict:
+  """The decoder alone: jitted vs reference on one robot, and batched."""
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=sizes["length"], height=sizes["height"],
                                 width=sizes["width"], fork_rate=0.5) for _ in range(POOL)]
@@ -100,33 +145,208 @@ def run(sizes: dict, repeats: int, reference_repeats: int, eps: float) -> dict:
       "batched": {str(r): v for r, v in batches.items()},
       "robots_per_s_1024": batches[1024]["robots_per_s"] if 1024 in batches else None,
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
-      "e2e_p50_ms": None,
-      "e2e_note": "model -> decode end to end: null until sats_jax.model exists",
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,
   }
 
 
+def random_params(config, seed: int = 0):
+  """Params of ``SatsNetwork(config)``'s shapes, drawn on the host: N(0, 1 / fan_in) for every leaf.
+
+  ``jax.eval_shape(init_params)`` gives the shapes without compiling anything;
+  the jitted ``init_params`` itself compiles for longer than the forward does
+  (19 s for the quick config on a 2-core CPU: the LSTM's orthogonal inits), a
+  cost that says nothing about prediction latency.  The latency does not
+  depend on the weights (every shape is fixed), only their scale keeps the
+  activations finite.
+  """
+  abstract = jax.eval_shape(lambda key: network.init_params(config, key), jax.random.key(0))
+  rng = np.random.default_rng(seed)
+
+  def draw(leaf):
+    fan_in = max(1, int(np.prod(leaf.shape[:-1])))
+    return rng.normal(0.0, fan_in ** -0.5, leaf.shape).astype(leaf.dtype)
+
+  return jax.device_put(jax.tree.map(draw, abstract))
+
+
+def _robot_pool(config, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """POOL random (frame [H, W, 3] uint8, action, seg [H, W] uint8 with a 6x6 FG block) steps."""
+  h, w = config.image_size
+  frames = rng.integers(0, 256, (POOL, h, w, 3), dtype=np.uint8)
+  actions = rng.integers(0, config.num_actions, (POOL,)).astype(np.int32)
+  segs = rng.integers(0, 2, (POOL, h, w)).astype(np.uint8)
+  for i in range(POOL):
+    r, c = rng.integers(0, h - 6), rng.integers(0, w - 6)
+    segs[i, r:r + 6, c:c + 6] = 2
+  return frames, actions, segs
+
+
+def _step_loop(step_fn, state, inputs):
+  """A no-argument call that feeds the next pool step to ``step_fn(state, *inputs[i])``, threading the state."""
+  box = {"state": state}
+  order = itertools.cycle(range(len(inputs)))
+
+  def call():
+    box["state"], out = step_fn(box["state"], *inputs[next(order)])
+    return box["state"], out
+
+  return call
+
+
+def run_e2e(sizes: dict, repeats: int, eps: float) -> dict:
+  """Model forward + decode for one robot (with and without reuse, fp32 and bf16) and batched."""
+  base = configs.get_config(sizes["model"], **sizes["model_overrides"]).model
+  k, c, chunk = sizes["k"], base.c, sizes["chunk"]
+  start = time.perf_counter()
+  params = jax.block_until_ready(random_params(base))
+  init_s = time.perf_counter() - start
+  frames, actions, segs = _robot_pool(base, np.random.default_rng(1))
+  eps_dev = jax.device_put(np.float32(eps))
+  one = [tuple(jax.device_put(x) for x in step) for step in zip(frames, actions, segs)]
+  jax.block_until_ready(one)
+  warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
+
+  single = {}
+  for dtype in ("float32", "bfloat16"):
+    cfg = dataclasses.replace(base, dtype=dtype)
+    call = _step_loop(lambda s, f, a, g, cfg=cfg: streaming.step(params, s, f, a, g, config=cfg, k=k, eps=eps_dev),
+                      streaming.init_stream(cfg), one)
+    single[dtype] = _latency(*_timed(call, repeats, warmup))
+    if dtype == base.dtype:
+      last_state, last = call()   # for the check against the full window below
+      pushed = int(last_state.count)
+
+  push_jit = jax.jit(lambda p, s, f, a: incremental.push(p, s, f, a, config=base))
+
+  def push_only(state, frame, action, seg):
+    del seg
+    state = push_jit(params, state, frame, action)
+    return state, state.count
+
+  push = _latency(*_timed(_step_loop(push_only, incremental.init_stream(base), one), repeats, warmup))
+
+  window = [(pushed - c + i) % POOL for i in range(c)]   # the pool steps the last step's buffer holds
+  window_frames, window_actions = jax.device_put(frames[window]), jax.device_put(actions[window])
+  window_seg = one[window[-1]][2]
+
+  def full_call():
+    return streaming.predict_window_and_decode(params, window_frames, window_actions, window_seg, config=base,
+                                               k=k, eps=eps_dev)
+
+  full = _latency(*_timed(full_call, repeats))
+  reference = jax.tree.map(np.asarray, full_call())
+  last = jax.tree.map(np.asarray, last)
+  matches = bool(np.array_equal(last.actions, reference.actions)
+                 and np.allclose(last.probs, reference.probs, rtol=1e-3, atol=1e-5))
+
+  batched = {}
+  pool = tuple(jax.device_put(x) for x in (frames, actions, segs))
+  for robots in sizes["robots"]:
+    # POOL steps of (frames, actions, segs) [robots, ...]: robot r sees pool step (r + i) % POOL at step i.
+    batch = [tuple(_tile(jnp.roll(x, -i, axis=0), robots) for x in pool) for i in range(POOL)]
+    jax.block_until_ready(batch)
+    robot_chunk = chunk if robots > chunk else None
+    call = _step_loop(lambda s, f, a, g, ch=robot_chunk: streaming.step_batch(
+        params, s, f, a, g, config=base, k=k, eps=eps_dev, chunk=ch), streaming.init_stream_batch(base, robots), batch)
+    first, times = _timed(call, max(3, repeats // 5), warmup)
+    batched[robots] = dict(**_latency(first, times), robots_per_s=robots / float(np.median(times)),
+                           chunk=robot_chunk)
+    del batch, call
+
+  return {
+      "e2e_p50_ms": single[base.dtype]["p50_ms"],
+      "e2e_p99_ms": single[base.dtype]["p99_ms"],
+      "e2e_compile_s": single[base.dtype]["compile_s"],
+      "e2e_bf16_p50_ms": single["bfloat16"]["p50_ms"],
+      "e2e_bf16_p99_ms": single["bfloat16"]["p99_ms"],
+      "e2e_bf16_compile_s": single["bfloat16"]["compile_s"],
+      "e2e_fp32_p50_ms": single["float32"]["p50_ms"],
+      "e2e_fp32_p99_ms": single["float32"]["p99_ms"],
+      "e2e_push_p50_ms": push["p50_ms"],
+      "e2e_full_p50_ms": full["p50_ms"],
+      "e2e_full_p99_ms": full["p99_ms"],
+      "e2e_full_compile_s": full["compile_s"],
+      "e2e_speedup_vs_full_p50": full["p50_ms"] / single[base.dtype]["p50_ms"],
+      "e2e_matches_full": matches,
+      "e2e_batched": {str(r): v for r, v in batched.items()},
+      **{f"e2e_robots_per_s_{r}": v["robots_per_s"] for r, v in batched.items()},
+      "e2e_model": dict(config=sizes["model"], overrides={k_: list(v) if isinstance(v, tuple) else v
+                                                          for k_, v in sizes["model_overrides"].items()},
+                        dtype=base.dtype, image_size=list(base.image_size), c=c, L=base.L,
+                        params=network.param_count(params), k=k, eps=eps),
+      "e2e_params_s": init_s,
+      "e2e_repeats": repeats,
+      "e2e_note": ("random params (N(0, 1/fan_in) for every leaf of init_params' shapes, drawn on the host): "
+                   "the latency does not depend on the weights, every shape being fixed (the decoder's beam "
+                   "too). e2e_p50_ms is "
+                   "sats_jax.assist.streaming.step in the config's dtype: push one new frame (encode it, "
+                   "shift it into the buffer of the last c encoded frames), LSTM over the c buffered steps "
+                   "from the zero carry, predict L rows, transition_probs, init_states from seg + the last "
+                   "action, decode; one jit, nothing on the host in between. e2e_full_* encodes all c "
+                   f"frames (no reuse). Batched: vmap over robots, at most {chunk} robots in flight at once "
+                   "(lax.map over chunks) for memory. Inputs: random frames, segs with one 6x6 FG block, "
+                   f"{POOL} steps cycled; e2e_matches_full: the last step's suggestions equal the "
+                   "full-window path's (actions, probs to 1e-3)."),
+  }
+
+
+def _null_decoder() -> dict:
+  return {key: None for key in DECODER_KEYS}
+
+
+def _null_e2e() -> dict:
+  return {"e2e_p50_ms": None, "e2e_note": "not run (--parts)"}
+
+
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--repeats", type=int, default=50, help="timed calls of the jitted decoder")
+  parser.add_argument("--repeats", type=int, default=None,
+                      help="timed calls of the jitted decoder / e2e step (default 50; 20 with --quick)")
   parser.add_argument("--reference-repeats", type=int, default=5, help="timed calls of the reference")
   parser.add_argument("--eps", type=float, default=0.1)
+  parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated subset of {', '.join(PARTS)}")
+  parser.add_argument("--chunk", type=int, default=None, help="e2e batched: most robots in flight at once")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
-  parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run on the CPU")
+  parser.add_argument("--quick", action="store_true", help="tiny sizes, small config: a smoke run on the CPU")
   args = parser.parse_args(argv)
-  sizes = QUICK if args.quick else FULL
-  results = run(sizes, args.repeats, args.reference_repeats, args.eps)
+  parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+  unknown = sorted(set(parts) - set(PARTS))
+  if unknown or not parts:
+    parser.error(f"--parts takes a comma-separated subset of {', '.join(PARTS)}, got {args.parts!r}")
+  sizes = dict(QUICK if args.quick else FULL)
+  repeats = args.repeats or (20 if args.quick else 50)
+  if args.chunk is not None:
+    sizes["chunk"] = args.chunk
   out = args.out or Path(__file__).resolve().parent / "results" / (
       f"decoder_speed_{provenance.device_slug()}{'_quick' if args.quick else ''}.json")
-  results = {**provenance.header(), **results,
-             "command": "python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))}
+  command = "python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))
+  header = {**provenance.header(), "command": command}
+
+  previous = json.loads(out.read_text()) if out.is_file() and set(parts) != set(PARTS) else {}
+  if previous.get("device_kind") not in (None, header["device_kind"]):
+    previous = {}   # another device's numbers are not merged
+  results = {**_null_decoder(), **_null_e2e(), **previous}
+  if "decoder" in parts:
+    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps))
+  if "e2e" in parts:
+    results.update(run_e2e(sizes, repeats, args.eps))
+  provenance_of = dict(previous.get("part_provenance", {}))
+  provenance_of.update({p: {key: header[key] for key in ("command", "git_commit", "date")} for p in parts})
+  results = {**results, **header, "parts": sorted(provenance_of), "part_provenance": provenance_of}
   out.parent.mkdir(parents=True, exist_ok=True)
   fileio.write_json(out, results)
-  print(f"jax {results['jax_p50_ms']:.2f} ms p50, reference {results['reference_p50_ms']:.1f} ms p50, "
-        f"speedup {results['speedup_p50']:.0f}x; batched " + ", ".join(
-            f"{r}: {v['robots_per_s']:.0f} robots/s" for r, v in results["batched"].items()))
+  if "decoder" in parts:
+    print(f"decoder: jax {results['jax_p50_ms']:.2f} ms p50, reference {results['reference_p50_ms']:.1f} ms p50, "
+          f"speedup {results['speedup_p50']:.0f}x; batched " + ", ".join(
+              f"{r}: {v['robots_per_s']:.0f} robots/s" for r, v in results["batched"].items()))
+  if "e2e" in parts:
+    print(f"e2e: {results['e2e_p50_ms']:.2f} ms p50 ({results['e2e_p99_ms']:.2f} p99), bf16 "
+          f"{results['e2e_bf16_p50_ms']:.2f} ms, full window {results['e2e_full_p50_ms']:.2f} ms, push "
+          f"{results['e2e_push_p50_ms']:.2f} ms; batched " + ", ".join(
+              f"{r}: {v['robots_per_s']:.0f} robots/s" for r, v in results["e2e_batched"].items())
+          + f"; matches full window: {results['e2e_matches_full']}")
   print(f"wrote {out}")
   return 0
 
