@@ -70,14 +70,17 @@ def markdown(r: dict) -> str:
       f"**Upper bound (type + whole past): {r['oracle_upper_bound_accuracy']:.4f}; achievable (background + "
       f"last c actions): {r['achievable_lower_bound_accuracy']:.4f}.** "
       + ("The 95 % target is above the upper bound: no predictor can reach it on this metric."
-         if r["oracle_upper_bound_accuracy"] < TARGET else "The 95 % target is below the upper bound."), "",
+         if r["oracle_upper_bound_accuracy"] < TARGET else "The 95 % target is below the upper bound.")
+      + (" Run lengths are exact here (builders): only the slot and the path order are unknown, so a model that "
+         "reads the built state and the carriage position from the frames can be perfect (`perception`); "
+         "from the actions alone it cannot (`background_last_c`)." if r["fixed_lengths"] else ""), "",
       f"| predictor (information) | role | exact | dataset ({ds['episodes']} ep.) | held-out ({ho['episodes']} ep.) "
       f"| sampler MC ({mc['episodes']} ep.) |",
       "|---|---|---|---|---|---|",
   ]
   for o, (what, role) in INFO.items():
-    lines.append(f"| `{o}`: {what} | {role} | {ex['accuracy'][o]:.4f} | {ds['accuracy'][o]:.4f} | "
-                 f"{ho['accuracy'][o]:.4f} | {mc['accuracy'][o]:.4f} +- {mc['stderr'][o]:.4f} |")
+    pm = lambda x: f"{x['accuracy'][o]:.4f} +- {x['stderr'][o]:.4f}"
+    lines.append(f"| `{o}`: {what} | {role} | {ex['accuracy'][o]:.4f} | {pm(ds)} | {pm(ho)} | {pm(mc)} |")
   lines += ["", "Per future step j (exact):", "",
             "| j | " + " | ".join(str(j) for j in range(r["future"])) + " |",
             "|---|" + "---|" * r["future"]]
@@ -87,7 +90,8 @@ def markdown(r: dict) -> str:
             f"the enumerated law: {r['law_check_max_z']:.2f}; largest |exact - MC| / SE over the rules: "
             f"{r['mc_max_abs_z']:.2f}. Prior mass outside the enumeration: {ex['dropped_mass']:.1e} per type.",
             "", "`dataset` / `held-out`: the Bayes rules scored on the instances `plan_instances` draws for this "
-            "dataset (seed above) and on its 80/20 held-out split; they differ from `exact` by sampling noise only."]
+            "dataset (seed above) and on its 80/20 held-out split; they differ from `exact` by sampling noise only "
+            "(+- one standard error, episodes as the unit)."]
   return "\n".join(lines)
 
 
@@ -133,6 +137,7 @@ def main(argv=None) -> int:
       "seed": args.seed,
       "samples": args.samples,
       "types": list(ceiling.type_names),
+      "fixed_lengths": all(t.lengths is not None for t in types),
       "target": TARGET,
       "oracle_upper_bound_accuracy": ceiling.accuracy("type_past"),
       "per_step": ceiling.per_step("type_past"),
