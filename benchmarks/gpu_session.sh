@@ -3,7 +3,7 @@
 #
 #   bash benchmarks/gpu_session.sh bench        # dataset generation, world physics/render, decoder speed
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, then CAR + HMM
-#   bash benchmarks/gpu_session.sh throughput   # train step throughput, both configs, fp32 and bf16
+#   bash benchmarks/gpu_session.sh throughput   # train step throughput (both configs, fp32 and bf16); the bundled model
 #
 # Every part writes its JSON where the scripts put it (benchmarks/results/, experiments/results/)
 # and copies it to $OUT (the device tool brings $OUT back).  Each step has its own timeout so
@@ -40,7 +40,9 @@ case "$part" in
       --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-330}" --eval-every 500 --car-episodes 40
     ;;
   throughput)
-    step 400 train_throughput python benchmarks/train_throughput.py
+    step 330 train_throughput python benchmarks/train_throughput.py
+    step 240 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-120}" \
+      --out "$OUT/gm_small"
     ;;
   *)
     echo "unknown part $part" >&2; exit 2 ;;

@@ -53,7 +53,7 @@ def _cmd_evaluate(args) -> int:
     if checkpoint is None:
       if args.dataset != "gm":
         raise ValueError(f"no --checkpoint: the built-in demo model knows only gm, not {args.dataset}")
-      checkpoint = demo.demo_model(demo.DemoConfig(), log=lambda text: print(text, file=sys.stderr))
+      checkpoint = demo.default_model(demo.DemoConfig(), log=lambda text: print(text, file=sys.stderr))
     predictor = P.load_predictor(checkpoint)
     record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator)
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:

@@ -2,8 +2,10 @@
 
 What it does:
 
-1. The model.  ``--checkpoint DIR`` (a ``sats train`` workdir) is used as is.
-   Otherwise the demo's own model is built once and cached (under
+1. The model.  ``--checkpoint DIR`` (a ``sats train`` workdir or a bundle)
+   is used as is.  Otherwise the bundled checkpoint (``sats_jax.assist.bundle``,
+   trained on a GPU; its ``bundle.json`` says how).  Without one, the demo's
+   own model is built once and cached (under
    ``$SATS_CACHE_DIR``, default ``~/.cache/sats_jax``, keyed by the recipe):
    a small ``gm`` dataset on the MuJoCo C backend (``DemoConfig.instances``
    per sequence type, 16x16 frames), then the ``small`` network trained on it
@@ -214,6 +216,21 @@ def write_mp4(path: Path, frames: list[np.ndarray], fps: int) -> None:
     writer.release()
 
 
+def default_model(config: DemoConfig = DemoConfig(), log=print) -> Path:
+  """The model used when no ``--checkpoint`` is given: the bundled one, else the demo's own (cached or trained).
+
+  ``SATS_NO_BUNDLE=1`` skips the bundle (to exercise the train-it-yourself path).
+  """
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
+  if bundle.is_bundle(bundle.BUNDLED) and not os.environ.get("SATS_NO_BUNDLE"):
+    info = bundle.bundled_info() or {}
+    log(f"model: the bundled checkpoint {bundle.BUNDLED} (trained on {info.get('device_kind', '?')}, "
+        f"commit {info.get('git_commit', '?')}; held-out action accuracy "
+        f"{info.get('heldout_future_action_accuracy', float('nan')):.3f})")
+    return bundle.BUNDLED
+  return demo_model(config, log=log)
+
+
 def run_demo(out, checkpoint=None, config: DemoConfig = DemoConfig(), force: bool = False, stream=None) -> dict:
   """Runs the demo (see the module docstring) and writes its folder.
 
@@ -245,7 +262,7 @@ def run_demo(out, checkpoint=None, config: DemoConfig = DemoConfig(), force: boo
     raise FileExistsError(f"{out} exists and is not a demo output; pass --force to replace it, or choose another --out")
   log("sats demo: SATS assisting a SIMULATED operator (sats_jax.assist.operators: its decisions and timings "
       "are assumptions, not measurements)")
-  workdir = Path(checkpoint) if checkpoint is not None else demo_model(config, log=log)
+  workdir = Path(checkpoint) if checkpoint is not None else default_model(config, log=log)
   predictor = P.load_predictor(workdir)
   t_model = time.perf_counter()
   size = predictor.image_size[0]
@@ -254,7 +271,8 @@ def run_demo(out, checkpoint=None, config: DemoConfig = DemoConfig(), force: boo
   assistant = Assistant([robot], predictor)
   operator = O.SimulatedOperator(O.VISUAL, seed=config.seed)
   log(f"mission: {config.tasks} gm tasks, 1 robot ({size}x{size} camera), c={predictor.context} observed steps "
-      f"before the first suggestions of each task, top-5 suggestions of L={predictor.horizon} steps")
+      f"(suggestions from the {predictor.min_context}. command of each task on), top-5 suggestions of "
+      f"L={predictor.horizon} steps")
   recorder = _Recorder(config.tasks, log)
   result = M.run_mission(assistant, operator, [tasks], on_event=recorder)
   t_mission = time.perf_counter()

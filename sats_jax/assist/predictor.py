@@ -190,7 +190,8 @@ def load_predictor(checkpoint_dir, step: int | None = None) -> ModelPredictor:
 
   Args:
     checkpoint_dir: the training workdir (``config.json`` + ``checkpoints/``),
-      its ``checkpoints`` folder, or one step folder ``checkpoints/<step>``.
+      its ``checkpoints`` folder, one step folder ``checkpoints/<step>``, or a
+      model bundle (``sats_jax.assist.bundle``).
     step: the step to restore (default: the one named by the path, else the latest).
 
   Returns:
@@ -200,9 +201,12 @@ def load_predictor(checkpoint_dir, step: int | None = None) -> ModelPredictor:
     FileNotFoundError: no config or no checkpoint there (the message says what to pass).
     ValueError: a config or checkpoint this version cannot read.
   """
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.model import checkpoints as ckpt  # pylint: disable=g-import-not-at-top
   from sats_jax.model import configs  # pylint: disable=g-import-not-at-top
   from sats_jax.model import train  # pylint: disable=g-import-not-at-top
+  if bundle.is_bundle(checkpoint_dir) and step is None:
+    return bundle.load_bundle(checkpoint_dir)
   workdir, path_step = _workdir_and_step(Path(checkpoint_dir))
   config_file = workdir / ckpt.CONFIG_FILE
   if not config_file.is_file():

@@ -1,0 +1,75 @@
+"""Trains the model that ships with the package (``sats_jax/assets/gm_small``) and exports it as a bundle.
+
+  python experiments/train_bundled.py --time-limit 150                 # one GPU, ~4 min with generation
+  JAX_PLATFORMS=cpu python experiments/train_bundled.py --quick --out out/bundle_quick
+
+The ``small`` network (warm-start windows, c = 10, L = 20) at 32x32 on the
+paper-size ``gm`` dataset (100 instances x 22 types, MJX), trained against the
+clock, then ``sats_jax.assist.bundle.export_bundle``: params and config only,
+with this command, the commit, the device and the held-out metrics in
+``bundle.json``.  ``sats demo`` and ``sats evaluate car`` use it when no
+``--checkpoint`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--data", default="out/data/gm32")
+  parser.add_argument("--workdir", default="out/runs/gm32_small")
+  parser.add_argument("--out", default=None, help="bundle folder (default: the package's sats_jax/assets/gm_small)")
+  parser.add_argument("--time-limit", type=float, default=150.0)
+  parser.add_argument("--batch-size", type=int, default=256)
+  parser.add_argument("--image-size", type=int, default=32)
+  parser.add_argument("--quick", action="store_true", help="2 instances per type, 16x16, 4 steps (CPU)")
+  args = parser.parse_args(argv)
+
+  import shutil  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
+
+  size = 16 if args.quick else args.image_size
+  data = Path(args.data + ("_quick" if args.quick else ""))
+  t0 = time.perf_counter()
+  try:
+    store.load_dataset(data)
+  except store.DatasetError:
+    G.generate(G.GenerateConfig(dataset="gm", instances=2 if args.quick else None, image_size=size,
+                                backend="cpu" if args.quick else "mjx"), data, progress=True)
+  generated_s = time.perf_counter() - t0
+  config = C.get_config("small", image_size=size, eval_every=10**9, checkpoint_every=10**9, eval_examples=4096,
+                        log_every=100)
+  workdir = Path(args.workdir + ("_quick" if args.quick else ""))
+  if workdir.exists():
+    shutil.rmtree(workdir)
+  result = T.train_and_evaluate(config, str(data), str(workdir), steps=4 if args.quick else 10**6,
+                                batch_size=args.batch_size, time_limit_s=args.time_limit, progress=True)
+  ev = result.eval_metrics
+  info = {"command": "python experiments/train_bundled.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+          "dataset": "gm", "image_size": size, "instances_per_type": 2 if args.quick else 100,
+          "generated_s": generated_s, "train_seconds": ev.get("elapsed_s"), "step": int(result.state.step),
+          "batch_size": args.batch_size,
+          "heldout_future_action_accuracy": ev.get("action_accuracy"),
+          "heldout_acss_pixel_accuracy": ev.get("acss_pixel_accuracy"), "heldout_fg_dice": ev.get("fg_dice"),
+          "quick": args.quick}
+  out = bundle.export_bundle(workdir, args.out or bundle.BUNDLED, info=info)
+  size_kb = sum(p.stat().st_size for p in out.iterdir()) / 1024
+  print(f"wrote the bundle {out} ({size_kb:.0f} KiB): step {info['step']}, held-out action accuracy "
+        f"{info['heldout_future_action_accuracy']}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

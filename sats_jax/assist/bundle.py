@@ -1,0 +1,106 @@
+"""The pretrained model that ships with the package: params + config + how it was made, no optimizer.
+
+A ``sats train`` workdir holds orbax checkpoints with the Adam state (three
+copies of the params) and several steps; a bundle keeps only what prediction
+needs, so it is small enough to ship inside the wheel (issue #6: <= 20 MB):
+
+* ``config.json``: the ``Config`` of the run (``configs.Config.to_dict``);
+* ``params.msgpack``: the params (``flax.serialization.to_bytes``, float32);
+* ``bundle.json``: provenance (the command that trained it, git commit,
+  device kind, date, training step, held-out metrics) and the params' SHA-256,
+  checked on load so a truncated or edited file is an error, not a bad model.
+
+``export_bundle(workdir, out)`` writes one (staged, then renamed: never half
+written); ``load_bundle(dir)`` returns a ``ModelPredictor``.  ``BUNDLED`` is
+the one in the package (``sats_jax/assets/gm_small``), what ``sats demo``
+and ``sats evaluate car`` use when no ``--checkpoint`` is given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from sats_jax import fileio
+
+BUNDLED = Path(__file__).resolve().parent.parent / "assets" / "gm_small"
+CONFIG_FILE, PARAMS_FILE, INFO_FILE = "config.json", "params.msgpack", "bundle.json"
+
+
+class BundleError(ValueError):
+  """A bundle folder that is missing, incomplete or corrupt."""
+
+
+def is_bundle(path) -> bool:
+  path = Path(path)
+  return (path / PARAMS_FILE).is_file() and (path / INFO_FILE).is_file()
+
+
+def export_bundle(workdir, out, info: dict | None = None, step: int | None = None) -> Path:
+  """Writes the bundle of a ``sats train`` workdir's checkpoint (default: the latest) to ``out``.
+
+  Args:
+    workdir: the training workdir.
+    out: the bundle folder to create (replaced atomically if it exists).
+    info: extra provenance for ``bundle.json`` (e.g. ``command``, metrics).
+    step: the checkpoint step (default the latest).
+
+  Returns:
+    ``out``.
+  """
+  from flax import serialization  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  from sats_jax import provenance  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  predictor = P.load_predictor(workdir, step)
+  config_text = (Path(workdir) / CONFIG_FILE).read_text()
+  params = jax.device_get(predictor.params)
+  blob = serialization.to_bytes(params)
+  record = {**provenance.header(), **(info or {}), "params_sha256": hashlib.sha256(blob).hexdigest(),
+            "params_bytes": len(blob), "min_context": predictor.min_context,
+            "source_workdir": str(workdir)}
+  with fileio.staged_dir(out, force=True) as tmp:
+    tmp = Path(tmp)
+    (tmp / CONFIG_FILE).write_text(config_text)
+    (tmp / PARAMS_FILE).write_bytes(blob)
+    (tmp / INFO_FILE).write_text(json.dumps(record, indent=2, default=str) + "\n")
+  return Path(out)
+
+
+def load_bundle(path=BUNDLED):
+  """A ``ModelPredictor`` from a bundle folder.
+
+  Raises:
+    BundleError: a missing file, a checksum mismatch, or params that do not fit the config.
+  """
+  from flax import serialization  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import network  # pylint: disable=g-import-not-at-top
+  path = Path(path)
+  for name in (CONFIG_FILE, PARAMS_FILE, INFO_FILE):
+    if not (path / name).is_file():
+      raise BundleError(f"{path} is not a model bundle: {name} is missing (export one with "
+                        "sats_jax.assist.bundle.export_bundle, or pass a `sats train` --workdir)")
+  try:
+    config = C.config_from_dict(json.loads((path / CONFIG_FILE).read_text()))
+    info = json.loads((path / INFO_FILE).read_text())
+  except (ValueError, json.JSONDecodeError) as e:
+    raise BundleError(f"{path}: unreadable {CONFIG_FILE} or {INFO_FILE}: {e}") from e
+  blob = (path / PARAMS_FILE).read_bytes()
+  if hashlib.sha256(blob).hexdigest() != info.get("params_sha256"):
+    raise BundleError(f"{path / PARAMS_FILE}: checksum mismatch (truncated or altered); re-export the bundle")
+  target = jax.eval_shape(lambda: network.init_params(config.model, jax.random.key(0)))
+  try:
+    params = serialization.from_bytes(target, blob)
+  except (ValueError, KeyError, TypeError) as e:
+    raise BundleError(f"{path}: the params do not fit the config in {CONFIG_FILE}: {e}") from e
+  return P.ModelPredictor(params, config.model, min_context=int(info.get("min_context", config.train.min_context)))
+
+
+def bundled_info(path=BUNDLED) -> dict | None:
+  """The shipped bundle's ``bundle.json``, or None when the package has none."""
+  path = Path(path)
+  return json.loads((path / INFO_FILE).read_text()) if is_bundle(path) else None
