@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU runs of one session, in parts that each fit the device tool's 10-minute command.
 #
-#   bash benchmarks/gpu_session.sh bench        # dataset generation, world physics/render, decoder speed
+#   bash benchmarks/gpu_session.sh bench        # decoder speed, dataset generation, gm physics/render, bundled model
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, then CAR + HMM
-#   bash benchmarks/gpu_session.sh throughput   # train step throughput (both configs, fp32 and bf16); the bundled model
+#   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
 #
 # Every part writes its JSON where the scripts put it (benchmarks/results/, experiments/results/)
 # and copies it to $OUT (the device tool brings $OUT back).  Each step has its own timeout so
@@ -23,31 +23,37 @@ step() {   # step SECONDS NAME COMMAND...
   timeout "$limit" "$@" > >(tee "$OUT/$name.log") 2>&1
   local rc=$?
   echo "=== $name: exit $rc after $((SECONDS - t0)) s"
+  collect
+}
+
+collect() {   # results so far into $OUT: a later step that runs past the command's limit loses nothing
+  cp benchmarks/results/*.json experiments/results/*.json experiments/results/*.md experiments/results/*.png \
+    "$OUT"/ 2>/dev/null
+  return 0
 }
 
 case "$part" in
   bench)
-    step 150 dataset_generation python benchmarks/dataset_generation.py
-    step 200 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
+    step 180 decoder_speed python benchmarks/decoder_speed.py
+    step 100 dataset_generation python benchmarks/dataset_generation.py
+    step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 32768,65536 --render-impl aos,soa --repeats 3 \
       --out benchmarks/results/world_throughput_gpu_gm.json
-    step 120 world_builders python benchmarks/world_throughput.py --parts physics --scenes wb,pb \
-      --batches 8192 --repeats 3 --out benchmarks/results/world_throughput_gpu_builders.json
-    step 200 decoder_speed python benchmarks/decoder_speed.py
+    step 130 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-75}" \
+      --out "$OUT/gm_small"
     ;;
   train)
     step 590 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
       --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-330}" --eval-every 500 --car-episodes 40
     ;;
   throughput)
-    step 330 train_throughput python benchmarks/train_throughput.py
-    step 240 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-120}" \
-      --out "$OUT/gm_small"
+    step 120 world_builders python benchmarks/world_throughput.py --parts physics --scenes wb,pb \
+      --batches 8192 --repeats 3 --out benchmarks/results/world_throughput_gpu_builders.json
+    step 400 train_throughput python benchmarks/train_throughput.py
     ;;
   *)
     echo "unknown part $part" >&2; exit 2 ;;
 esac
-cp benchmarks/results/*.json experiments/results/*.json experiments/results/*.md experiments/results/*.png \
-  "$OUT"/ 2>/dev/null
+collect
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv > "$OUT/nvidia_smi.txt" 2>&1
 ls -la "$OUT"
