@@ -52,6 +52,18 @@ def console(predictor):
   assert session.closed
 
 
+def _rows(page) -> list[dict]:
+  """The selected robot's suggestion rows, as the page last received them."""
+  return page.evaluate("() => window.consoleState().robots[0].suggestions.rows")
+
+
+def _longest(rows) -> int:
+  """The position of the row with the most actions (it must have two: room for an interrupt)."""
+  position = max(range(len(rows)), key=lambda n: rows[n]["steps"])
+  assert rows[position]["steps"] >= 2, rows
+  return position
+
+
 def _text(page, selector):
   return page.inner_text(selector).strip()
 
@@ -83,24 +95,24 @@ def test_operator_drives_accepts_watches_and_interrupts_in_chromium(console, tmp
 
     # Suggestions appear, best first, each a strip of predicted frames with its probability.
     page.wait_for_selector(".suggestion img[src^='data:image/png']")
-    rows = session.snapshot()["robots"][0]["suggestions"]["rows"]
+    rows = _rows(page)
     probs = [row["prob"] for row in rows]
     assert probs == sorted(probs, reverse=True) and page.locator(".suggestion").count() == len(rows)
 
-    # Clicking one runs it autonomously; its actions are executed and control comes back.
-    first = rows[0]
-    page.click(".suggestion >> nth=0")
+    # Clicking one runs it autonomously (the longest: it stays autonomous for >= one pace of 0.5 s);
+    # its actions are executed and control comes back.
+    position = _longest(rows)
+    page.click(f".suggestion >> nth={position}")
     page.wait_for_function("document.getElementById('mode').textContent === 'autonomous'")
     SH.wait_for_state(page, "state.robots[0].progress === null", timeout_ms=30_000)
-    assert int(_text(page, "#tally-autonomous")) == first["steps"]
-    assert session.assistant.counts()[1].sum() == first["steps"]
+    assert int(_text(page, "#tally-autonomous")) == rows[position]["steps"]
+    assert session.assistant.counts()[1].sum() == rows[position]["steps"]
     assert _text(page, "#mode") in ("needs attention", "manual")
 
-    # Key 1-5 accepts the longest suggestion; Escape interrupts it between two actions.
+    # Key 1-5 accepts a suggestion; Escape interrupts it between two actions.
     SH.wait_for_state(page, "state.robots[0].suggestions !== null && state.robots[0].suggestions.rows.length > 0")
-    rows = session.snapshot()["robots"][0]["suggestions"]["rows"]
-    position = max(range(len(rows)), key=lambda n: rows[n]["steps"])
-    assert rows[position]["steps"] >= 2
+    rows = _rows(page)
+    position = _longest(rows)
     done = int(_text(page, "#tally-autonomous"))
     page.keyboard.press(str(position + 1))
     page.wait_for_function("document.getElementById('mode').textContent === 'autonomous'")
