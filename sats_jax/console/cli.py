@@ -68,7 +68,8 @@ def add_console_commands(subparsers) -> None:
   c = subparsers.add_parser("console", help="the browser operator console: drive robots with SATS suggestions")
   c.add_argument("--robots", type=_positive_int, default=1, help="simulated gm robots (default 1)")
   c.add_argument("--checkpoint", default=None,
-                 help="a `sats train` workdir (default: the demo's model, trained and cached on first use)")
+                 help="a `sats train` workdir or a model bundle (default: the model sats demo uses: the bundled "
+                      "one, else the demo's own, trained and cached on first use)")
   c.add_argument("--robot-link", action="append", default=[], metavar="HOST:PORT",
                  help="drive this crane controller (`sats robot emulate` or the real one) instead of simulated "
                       "robots; repeat for several")

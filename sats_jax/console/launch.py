@@ -1,9 +1,11 @@
 """Putting a console together: the model, the robots (simulated or over the link), the session, the server.
 
 ``run_console`` is what ``sats console`` calls.  The model is ``--checkpoint``
-(a ``sats train`` workdir) or the demo's own ``gm`` model, found in the cache
-or built there first (``assist.demo.demo_model``: a small dataset and a short
-training run on the CPU, with progress on the terminal).  The robots are
+(a ``sats train`` workdir or a model bundle) or the one ``sats demo`` uses
+(``assist.demo.default_model``: the bundled checkpoint when the package ships
+one, else the demo's own ``gm`` model, found in the cache or built there
+first: a small dataset and a short training run on the CPU, with progress on
+the terminal).  The robots are
 ``SimRobot``s on the ``gm`` scene at the model's image size, one per
 ``--robots``, or one ``CraneClient`` per ``--robot-link HOST:PORT`` (the
 emulator or the real crane); a link's frames are resized to the model's size
@@ -138,7 +140,7 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
 
   Args:
     robots: simulated robots (ignored with ``links``).
-    checkpoint: a ``sats train`` workdir, or None for the demo's model.
+    checkpoint: a ``sats train`` workdir or a bundle, or None for the demo's model.
     links: ``HOST:PORT`` of cranes to drive instead of simulated ones.
     token: the link's shared token.
     pace_s: wall seconds between autonomous actions.
@@ -161,7 +163,7 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
     if predictor is None:
       if checkpoint is None:
         from sats_jax.assist import demo  # pylint: disable=g-import-not-at-top
-        checkpoint = demo.demo_model(demo.DemoConfig(), log=log)
+        checkpoint = demo.default_model(demo.DemoConfig(), log=log)
       predictor = P.load_predictor(checkpoint)
       log(f"model: {checkpoint} ({predictor.image_size[0]}x{predictor.image_size[1]} frames, "
           f"c={predictor.context}, L={predictor.horizon})")
