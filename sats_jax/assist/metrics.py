@@ -12,8 +12,34 @@
   of a frame's FG segment; a frame without FG keeps the previous frame's
   waypoint (IV-E-6); the error is the Euclidean distance in pixels.
 
+The visual side (Tables 3 and 4, and calibration), all per frame or per event:
+
+* ``postprocess_fg``: the paper's post-processing of a predicted P(FG) image:
+  binarise at 0.05, then connected components (``cv2.connectedComponentsWithStats``,
+  8-connectivity).  The paper keeps "the foreground segment" of each frame,
+  one blob; we keep the component of the largest P(FG) mass (``keep="mass"``,
+  the default: on a probability image the blob the prediction believes in
+  most), or of the largest area (``"area"``, the same on a binary mask), or
+  every component (``"all"``: the threshold alone).
+* ``frame_scores``: accuracy, recall, precision and Dice of each frame's
+  binary mask; ``mean_scores`` averages them over frames (NaN-aware).
+* ``mog_masks``: the paper's advantaged baseline, a Mixture-of-Gaussians
+  background subtractor fed the ground-truth frames.  OpenCV's
+  ``createBackgroundSubtractorMOG2`` (Zivkovic's MOG2); the original MOG of
+  ``cv2.bgsegm`` (KaewTraKulPong and Bowden, the paper's [46]) is in
+  opencv-contrib only, which this package does not depend on (``impl="mog"``
+  uses it where it is installed).
+* ``suggestion_outcomes``: whether each suggested action sequence came true;
+  ``reliability_bins`` and ``expected_calibration_error``: equal-width
+  probability bins, the share of events that came true per bin, and the
+  count-weighted mean gap between that share and the mean probability.
+* ``silhouette`` and ``nearest_centroid_agreement``: how well labelled
+  vectors (LSTM states, Fig. 8) cluster by label; a number beside a t-SNE
+  picture that says whether the picture is more than noise.
+
 Every function takes plain arrays and returns Python floats (or arrays),
-so it can be checked by hand (``tests/test_metrics.py``).
+so it can be checked by hand (``tests/test_metrics.py``,
+``tests/test_metrics_visual.py``).
 """
 
 from __future__ import annotations
@@ -142,3 +168,254 @@ def mean_std(values) -> dict[str, float]:
   if not values.size:
     return {"mean": float("nan"), "std": float("nan"), "n": 0}
   return {"mean": float(values.mean()), "std": float(values.std()), "n": int(values.size)}
+
+
+# --- the visual side: segments, MOG, calibration, clusters -------------------------------
+
+KEEP_MODES = ("mass", "area", "all")
+
+
+def postprocess_fg(fg_likelihood, threshold: float = SEGMENT_THRESHOLD, keep: str = "mass") -> np.ndarray:
+  """The paper's FG segment of each predicted P(FG) image: threshold, then one connected component.
+
+  Args:
+    fg_likelihood: [..., H, W] float P(FG) images (or a binary mask as 0/1).
+    threshold: a pixel is FG when P(FG) > threshold (paper: 0.05).
+    keep: which 8-connected component of the binarised image survives:
+      ``"mass"`` the one with the largest summed P(FG), ``"area"`` the one
+      with the most pixels, ``"all"`` every one (no component analysis).
+      Ties go to the component OpenCV labels first (raster order).
+
+  Returns:
+    [..., H, W] bool masks (all False where no pixel passes the threshold).
+  """
+  import cv2  # pylint: disable=g-import-not-at-top
+  if keep not in KEEP_MODES:
+    raise ValueError(f"keep must be one of {', '.join(KEEP_MODES)}, got {keep!r}")
+  prob = np.asarray(fg_likelihood, np.float64)
+  if prob.ndim < 2:
+    raise ValueError(f"fg_likelihood must be [..., H, W], got shape {prob.shape}")
+  binary = prob > threshold
+  if keep == "all":
+    return binary
+  flat_prob = prob.reshape((-1,) + prob.shape[-2:])
+  flat_bin = binary.reshape(flat_prob.shape)
+  out = np.zeros_like(flat_bin)
+  for i, (p, b) in enumerate(zip(flat_prob, flat_bin)):
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(b.astype(np.uint8), connectivity=8)
+    if n <= 1:   # label 0 is the background: no FG component at all
+      continue
+    if keep == "area":
+      score = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+    else:
+      score = np.bincount(labels.ravel(), weights=p.ravel(), minlength=n)[1:]
+    out[i] = labels == 1 + int(np.argmax(score))
+  return out.reshape(binary.shape)
+
+
+def frame_scores(predicted_masks, true_masks) -> dict[str, np.ndarray]:
+  """Per-frame pixel accuracy, recall, precision and Dice of binary masks.
+
+  Args:
+    predicted_masks: [..., H, W] bool.
+    true_masks: [..., H, W] bool, the same shape.
+
+  Returns:
+    ``{"accuracy", "recall", "precision", "dice"}``, each [N] float64 over the
+    N frames of the leading axes.  Recall is NaN on a frame without true FG,
+    precision NaN on one without predicted FG (undefined, and left out of
+    ``mean_scores``); Dice is 1 when both masks are empty.
+  """
+  pred, true = np.asarray(predicted_masks, bool), np.asarray(true_masks, bool)
+  if pred.shape != true.shape or pred.ndim < 2:
+    raise ValueError(f"masks must both be [..., H, W] of one shape, got {pred.shape} and {true.shape}")
+  pred = pred.reshape((-1,) + pred.shape[-2:])
+  true = true.reshape(pred.shape)
+  inter = (pred & true).sum((1, 2)).astype(np.float64)
+  n_pred, n_true = pred.sum((1, 2)).astype(np.float64), true.sum((1, 2)).astype(np.float64)
+  with np.errstate(invalid="ignore", divide="ignore"):
+    return {
+        "accuracy": (pred == true).mean((1, 2)),
+        "recall": np.where(n_true > 0, inter / n_true, np.nan),
+        "precision": np.where(n_pred > 0, inter / n_pred, np.nan),
+        "dice": np.where(n_pred + n_true > 0, 2.0 * inter / (n_pred + n_true), 1.0),
+    }
+
+
+def mean_scores(scores: dict[str, np.ndarray]) -> dict[str, float]:
+  """The mean over frames of each ``frame_scores`` entry, skipping NaN frames; plus ``frames``."""
+  out: dict[str, float] = {}
+  for name, values in scores.items():
+    values = np.asarray(values, np.float64).reshape(-1)
+    finite = values[np.isfinite(values)]
+    out[name] = float(finite.mean()) if finite.size else float("nan")
+  out["frames"] = int(max((np.size(v) for v in scores.values()), default=0))
+  return out
+
+
+MOG_IMPLS = ("mog2", "mog")
+
+
+def mog_available() -> dict[str, bool]:
+  """Which MOG background subtractors this OpenCV build has (``mog`` needs opencv-contrib)."""
+  import cv2  # pylint: disable=g-import-not-at-top
+  return {"mog2": hasattr(cv2, "createBackgroundSubtractorMOG2"),
+          "mog": hasattr(cv2, "bgsegm") and hasattr(cv2.bgsegm, "createBackgroundSubtractorMOG")}
+
+
+def mog_masks(frames, warmup=(), impl: str = "mog2", history: int = 500, var_threshold: float = 16.0) -> np.ndarray:
+  """FG masks of a Mixture-of-Gaussians background subtractor run over ``warmup`` then ``frames``.
+
+  Args:
+    frames: [N, H, W, 3] uint8, the frames to segment (the ground-truth future).
+    warmup: [M, H, W, 3] uint8 frames shown to the model first, not scored
+      (without any, OpenCV calls every pixel of the first frame FG).
+    impl: ``"mog2"`` (``cv2.createBackgroundSubtractorMOG2``, shadows off) or
+      ``"mog"`` (``cv2.bgsegm.createBackgroundSubtractorMOG``, opencv-contrib).
+    history: frames of history (the subtractor's learning rate is
+      1 / min(frames seen, history)).
+    var_threshold: MOG2's squared Mahalanobis distance for a background match.
+
+  Returns:
+    [N, H, W] bool.
+  """
+  import cv2  # pylint: disable=g-import-not-at-top
+  if impl == "mog2":
+    sub = cv2.createBackgroundSubtractorMOG2(history=int(history), varThreshold=float(var_threshold),
+                                             detectShadows=False)
+  elif impl == "mog":
+    if not mog_available()["mog"]:
+      raise ValueError("impl='mog' needs cv2.bgsegm (opencv-contrib-python); this OpenCV has only MOG2")
+    sub = cv2.bgsegm.createBackgroundSubtractorMOG(history=int(history))
+  else:
+    raise ValueError(f"impl must be one of {', '.join(MOG_IMPLS)}, got {impl!r}")
+  for frame in warmup:
+    sub.apply(np.ascontiguousarray(frame, np.uint8))
+  masks = [sub.apply(np.ascontiguousarray(frame, np.uint8)) == 255 for frame in frames]
+  frames = np.asarray(frames)
+  return np.stack(masks) if masks else np.zeros(frames.shape[:3], bool)
+
+
+def suggestion_outcomes(actions, truth, valid=None) -> np.ndarray:
+  """Whether each suggested action sequence came true: it agrees with the truth on every valid step.
+
+  Args:
+    actions: [..., k, L] int suggested sequences.
+    truth: [..., L] int what the operator then did.
+    valid: [..., L] bool which steps count (default all; a window with no
+      valid step makes every suggestion trivially true: pass full windows).
+
+  Returns:
+    [..., k] bool.
+  """
+  actions, truth = np.asarray(actions), np.asarray(truth)
+  if actions.shape[:-2] + actions.shape[-1:] != truth.shape:
+    raise ValueError(f"actions [..., k, L] {actions.shape} do not fit truth [..., L] {truth.shape}")
+  valid = np.ones(truth.shape, bool) if valid is None else np.asarray(valid, bool)
+  agree = (actions == truth[..., None, :]) | ~valid[..., None, :]
+  return agree.all(-1)
+
+
+def reliability_bins(probs, outcomes, n_bins: int = 10) -> dict[str, np.ndarray]:
+  """Equal-width probability bins: events, mean probability and share that came true in each.
+
+  Args:
+    probs: [N] predicted probabilities in [0, 1].
+    outcomes: [N] bool whether each event happened.
+    n_bins: bins over [0, 1]; bin i holds [i/n, (i+1)/n), the last one also 1.
+
+  Returns:
+    ``{"edges" [n+1], "count" [n] int, "confidence" [n], "frequency" [n]}``;
+    confidence and frequency are NaN in an empty bin.
+  """
+  probs = np.clip(np.asarray(probs, np.float64).reshape(-1), 0.0, 1.0)
+  outcomes = np.asarray(outcomes, bool).reshape(-1)
+  if probs.shape != outcomes.shape:
+    raise ValueError(f"probs {probs.shape} and outcomes {outcomes.shape} differ in size")
+  if n_bins < 1:
+    raise ValueError(f"n_bins must be >= 1, got {n_bins}")
+  index = np.minimum((probs * n_bins).astype(np.int64), n_bins - 1)
+  count = np.bincount(index, minlength=n_bins)
+  with np.errstate(invalid="ignore", divide="ignore"):
+    confidence = np.bincount(index, weights=probs, minlength=n_bins) / count
+    frequency = np.bincount(index, weights=outcomes.astype(np.float64), minlength=n_bins) / count
+  return {"edges": np.linspace(0.0, 1.0, n_bins + 1), "count": count,
+          "confidence": np.where(count > 0, confidence, np.nan), "frequency": np.where(count > 0, frequency, np.nan)}
+
+
+def expected_calibration_error(probs, outcomes, n_bins: int = 10) -> float:
+  """Sum over bins of (events in bin / all events) * |share true - mean probability|; NaN without events."""
+  bins = reliability_bins(probs, outcomes, n_bins)
+  total = bins["count"].sum()
+  if total == 0:
+    return float("nan")
+  used = bins["count"] > 0
+  gaps = np.abs(bins["frequency"][used] - bins["confidence"][used])
+  return float((bins["count"][used] * gaps).sum() / total)
+
+
+def _pairwise_distances(x: np.ndarray) -> np.ndarray:
+  sq = (x * x).sum(1)
+  return np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0))
+
+
+def silhouette(x, labels) -> float:
+  """Mean silhouette (b - a) / max(a, b) of vectors against their labels, Euclidean.
+
+  ``a`` is a point's mean distance to the other points of its label, ``b``
+  the smallest mean distance to another label's points; a point alone in
+  its label scores 0.  Near 1: tight, separate clusters; near 0: noise.
+
+  Args:
+    x: [N, D] float vectors.
+    labels: [N] labels (at least two distinct).
+  """
+  x = np.asarray(x, np.float64)
+  labels = np.asarray(labels)
+  names = np.unique(labels)
+  if x.ndim != 2 or len(labels) != len(x) or len(names) < 2:
+    raise ValueError(f"silhouette needs x [N, D] and N labels of at least 2 kinds, got {x.shape}, {labels.shape}")
+  dist = _pairwise_distances(x)
+  member = labels[None, :] == names[:, None]            # [K, N]
+  sizes = member.sum(1)
+  mean_to = (dist @ member.T.astype(np.float64))         # [N, K] summed distances to each label's points
+  own = np.searchsorted(names, labels)
+  scores = np.zeros(len(x))
+  for i in range(len(x)):
+    if sizes[own[i]] < 2:
+      continue
+    a = mean_to[i, own[i]] / (sizes[own[i]] - 1)
+    b = np.min(np.delete(mean_to[i] / sizes, own[i]))
+    scores[i] = 0.0 if max(a, b) == 0 else (b - a) / max(a, b)
+  return float(scores.mean())
+
+
+def nearest_centroid_agreement(x, labels) -> float:
+  """Leave-one-out share of points whose nearest label centroid is their own label's.
+
+  Each point is held out of its own label's centroid.  Points alone in their
+  label are skipped (nothing to compare with); NaN when every point is.
+  Chance is about 1 / (number of labels).
+
+  Args:
+    x: [N, D] float vectors.
+    labels: [N] labels.
+  """
+  x = np.asarray(x, np.float64)
+  labels = np.asarray(labels)
+  names = np.unique(labels)
+  if x.ndim != 2 or len(labels) != len(x):
+    raise ValueError(f"x must be [N, D] with N labels, got {x.shape} and {labels.shape}")
+  member = labels[None, :] == names[:, None]
+  sizes = member.sum(1)
+  sums = member.astype(np.float64) @ x                   # [K, D]
+  own = np.searchsorted(names, labels)
+  hits, counted = 0, 0
+  for i in range(len(x)):
+    if sizes[own[i]] < 2:
+      continue
+    centroids = sums / sizes[:, None]
+    centroids[own[i]] = (sums[own[i]] - x[i]) / (sizes[own[i]] - 1)
+    hits += int(np.argmin(((centroids - x[i]) ** 2).sum(1)) == own[i])
+    counted += 1
+  return hits / counted if counted else float("nan")

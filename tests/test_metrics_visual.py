@@ -1,0 +1,111 @@
+"""Hand-checkable cases for the visual metrics: segments, MOG, calibration, clusters (issue #7)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sats_jax.assist import metrics as M
+
+
+def _two_blobs() -> np.ndarray:
+  """A 5x6 P(FG) image: a faint 4-pixel blob (mass 0.4) and a sure 2-pixel one (mass 1.8)."""
+  p = np.zeros((5, 6))
+  p[0:2, 0:2] = 0.1            # area 4, mass 0.4
+  p[3, 4] = p[4, 5] = 0.9      # diagonal neighbours: one 8-connected blob, area 2, mass 1.8
+  p[2, 3] = 0.05               # exactly at the threshold: not FG (the rule is P > 0.05)
+  return p
+
+
+def test_postprocess_keeps_the_chosen_component():
+  p = _two_blobs()
+  faint, sure = np.zeros_like(p, bool), np.zeros_like(p, bool)
+  faint[0:2, 0:2] = True
+  sure[3, 4] = sure[4, 5] = True
+  np.testing.assert_array_equal(M.postprocess_fg(p, keep="mass"), sure)
+  np.testing.assert_array_equal(M.postprocess_fg(p, keep="area"), faint)
+  np.testing.assert_array_equal(M.postprocess_fg(p, keep="all"), faint | sure)
+  batch = np.stack([p, np.zeros_like(p)])[:, None]          # [2, 1, H, W]; the second frame is empty
+  out = M.postprocess_fg(batch)
+  assert out.shape == batch.shape
+  np.testing.assert_array_equal(out[0, 0], sure)
+  assert not out[1].any()
+  with pytest.raises(ValueError):
+    M.postprocess_fg(p, keep="largest")
+
+
+def test_frame_scores_of_known_masks():
+  pred = np.zeros((2, 2, 3), bool)
+  true = np.zeros((2, 2, 3), bool)
+  pred[0, 0, 0] = pred[0, 0, 1] = True                       # {(0,0), (0,1)}
+  true[0, 0, 1] = true[0, 0, 2] = true[0, 1, 1] = True       # {(0,1), (0,2), (1,1)}: overlap 1
+  s = M.frame_scores(pred, true)                             # frame 1: both empty
+  np.testing.assert_allclose(s["dice"], [2 * 1 / (2 + 3), 1.0])
+  np.testing.assert_allclose(s["recall"][0], 1 / 3)
+  np.testing.assert_allclose(s["precision"][0], 1 / 2)
+  np.testing.assert_allclose(s["accuracy"], [3 / 6, 1.0])
+  assert math.isnan(s["recall"][1]) and math.isnan(s["precision"][1])
+  mean = M.mean_scores(s)
+  assert mean["dice"] == pytest.approx(0.7) and mean["recall"] == pytest.approx(1 / 3)
+  assert mean["frames"] == 2
+  with pytest.raises(ValueError):
+    M.frame_scores(pred, true[:1])
+
+
+def test_mog_finds_a_square_on_a_learnt_background():
+  rng = np.random.default_rng(0)
+  background = rng.integers(0, 120, (12, 12, 3), dtype=np.uint8)
+  frame = background.copy()
+  frame[4:7, 5:8] = 250                                     # a bright 3x3 object
+  square = np.zeros((12, 12), bool)
+  square[4:7, 5:8] = True
+  masks = M.mog_masks(frame[None], warmup=np.repeat(background[None], 5, axis=0))
+  np.testing.assert_array_equal(masks[0], square)
+  cold = M.mog_masks(frame[None])                            # nothing learnt yet: all FG
+  assert cold.all()
+  assert M.mog_available()["mog2"]
+  if not M.mog_available()["mog"]:
+    with pytest.raises(ValueError, match="bgsegm"):
+      M.mog_masks(frame[None], impl="mog")
+
+
+def test_suggestion_outcomes():
+  actions = np.array([[0, 1, 1], [0, 1, 2]])
+  truth = np.array([0, 1, 2])
+  np.testing.assert_array_equal(M.suggestion_outcomes(actions, truth), [False, True])
+  np.testing.assert_array_equal(M.suggestion_outcomes(actions, truth, [True, True, False]), [True, True])
+  batch = M.suggestion_outcomes(actions[None].repeat(2, 0), np.stack([truth, [0, 1, 1]]))
+  np.testing.assert_array_equal(batch, [[False, True], [True, False]])
+
+
+def test_ece_of_a_known_set():
+  probs = np.array([0.1, 0.1, 0.9, 0.9, 0.9, 0.9])
+  came_true = np.array([0, 1, 1, 1, 1, 0], bool)
+  bins = M.reliability_bins(probs, came_true, n_bins=2)
+  np.testing.assert_array_equal(bins["count"], [2, 4])
+  np.testing.assert_allclose(bins["confidence"], [0.1, 0.9])
+  np.testing.assert_allclose(bins["frequency"], [0.5, 0.75])
+  # 2/6 * |0.5 - 0.1| + 4/6 * |0.75 - 0.9|
+  assert M.expected_calibration_error(probs, came_true, n_bins=2) == pytest.approx(2 / 6 * 0.4 + 4 / 6 * 0.15)
+  ten = M.reliability_bins([1.0, 0.0, 0.55], [True, False, True], n_bins=10)
+  assert ten["count"][9] == 1 and ten["count"][0] == 1 and ten["count"][5] == 1   # 1.0 in the last bin
+  assert math.isnan(ten["frequency"][3])
+  assert M.expected_calibration_error([1.0, 0.0], [True, False]) == 0.0         # perfectly calibrated
+  assert math.isnan(M.expected_calibration_error([], []))
+
+
+def test_silhouette_and_nearest_centroid_of_known_points():
+  x = np.array([[0.0], [1.0], [10.0], [11.0]])
+  labels = np.array(["a", "a", "b", "b"])
+  # point 0: a = 1, b = mean(10, 11) = 10.5; point 1: a = 1, b = mean(9, 10) = 9.5; b's points mirror them
+  assert M.silhouette(x, labels) == pytest.approx((9.5 / 10.5 + 8.5 / 9.5) / 2)
+  assert M.nearest_centroid_agreement(x, labels) == 1.0
+  # 10 labelled a: held out, a's centroid is 0.5 and b's 11.5, so it is the one miss of five
+  x2 = np.array([[0.0], [1.0], [10.0], [11.0], [12.0]])
+  assert M.nearest_centroid_agreement(x2, ["a", "a", "a", "b", "b"]) == pytest.approx(4 / 5)
+  # 0: a = 1, b = 5; 1: a = 1, b = 4; 5 is alone in its label and scores 0
+  assert M.silhouette(np.array([[0.0], [1.0], [5.0]]), [0, 0, 1]) == pytest.approx((4 / 5 + 3 / 4) / 3)
+  with pytest.raises(ValueError):
+    M.silhouette(x, ["a"] * 4)
