@@ -27,6 +27,10 @@ def test_postprocess_keeps_the_chosen_component():
   np.testing.assert_array_equal(M.postprocess_fg(p, keep="mass"), sure)
   np.testing.assert_array_equal(M.postprocess_fg(p, keep="area"), faint)
   np.testing.assert_array_equal(M.postprocess_fg(p, keep="all"), faint | sure)
+  np.testing.assert_array_equal(M.postprocess_fg(p, keep="peak"), sure)          # only it has a pixel > 0.5
+  both = p.copy()
+  both[0, 0] = 0.6                                                                # now the faint blob has a core
+  np.testing.assert_array_equal(M.postprocess_fg(both, keep="peak"), faint | sure)
   batch = np.stack([p, np.zeros_like(p)])[:, None]          # [2, 1, H, W]; the second frame is empty
   out = M.postprocess_fg(batch)
   assert out.shape == batch.shape

@@ -17,10 +17,15 @@ The visual side (Tables 3 and 4, and calibration), all per frame or per event:
 * ``postprocess_fg``: the paper's post-processing of a predicted P(FG) image:
   binarise at 0.05, then connected components (``cv2.connectedComponentsWithStats``,
   8-connectivity).  The paper keeps "the foreground segment" of each frame,
-  one blob; we keep the component of the largest P(FG) mass (``keep="mass"``,
-  the default: on a probability image the blob the prediction believes in
-  most), or of the largest area (``"area"``, the same on a binary mask), or
-  every component (``"all"``: the threshold alone).
+  one blob: ``keep="mass"`` keeps the component of the largest P(FG) mass
+  (on a probability image, the blob the prediction believes in most) and
+  ``"area"`` the largest one (the same on a binary mask).  Our ground truth
+  labels every object on the table FG, the resting ones too, so one blob is
+  scored against several; ``"peak"`` (what the runners default to) keeps
+  every component with a confident core, some pixel above 0.5 (the
+  decoder's segment threshold): a hysteresis threshold that drops the
+  low-probability haze the 0.05 threshold lets in.  ``"all"`` keeps every
+  component (the threshold alone).
 * ``frame_scores``: accuracy, recall, precision and Dice of each frame's
   binary mask; ``mean_scores`` averages them over frames (NaN-aware).
 * ``mog_masks``: the paper's advantaged baseline, a Mixture-of-Gaussians
@@ -172,19 +177,23 @@ def mean_std(values) -> dict[str, float]:
 
 # --- the visual side: segments, MOG, calibration, clusters -------------------------------
 
-KEEP_MODES = ("mass", "area", "all")
+KEEP_MODES = ("peak", "mass", "area", "all")
+CORE_THRESHOLD = 0.5  # "peak": a kept component has a pixel above this (sats_jax.decode's FG_THRESHOLD)
 
 
-def postprocess_fg(fg_likelihood, threshold: float = SEGMENT_THRESHOLD, keep: str = "mass") -> np.ndarray:
-  """The paper's FG segment of each predicted P(FG) image: threshold, then one connected component.
+def postprocess_fg(fg_likelihood, threshold: float = SEGMENT_THRESHOLD, keep: str = "mass",
+                   core: float = CORE_THRESHOLD) -> np.ndarray:
+  """The paper's FG segment of each predicted P(FG) image: threshold, then connected components.
 
   Args:
     fg_likelihood: [..., H, W] float P(FG) images (or a binary mask as 0/1).
     threshold: a pixel is FG when P(FG) > threshold (paper: 0.05).
-    keep: which 8-connected component of the binarised image survives:
+    keep: which 8-connected components of the binarised image survive:
       ``"mass"`` the one with the largest summed P(FG), ``"area"`` the one
-      with the most pixels, ``"all"`` every one (no component analysis).
-      Ties go to the component OpenCV labels first (raster order).
+      with the most pixels (ties: the one OpenCV labels first, in raster
+      order), ``"peak"`` every one with a pixel above ``core``, ``"all"``
+      every one (no component analysis).
+    core: the ``"peak"`` rule's level.
 
   Returns:
     [..., H, W] bool masks (all False where no pixel passes the threshold).
@@ -204,6 +213,11 @@ def postprocess_fg(fg_likelihood, threshold: float = SEGMENT_THRESHOLD, keep: st
   for i, (p, b) in enumerate(zip(flat_prob, flat_bin)):
     n, labels, stats, _ = cv2.connectedComponentsWithStats(b.astype(np.uint8), connectivity=8)
     if n <= 1:   # label 0 is the background: no FG component at all
+      continue
+    if keep == "peak":
+      peaks = np.zeros(n)
+      np.maximum.at(peaks, labels.ravel(), p.ravel())
+      out[i] = (peaks > core)[labels] & (labels > 0)
       continue
     if keep == "area":
       score = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
