@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU runs of one session, in parts that each fit the device tool's 10-minute command.
 #
-#   bash benchmarks/gpu_session.sh bench        # decoder speed, dataset generation, gm physics/render, bundled model
-#   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, then CAR + HMM
+#   bash benchmarks/gpu_session.sh bench        # decoder speed, dataset generation, gm physics/render
+#   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; the bundled model
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
 #
 # Every part writes its JSON where the scripts put it (benchmarks/results/, experiments/results/)
@@ -34,17 +34,18 @@ collect() {   # results so far into $OUT: a later step that runs past the comman
 
 case "$part" in
   bench)
-    step 180 decoder_speed python benchmarks/decoder_speed.py
+    step 80 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e
     step 100 dataset_generation python benchmarks/dataset_generation.py
     step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 32768,65536 --render-impl aos,soa --repeats 3 \
       --out benchmarks/results/world_throughput_gpu_gm.json
-    step 130 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-75}" \
-      --out "$OUT/gm_small"
     ;;
   train)
-    step 590 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
-      --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-330}" --eval-every 500 --car-episodes 40
+    step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
+      --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-250}" --eval-every 500 --car-episodes 30
+    step 130 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-60}" \
+      --out "$OUT/gm_small"
     ;;
   throughput)
     step 120 world_builders python benchmarks/world_throughput.py --parts physics --scenes wb,pb \
