@@ -113,3 +113,60 @@ def test_silhouette_and_nearest_centroid_of_known_points():
   assert M.silhouette(np.array([[0.0], [1.0], [5.0]]), [0, 0, 1]) == pytest.approx((4 / 5 + 3 / 4) / 3)
   with pytest.raises(ValueError):
     M.silhouette(x, ["a"] * 4)
+
+
+# --- the runners' own pieces (experiments/) -----------------------------------------------
+
+def _experiments():
+  import sys  # pylint: disable=g-import-not-at-top
+  from pathlib import Path  # pylint: disable=g-import-not-at-top
+  root = str(Path(__file__).resolve().parent.parent)
+  if root not in sys.path:
+    sys.path.insert(0, root)
+  from experiments import segmentation, tsne  # pylint: disable=g-import-not-at-top
+  return segmentation, tsne
+
+
+def test_tsne_keeps_two_far_clusters_apart_and_is_deterministic():
+  _, tsne = _experiments()
+  rng = np.random.default_rng(0)
+  x = np.concatenate([rng.normal(0, 1, (10, 5)), rng.normal(8, 1, (10, 5))])
+  labels = np.repeat([0, 1], 10)
+  y, kl = tsne.tsne(x, perplexity=5, iterations=1000)
+  assert y.shape == (20, 2) and 0 <= kl < 0.5
+  assert M.nearest_centroid_agreement(y, labels) == 1.0 and M.silhouette(y, labels) > 0.8
+  short = tsne.tsne(x, perplexity=5, iterations=50)[0]
+  np.testing.assert_array_equal(short, tsne.tsne(x, perplexity=5, iterations=50)[0])
+
+
+def test_collector_aligns_each_predicted_image_with_the_frame_it_predicts():
+  import types  # pylint: disable=g-import-not-at-top
+  segmentation, _ = _experiments()
+  frames = [np.full((2, 2, 3), i, np.uint8) for i in range(5)]        # frame i is all i
+  segs = [np.full((2, 2), i % 3, np.uint8) for i in range(5)]
+  images = np.arange(2 * 4 * 2 * 2, dtype=np.float32).reshape(2, 4, 2, 2)   # [k, L, H, W]
+  shown = types.SimpleNamespace(images=images, waypoints=np.zeros((2, 4, 2), np.float32))
+  c = segmentation._Collector("gm")  # pylint: disable=protected-access
+  c({"kind": "task_start", "robot": 0, "frame": frames[0]})
+  c({"kind": "manual", "robot": 0, "frame": frames[1], "seg": segs[1], "action": "G"})
+  c({"kind": "accept", "robot": 0, "suggestions": shown, "index": 1, "actions": "RR", "prob": 0.7})
+  c({"kind": "autonomous", "robot": 0, "frame": frames[2], "seg": segs[2], "action": "R"})
+  c({"kind": "autonomous", "robot": 0, "frame": frames[3], "seg": segs[3], "action": "R"})
+  c({"kind": "look", "robot": 0})
+  (future,) = c.finish()
+  # images[j] predicts the frame at which the suggestion's action j is issued: frames 1 and 2
+  np.testing.assert_array_equal(future.rgb[:, 0, 0, 0], [1, 2])
+  np.testing.assert_array_equal(future.seg[:, 0, 0], [1, 2])
+  np.testing.assert_array_equal(future.images, images[1, :2])
+  np.testing.assert_array_equal(future.warmup[:, 0, 0, 0], [0])
+  assert future.actions == "RR" and future.prob == 0.7
+
+
+def test_segmentation_runner_quick(tmp_path):
+  segmentation, _ = _experiments()
+  import json  # pylint: disable=g-import-not-at-top
+  assert segmentation.main(["--quick", "--out-dir", str(tmp_path)]) == 0
+  record = json.loads((tmp_path / "segmentation.json").read_text())
+  for key in ("dice_sats", "dice_mog", "recall_sats", "recall_mog", "accuracy_sats", "accuracy_mog"):
+    assert key in record
+  assert record["quick"] and (tmp_path / "segmentation.md").is_file()
