@@ -30,6 +30,9 @@ def main(argv=None) -> int:
   parser.add_argument("--time-limit", type=float, default=150.0)
   parser.add_argument("--batch-size", type=int, default=256)
   parser.add_argument("--image-size", type=int, default=32)
+  parser.add_argument("--instances", type=int, default=None, help="per gm type (default: the paper's 100)")
+  parser.add_argument("--backend", default="mjx", choices=("mjx", "cpu"), help="dataset generation backend")
+  parser.add_argument("--steps", type=int, default=10**6, help="at most this many steps (the time limit stops first)")
   parser.add_argument("--quick", action="store_true", help="2 instances per type, 16x16, 4 steps (CPU)")
   args = parser.parse_args(argv)
 
@@ -46,19 +49,20 @@ def main(argv=None) -> int:
   try:
     store.load_dataset(data)
   except store.DatasetError:
-    G.generate(G.GenerateConfig(dataset="gm", instances=2 if args.quick else None, image_size=size,
-                                backend="cpu" if args.quick else "mjx"), data, progress=True)
+    G.generate(G.GenerateConfig(dataset="gm", instances=2 if args.quick else args.instances, image_size=size,
+                                backend="cpu" if args.quick else args.backend), data, progress=True)
   generated_s = time.perf_counter() - t0
   config = C.get_config("small", image_size=size, eval_every=10**9, checkpoint_every=10**9, eval_examples=4096,
                         log_every=100)
   workdir = Path(args.workdir + ("_quick" if args.quick else ""))
   if workdir.exists():
     shutil.rmtree(workdir)
-  result = T.train_and_evaluate(config, str(data), str(workdir), steps=4 if args.quick else 10**6,
+  result = T.train_and_evaluate(config, str(data), str(workdir), steps=4 if args.quick else args.steps,
                                 batch_size=args.batch_size, time_limit_s=args.time_limit, progress=True)
   ev = result.eval_metrics
   info = {"command": "python experiments/train_bundled.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
-          "dataset": "gm", "image_size": size, "instances_per_type": 2 if args.quick else 100,
+          "dataset": "gm", "image_size": size,
+          "instances_per_type": 2 if args.quick else (args.instances or 100), "generation_backend": args.backend,
           "generated_s": generated_s, "train_seconds": ev.get("elapsed_s"), "step": int(result.state.step),
           "batch_size": args.batch_size,
           "heldout_future_action_accuracy": ev.get("action_accuracy"),
