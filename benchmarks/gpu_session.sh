@@ -34,9 +34,9 @@ collect() {   # results so far into $OUT: a later step that runs past the comman
 
 case "$part" in
   bench)
+    step 100 dataset_generation python benchmarks/dataset_generation.py
     step 80 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e
-    step 100 dataset_generation python benchmarks/dataset_generation.py
     step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 32768,65536 --render-impl aos,soa --repeats 3 \
       --out benchmarks/results/world_throughput_gpu_gm.json
