@@ -100,7 +100,8 @@ def test_cli_evaluate_car_and_demo(checkpoint, tmp_path, capsys):
                  "--seed", "1", "--json", str(out_json)])
   assert rc == 0
   record = json.loads(out_json.read_text())
-  for key in ("car", "car_per_action", "manual_commands", "autonomous_commands", "episodes", "seed", "operators"):
+  for key in ("car", "car_per_action", "manual_commands", "autonomous_commands", "episodes", "seed", "operators",
+              "dataset", "command", "git_commit", "device_kind", "date"):
     assert key in record
   assert record["operators"] == "simulated" and record["episodes"] == 1 and record["seed"] == 1
   assert set(record["car_per_action"]) == set("GFBLRDPN")

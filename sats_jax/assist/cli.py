@@ -58,7 +58,8 @@ def _cmd_evaluate(args) -> int:
     record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator)
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
     return _fail("evaluate", str(e))
-  record = {"checkpoint": str(checkpoint), **record}
+  from sats_jax import provenance  # pylint: disable=g-import-not-at-top
+  record = {**provenance.header(), "checkpoint": str(checkpoint), **record}
   print(f"CAR on {args.episodes} {args.dataset} tasks, {operator.name} operator (SIMULATED: "
         f"sats_jax.assist.operators), seed {args.seed}:")
   print(demo.format_car_table(record))
