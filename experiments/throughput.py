@@ -91,6 +91,13 @@ def markdown(record: dict) -> str:
     paper = f"+{PAPER['ot_increase_3_robots'] * 100:.2f} % vs manual" if row["name"] == "SATS, 3 robots" else (
         "lower than manual ('dramatic')" if "text-only" in row["name"] else "n/a (cells not in our text)")
     lines.append(f"| {row['name']} | {row['ot']} | {rel} | {common.fmt(row['car'])} | {paper} |")
+  if record.get("robots_sweep"):
+    lines += ["", "Saturation sweep (visual operator, SATS on every robot):", "",
+              "| robots | OT | vs manual | operator busy | CAR |", "|---|---|---|---|---|"]
+    for r in record["robots_sweep"]:
+      rel = f"{(r['ot'] / base - 1) * 100:+.1f} %" if base else "-"
+      lines.append(f"| {r['robots']} | {r['ot']} | {rel} | {common.fmt(r['operator_busy_fraction'])} | "
+                   f"{common.fmt(r['car'])} |")
   lines += ["", "| prediction (network + decoder) | median s | first call s | paper |", "|---|---|---|---|"]
   for t in record["prediction_time"]:
     lines.append(f"| batch of {t['robots']} robot(s), {record['device_kind']} | {t['median_s']:.4f} | "
@@ -104,6 +111,8 @@ def main(argv=None) -> int:
   parser.add_argument("--minutes", type=float, default=20.0, help="simulated minutes per row")
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--quick", action="store_true", help="untrained tiny model, 1-minute rows (plumbing only)")
+  parser.add_argument("--sweep", default="1,2,3,4,5,6,7,8",
+                      help="robot counts for the saturation sweep (visual operator, SATS); '' to skip")
   parser.add_argument("--out-dir", default=None)
   args = parser.parse_args(argv)
   tmp = None
@@ -123,9 +132,16 @@ def main(argv=None) -> int:
            "assumptions": E.operator_record(operator)["operator"]}
     print(f"{name}: OT {row['ot']} tasks in {minutes:g} min, CAR {row['car']:.3f}")
     rows.append(row)
+  sweep = []
+  for robots in ([int(n) for n in args.sweep.split(",") if n.strip()] if not args.quick else [1, 2]):
+    row = run_row(predictor, O.operator_config("visual"), robots, minutes, args.seed)
+    busy = row.get("operator_busy_s")
+    sweep.append({"robots": robots, "ot": row["ot"], "car": row["car"],
+                  "operator_busy_fraction": busy / (minutes * 60) if busy is not None else None})
+    print(f"sweep: {robots} robot(s): OT {row['ot']}, operator busy {common.fmt(sweep[-1]['operator_busy_fraction'])}")
   record = {**common.header(args.quick), "operators": "simulated", "note": E.SIMULATED_NOTE,
             "checkpoint": checkpoint, "minutes": minutes, "seed": args.seed, "rows": rows,
-            "prediction_time": times, "paper": PAPER}
+            "robots_sweep": sweep, "prediction_time": times, "paper": PAPER}
   common.write("throughput", record, markdown(record), args.quick, args.out_dir)
   if tmp is not None:
     tmp.cleanup()
