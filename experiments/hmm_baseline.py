@@ -42,6 +42,10 @@ def markdown(r: dict) -> str:
            f"Paper: {PAPER['hmm_sequences']} sequences.", "",
            "| what | ours | paper |", "|---|---|---|"]
   lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+  lines += ["", "The top suggestion is the single most probable whole sequence (the decoder's MAP path), "
+            "not the most probable action at each step: with runs of ~10 equal actions the MAP path tends to "
+            "repeat the current action, as the HMM's Viterbi path does, so the two can score alike. The "
+            "network's per-step argmax is the comparison with the HMM's per-step accuracy."]
   return "\n".join(lines)
 
 
