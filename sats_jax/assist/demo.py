@@ -83,8 +83,7 @@ class DemoConfig:
     recipe = (f"gm{self.image_size}-c{self.context}-m{self.min_context}-L{self.horizon}-i{self.instances}"
               f"-s{self.train_steps}-seed{self.seed}")
     types = ";".join(f"{t.name}:{t.letters}:{t.background}:{t.mu}:{t.sigma}" for t in Q.SEQUENCE_TYPES["gm"])
-    labels = "fg=task-object"   # datasets label only the task's object FG (a change of labels retrains)
-    return recipe + "-" + hashlib.sha1((recipe + types + labels).encode()).hexdigest()[:8]
+    return recipe + "-" + hashlib.sha1((recipe + types).encode()).hexdigest()[:8]
 
 
 def cache_dir() -> Path:
