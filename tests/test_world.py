@@ -183,18 +183,3 @@ def test_every_scene_compiles_and_settles(name):
   poses = w.object_poses(st)
   np.testing.assert_allclose(poses[:, 1], w.sm.object_half[:, 1], atol=2e-3)   # all on the table
   assert S.make_scene(name, dof=3).dof == 3
-
-
-def test_task_foreground_keeps_only_the_object_that_starts_at_s():
-  from sats_jax.data import autopilot as AP
-  from sats_jax.world import camera as K
-  from sats_jax.world import scene as S
-  gm = S.make_scene("gm")
-  assert len(gm.objects) > 1 and K.active_object(gm) == 0
-  wb = S.make_scene("wb")
-  for slot in (0, 3):
-    assert K.active_object(wb, AP.builder_layout(wb, slot)) == slot
-  seg = np.array([[2, 2, 1], [0, 2, 2]], np.uint8)
-  obj = np.array([[0, 1, -1], [-1, 0, 2]], np.int8)
-  np.testing.assert_array_equal(K.task_foreground(seg, obj, 0), [[2, 0, 1], [0, 2, 0]])
-  assert K.task_foreground(seg, obj, 0).dtype == np.uint8

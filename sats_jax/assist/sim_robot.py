@@ -6,8 +6,7 @@ same assistant code as one on the emulator or the real crane.  It adds what
 only a simulator knows: every observation is a ``SimObservation`` that also
 carries the ground-truth segmentation (``seg``, BG=0 RA=1 FG=2), which the
 assistant needs for the current ACSS state (the paper uses the synthetic
-environment's GT segmentations, section III-E).  As in the datasets, FG is the
-task's object only (``camera.task_foreground``: the one that starts at S).
+environment's GT segmentations, section III-E).
 
 Options: the scene (``gm``, ``real``, ``wb``, ``pb``), the image size, the
 camera yaw, the backdrop (``a``..``f``), the real stand-in's camera look, and
@@ -37,8 +36,7 @@ class SimObservation(I.Observation):
   """An ``Observation`` with the simulator's ground truth.
 
   Attributes:
-    seg: [H, W] uint8 segmentation labels of ``frame`` (BG=0, RA=1, FG=2: the
-      task's object; the others are BG, as in the datasets).
+    seg: [H, W] uint8 segmentation labels of ``frame`` (BG=0, RA=1, FG=2).
   """
   seg: np.ndarray | None = None
 
@@ -144,7 +142,6 @@ class SimRobot:
     self._positions = None if positions is None else np.asarray(positions, np.float64)
     self._clock = 0.0
     self._state = self.world.reset(None, self._positions)
-    self._active = K.active_object(self.world.scene, self._positions)
     self._obs = self._observe_state()
     return self._obs
 
@@ -207,5 +204,4 @@ class SimRobot:
     held = int(self._state.held) >= 0
     state = I.CraneState(x=float(crane[0]), z=float(crane[1]), hoist=float(S.HOIST_UP - crane[2]),
                          yaw=float(np.degrees(crane[3])), magnet=held, held=held)
-    seg = K.task_foreground(np.asarray(img["seg"]), np.asarray(img["obj"]), self._active)
-    return SimObservation(frame=np.asarray(img["rgb"]), state=state, seg=seg)
+    return SimObservation(frame=np.asarray(img["rgb"]), state=state, seg=np.asarray(img["seg"]))

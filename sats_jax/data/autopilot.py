@@ -6,12 +6,6 @@ not recorded: the world is reset between sequences, so every episode starts
 from the same place, and the return (a homing move in the paper) carries no
 information about the operator's intent.
 
-Segmentation: the camera labels every object FG; a dataset keeps as FG only
-the object the sequence manipulates (the one that starts at S,
-``camera.active_object``) and labels the others BG (``camera.task_foreground``),
-so a frame's FG segment is one blob and its waypoint that object's centroid.
-(With every object FG, the decoder's centroid fell between the objects.)
-
 ``rollout_batch`` is one jitted function of the MJX world: ``vmap`` over
 episodes, ``lax.scan`` over the (padded) steps, rendering a frame before each
 action and one after the last.  Steps past an episode's length hold the state
@@ -29,7 +23,6 @@ import numpy as np
 
 from sats_jax.data import sequences as Q
 from sats_jax.world import camera as K
-from sats_jax.world import scene as S
 
 TRAIN_YAWS = (0.0, 10.0, 20.0)
 UNSEEN_YAWS = tuple(float(y) for y in range(-5, 26) if y not in (0, 10, 20))
@@ -122,13 +115,12 @@ def look_of(inst: Instance) -> K.Look | None:
                 clutter=jnp.float32(1.0), time=jnp.float32(0.0), shadows=True)
 
 
-def pad_batch(batch: list[Instance], length: int, default_positions: np.ndarray, scene: S.SceneConfig):
+def pad_batch(batch: list[Instance], length: int, default_positions: np.ndarray):
   """Stacks scripts padded to ``length``.
 
   Returns:
     dict: actions [B, T] int32, tau [B, T], length [B], yaw [B], bg [B] int32,
-    positions [B, n_obj, 3], active [B] int32 (the manipulated object,
-    ``camera.active_object``), and the look fields (real stand-in) stacked.
+    positions [B, n_obj, 3], and the look fields (real stand-in) stacked.
   """
   b = len(batch)
   actions = np.zeros((b, length), np.int32)
@@ -140,9 +132,7 @@ def pad_batch(batch: list[Instance], length: int, default_positions: np.ndarray,
   yaw = np.array([i.yaw for i in batch], np.float32)
   bg = np.array([K.background_index(i.background) for i in batch], np.int32)
   positions = np.stack([default_positions if i.positions is None else i.positions for i in batch]).astype(np.float32)
-  active = np.array([K.active_object(scene, p) for p in positions], np.int32)
-  out = {"actions": actions, "tau": tau, "length": lengths, "yaw": yaw, "bg": bg, "positions": positions,
-         "active": active}
+  out = {"actions": actions, "tau": tau, "length": lengths, "yaw": yaw, "bg": bg, "positions": positions}
   if batch[0].look is not None:
     looks = [look_of(i) for i in batch]
     out["look"] = jax.tree.map(lambda *x: np.stack(x), *looks)
@@ -160,14 +150,13 @@ def make_rollout(world, cam: K.CameraConfig, real_look: bool = False):
   tables = K.geom_tables(world.sm)
   textures = jnp.asarray(K.make_backgrounds())
 
+  def film(state, yaw, bg, look):
+    img = K.render(tables, *world.geom_poses(state), cam, yaw, textures[bg], look)
+    return img["rgb"], img["seg"], world.object_poses(state)
+
   def one(ep):
     look = ep.get("look")
     state = world.reset(jax.random.key(0), ep["positions"])
-
-    def film(state, yaw, bg, look):
-      img = K.render(tables, *world.geom_poses(state), cam, yaw, textures[bg], look)
-      return img["rgb"], K.task_foreground(img["seg"], img["obj"], ep["active"]), world.object_poses(state)
-
 
     def body(carry, x):
       st, clock = carry
@@ -189,7 +178,7 @@ def make_rollout(world, cam: K.CameraConfig, real_look: bool = False):
 
 def rollout_batch(world, cam, batch: list[Instance], length: int):
   """Rolls out and films ``batch`` on the MJX world.  Returns a list of episode dicts."""
-  ep = pad_batch(batch, length, scene_positions(world.sm), world.scene)
+  ep = pad_batch(batch, length, scene_positions(world.sm))
   fn = make_rollout(world, cam, "look" in ep)
   rgb, seg, poses = jax.device_get(fn(ep))
   return [_episode(inst, rgb[k], seg[k], poses[k]) for k, inst in enumerate(batch)]
@@ -201,14 +190,12 @@ def rollout_cpu(world, cam, inst: Instance):
   render = _cpu_render(world, cam, inst.look is not None)
   look = look_of(inst)
   st = world.reset(None, inst.positions)
-  active = K.active_object(world.scene, inst.positions)
   frames = []
 
   def film(st, clock):
     lk = None if look is None else look.replace(time=jnp.float32(clock))
     img = jax.device_get(render(*world.geom_poses(st), inst.yaw, texture, lk))
-    seg = K.task_foreground(np.asarray(img["seg"]), np.asarray(img["obj"]), active)
-    frames.append((img["rgb"], seg, world.object_poses(st).astype(np.float32)))
+    frames.append((img["rgb"], img["seg"], world.object_poses(st).astype(np.float32)))
 
   film(st, 0.0)
   clock = 0.0

@@ -339,36 +339,6 @@ def render(tables: GeomTables, geom_xpos, geom_xmat, cam: CameraConfig, yaw_deg,
   return {"rgb": rgb.reshape(shape + (3,)), "seg": seg.reshape(shape), "obj": obj.reshape(shape)}
 
 
-def active_object(scene: S.SceneConfig, positions=None) -> int:
-  """The object a task manipulates: the one that starts nearest S (every reset puts it there).
-
-  Args:
-    scene: the scene.
-    positions: [n_obj, 3] (x, y, z) start positions, or None for the scene's layout.
-  """
-  if positions is None:
-    xz = np.array([o.pos for o in scene.objects], np.float64)
-  else:
-    xz = np.asarray(positions, np.float64)[:, [0, 2]]
-  return int(np.argmin(np.sum((xz - np.asarray(scene.source, np.float64)) ** 2, axis=-1)))
-
-
-def task_foreground(seg, obj, active):
-  """Segmentation with only the manipulated object as FG: other objects' pixels become BG.
-
-  The world's camera labels every object FG (``render``); a task's FG is the
-  object it moves (the paper's foreground object), so its segment and waypoint
-  are one blob, not the mean of every object on the table.  NumPy or JAX.
-
-  Args:
-    seg: [H, W] labels BG=0 RA=1 FG=2.
-    obj: [H, W] object ids (-1 off objects).
-    active: the manipulated object's id (``active_object``).
-  """
-  xp = jnp if isinstance(seg, jax.Array) else np
-  return xp.where((seg == 2) & (obj != active), 0, seg).astype(seg.dtype)
-
-
 def project(cam: CameraConfig, yaw_deg: float, points) -> np.ndarray:
   """Pixel (row, col) of world points [P, 3] (NumPy; for tests and overlays)."""
   origin, fwd, right, up, focal = camera_frame(cam, float(yaw_deg), xp=np)
