@@ -244,7 +244,7 @@ def main(argv=None) -> int:
   from sats_jax.data import store  # pylint: disable=g-import-not-at-top
   from sats_jax.data import windows as W  # pylint: disable=g-import-not-at-top
   with tempfile.TemporaryDirectory() as scratch:
-    checkpoint, untrained = SEG.resolve_checkpoint(args.checkpoint, Path(scratch))
+    checkpoint, untrained = common.resolve_checkpoint(args.checkpoint, Path(scratch))
     predictor = P.load_predictor(checkpoint)
     data = args.data
     if data is None:
@@ -273,7 +273,7 @@ def main(argv=None) -> int:
     test = events(predictor, dataset, test_rows, (1.0, temperature, temperature_ece), args.k, args.eps,
                   args.batch_size)
     before, after, after_ece = (summary(test, g, args.bins) for g in range(3))
-    model = SEG.model_record(checkpoint, untrained, predictor)
+    model = common.model_record(checkpoint, untrained, predictor)
   print(f"ECE {before['ece']:.3f} at T=1 -> {after['ece']:.3f} at T={temperature:.2f} (CE fit), "
         f"{after_ece['ece']:.3f} at T={temperature_ece:.2f} (ECE fit); {len(test_rows)} held-out windows")
   record = {**common.header(args.quick), "model": model, "data": data_label, "k": args.k, "eps": args.eps,

@@ -57,7 +57,7 @@ def markdown(record: dict) -> str:
     paper = PAPER_CAR.get(name)
     lines.append(f"| {name} | " + " | ".join(common.fmt(per[a]) for a in ACTIONS)
                  + f" | {common.fmt(r['car'])} | {common.fmt(paper) if paper else 'n/a (cells not in our text)'} |")
-  lines.append(f"| all datasets (mean) | " + " | ".join("" for _ in ACTIONS)
+  lines.append("| all datasets (mean) | " + " | ".join("" for _ in ACTIONS)
                + f" | {common.fmt(record['car_mean'])} | {common.fmt(PAPER_CAR['all datasets (mean)'])} |")
   lines += ["", "The paper's CARs are five volunteers; ours come from a simulated operator "
             "(`sats_jax/assist/operators.py`), so they measure the suggestions under stated assumptions, "

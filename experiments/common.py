@@ -10,6 +10,7 @@ a CPU toy run is never mistaken for the paper comparison.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import jax
@@ -78,3 +79,47 @@ def untrained_checkpoint(workdir: Path, image_size: int = 16, c: int = 3, L: int
     ckpt.save(mngr, 0, state, config)
     mngr.close()
   return workdir
+
+
+UNTRAINED_WARNING = ("!!! no --checkpoint and no bundled model: using an UNTRAINED tiny model. The numbers "
+                     "check the plumbing and mean nothing; the output goes to out/experiments. !!!")
+
+
+def resolve_checkpoint(arg: str | None, scratch: Path) -> tuple[str, bool]:
+  """``(checkpoint path, untrained)``: ``arg``, else the bundled model, else an untrained tiny one."""
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
+  if arg:
+    return str(arg), False
+  if bundle.is_bundle(bundle.BUNDLED):
+    return str(bundle.BUNDLED), False
+  print(UNTRAINED_WARNING, file=sys.stderr)
+  return str(untrained_checkpoint(Path(scratch) / "untrained")), True
+
+
+def model_record(checkpoint: str, untrained: bool, predictor) -> dict:
+  """What the JSON says about the model: path, sizes, and whether it is the untrained stand-in."""
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
+  out = {"checkpoint": checkpoint, "untrained": untrained, "image_size": list(predictor.image_size),
+         "context": predictor.context, "horizon": predictor.horizon}
+  if bundle.is_bundle(checkpoint):
+    info = bundle.bundled_info(checkpoint) or {}
+    out["bundle"] = {k: info.get(k) for k in ("git_commit", "device_kind", "date", "step", "command") if k in info}
+  if untrained:
+    out["warning"] = UNTRAINED_WARNING
+  return out
+
+
+def dataset_or_generate(data, generate_config):
+  """``(Dataset, seconds spent generating)`` of folder ``data``, generated with ``generate_config`` if absent.
+
+  The seconds are None when the folder already held a dataset.
+  """
+  import time  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  try:
+    return store.load_dataset(data), None
+  except store.DatasetError:
+    t0 = time.perf_counter()
+    G.generate(generate_config, data, progress=True)
+    return store.load_dataset(data), time.perf_counter() - t0

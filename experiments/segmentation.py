@@ -37,7 +37,7 @@ GT FG, MOG, ours, per future step, the GT action in the corner).
 
 Without ``--checkpoint`` the bundled model is used, else an UNTRAINED tiny
 one (loudly; its output goes to ``out/experiments``, never to the results).
-``resolve_checkpoint`` and ``collect_accepted`` are shared with
+``collect_accepted`` and ``add_accepted_arguments`` are shared with
 ``waypoints.py``, ``calibration.py`` and ``tsne.py``.
 """
 
@@ -62,34 +62,6 @@ METRICS = ("dice", "recall", "accuracy", "precision")
 METHODS = ("sats", "sats_one", "sats_raw", "mog", "mog_one", "mog_raw")
 PAPER_NOTE = ("The cells of the paper's Table 3 are not in our copy of its text (the table is an image); "
               "the text says SATS beats MOG fed the true future in most metrics on both splits.")
-UNTRAINED_WARNING = ("!!! no --checkpoint and no bundled model: using an UNTRAINED tiny model. The numbers "
-                     "check the plumbing and mean nothing; the output goes to out/experiments. !!!")
-
-
-def resolve_checkpoint(arg: str | None, scratch: Path) -> tuple[str, bool]:
-  """``(checkpoint path, untrained)``: ``arg``, else the bundled model, else an untrained tiny one."""
-  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
-  if arg:
-    return str(arg), False
-  if bundle.is_bundle(bundle.BUNDLED):
-    return str(bundle.BUNDLED), False
-  print(UNTRAINED_WARNING, file=sys.stderr)
-  return str(common.untrained_checkpoint(Path(scratch) / "untrained")), True
-
-
-def model_record(checkpoint: str, untrained: bool, predictor) -> dict:
-  """What the JSON says about the model: path, sizes, and whether it is the untrained stand-in."""
-  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
-  out = {"checkpoint": checkpoint, "untrained": untrained, "image_size": list(predictor.image_size),
-         "context": predictor.context, "horizon": predictor.horizon}
-  if bundle.is_bundle(checkpoint):
-    info = bundle.bundled_info(checkpoint) or {}
-    out["bundle"] = {k: info.get(k) for k in ("git_commit", "device_kind", "date", "step", "command") if k in info}
-  if untrained:
-    out["warning"] = UNTRAINED_WARNING
-  return out
-
-
 @dataclasses.dataclass
 class AcceptedFuture:
   """One accepted suggestion and what the camera showed while it ran (n executed steps)."""
@@ -294,8 +266,8 @@ def markdown(record: dict) -> str:
   return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_accepted_arguments(parser: argparse.ArgumentParser) -> None:
+  """The options of the runners that score accepted suggestions against MOG (this one, ``waypoints.py``)."""
   parser.add_argument("--checkpoint", default=None, help="a `sats train` workdir or a model bundle")
   parser.add_argument("--datasets", default="gm,real", help="comma-separated: gm, real, wb, pb")
   parser.add_argument("--episodes", type=int, default=50, help="tasks per dataset")
@@ -305,13 +277,18 @@ def main(argv=None) -> int:
   parser.add_argument("--mog-impl", default="mog2", choices=M.MOG_IMPLS)
   parser.add_argument("--quick", action="store_true", help="2 gm tasks: checks the runner, nothing else")
   parser.add_argument("--out-dir", default=None, help="default: experiments/results (quick: out/experiments)")
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  add_accepted_arguments(parser)
   args = parser.parse_args(argv)
   from sats_jax import fileio  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   datasets = ["gm"] if args.quick else [d.strip() for d in args.datasets.split(",") if d.strip()]
   episodes = 2 if args.quick else args.episodes
   with tempfile.TemporaryDirectory() as scratch:
-    checkpoint, untrained = resolve_checkpoint(args.checkpoint, Path(scratch))
+    checkpoint, untrained = common.resolve_checkpoint(args.checkpoint, Path(scratch))
     predictor = P.load_predictor(checkpoint)
     splits, figures = {}, {}
     for name in datasets:
@@ -322,7 +299,7 @@ def main(argv=None) -> int:
       figures[name] = figure(futures, args.keep, args.mog_warmup, args.mog_impl)
       print(f"{name}: {len(futures)} accepted suggestions, Dice ours {splits[name]['dice_sats']:.3f} "
             f"vs MOG {splits[name]['dice_mog']:.3f}")
-    model = model_record(checkpoint, untrained, predictor)
+    model = common.model_record(checkpoint, untrained, predictor)
   first = splits[datasets[0]]
   record = {**common.header(args.quick), "operators": "simulated", "model": model, "seed": args.seed,
             "keep": args.keep, "mog_impl": args.mog_impl, "mog_warmup": args.mog_warmup,

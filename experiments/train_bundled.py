@@ -16,10 +16,11 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import common  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,19 +40,14 @@ def main(argv=None) -> int:
   import shutil  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
-  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
   from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
   from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
 
   size = 16 if args.quick else args.image_size
   data = Path(args.data + ("_quick" if args.quick else ""))
-  t0 = time.perf_counter()
-  try:
-    store.load_dataset(data)
-  except store.DatasetError:
-    G.generate(G.GenerateConfig(dataset="gm", instances=2 if args.quick else args.instances, image_size=size,
-                                backend="cpu" if args.quick else args.backend), data, progress=True)
-  generated_s = time.perf_counter() - t0
+  _, generated_s = common.dataset_or_generate(
+      data, G.GenerateConfig(dataset="gm", instances=2 if args.quick else args.instances, image_size=size,
+                             backend="cpu" if args.quick else args.backend))
   config = C.get_config("small", image_size=size, eval_every=10**9, checkpoint_every=10**9, eval_examples=4096,
                         log_every=100)
   workdir = Path(args.workdir + ("_quick" if args.quick else ""))

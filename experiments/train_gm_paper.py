@@ -121,7 +121,6 @@ def main(argv=None) -> int:
   args = parser.parse_args(argv)
 
   from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
-  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
   from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
   from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
 
@@ -135,15 +134,10 @@ def main(argv=None) -> int:
   config = C.get_config(name, **overrides)
 
   data = Path(args.data if not args.quick else "out/data/gm_quick16")
-  t0 = time.perf_counter()
-  try:
-    store.load_dataset(data)
-    generated_s = None
-  except store.DatasetError:
-    G.generate(G.GenerateConfig(dataset="gm", instances=instances, image_size=size,
-                                backend="cpu" if args.quick else "mjx"), data, progress=True)
-    generated_s = time.perf_counter() - t0
-  stats = store.load_dataset(data).stats()
+  dataset, generated_s = common.dataset_or_generate(
+      data, G.GenerateConfig(dataset="gm", instances=instances, image_size=size,
+                             backend="cpu" if args.quick else "mjx"))
+  stats = dataset.stats()
 
   workdir = Path(args.workdir if not args.quick else "out/runs/gm_quick16")
   if workdir.exists():

@@ -277,7 +277,7 @@ def main(argv=None) -> int:
   shuffles = 50 if args.quick else 200
   by_name = {t.name: t for t in Q.SEQUENCE_TYPES["gm"]}
   with tempfile.TemporaryDirectory() as scratch:
-    checkpoint, untrained = SEG.resolve_checkpoint(args.checkpoint, Path(scratch))
+    checkpoint, untrained = common.resolve_checkpoint(args.checkpoint, Path(scratch))
     predictor = P.load_predictor(checkpoint)
     episodes, plan = render_episodes(types, instances, args.seed, predictor.image_size[0], args.backend)
     labels = np.array([i.sequence_type for i in plan])
@@ -293,7 +293,7 @@ def main(argv=None) -> int:
         hidden_size = x.shape[1]
       print(f"{span}: silhouette {spans[span]['silhouette']:.3f} (shuffled {spans[span]['silhouette_shuffled_mean']:.3f})"
             f", nearest-centroid {spans[span]['nearest_centroid_agreement']:.3f} (chance {1 / len(types):.3f})")
-    model = SEG.model_record(checkpoint, untrained, predictor)
+    model = common.model_record(checkpoint, untrained, predictor)
   record = {**common.header(args.quick), "model": model, "seed": args.seed, "instances": instances,
             "hidden_size": int(hidden_size), "plotted_span": args.span,
             "types": [{"name": n, "letters": by_name[n].letters, "background": by_name[n].background} for n in types],

@@ -129,22 +129,14 @@ def markdown(record: dict) -> str:
 
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument("--checkpoint", default=None, help="a `sats train` workdir or a model bundle")
-  parser.add_argument("--datasets", default="gm,real", help="comma-separated: gm, real, wb, pb")
-  parser.add_argument("--episodes", type=int, default=50, help="tasks per dataset")
-  parser.add_argument("--seed", type=int, default=0)
-  parser.add_argument("--keep", default="peak", choices=M.KEEP_MODES, help="components kept (metrics.postprocess_fg)")
-  parser.add_argument("--mog-warmup", default="task", choices=("task", "none"))
-  parser.add_argument("--mog-impl", default="mog2", choices=M.MOG_IMPLS)
-  parser.add_argument("--quick", action="store_true", help="2 gm tasks: checks the runner, nothing else")
-  parser.add_argument("--out-dir", default=None, help="default: experiments/results (quick: out/experiments)")
+  SEG.add_accepted_arguments(parser)
   args = parser.parse_args(argv)
   from sats_jax import fileio  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   datasets = ["gm"] if args.quick else [d.strip() for d in args.datasets.split(",") if d.strip()]
   episodes = 2 if args.quick else args.episodes
   with tempfile.TemporaryDirectory() as scratch:
-    checkpoint, untrained = SEG.resolve_checkpoint(args.checkpoint, Path(scratch))
+    checkpoint, untrained = common.resolve_checkpoint(args.checkpoint, Path(scratch))
     predictor = P.load_predictor(checkpoint)
     splits, figures = {}, {}
     for name in datasets:
@@ -155,7 +147,7 @@ def main(argv=None) -> int:
       figures[name] = figure(futures, args.keep, args.mog_warmup, args.mog_impl)
       print(f"{name}: {splits[name]['steps']} steps of {len(futures)} accepted suggestions, error ours "
             f"{splits[name]['error_sats_px']:.2f} px vs MOG {splits[name]['error_mog_px']:.2f} px")
-    model = SEG.model_record(checkpoint, untrained, predictor)
+    model = common.model_record(checkpoint, untrained, predictor)
   first = splits[datasets[0]]
   record = {**common.header(args.quick), "operators": "simulated", "model": model, "seed": args.seed,
             "keep": args.keep, "mog_impl": args.mog_impl, "mog_warmup": args.mog_warmup,

@@ -19,6 +19,7 @@ import numpy as np
 
 ACTIONS: tuple[str, ...] = ("G", "F", "B", "L", "R", "D", "P", "N")
 NUM_ACTIONS = len(ACTIONS)
+NO_ACTION = -1  # an observed slot with no action (before a task's first step); its one-hot is zero
 ACTION_INDEX: dict[str, int] = {a: i for i, a in enumerate(ACTIONS)}
 ACTION_NAMES: dict[str, str] = {
     "G": "grip",

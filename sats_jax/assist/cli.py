@@ -7,23 +7,9 @@ printed as ``sats <cmd>: error: ...`` on stderr, 1 anything else).
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-
-def _fail(command: str, message: str, code: int = 2) -> int:
-  print(f"sats {command}: error: {message}", file=sys.stderr)
-  return code
-
-
-def _positive_int(text: str) -> int:
-  try:
-    value = int(text)
-  except ValueError:
-    value = 0
-  if value < 1:
-    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-  return value
+from sats_jax.cli_args import fail, positive_int
 
 
 def _cmd_demo(args) -> int:
@@ -33,7 +19,7 @@ def _cmd_demo(args) -> int:
   try:
     demo.run_demo(args.out, checkpoint=args.checkpoint, config=config, force=args.force)
   except (FileExistsError, FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
-    return _fail("demo", str(e))
+    return fail("demo", str(e))
   return 0
 
 
@@ -46,7 +32,7 @@ def _cmd_evaluate(args) -> int:
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   from sats_jax.data import autopilot as AP  # pylint: disable=g-import-not-at-top
   if args.dataset not in AP.SCENE_OF:
-    return _fail("evaluate", f"unknown --dataset {args.dataset!r}; choose one of {', '.join(AP.SCENE_OF)}")
+    return fail("evaluate", f"unknown --dataset {args.dataset!r}; choose one of {', '.join(AP.SCENE_OF)}")
   try:
     operator = O.operator_config(args.operator)
     checkpoint = args.checkpoint
@@ -57,7 +43,7 @@ def _cmd_evaluate(args) -> int:
     predictor = P.load_predictor(checkpoint)
     record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator)
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
-    return _fail("evaluate", str(e))
+    return fail("evaluate", str(e))
   from sats_jax import provenance  # pylint: disable=g-import-not-at-top
   record = {**provenance.header(), "checkpoint": str(checkpoint), **record}
   print(f"CAR on {args.episodes} {args.dataset} tasks, {operator.name} operator (SIMULATED: "
@@ -69,7 +55,7 @@ def _cmd_evaluate(args) -> int:
     try:
       fileio.write_json(args.json, json.loads(json.dumps(record, default=float)))
     except OSError as e:
-      return _fail("evaluate", f"cannot write --json {args.json}: {e}")
+      return fail("evaluate", f"cannot write --json {args.json}: {e}")
     print(f"wrote {args.json}")
   return 0
 
@@ -81,7 +67,7 @@ def _cmd_suggest(args) -> int:
     payload = SG.suggest(args.checkpoint, args.data, args.episode, args.t, args.out, k=args.k, eps=args.eps,
                          force=args.force)
   except (ValueError, FileNotFoundError, FileExistsError, store.DatasetError) as e:
-    return _fail("suggest", str(e))
+    return fail("suggest", str(e))
   rows = zip(payload["actions_letters"], payload["probs"], payload["valid"])
   for rank, (letters, p, valid) in enumerate(rows, 1):
     if valid:
@@ -97,9 +83,9 @@ def add_assist_commands(subparsers) -> None:
                                          "first if none is given; a few minutes on a CPU)")
   d.add_argument("--out", default="out/demo", help="output folder: mission.mp4, suggestions/, mission.json")
   d.add_argument("--checkpoint", default=None, help="a `sats train` workdir (default: the demo's own model)")
-  d.add_argument("--steps", type=_positive_int, default=None,
+  d.add_argument("--steps", type=positive_int, default=None,
                  help="training steps of the demo's own model (default 600; ignored with --checkpoint)")
-  d.add_argument("--tasks", type=_positive_int, default=3, help="tasks in the mission (default 3)")
+  d.add_argument("--tasks", type=positive_int, default=3, help="tasks in the mission (default 3)")
   d.add_argument("--seed", type=int, default=0)
   d.add_argument("--force", action="store_true", help="replace a non-empty --out that is not a demo output")
   d.set_defaults(func=_cmd_demo)
@@ -109,7 +95,7 @@ def add_assist_commands(subparsers) -> None:
   sg.add_argument("--data", required=True, help="a dataset folder (same image size as the model)")
   sg.add_argument("--episode", type=int, required=True)
   sg.add_argument("--t", type=int, required=True, help="the current step: c <= t <= T-1")
-  sg.add_argument("--k", type=_positive_int, default=5)
+  sg.add_argument("--k", type=positive_int, default=5)
   sg.add_argument("--eps", type=float, default=0.1)
   sg.add_argument("--out", required=True)
   sg.add_argument("--force", action="store_true")
@@ -120,7 +106,7 @@ def add_assist_commands(subparsers) -> None:
   car = ev_sub.add_parser("car", help="command automation rate (paper Table 1) on a simulated mission")
   car.add_argument("--checkpoint", default=None, help="a `sats train` workdir (default: the demo's gm model)")
   car.add_argument("--dataset", required=True, help="sequence types of the tasks: gm, real, wb or pb")
-  car.add_argument("--episodes", type=_positive_int, default=20, help="tasks in the mission (default 20)")
+  car.add_argument("--episodes", type=positive_int, default=20, help="tasks in the mission (default 20)")
   car.add_argument("--seed", type=int, default=0)
   car.add_argument("--yaw", type=float, default=None, help="camera yaw, degrees (default 0)")
   car.add_argument("--operator", default="visual", choices=("visual", "text-only"),

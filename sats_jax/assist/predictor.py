@@ -32,9 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sats_jax.actions import NUM_ACSS, acss_state
-
-NO_ACTION = -1  # sats_jax.data.windows.NO_ACTION: a padded slot of a warm-start window
+from sats_jax.actions import NO_ACTION, NUM_ACSS, acss_state
 
 
 class Prediction(NamedTuple):

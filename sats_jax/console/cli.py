@@ -9,27 +9,8 @@ error: ...`` on stderr).
 from __future__ import annotations
 
 import argparse
-import sys
 
-
-def _positive_int(text: str) -> int:
-  try:
-    value = int(text)
-  except ValueError:
-    value = 0
-  if value < 1:
-    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-  return value
-
-
-def _port(text: str) -> int:
-  try:
-    value = int(text)
-  except ValueError:
-    value = -1
-  if not 0 <= value <= 65535:
-    raise argparse.ArgumentTypeError(f"a TCP port is an integer in [0, 65535], got {text!r}")
-  return value
+from sats_jax.cli_args import bind_port, fail, positive_int
 
 
 def _pace(text: str) -> float:
@@ -43,8 +24,7 @@ def _pace(text: str) -> float:
 
 
 def _fail(message: str, code: int) -> int:
-  print(f"sats console: error: {message}", file=sys.stderr)
-  return code
+  return fail("console", message, code)
 
 
 def _cmd_console(args) -> int:
@@ -66,7 +46,7 @@ def _cmd_console(args) -> int:
 def add_console_commands(subparsers) -> None:
   """Registers ``sats console`` on the main parser's subparsers."""
   c = subparsers.add_parser("console", help="the browser operator console: drive robots with SATS suggestions")
-  c.add_argument("--robots", type=_positive_int, default=1, help="simulated gm robots (default 1)")
+  c.add_argument("--robots", type=positive_int, default=1, help="simulated gm robots (default 1)")
   c.add_argument("--checkpoint", default=None,
                  help="a `sats train` workdir or a model bundle (default: the model sats demo uses: the bundled "
                       "one, else the demo's own, trained and cached on first use)")
@@ -75,7 +55,7 @@ def add_console_commands(subparsers) -> None:
                       "robots; repeat for several")
   c.add_argument("--robot-token", default=None, help="the robot link's shared token, if it needs one")
   c.add_argument("--host", default="127.0.0.1", help="address to serve on (default: %(default)s, this machine only)")
-  c.add_argument("--port", type=_port, default=8000, help="TCP port, 0 for a free one (default: %(default)s)")
+  c.add_argument("--port", type=bind_port, default=8000, help="TCP port, 0 for a free one (default: %(default)s)")
   c.add_argument("--pace", type=_pace, default=0.5,
                  help="seconds between two autonomous actions of a robot (default: %(default)s)")
   c.set_defaults(func=_cmd_console)

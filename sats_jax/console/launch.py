@@ -16,7 +16,6 @@ carries RGB only.
 from __future__ import annotations
 
 import dataclasses
-import ipaddress
 import sys
 from typing import Callable, Sequence
 
@@ -24,6 +23,7 @@ import cv2
 import numpy as np
 
 from sats_jax.robot import interface as I
+from sats_jax.robot.emulator import is_loopback  # the one loopback rule of the package's servers
 
 
 def parse_link(text: str) -> tuple[str, int]:
@@ -43,16 +43,6 @@ def parse_link(text: str) -> tuple[str, int]:
   if not 1 <= number <= 65535:
     raise ValueError(f"the port of robot link {text!r} must be an integer in 1..65535")
   return host, number
-
-
-def is_loopback(host: str) -> bool:
-  """Whether binding ``host`` keeps the console on this machine."""
-  if host == "localhost":
-    return True
-  try:
-    return ipaddress.ip_address(host).is_loopback
-  except ValueError:
-    return False
 
 
 class FrameFitter:

@@ -43,10 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sats_jax.actions import acss_state
+from sats_jax.actions import NO_ACTION, acss_state
 
 CONTEXT = 10  # c: observed steps (paper, section IV-E)
-NO_ACTION = -1  # an observed slot before the episode's start (warm-start windows)
 FUTURE = 20   # L: predicted steps
 
 

@@ -8,24 +8,13 @@ workdir, 1 training failed: a non-finite loss).  Errors are printed as
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 
-
-def _positive_int(text: str) -> int:
-  try:
-    value = int(text)
-  except ValueError:
-    value = 0
-  if value < 1:
-    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-  return value
+from sats_jax.cli_args import fail, positive_int
 
 
 def _fail(message: str, code: int) -> int:
-  print(f"sats train: error: {message}", file=sys.stderr)
-  return code
+  return fail("train", message, code)
 
 
 def _cmd_train(args) -> int:
@@ -61,19 +50,19 @@ def add_model_commands(subparsers) -> None:
   p.add_argument("--data", required=True, help="dataset folder (sats generate --out)")
   p.add_argument("--config", required=True, choices=("paper", "small"))
   p.add_argument("--workdir", required=True, help="checkpoints, metrics.jsonl, training_curve.png")
-  p.add_argument("--steps", type=_positive_int, default=None, help="total steps (default: the config's)")
-  p.add_argument("--batch-size", type=_positive_int, default=None, help="global batch (default: the config's)")
+  p.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the config's)")
+  p.add_argument("--batch-size", type=positive_int, default=None, help="global batch (default: the config's)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--bf16", action="store_true", help="bfloat16 compute (params stay float32)")
-  p.add_argument("--image-size", type=_positive_int, default=None,
+  p.add_argument("--image-size", type=positive_int, default=None,
                  help="frame size the model is built for (default: the config's: paper 64, small 32)")
-  p.add_argument("--min-context", type=_positive_int, default=None,
+  p.add_argument("--min-context", type=positive_int, default=None,
                  help="train on windows from t >= M (1: warm start, suggestions after the first command; "
                       "c: full windows only); default: the config's (1)")
   p.add_argument("--learning-rate", type=float, default=None, help="Adam's step size (default: the config's)")
-  p.add_argument("--eval-every", type=_positive_int, default=None, help="steps between held-out evaluations")
-  p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="steps between checkpoints")
-  p.add_argument("--eval-examples", type=_positive_int, default=None, help="held-out windows per evaluation")
+  p.add_argument("--eval-every", type=positive_int, default=None, help="steps between held-out evaluations")
+  p.add_argument("--checkpoint-every", type=positive_int, default=None, help="steps between checkpoints")
+  p.add_argument("--eval-examples", type=positive_int, default=None, help="held-out windows per evaluation")
   p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                  help="stop after this many seconds (evaluated and checkpointed; rerun to resume)")
   p.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() first (multi-host)")

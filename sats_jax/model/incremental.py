@@ -55,11 +55,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from sats_jax.actions import NO_ACTION
 from sats_jax.model import network
 from sats_jax.model.configs import ModelConfig
 
 
-NO_ACTION = -1  # sats_jax.data.windows' padding action: a slot before the task's first step
 
 
 class StreamState(NamedTuple):

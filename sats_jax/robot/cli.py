@@ -10,27 +10,12 @@ and prints.
 from __future__ import annotations
 
 import argparse
-import sys
 
 from sats_jax import actions as A
+from sats_jax.cli_args import bind_port, fail, port
 from sats_jax.robot import client as CL
 from sats_jax.robot import errors as E
 from sats_jax.robot import protocol as P
-
-
-def _port(text: str, allow_zero: bool = False) -> int:
-  try:
-    port = int(text)
-  except ValueError:
-    port = -1
-  if not (0 if allow_zero else 1) <= port <= 65535:
-    low = 0 if allow_zero else 1
-    raise argparse.ArgumentTypeError(f"a TCP port is an integer in [{low}, 65535], got {text!r}")
-  return port
-
-
-def _bind_port(text: str) -> int:
-  return _port(text, allow_zero=True)
 
 
 def _positive(text: str) -> float:
@@ -44,8 +29,7 @@ def _positive(text: str) -> float:
 
 
 def _fail(args, message: str, code: int) -> int:
-  print(f"sats robot {args.robot_command}: error: {message}", file=sys.stderr)
-  return code
+  return fail(f"robot {args.robot_command}", message, code)
 
 
 def _cmd_emulate(args) -> int:
@@ -94,7 +78,7 @@ def _cmd_status(args) -> int:
 
 def _link_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument("--host", default="127.0.0.1", help="controller address (default: %(default)s)")
-  p.add_argument("--port", type=_port, default=P.DEFAULT_PORT, help="controller port (default: %(default)s)")
+  p.add_argument("--port", type=port, default=P.DEFAULT_PORT, help="controller port (default: %(default)s)")
   p.add_argument("--token", default=None, help="shared token, if the controller requires one")
   p.add_argument("--timeout", type=_positive, default=2.0, help="reply timeout, seconds (default: %(default)s)")
 
@@ -107,7 +91,7 @@ def add_robot_commands(subparsers) -> None:
   emulate = sub.add_parser("emulate", help="run the crane controller emulator (TCP, protocol 1)")
   emulate.add_argument("--host", default="127.0.0.1",
                        help="address to bind (default: %(default)s; anything wider needs --token)")
-  emulate.add_argument("--port", type=_bind_port, default=P.DEFAULT_PORT,
+  emulate.add_argument("--port", type=bind_port, default=P.DEFAULT_PORT,
                        help="TCP port, 0 for a free one (default: %(default)s)")
   emulate.add_argument("--faults", default="",
                        help="faults to inject, e.g. drop=0.1,delay=0.05,disconnect_after=5,garbage=0.01,stuck=x,seed=0")

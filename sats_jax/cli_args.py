@@ -1,0 +1,44 @@
+"""Argument types and the error exit shared by the ``sats`` subcommands (model, assist, console, robot).
+
+``sats_jax.cli`` builds the parser and imports the plugins' ``add_*_commands``,
+so the plugins cannot import it back; what they share lives here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def positive_int(text: str) -> int:
+  """argparse type: an integer >= 1."""
+  try:
+    value = int(text)
+  except ValueError:
+    value = 0
+  if value < 1:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+  return value
+
+
+def port(text: str, allow_zero: bool = False) -> int:
+  """argparse type: a TCP port, 1..65535 (0 too with ``allow_zero``: bind a free one)."""
+  try:
+    value = int(text)
+  except ValueError:
+    value = -1
+  low = 0 if allow_zero else 1
+  if not low <= value <= 65535:
+    raise argparse.ArgumentTypeError(f"a TCP port is an integer in [{low}, 65535], got {text!r}")
+  return value
+
+
+def bind_port(text: str) -> int:
+  """argparse type: a port to listen on, 0 for a free one."""
+  return port(text, allow_zero=True)
+
+
+def fail(command: str, message: str, code: int = 2) -> int:
+  """Prints ``sats <command>: error: <message>`` on stderr and returns the exit code."""
+  print(f"sats {command}: error: {message}", file=sys.stderr)
+  return code
