@@ -8,9 +8,15 @@ temperature scaling of the transition logits.
 Do the probabilities mean what they say?  Over held-out windows of a dataset
 (``windows.split_episodes``' test side; full windows only: ``c`` observed
 steps and all ``L`` future steps inside the episode), the top-``k``
-suggestions of the decoder (k = 5, eps = 0.1, the assistant's) are events:
-suggestion i of a window "came true" when its L actions are what the
-episode did next (``metrics.suggestion_outcomes``).  Events are binned by
+suggestions of the decoder (k = 5, eps = 0.1, the assistant's) make the
+events.  ``--event prefix`` (the default) asks what an operator asks before
+accepting: will the next m actions (m = the simulated operator's
+``match_steps``, 3) be these?  One event per distinct m-prefix among a
+window's suggestions, with the summed probability of the suggestions that
+share it (``metrics.prefix_events``).  ``--event exact``: suggestion i
+"came true" when all its L actions are what the episode did next
+(``metrics.suggestion_outcomes``); with L = 20 and run lengths drawn
+N(10, 2) that almost never happens, so it measures little.  Events are binned by
 probability (``metrics.reliability_bins``, 10 equal-width bins) and the
 expected calibration error is the count-weighted mean gap between each bin's
 share that came true and its mean probability.
@@ -106,15 +112,15 @@ def make_scorer(predictor, k: int, eps: float):
 
 
 def events(predictor, dataset, rows, temperatures, k: int = 5, eps: float = 0.1, batch_size: int = 16) -> dict:
-  """Top-k (probability, came true) events of ``rows`` at each temperature.
+  """Top-k suggestions of ``rows`` at each temperature, and what the episode did next.
 
   Returns:
-    ``{"probs" [G, N, k], "outcomes" [G, N, k] bool, "valid" [G, N, k] bool, "fg_row_ce" [G]}``.
+    ``{"probs" [G, N, k], "actions" [G, N, k, L], "valid" [G, N, k] bool, "truth" [N, L], "fg_row_ce" [G]}``.
   """
   context, horizon = predictor.context, predictor.horizon
   score = make_scorer(predictor, k, eps)
   episodes = {e: dataset.episode(e) for e in {e for e, _ in rows}}
-  probs, outcomes, valid = [], [], []
+  probs, actions, valid, truths = [], [], [], []
   ce_sum, ce_count = np.zeros(len(temperatures)), np.zeros(len(temperatures))
   for start in range(0, len(rows), batch_size):
     chunk = rows[start:start + batch_size]
@@ -133,10 +139,29 @@ def events(predictor, dataset, rows, temperatures, k: int = 5, eps: float = 0.1,
     ce_sum += ce
     ce_count += count
     probs.append(p[:, :n])
+    actions.append(a[:, :n])
     valid.append(v[:, :n])
-    outcomes.append(M.suggestion_outcomes(a[:, :n], truth[None, :n].repeat(len(temperatures), 0)) & v[:, :n])
-  return {"probs": np.concatenate(probs, 1), "outcomes": np.concatenate(outcomes, 1),
-          "valid": np.concatenate(valid, 1), "fg_row_ce": ce_sum / np.maximum(ce_count, 1)}
+    truths.append(truth[:n])
+  return {"probs": np.concatenate(probs, 1), "actions": np.concatenate(actions, 1),
+          "valid": np.concatenate(valid, 1), "truth": np.concatenate(truths, 0),
+          "fg_row_ce": ce_sum / np.maximum(ce_count, 1)}
+
+
+def event_set(ev: dict, g: int, event: str, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """``(probability, came_true, window)`` of the events at grid index ``g``.
+
+  ``exact``: every valid suggestion, true when all L actions happened.
+  ``prefix``: one event per distinct m-prefix, with the summed probability of the suggestions that share it
+  (``metrics.prefix_events``), true when the next m actions are that prefix.
+  """
+  probs, actions, valid, truth = ev["probs"][g], ev["actions"][g], ev["valid"][g], ev["truth"]
+  if event == "prefix":
+    return M.prefix_events(probs, actions, valid, truth, m)
+  if event != "exact":
+    raise ValueError(f"event must be 'exact' or 'prefix', got {event!r}")
+  came_true = M.suggestion_outcomes(actions, truth) & valid
+  window = np.broadcast_to(np.arange(len(probs))[:, None], probs.shape)
+  return probs[valid].astype(np.float64), came_true[valid], window[valid]
 
 
 def log_loss(probs, outcomes) -> float:
@@ -146,17 +171,18 @@ def log_loss(probs, outcomes) -> float:
   return float(-(np.where(y, np.log(p), np.log1p(-p))).mean()) if p.size else float("nan")
 
 
-def summary(ev: dict, g: int, bins: int) -> dict:
+def summary(ev: dict, g: int, bins: int, event: str = "exact", m: int = 3) -> dict:
   """ECE, bins, log-loss and coverage of the events at grid index ``g``."""
-  v = ev["valid"][g]
-  p, y = ev["probs"][g][v], ev["outcomes"][g][v]
-  top1 = ev["valid"][g][:, 0]
+  p, y, w = event_set(ev, g, event, m)
+  windows = len(ev["truth"])
+  first = np.r_[True, w[1:] != w[:-1]] if len(w) else np.zeros(0, bool)    # each window's top-ranked event
+  mass = np.bincount(w, weights=p, minlength=windows) if len(w) else np.zeros(windows)
+  hit = np.bincount(w, weights=y.astype(float), minlength=windows) > 0 if len(w) else np.zeros(windows, bool)
   return {"ece": M.expected_calibration_error(p, y, bins), "bins": M.reliability_bins(p, y, bins),
-          "log_loss": log_loss(p, y), "events": int(v.sum()),
-          "ece_top1": M.expected_calibration_error(ev["probs"][g][top1, 0], ev["outcomes"][g][top1, 0], bins),
-          "truth_in_top_k": float(ev["outcomes"][g].any(-1).mean()) if len(v) else float("nan"),
-          "mean_top_k_mass": float(np.where(ev["valid"][g], ev["probs"][g], 0).sum(-1).mean()) if len(v) else
-          float("nan")}
+          "log_loss": log_loss(p, y), "events": int(len(p)),
+          "ece_top1": M.expected_calibration_error(p[first], y[first], bins),
+          "truth_in_top_k": float(hit.mean()) if windows else float("nan"),
+          "mean_top_k_mass": float(mass.mean()) if windows else float("nan")}
 
 
 def _panel(bins: dict, title: str, size: int = 300, margin: int = 44) -> np.ndarray:
@@ -200,6 +226,10 @@ def markdown(record: dict) -> str:
                                                           else "") + f"; data `{record['data']}`; "
            f"{record['test_windows']} held-out windows ({record['train_windows']} for the fit), top-{record['k']} "
            f"suggestions (eps {record['eps']}), {record['bins']} bins.", "",
+           (f"Event: the next {record['match_steps']} actions are a suggestion's first {record['match_steps']} "
+            "(one event per distinct prefix in a window's top k, its probability the sum of the suggestions "
+            "sharing it)." if record["event"] == "prefix" else
+            "Event: all L actions of a suggestion happened."), "",
            "| | T | ECE (top-k) | ECE (top-1) | log-loss | truth in top-k | mean top-k mass | events |",
            "|---|---|---|---|---|---|---|---|"]
   for name, r, t in (("before", b, 1.0), ("after (CE fit)", a, record["temperature"]),
@@ -231,6 +261,10 @@ def main(argv=None) -> int:
   parser.add_argument("--seed", type=int, default=1, help="generation seed (1: not the training set's 0)")
   parser.add_argument("--split-seed", type=int, default=0)
   parser.add_argument("--max-windows", type=int, default=2000, help="per side of the split, evenly thinned")
+  parser.add_argument("--event", default="prefix", choices=("prefix", "exact"),
+                      help="prefix: the next --match-steps actions (what an operator accepts on); exact: all L")
+  parser.add_argument("--match-steps", type=int, default=None,
+                      help="m of the prefix event (default: the simulated operator's match_steps)")
   parser.add_argument("--k", type=int, default=5)
   parser.add_argument("--eps", type=float, default=0.1)
   parser.add_argument("--bins", type=int, default=10)
@@ -238,6 +272,11 @@ def main(argv=None) -> int:
   parser.add_argument("--quick", action="store_true", help="real, 2 instances per type, few windows")
   parser.add_argument("--out-dir", default=None, help="default: experiments/results (quick: out/experiments)")
   args = parser.parse_args(argv)
+  from sats_jax.assist import operators as O  # pylint: disable=g-import-not-at-top
+  if args.match_steps is None:
+    args.match_steps = O.OperatorConfig().match_steps
+  if args.match_steps < 1:
+    parser.error(f"--match-steps must be >= 1, got {args.match_steps}")
   from sats_jax import fileio  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
@@ -246,6 +285,8 @@ def main(argv=None) -> int:
   with tempfile.TemporaryDirectory() as scratch:
     checkpoint, untrained = common.resolve_checkpoint(args.checkpoint, Path(scratch))
     predictor = P.load_predictor(checkpoint)
+    if args.event == "prefix" and args.match_steps > predictor.horizon:
+      raise SystemExit(f"--match-steps {args.match_steps} is longer than the model's horizon L={predictor.horizon}")
     data = args.data
     if data is None:
       name, instances = ("real", 2) if args.quick else (args.dataset, args.instances)
@@ -266,17 +307,18 @@ def main(argv=None) -> int:
     if not train_rows or not test_rows:
       raise SystemExit(f"{data}: no full window (c={predictor.context}, L={predictor.horizon}) on one side")
     fit = events(predictor, dataset, train_rows, GRID, args.k, args.eps, args.batch_size)
-    fit_ece = [M.expected_calibration_error(fit["probs"][g][fit["valid"][g]], fit["outcomes"][g][fit["valid"][g]],
-                                            args.bins) for g in range(len(GRID))]
+    fit_events = [event_set(fit, g, args.event, args.match_steps) for g in range(len(GRID))]
+    fit_ece = [M.expected_calibration_error(p, y, args.bins) for p, y, _ in fit_events]
     temperature = GRID[int(np.argmin(fit["fg_row_ce"]))]
     temperature_ece = GRID[int(np.nanargmin(fit_ece))] if np.isfinite(fit_ece).any() else 1.0
     test = events(predictor, dataset, test_rows, (1.0, temperature, temperature_ece), args.k, args.eps,
                   args.batch_size)
-    before, after, after_ece = (summary(test, g, args.bins) for g in range(3))
+    before, after, after_ece = (summary(test, g, args.bins, args.event, args.match_steps) for g in range(3))
     model = common.model_record(checkpoint, untrained, predictor)
   print(f"ECE {before['ece']:.3f} at T=1 -> {after['ece']:.3f} at T={temperature:.2f} (CE fit), "
         f"{after_ece['ece']:.3f} at T={temperature_ece:.2f} (ECE fit); {len(test_rows)} held-out windows")
   record = {**common.header(args.quick), "model": model, "data": data_label, "k": args.k, "eps": args.eps,
+            "event": args.event, "match_steps": args.match_steps if args.event == "prefix" else None,
             "bins": args.bins, "train_windows": len(train_rows), "test_windows": len(test_rows),
             "ece_before": before["ece"], "ece_after": after["ece"], "temperature": temperature,
             "temperature_ece": temperature_ece, "ece_after_ece_fit": after_ece["ece"],
@@ -284,8 +326,7 @@ def main(argv=None) -> int:
             "before": before, "after": after, "after_ece_fit": after_ece,
             "fit": {"objective": "mean cross-entropy of the true next state at FG-state pixels (training side)",
                     "grid": list(GRID), "fg_row_ce": fit["fg_row_ce"].tolist(),
-                    "top_k_log_loss": [log_loss(fit["probs"][g][fit["valid"][g]], fit["outcomes"][g][fit["valid"][g]])
-                                       for g in range(len(GRID))],
+                    "top_k_log_loss": [log_loss(p, y) for p, y, _ in fit_events],
                     "ece": fit_ece}}
   folder = common.write(NAME, record, markdown(record), args.quick or untrained, args.out_dir)
   fileio.write_png(folder / f"{NAME}_reliability.png",

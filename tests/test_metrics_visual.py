@@ -170,3 +170,20 @@ def test_segmentation_runner_quick(tmp_path):
   for key in ("dice_sats", "dice_mog", "recall_sats", "recall_mog", "accuracy_sats", "accuracy_mog"):
     assert key in record
   assert record["quick"] and (tmp_path / "segmentation.md").is_file()
+
+
+def test_prefix_events_merge_shared_prefixes():
+  actions = np.array([[[1, 2, 3, 4], [1, 2, 5, 5], [0, 2, 3, 4]],
+                      [[7, 7, 7, 7], [6, 6, 6, 6], [7, 7, 0, 0]]])
+  probs = np.array([[0.5, 0.2, 0.1], [0.4, 0.3, 0.9]])
+  valid = np.array([[True, True, True], [True, True, False]])       # the third row of window 1 is padding
+  truth = np.array([[1, 2, 9, 9], [6, 6, 6, 0]])
+  p, y, w = M.prefix_events(probs, actions, valid, truth, m=2)
+  np.testing.assert_allclose(p, [0.7, 0.1, 0.4, 0.3])               # [1, 2] twice: 0.5 + 0.2
+  np.testing.assert_array_equal(y, [True, False, False, True])
+  np.testing.assert_array_equal(w, [0, 0, 1, 1])
+  p4, y4, _ = M.prefix_events(probs, actions, valid, truth, m=4)     # m = L: the exact event
+  np.testing.assert_array_equal(y4, M.suggestion_outcomes(actions, truth)[valid])
+  np.testing.assert_allclose(p4, probs[valid])
+  with pytest.raises(ValueError, match="prefix length"):
+    M.prefix_events(probs, actions, valid, truth, m=5)

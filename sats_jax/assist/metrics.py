@@ -330,6 +330,51 @@ def suggestion_outcomes(actions, truth, valid=None) -> np.ndarray:
   return agree.all(-1)
 
 
+def prefix_events(probs, actions, valid, truth, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Calibration events on the first ``m`` actions: one per distinct m-prefix among a window's suggestions.
+
+  A simulated operator accepts a suggestion when its first m actions are
+  what it means to do (``operators.OperatorConfig.match_steps``), so the
+  question a user asks of a probability is "will the next m steps be
+  these?".  A suggestion's probability is that of its whole sequence; the
+  probability of its m-prefix is at least the sum over the window's valid
+  suggestions that share it, and that sum is the event's probability (a
+  lower bound of the model's marginal: sequences outside the top k are not
+  seen).  The event came true when the prefix is ``truth[:m]``.
+
+  Args:
+    probs: [N, k] suggestion probabilities.
+    actions: [N, k, L] int suggested sequences.
+    valid: [N, k] bool which rows are suggestions.
+    truth: [N, L] int what the operator then did (full windows).
+    m: prefix length, 1 <= m <= L.
+
+  Returns:
+    ``(probability [E], came_true [E] bool, window [E] int)``, events in
+    window order, prefixes in first-appearance order (rank order).
+  """
+  probs, actions = np.asarray(probs, np.float64), np.asarray(actions)
+  valid, truth = np.asarray(valid, bool), np.asarray(truth)
+  if actions.ndim != 3 or probs.shape != actions.shape[:2] or valid.shape != probs.shape \
+      or truth.shape != (actions.shape[0], actions.shape[2]):
+    raise ValueError(f"want probs/valid [N, k], actions [N, k, L], truth [N, L]; got {probs.shape}, "
+                     f"{valid.shape}, {actions.shape}, {truth.shape}")
+  if not 1 <= m <= actions.shape[2]:
+    raise ValueError(f"prefix length m must be in 1..{actions.shape[2]}, got {m}")
+  p_out, y_out, w_out = [], [], []
+  for n in range(actions.shape[0]):
+    mass: dict[tuple, float] = {}
+    for i in np.flatnonzero(valid[n]):
+      key = tuple(int(a) for a in actions[n, i, :m])
+      mass[key] = mass.get(key, 0.0) + float(probs[n, i])
+    want = tuple(int(a) for a in truth[n, :m])
+    for key, p in mass.items():
+      p_out.append(min(p, 1.0))
+      y_out.append(key == want)
+      w_out.append(n)
+  return np.asarray(p_out, np.float64), np.asarray(y_out, bool), np.asarray(w_out, np.int64)
+
+
 def reliability_bins(probs, outcomes, n_bins: int = 10) -> dict[str, np.ndarray]:
   """Equal-width probability bins: events, mean probability and share that came true in each.
 
