@@ -250,9 +250,14 @@ def run_e2e(sizes: dict, repeats: int, eps: float) -> dict:
     robot_chunk = chunk if robots > chunk else None
     call = _step_loop(lambda s, f, a, g, ch=robot_chunk: streaming.step_batch(
         params, s, f, a, g, config=base, k=k, eps=eps_dev, chunk=ch), streaming.init_stream_batch(base, robots), batch)
-    first, times = _timed(call, max(3, repeats // 5), warmup)
-    batched[robots] = dict(**_latency(first, times), robots_per_s=robots / float(np.median(times)),
-                           chunk=robot_chunk)
+    try:
+      first, times = _timed(call, max(3, repeats // 5), warmup)
+    except jax.errors.JaxRuntimeError as e:   # out of device memory at this size: say so, keep the rest
+      print(f"e2e batched {robots} robots (chunk {robot_chunk}) failed: {str(e)[:200]}", file=sys.stderr)
+      batched[robots] = dict(error=str(e)[:400], chunk=robot_chunk, robots_per_s=None)
+    else:
+      batched[robots] = dict(**_latency(first, times), robots_per_s=robots / float(np.median(times)),
+                             chunk=robot_chunk)
     del batch, call
 
   return {

@@ -20,15 +20,22 @@ step() {   # step SECONDS NAME COMMAND...
   local limit="$1" name="$2"; shift 2
   echo "=== $name (limit ${limit}s): $*"
   local t0=$SECONDS
-  timeout "$limit" "$@" > >(tee "$OUT/$name.log") 2>&1
+  timeout "$limit" "$@" > >(tee "$WORK/logs/$name.log") 2>&1
   local rc=$?
   echo "=== $name: exit $rc after $((SECONDS - t0)) s"
   collect
 }
 
-collect() {   # results so far into $OUT: a later step that runs past the command's limit loses nothing
-  cp benchmarks/results/*.json experiments/results/*.json experiments/results/*.md experiments/results/*.png \
-    "$OUT"/ 2>/dev/null
+# The device tool brings back only a few files from $OUT: everything goes into one archive,
+# $OUT/results.tgz (the results this session wrote, logs/ and bundle/ from $WORK), rebuilt after
+# every step so that a later step that runs past the command's limit loses nothing.
+WORK="$(mktemp -d)"
+mkdir -p "$WORK/logs"
+touch "$WORK/.start"
+collect() {
+  { find benchmarks/results experiments/results -type f -newer "$WORK/.start" 2>/dev/null
+    (cd "$WORK" && find logs bundle -type f 2>/dev/null | sed "s|^|$WORK/|"); } > "$WORK/list"
+  tar -czf "$OUT/results.tgz.tmp" -T "$WORK/list" 2>/dev/null && mv "$OUT/results.tgz.tmp" "$OUT/results.tgz"
   return 0
 }
 
@@ -36,16 +43,17 @@ case "$part" in
   bench)
     step 100 dataset_generation python benchmarks/dataset_generation.py
     step 80 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e
+    step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --chunk 64 \
+      --out benchmarks/results/decoder_e2e_gpu.json
     step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
-      --batches 32768,65536 --render-impl aos,soa --repeats 3 \
+      --batches 65536,131072 --render-impl aos --repeats 3 \
       --out benchmarks/results/world_throughput_gpu_gm.json
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
       --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-250}" --eval-every 500 --car-episodes 30
     step 130 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-60}" \
-      --out "$OUT/gm_small"
+      --out "$WORK/bundle/gm_small"
     ;;
   throughput)
     step 120 world_builders python benchmarks/world_throughput.py --parts physics --scenes wb,pb \
@@ -56,5 +64,6 @@ case "$part" in
     echo "unknown part $part" >&2; exit 2 ;;
 esac
 collect
-nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv > "$OUT/nvidia_smi.txt" 2>&1
-ls -la "$OUT"
+nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv > "$WORK/logs/nvidia_smi.txt" 2>&1
+collect
+tar -tzf "$OUT/results.tgz"
