@@ -185,6 +185,31 @@ def test_equals_reference_with_the_same_beam(seed):
   assert_same(got, want)
 
 
+@pytest.mark.parametrize("seed", [2, 3])
+def test_fork_at_segment_equals_reference(seed):
+  transitions, init = synthetic.moving_blob(np.random.default_rng(seed), length=5, height=12, width=10)
+  got, want = both(transitions, init, k=5, eps=0.1, fork_at="segment")
+  assert_same(got, want)
+
+
+def test_fork_at_segment_reads_the_objects_not_the_gap_between_them():
+  """Two objects (pixels 0 and 4 of a 1x5 image): the centroid falls on BG pixel 2, whose untrained FG row
+  says D; the objects' rows say F.  The paper's rule forks at the centroid (D); ``segment`` reads the objects."""
+  t = identity_table(1, 1, 5)
+  t[0, 0, :, fg(G)] = 0
+  t[0, 0, [0, 4], fg(G), fg(F)] = 1.0
+  t[0, 0, [1, 2, 3], fg(G), fg(D)] = 1.0
+  init = np.zeros((1, 5, NUM_ACSS), np.float32)
+  init[..., BG] = 1
+  init[0, [0, 4], BG], init[0, [0, 4], fg(G)] = 0, 1
+  for fork_at, action in (("centroid", D), ("segment", F)):
+    got, want = both(t, init, k=2, eps=0.1, fork_at=fork_at)
+    assert_same(got, want)
+    assert got.actions[0, 0] == action and got.valid.tolist() == [True, False]
+  with pytest.raises(ValueError, match="fork_at"):
+    dec.decode(t, init, fork_at="blob")
+
+
 def test_probabilities_sum_to_one_with_eps_zero():
   transitions, init = synthetic.moving_blob(np.random.default_rng(5), length=2, height=8, width=8)
   got = dec.decode(transitions, init, k=64, eps=0.0, beam_per_state=8)  # all 8**2 sequences
@@ -229,7 +254,7 @@ def test_decode_inside_an_outer_jit():
 
 
 def test_one_trace_for_repeated_calls(monkeypatch):
-  counted = jax.jit(chex.assert_max_traces(beam_lib._decode, n=1), static_argnames=("k", "beam_per_state"))
+  counted = jax.jit(chex.assert_max_traces(beam_lib._decode, n=1), static_argnames=beam_lib.STATIC_ARGNAMES)
   monkeypatch.setattr(beam_lib, "_decode_one", counted)
   rng = np.random.default_rng(7)
   for eps in (0.1, np.float32(0.2), jnp.float32(0.05), np.float64(0.1)):

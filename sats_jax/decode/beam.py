@@ -83,6 +83,27 @@ def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Ar
   return jnp.clip(pixel[..., 0], 0, height - 1), jnp.clip(pixel[..., 1], 0, width - 1)
 
 
+FORK_AT = ("centroid", "segment")
+
+
+def segment_rows(rows: jax.Array, fg: jax.Array, threshold, fallback: jax.Array) -> jax.Array:
+  """The P(FG)-weighted mean transition row over each branch's FG segment (``fork_at="segment"``).
+
+  Args:
+    rows: [H, W, E, S] each branch's row (of its FG state) at every pixel.
+    fg: [H, W, E] the branches' FG likelihood images.
+    threshold: the segment is ``fg > threshold``.
+    fallback: [E, S] the row to use where a segment is empty (the centroid's).
+
+  Returns:
+    [E, S].
+  """
+  weight = jnp.where(fg > threshold, fg, 0.0)
+  mass = weight.sum((0, 1))
+  mean = jnp.einsum("hwe,hwes->es", weight, rows) / jnp.where(mass > 0, mass, 1.0)[:, None]
+  return jnp.where((mass > 0)[:, None], mean, fallback)
+
+
 def fork_distribution(row: jax.Array) -> jax.Array:
   """A transition row's next-FG-state distribution: its FG columns renormalised.
 
@@ -156,7 +177,7 @@ def _child_lex_ranks(parent_lex, valid, state):
   return lex_ranks(key.astype(jnp.int32))
 
 
-def _root(transitions0, init_states, eps, threshold, beam_per_state: int):
+def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_at: str = "centroid"):
   """Step 0: forks the current frame into the first beam."""
   height, width = init_states.shape[:2]
   num_entries = NUM_ACTIONS * beam_per_state
@@ -169,6 +190,11 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int):
   weight = jnp.where(total > 0, mass / jnp.where(total > 0, total, 1.0), 1.0 / NUM_ACTIONS)
   r, c = centroid_pixel(centroid[0], height, width)
   row = (weight[:, None] * transitions0[r, c, FG_OFFSET:, :]).sum(0)      # [S]
+  if fork_at == "segment":   # each pixel's mixture of FG rows by its own FG states, over the segment
+    p_fg = fg_states.sum(-1)
+    mix = jnp.einsum("hwa,hwas->hws", fg_states, transitions0[:, :, FG_OFFSET:, :])
+    mix = mix / jnp.where(p_fg > 0, p_fg, 1.0)[..., None]
+    row = segment_rows(mix[:, :, None], p_fg[..., None], threshold, row[None])[0]
   fork = fork_distribution(row)                                             # [A]
   # Per-pixel Chapman-Kolmogorov step, then one child per action.
   q = (init_states[..., :, None] * transitions0).sum(-2)                   # [H, W, S]
@@ -191,14 +217,17 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int):
   return beam, StepTrace(parent=jnp.zeros(num_entries, jnp.int32), images=beam.fg, waypoints=beam.centroid)
 
 
-def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int):
-  """One future step: fork every branch at its centroid, keep the best per state, propagate."""
+def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid"):
+  """One future step: fork every branch at its centroid (or segment), keep the best per state, propagate."""
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
   state = jnp.arange(num_entries) // beam_per_state
   # Rank the children from their centroid rows alone.
   r, c = centroid_pixel(beam.centroid, height, width)
-  fork = fork_distribution(transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:])  # [E, A]
+  row = transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:]                 # [E, A]
+  if fork_at == "segment":
+    row = segment_rows(transitions_j[:, :, FG_OFFSET + state, FG_OFFSET:], beam.fg, threshold, row)
+  fork = fork_distribution(row)
   cand = beam.probs[:, None] * fork
   ok = beam.valid[:, None] & (fork > eps)
   parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
@@ -249,15 +278,16 @@ def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
   return actions, images, waypoints
 
 
-def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int) -> Suggestions:
+def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
+            fork_at: str = "centroid") -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
-  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state)
+  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at)
 
   def step(beam, j):
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at)
 
   beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]))
   index = _best(beam, k)
@@ -271,13 +301,19 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
       valid=valid)
 
 
-_decode_one = jax.jit(_decode, static_argnames=("k", "beam_per_state"))
+STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at")
+_decode_one = jax.jit(_decode, static_argnames=STATIC_ARGNAMES)
 
 
-@functools.partial(jax.jit, static_argnames=("k", "beam_per_state"))
-def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int):
-  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state)
+@functools.partial(jax.jit, static_argnames=STATIC_ARGNAMES)
+def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid"):
+  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at)
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
+
+
+def check_fork_at(fork_at) -> None:
+  if fork_at not in FORK_AT:
+    raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
 
 
 def _scalars(eps, fg_threshold):
@@ -287,7 +323,7 @@ def _scalars(eps, fg_threshold):
 
 
 def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-           fg_threshold=FG_THRESHOLD) -> Suggestions:
+           fg_threshold=FG_THRESHOLD, fork_at: str = "centroid") -> Suggestions:
   """The ``k`` most probable futures of one robot (jitted; vmap it or use ``decode_batch``).
 
   Args:
@@ -300,25 +336,29 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
       ``beam_per_state >= k`` and FG rows shared by all pixels the result is
       the exact top-k (``brute_force_topk``).
     fg_threshold: a pixel is in the FG segment when P(FG) > fg_threshold.
+    fork_at: where a branch reads its fork row (static): ``"centroid"`` (the
+      paper: the row at the segment centroid's pixel) or ``"segment"`` (the
+      P(FG)-weighted mean row over the segment; rule 2 of the module doc).
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
     ``waypoints [k, L, 2]`` and ``valid [k]``.
   """
   beam = check_inputs(jnp.shape(transitions), jnp.shape(init_states), k, beam_per_state)
+  check_fork_at(fork_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                     eps, fg_threshold, k=k, beam_per_state=beam)
+                     eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at)
 
 
 def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-                 fg_threshold=FG_THRESHOLD) -> Suggestions:
+                 fg_threshold=FG_THRESHOLD, fork_at: str = "centroid") -> Suggestions:
   """``decode`` for a batch of robots in one jitted call.
 
   Args:
     transitions: [B, L, H, W, S, S].
     init_states: [B, H, W, S].
-    k, eps, beam_per_state, fg_threshold: as for ``decode``, shared by the batch.
+    k, eps, beam_per_state, fg_threshold, fork_at: as for ``decode``, shared by the batch.
 
   Returns:
     ``Suggestions`` whose fields have a leading batch axis ``B``.
@@ -328,6 +368,7 @@ def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_stat
     raise ValueError(f"decode_batch wants [B, L, H, W, S, S] and [B, H, W, S], got "
                      f"{jnp.shape(transitions)} and {jnp.shape(init_states)}")
   beam = check_inputs(jnp.shape(transitions)[1:], jnp.shape(init_states)[1:], k, beam_per_state)
+  check_fork_at(fork_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                      eps, fg_threshold, k=k, beam_per_state=beam)
+                      eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at)

@@ -109,8 +109,22 @@ def _prune(branches: list[_Branch], beam_per_state: int) -> list[_Branch]:
   return kept
 
 
+def segment_row(dist: np.ndarray, transitions_j: np.ndarray, threshold: float) -> np.ndarray | None:
+  """``fork_at="segment"``: the FG-mass-weighted mean FG row over the segment ``P(FG) > threshold``.
+
+  Each segment pixel contributes ``sum_a P(FG-a) * transitions_j[h, w, FG-a]``; the sum is divided by the
+  segment's FG mass.  None when the segment is empty (the caller reads the centroid's row).
+  """
+  fg = dist[..., FG_OFFSET:]
+  mask = fg.sum(-1) > threshold
+  if not mask.any():
+    return None
+  return np.einsum("na,nas->s", fg[mask], transitions_j[mask][:, FG_OFFSET:]) / fg[mask].sum()
+
+
 def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
-                     beam_per_state: int | None = None, fg_threshold=FG_THRESHOLD) -> Suggestions:
+                     beam_per_state: int | None = None, fg_threshold=FG_THRESHOLD,
+                     fork_at: str = "centroid") -> Suggestions:
   """NumPy/OpenCV twin of ``beam.decode`` (same arguments, same result).
 
   Args:
@@ -122,10 +136,13 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
       least the number of branches (e.g. ``10**9``) gives the paper's
       exhaustive fork.
     fg_threshold: FG segment threshold.
+    fork_at: ``"centroid"`` or ``"segment"`` (where a branch reads its fork row).
 
   Returns:
     ``Suggestions`` of NumPy arrays.
   """
+  if fork_at not in ("centroid", "segment"):
+    raise ValueError(f"fork_at must be 'centroid' or 'segment', got {fork_at!r}")
   transitions = np.asarray(transitions, np.float64)
   init_states = np.asarray(init_states, np.float64)
   beam = check_inputs(transitions.shape, init_states.shape, k, beam_per_state)
@@ -147,6 +164,9 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
         row = transitions[j, r, c, FG_OFFSET + b.actions[-1]]
       else:
         row = weight @ transitions[j, r, c, FG_OFFSET:]
+      if fork_at == "segment":
+        mean = segment_row(b.dist, transitions[j], fg_threshold)
+        row = row if mean is None else mean
       fork = fork_distribution(row)
       q = np.einsum("hws,hwst->hwt", b.dist, transitions[j])
       for a in range(NUM_ACTIONS):
