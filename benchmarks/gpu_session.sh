@@ -43,11 +43,11 @@ case "$part" in
   bench)
     step 100 dataset_generation python benchmarks/dataset_generation.py
     step 80 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --chunk 64 \
-      --out benchmarks/results/decoder_e2e_gpu.json
     step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 65536,131072 --render-impl aos --repeats 3 \
       --out benchmarks/results/world_throughput_gpu_gm.json
+    step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --chunk 64 \
+      --out benchmarks/results/decoder_e2e_gpu.json
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
