@@ -58,8 +58,8 @@ def _cmd_generate(args) -> int:
   except ValueError as e:
     raise UsageError(f"--yaws must be comma-separated degrees, got {args.yaws!r}") from e
   config = G.GenerateConfig(dataset=args.dataset, instances=args.instances, seed=args.seed, backend=args.backend,
-                            image_size=args.image_size, unseen=args.unseen, yaws=yaws, batch_size=args.batch_size,
-                            shard_size=args.shard_size)
+                            image_size=args.image_size, unseen=args.unseen, yaws=yaws, fixed_yaw=args.fixed_yaw,
+                            batch_size=args.batch_size, shard_size=args.shard_size)
   try:
     stats = G.generate(config, args.out)
   except (ValueError, store.DatasetError) as e:
@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
   gen.add_argument("--instances", type=int, default=None, help="per sequence type (default: the paper's)")
   gen.add_argument("--unseen", action="store_true", help="unseen yaws (-5..25 but 0/10/20) and backgrounds")
   gen.add_argument("--yaws", default="0", help="training camera yaws to draw from, e.g. 0,10,20")
+  gen.add_argument("--fixed-yaw", type=float, default=None, metavar="DEG",
+                   help="every episode at this yaw, instead of the one drawn from --yaws or by --unseen "
+                        "(--unseen still draws the unseen backgrounds): one viewport's test set")
   gen.add_argument("--seed", type=int, default=0)
   gen.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   gen.add_argument("--image-size", type=int, default=64)

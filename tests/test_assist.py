@@ -275,6 +275,16 @@ def test_mission_tasks_are_fresh_instances_of_the_types():
   assert [t.letters for t in O.mission_tasks("gm", 25, seed=0)] == [t.letters for t in tasks]
 
 
+def test_mission_tasks_with_a_background_change_the_backdrop_only():
+  tasks = O.mission_tasks("gm", 6, seed=2)
+  unseen = O.mission_tasks("gm", 6, seed=2, background="e", yaw=7.0)
+  assert [(t.name, t.letters) for t in unseen] == [(t.name, t.letters) for t in tasks]
+  assert {t.background for t in unseen} == {"e"} and {t.yaw for t in unseen} == {7.0}
+  assert {t.background for t in tasks} <= {"a", "b"}
+  with pytest.raises(ValueError, match="background"):
+    O.mission_tasks("gm", 2, background="z")
+
+
 def test_pad_window_puts_no_action_and_the_first_frame_in_front():
   frames = np.arange(2 * 2 * 2 * 3, dtype=np.uint8).reshape(2, 2, 2, 3)
   padded_frames, padded_actions = PR.pad_window(frames, [G, R], context=4)

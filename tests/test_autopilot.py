@@ -72,6 +72,23 @@ def test_instances_are_reproducible_and_independent_of_order():
   assert all(np.array_equal(by_key[x.key].actions, x.actions) for x in a)
 
 
+def test_fixed_yaw_changes_the_yaw_only(tmp_path):
+  drawn = AP.plan_instances("gm", 2, seed=3, unseen=True)
+  fixed = AP.plan_instances("gm", 2, seed=3, unseen=True, fixed_yaw=13.0)
+  assert all(i.yaw == 13.0 for i in fixed)
+  assert [(i.key, i.background, i.seed) for i in fixed] == [(i.key, i.background, i.seed) for i in drawn]
+  assert all(np.array_equal(a.tau, b.tau) for a, b in zip(fixed, drawn))
+  assert {i.background for i in fixed} <= set(K.UNSEEN_BACKGROUNDS)
+  seen = AP.plan_instances("gm", 1, seed=3, yaws=(0.0, 10.0, 20.0), fixed_yaw=-5.0)
+  assert {i.yaw for i in seen} == {-5.0} and {i.background for i in seen} <= set(K.TRAIN_BACKGROUNDS)
+  with pytest.raises(ValueError, match="finite"):
+    AP.plan_instances("gm", 1, fixed_yaw=float("nan"))
+  from sats_jax import cli
+  assert cli.main(["generate", "--dataset", "gm", "--instances", "1", "--backend", "cpu", "--fixed-yaw", "nan",
+                   "--out", str(tmp_path / "x")]) == 2
+  assert not (tmp_path / "x").exists()
+
+
 def test_unseen_looks_avoid_training_yaws_and_backgrounds():
   insts = AP.plan_instances("real", 20, seed=0, unseen=True)
   assert all(i.yaw not in (0.0, 10.0, 20.0) and -5 <= i.yaw <= 25 for i in insts)

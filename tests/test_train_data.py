@@ -87,6 +87,20 @@ def test_warm_start_windows_are_trained_on_but_not_evaluated(dataset_dir):
   assert (np.asarray(batch["obs_actions"])[0, :2] == -1).all()        # the first window is t = 1
 
 
+def test_evaluate_folder_scores_every_full_window_of_a_folder(dataset_dir):
+  from sats_jax.model import evaluate as E
+  from sats_jax.model import input_pipeline as I
+  train, test = I.dataset_sources(str(dataset_dir), TINY.model)
+  every = I.folder_source(str(dataset_dir), TINY.model)
+  assert every.size == train.size + test.size                        # all episodes, full windows (t >= c)
+  params = T.init_state(TINY, jax.random.key(0), T.make_mesh()).params
+  out = E.evaluate_folder(params, TINY.model, dataset_dir, batch_size=8, max_examples=12)
+  assert out["windows"] == every.size and out["examples"] == 12
+  assert 0.0 <= out["action_accuracy"] <= 1.0 and 0.0 <= out["fg_dice"] <= 1.0
+  with pytest.raises(ValueError, match="32x32"):
+    I.folder_source(str(dataset_dir), C.get_config("small", image_size=32).model)
+
+
 def test_incompatible_workdir_is_refused_untouched(tmp_path, dataset_dir):
   workdir = tmp_path / "run"
   T.train_and_evaluate(TINY, str(dataset_dir), workdir, steps=1, progress=False)

@@ -135,7 +135,8 @@ class Task:
     return "".join(ACTIONS[a] for a in self.actions)
 
 
-def mission_tasks(dataset: str, n: int, seed: int = 0, yaw: float | None = None) -> list[Task]:
+def mission_tasks(dataset: str, n: int, seed: int = 0, yaw: float | None = None,
+                  background: str | None = None) -> list[Task]:
   """``n`` tasks: sequence types drawn uniformly, each a fresh noisy instance.
 
   Args:
@@ -144,14 +145,22 @@ def mission_tasks(dataset: str, n: int, seed: int = 0, yaw: float | None = None)
     seed: the mission's seed (offset by ``MISSION_SEED_OFFSET``, so mission
       instances are not those of a dataset generated with a small seed).
     yaw: camera yaw for every task (default: the dataset's, 0).
+    background: backdrop for every task, ``a``..``f`` (default: each sequence
+      type's own); the tasks are otherwise those of the same seed without it.
 
   Returns:
     The tasks, in mission order.
+
+  Raises:
+    ValueError: no task asked for, or an unknown background.
   """
   from sats_jax.data import autopilot as AP  # pylint: disable=g-import-not-at-top
   from sats_jax.data import sequences as Q  # pylint: disable=g-import-not-at-top
+  from sats_jax.world import camera as K  # pylint: disable=g-import-not-at-top
   if n < 1:
     raise ValueError(f"a mission needs at least one task, got {n}")
+  if background is not None:
+    K.background_index(background)
   types = Q.SEQUENCE_TYPES[dataset]
   per_type = -(-n // len(types))
   pool = AP.plan_instances(dataset, per_type, seed=MISSION_SEED_OFFSET + seed)
@@ -167,7 +176,8 @@ def mission_tasks(dataset: str, n: int, seed: int = 0, yaw: float | None = None)
     chosen.append(by_type[t][used[t]])
     used[t] += 1
   return [Task(name=inst.key, actions=np.asarray(inst.actions, np.int32), tau=np.asarray(inst.tau, np.float32),
-               background=inst.background, yaw=float(inst.yaw if yaw is None else yaw), positions=inst.positions,
+               background=inst.background if background is None else background,
+               yaw=float(inst.yaw if yaw is None else yaw), positions=inst.positions,
                look=inst.look) for inst in chosen]
 
 

@@ -68,16 +68,22 @@ def builder_layout(scene, slot: int) -> np.ndarray:
 
 
 def plan_instances(dataset: str, instances: int, seed: int = 0, unseen: bool = False,
-                   yaws=(0.0,)) -> list[Instance]:
+                   yaws=(0.0,), fixed_yaw: float | None = None) -> list[Instance]:
   """All instances of ``dataset``: ``instances`` per sequence type, each seeded on its own.
 
   With ``unseen`` the look is one training never has: a yaw from -5..25 other
   than 0/10/20 and a background from ``camera.UNSEEN_BACKGROUNDS``.  The
   ``real`` stand-in always gets the real look (shadows, moving cables, a
   camera off by a few percent), drawn per episode from its seed.
+
+  ``fixed_yaw`` puts every episode at that yaw instead of the drawn one (the
+  draw is still made, so scripts, backgrounds and looks are those of the same
+  seed without it): with ``unseen``, one viewport with the unseen backgrounds.
   """
   if instances <= 0:
     raise ValueError(f"--instances must be positive, got {instances}")
+  if fixed_yaw is not None and not np.isfinite(fixed_yaw):
+    raise ValueError(f"--fixed-yaw must be a finite number of degrees, got {fixed_yaw}")
   if dataset not in SCENE_OF:
     raise ValueError(f"unknown dataset {dataset!r}; choose one of {', '.join(SCENE_OF)}")
   from sats_jax.world import scene as S  # pylint: disable=g-import-not-at-top
@@ -94,6 +100,8 @@ def plan_instances(dataset: str, instances: int, seed: int = 0, unseen: bool = F
       else:
         yaw = float(rng.choice(np.asarray(yaws, float)))
         background = seq.background
+      if fixed_yaw is not None:
+        yaw = float(fixed_yaw)
       positions = builder_layout(scene, seq.slot) if seq.slot >= 0 else None
       look = None
       if dataset == "real":

@@ -30,6 +30,7 @@ class GenerateConfig:
   image_size: int = 64
   unseen: bool = False
   yaws: tuple[float, ...] = (0.0,)
+  fixed_yaw: float | None = None      # every episode at this yaw (plan_instances' fixed_yaw)
   batch_size: int = 256               # MJX episodes per device call
   shard_size: int = 64
 
@@ -69,7 +70,8 @@ def generate(config: GenerateConfig, out, progress: bool = True) -> dict:
   if config.dataset not in DATASETS:
     raise ValueError(f"unknown dataset {config.dataset!r}; choose one of {', '.join(DATASETS)}")
   n = PAPER_INSTANCES[config.dataset] if config.instances is None else config.instances
-  instances = AP.plan_instances(config.dataset, n, config.seed, config.unseen, config.yaws)
+  instances = AP.plan_instances(config.dataset, n, config.seed, config.unseen, config.yaws,
+                               fixed_yaw=config.fixed_yaw)
   name = config.dataset + ("-unseen" if config.unseen else "")
   writer = store.DatasetWriter(out, name, config.image_size, shard_size=config.shard_size)
   todo = [i for i in instances if (i.sequence_type, i.instance) not in writer.done_keys()]

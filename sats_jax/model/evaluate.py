@@ -22,6 +22,7 @@ the sums into these metrics:
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import jax
@@ -29,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sats_jax.actions import FG_OFFSET
+from sats_jax.model import input_pipeline as I
 from sats_jax.model import losses
 from sats_jax.model.configs import ModelConfig
 from sats_jax.model.network import SatsNetwork, transition_probs
@@ -153,3 +155,33 @@ def evaluate(eval_step: Callable, fetch: Callable, params, arrays, size: int, ba
   per_batch = jax.device_get(per_batch)  # summed in float64 on the host: counts exceed 2**24
   totals = {k: np.sum([np.asarray(b[k], np.float64) for b in per_batch], axis=0) for k in per_batch[0]}
   return summarize(totals, action_weight)
+
+
+def evaluate_folder(params, model_config: ModelConfig, data_dir, batch_size: int = 32,
+                    max_examples: int = 4096) -> dict:
+  """The metrics of ``summarize`` for ``params`` on every full window of a dataset folder, on one device.
+
+  For a test set the model never trained on (e.g. ``sats generate --unseen
+  --fixed-yaw``): all of its episodes count, not a held-out split.
+
+  Args:
+    params: the network's params.
+    model_config: its ``ModelConfig`` (the frames must be of its size).
+    data_dir: a dataset folder (``sats generate --out``).
+    batch_size: windows per call (the last batch is padded at weight 0).
+    max_examples: at most this many windows, evenly spaced.
+
+  Returns:
+    ``summarize``'s metrics, plus ``windows`` (the folder's full windows).
+  """
+  source = I.folder_source(data_dir, model_config)
+  arrays = jax.device_put(source.arrays)
+  fetch = jax.jit(lambda arrays, ids, weight: {**source.gather(arrays, ids), "weight": weight})
+  metrics = evaluate(_jitted_eval_step(model_config), fetch, params, arrays, source.size, batch_size, max_examples)
+  return {**metrics, "windows": source.size}
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted_eval_step(model_config: ModelConfig) -> Callable:
+  """One compile per architecture for ``evaluate_folder`` (called once per test set)."""
+  return jax.jit(eval_step_fn(model_config))

@@ -199,6 +199,35 @@ def _packed_source(dataset, ids: np.ndarray, config: ModelConfig, what: str,
                 f"{what}: {len(ids)} episodes, {len(table)} windows")
 
 
+def _load_checked(data_dir, config: ModelConfig):
+  """The complete, verified dataset of a folder, with frames of the config's size."""
+  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
+  dataset = store.load_dataset(data_dir, verify=True)
+  if not dataset.complete:
+    raise store.DatasetError(f"{data_dir}: the dataset is incomplete (its writer is still open or was killed); "
+                             "finish it (rerun sats generate with the same --out) before using it")
+  if tuple(dataset.image_size) != tuple(config.image_size):
+    h, w = dataset.image_size
+    raise ValueError(f"{data_dir} has {h}x{w} frames but the model config expects "
+                     f"{config.image_size[0]}x{config.image_size[1]}; pass --image-size {h} "
+                     "or use data of the config's size")
+  return dataset
+
+
+def folder_source(data_dir: str | os.PathLike, config: ModelConfig) -> Source:
+  """Every episode of a folder as one source of full windows (t >= c): a test set no model trained on.
+
+  Raises:
+    sats_jax.data.store.DatasetError: a missing, incomplete or corrupt folder.
+    ValueError: frames of another size than the config's, or no full window.
+  """
+  dataset = _load_checked(data_dir, config)
+  source = _packed_source(dataset, np.arange(len(dataset)), config, f"{dataset.name} (all)")
+  if source is None:
+    raise ValueError(f"{data_dir}: no full window: every episode has at most c={config.c} actions")
+  return source
+
+
 def dataset_sources(data_dir: str | os.PathLike, config: ModelConfig, test_fraction: float = 0.2,
                     seed: int = 0, min_context: int | None = None) -> tuple[Source, Source | None]:
   """(train, test) sources from a dataset folder, split by sequence instance.
@@ -211,16 +240,7 @@ def dataset_sources(data_dir: str | os.PathLike, config: ModelConfig, test_fract
     sats_jax.data.store.DatasetError: a missing, incomplete or corrupt folder.
     ValueError: frames of another size than the config's, or no training window.
   """
-  from sats_jax.data import store  # pylint: disable=g-import-not-at-top
-  dataset = store.load_dataset(data_dir, verify=True)
-  if not dataset.complete:
-    raise store.DatasetError(f"{data_dir}: the dataset is incomplete (its writer is still open or was killed); "
-                             "finish it (rerun sats generate with the same --out) before training")
-  if tuple(dataset.image_size) != tuple(config.image_size):
-    h, w = dataset.image_size
-    raise ValueError(f"{data_dir} has {h}x{w} frames but the model config expects "
-                     f"{config.image_size[0]}x{config.image_size[1]}; pass --image-size {h} "
-                     "or use data of the config's size")
+  dataset = _load_checked(data_dir, config)
   train_ids, test_ids = _dataset_split(dataset, test_fraction, seed)
   name = dataset.name
   train = _packed_source(dataset, train_ids, config, f"{name} train", min_context)
