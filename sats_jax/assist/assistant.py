@@ -140,7 +140,7 @@ class Assistant:
 
   def __init__(self, robots: Sequence, predictor, *, k: int = 5, eps: float = 0.1,
                beam_per_state: int | None = None, eager: bool = False, autonomous_tau: float = 1.0,
-               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None):
+               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None, fork_at: str = "segment"):
     """Puts the assistant between an operator and ``robots``.
 
     Args:
@@ -153,6 +153,10 @@ class Assistant:
       autonomous_tau: seconds per autonomous action (the paper's tau = 1 s).
       segment_fn: frame [H, W, 3] -> labels [H, W], for robots whose
         observations carry no ``seg``.
+      fork_at: where the decoder reads a branch's fork row (``decode.decode``):
+        ``"segment"`` (default; beyond the paper: the mean row over the FG
+        segment, robust when several objects are FG and the centroid falls
+        between them) or ``"centroid"`` (the paper's rule).
     """
     if not robots:
       raise ValueError("the assistant needs at least one robot")
@@ -162,6 +166,8 @@ class Assistant:
     self.min_context = int(getattr(predictor, "min_context", self.context))
     self.horizon = int(predictor.horizon)
     self.k, self.eps, self.beam_per_state = int(k), float(eps), beam_per_state
+    dec.beam.check_fork_at(fork_at)
+    self.fork_at = fork_at
     self.eager = eager
     self.autonomous_tau = float(autonomous_tau)
     self.segment_fn = segment_fn
@@ -321,7 +327,7 @@ class Assistant:
     segs = np.stack([self._slots[i].last_seg for i in rows]).astype(np.uint8)
     prediction = self.predictor.predict(frames, actions, segs)
     decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=self.k, eps=self.eps,
-                               beam_per_state=self.beam_per_state)
+                               beam_per_state=self.beam_per_state, fork_at=self.fork_at)
     self.predict_calls += 1
     decoded, action_probs = jax.device_get((decoded, prediction.action_probs))
     for n, i in enumerate(todo):

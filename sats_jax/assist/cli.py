@@ -41,7 +41,8 @@ def _cmd_evaluate(args) -> int:
         raise ValueError(f"no --checkpoint: the built-in demo model knows only gm, not {args.dataset}")
       checkpoint = demo.default_model(demo.DemoConfig(), log=lambda text: print(text, file=sys.stderr))
     predictor = P.load_predictor(checkpoint)
-    record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator)
+    record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator,
+                            fork_at=args.fork_at)
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
     return fail("evaluate", str(e))
   from sats_jax import provenance  # pylint: disable=g-import-not-at-top
@@ -111,5 +112,8 @@ def add_assist_commands(subparsers) -> None:
   car.add_argument("--yaw", type=float, default=None, help="camera yaw, degrees (default 0)")
   car.add_argument("--operator", default="visual", choices=("visual", "text-only"),
                    help="the simulated operator's assumptions (default visual)")
+  car.add_argument("--fork-at", default="segment", choices=("segment", "centroid"),
+                   help="where the decoder reads a branch's fork row: the FG segment's mean row (default) or "
+                        "the centroid's pixel (the paper's rule)")
   car.add_argument("--json", default=None, help="also write the result as JSON here")
   ev.set_defaults(func=_cmd_evaluate)

@@ -90,7 +90,8 @@ class _SegmentTracker:
 
 
 def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int = 0, yaw: float | None = None,
-                 operator: O.OperatorConfig = O.VISUAL, on_event=None) -> dict:
+                 operator: O.OperatorConfig = O.VISUAL, on_event=None, background: str | None = None,
+                 fork_at: str = "segment") -> dict:
   """CAR of SATS with a simulated operator on a mission of ``episodes`` tasks.
 
   Args:
@@ -101,6 +102,8 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
     yaw: camera yaw for every task (default 0, the datasets' default).
     operator: the simulated operator's assumptions.
     on_event: also called with every mission event (printing).
+    background: backdrop for every task (default: each sequence type's own).
+    fork_at: the decoder's fork rule (``Assistant``; ``"centroid"`` is the paper's).
 
   Returns:
     A JSON-ready dict: ``car``, ``car_per_action``, ``manual_commands``,
@@ -115,10 +118,10 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   height, width = predictor.image_size
   if height != width:
     raise ValueError(f"the simulated camera renders square frames; the predictor wants {height}x{width}")
-  tasks = O.mission_tasks(dataset, episodes, seed, yaw)
+  tasks = O.mission_tasks(dataset, episodes, seed, yaw, background=background)
   robot = SimRobot(SimRobotConfig(scene=AP.SCENE_OF[dataset], image_size=height, yaw=tasks[0].yaw,
                                   background=tasks[0].background))
-  assistant = Assistant([robot], predictor)
+  assistant = Assistant([robot], predictor, fork_at=fork_at)
   tracker = _SegmentTracker(assistant)
 
   def events(event):
@@ -129,9 +132,10 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   result = M.run_mission(assistant, O.SimulatedOperator(operator, seed), [tasks], on_event=events)
   out = result.to_dict()
   out.update(tracker.summary())
-  out.update({"dataset": dataset, "episodes": episodes, "seed": seed, "yaw": tasks[0].yaw,
+  out.update({"dataset": dataset, "episodes": episodes, "seed": seed, "yaw": tasks[0].yaw, "background": background,
               "image_size": [height, width], "context": predictor.context, "horizon": predictor.horizon,
-              "predict_calls": assistant.predict_calls, **operator_record(operator)})
+              "predict_calls": assistant.predict_calls, "fork_at": assistant.fork_at,
+              **operator_record(operator)})
   return out
 
 
