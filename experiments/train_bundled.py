@@ -25,6 +25,10 @@ from experiments import common  # noqa: E402
 
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--dataset", default="gm", choices=("gm", "real", "wb", "pb"),
+                      help="what to train on (the package ships gm; wb/pb bundles serve the builder runs)")
+  parser.add_argument("--min-context", type=int, default=None,
+                      help="training windows from t >= M (default: the config's, 0: cold start)")
   parser.add_argument("--data", default="out/data/gm32")
   parser.add_argument("--workdir", default="out/runs/gm32_small")
   parser.add_argument("--out", default=None, help="bundle folder (default: the package's sats_jax/assets/gm_small)")
@@ -46,10 +50,11 @@ def main(argv=None) -> int:
   size = 16 if args.quick else args.image_size
   data = Path(args.data + ("_quick" if args.quick else ""))
   _, generated_s = common.dataset_or_generate(
-      data, G.GenerateConfig(dataset="gm", instances=2 if args.quick else args.instances, image_size=size,
+      data, G.GenerateConfig(dataset=args.dataset, instances=2 if args.quick else args.instances, image_size=size,
                              backend="cpu" if args.quick else args.backend))
+  overrides = {} if args.min_context is None else {"min_context": args.min_context}
   config = C.get_config("small", image_size=size, eval_every=10**9, checkpoint_every=10**9, eval_examples=4096,
-                        log_every=100)
+                        log_every=100, **overrides)
   workdir = Path(args.workdir + ("_quick" if args.quick else ""))
   if workdir.exists():
     shutil.rmtree(workdir)
@@ -57,8 +62,8 @@ def main(argv=None) -> int:
                                 batch_size=args.batch_size, time_limit_s=args.time_limit, progress=True)
   ev = result.eval_metrics
   info = {"command": "python experiments/train_bundled.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
-          "dataset": "gm", "image_size": size,
-          "instances_per_type": 2 if args.quick else (args.instances or 100), "generation_backend": args.backend,
+          "dataset": args.dataset, "image_size": size, "min_context": config.train.min_context,
+          "instances_per_type": 2 if args.quick else args.instances, "generation_backend": args.backend,
           "generated_s": generated_s, "train_seconds": ev.get("elapsed_s"), "step": int(result.state.step),
           "batch_size": args.batch_size,
           "heldout_future_action_accuracy": ev.get("action_accuracy"),

@@ -20,7 +20,12 @@ import numpy as np
 ACTIONS: tuple[str, ...] = ("G", "F", "B", "L", "R", "D", "P", "N")
 NUM_ACTIONS = len(ACTIONS)
 NO_ACTION = -1  # an observed slot with no action (before a task's first step); its one-hot is zero
+# The action before a task's first command, for a window with no observed step (min_context = 0):
+# every task ends with its drop, so "the previous action" of a fresh task is D.  Only the current
+# ACSS state uses it (acss(seg, START_ACTION)); the observed slots stay NO_ACTION.
+START_ACTION = 5  # ACTION_INDEX["D"], checked below
 ACTION_INDEX: dict[str, int] = {a: i for i, a in enumerate(ACTIONS)}
+assert ACTION_INDEX["D"] == START_ACTION
 ACTION_NAMES: dict[str, str] = {
     "G": "grip",
     "F": "forward",

@@ -10,15 +10,20 @@ import argparse
 import sys
 
 
-def positive_int(text: str) -> int:
-  """argparse type: an integer >= 1."""
+def positive_int(text: str, least: int = 1) -> int:
+  """argparse type: an integer >= 1 (>= ``least``)."""
   try:
     value = int(text)
   except ValueError:
-    value = 0
-  if value < 1:
-    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    value = least - 1
+  if value < least:
+    raise argparse.ArgumentTypeError(f"expected an integer >= {least}, got {text!r}")
   return value
+
+
+def non_negative_int(text: str) -> int:
+  """argparse type: an integer >= 0."""
+  return positive_int(text, least=0)
 
 
 def port(text: str, allow_zero: bool = False) -> int:

@@ -292,8 +292,15 @@ def test_pad_window_puts_no_action_and_the_first_frame_in_front():
   np.testing.assert_array_equal(padded_frames, frames[[0, 0, 0, 1]])
   full_frames, full_actions = PR.pad_window(frames, [G, R], context=2)
   np.testing.assert_array_equal(full_actions, [G, R])
-  with pytest.raises(ValueError, match="1..4 steps"):
+  with pytest.raises(ValueError, match="first frame"):
     PR.pad_window(frames[:0], [], context=4)
+  cold_frames, cold_actions = PR.pad_window(None, [], context=3, first_frame=frames[1])
+  np.testing.assert_array_equal(cold_actions, [PR.NO_ACTION] * 3)
+  np.testing.assert_array_equal(cold_frames, frames[[1, 1, 1]])
+  with pytest.raises(ValueError, match="0..1 steps"):
+    PR.pad_window(frames, [G, R], context=1)
+  state = np.asarray(PR.init_states_from(np.full((1, 1, 1), 2), [PR.NO_ACTION]))   # FG pixel, no action yet
+  assert state[0, 0, 0].argmax() == FG_OFFSET + ACTION_INDEX["D"]                   # reads as START_ACTION
 
 
 def test_warm_start_predictor_suggests_after_the_first_command():
@@ -323,3 +330,21 @@ def test_warm_start_predictor_suggests_after_the_first_command():
       np.testing.assert_array_equal(windows[0][0], [PR.NO_ACTION, PR.NO_ACTION, G])
       np.testing.assert_array_equal(windows[1][0], [PR.NO_ACTION, G, R])
   assert cars[1] == pytest.approx(7 / 11) and cars[3] == pytest.approx(6 / 11)
+
+
+def test_cold_start_predictor_suggests_the_grip_from_the_first_frame():
+  # c = 3, L = 4, m = 3, plan G R5 F4 D (11 actions); min_context = 0; the rule suggests GRRR for a window
+  # with no step (every slot NO_ACTION), else persistence.  Step 0: GRRR agrees 4: accepted (G R R R run
+  # autonomously); RRRR vs R R F..: 2 < 3: R by hand; 1: R by hand; 0: F by hand; FFFF vs FFFD agrees 3:
+  # accepted; D by hand -> 7 / 11, and the grip is autonomous.
+  plan = "G" + "R" * 5 + "F" * 4 + "D"
+  cold = fixed("GRRR")
+  predictor = RowsPredictor(lambda w: cold(w) if (np.asarray(w) == PR.NO_ACTION).all() else persist(w))
+  predictor.min_context = 0
+  robot = FakeRobot()
+  assistant = AS.Assistant([robot], predictor)
+  result = M.run_mission(assistant, O.SimulatedOperator(O.VISUAL), [[task(plan)]])
+  assert robot.done == parse_actions(plan) and result.tasks_completed == 1
+  assert result.car == pytest.approx(7 / 11)
+  assert assistant.events[0].action == G and assistant.events[0].source == AS.AUTONOMOUS
+  assert [e.source for e in assistant.events].count(AS.MANUAL) == 4

@@ -160,11 +160,11 @@ def test_config_validation_and_json_round_trip():
 
 
 def test_min_context_defaults_validation_and_old_configs():
-  assert C.get_config("paper").train.min_context == 1       # warm-start windows by default
+  assert C.get_config("paper").train.min_context == 0       # cold-start windows by default
   with pytest.raises(ValueError, match="min_context"):
     C.get_config("small", c=4, min_context=5)
   with pytest.raises(ValueError, match="min_context"):
-    C.get_config("small", min_context=0)
+    C.get_config("small", min_context=-1)
   old = C.get_config("small", c=6).to_dict()
   del old["train"]["min_context"]                            # a config.json saved before the field
   assert C.config_from_dict(old).train.min_context == 6      # reads as full windows only

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sats_jax.actions import ACTION_INDEX, NUM_ACSS
+from sats_jax.actions import ACTION_INDEX, FG_OFFSET, NUM_ACSS
 from sats_jax.data import store as S
 from sats_jax.data import windows as W
 
@@ -140,7 +140,7 @@ def test_warm_start_window_by_hand():
       np.testing.assert_array_equal(got.obs_actions[row], EXPECTED[t]["obs_actions"], err_msg=impl)
 
 
-@pytest.mark.parametrize("context,min_context", [(4, 1), (W.CONTEXT, 3)])
+@pytest.mark.parametrize("context,min_context", [(4, 0), (4, 1), (W.CONTEXT, 3)])
 def test_warm_start_jax_equals_reference(context, min_context):
   lengths = [1, 2, context, context + 1, 9, 30]
   episodes = [other_episode(t, seed=k, size=4) for k, t in enumerate(lengths)]
@@ -154,8 +154,29 @@ def test_warm_start_jax_equals_reference(context, min_context):
   assert (got.obs_actions[got.t >= context] >= 0).all()
 
 
+def test_cold_start_window_by_hand():
+  """t = 0 with c = 2: both slots padding (NO_ACTION, f0); the state is acss(seg[0], START_ACTION = D)."""
+  episodes = [hand_episode()]
+  packed = W.pack_episodes(episodes)
+  index = W.window_index(packed.length, context=2, min_context=0)
+  np.testing.assert_array_equal(index[:2], [[0, 0], [0, 1]])
+  rgb = hand_episode()["rgb"]
+  fg_d = FG_OFFSET + D
+  assert W.START_ACTION == ACTION_INDEX["D"]
+  for impl in ("jax", "numpy"):
+    if impl == "jax":
+      got = as_numpy(W.gather_windows(jax.device_put(packed), index[:, 0], index[:, 1], context=2, future=3))
+    else:
+      got = W.windows_reference(episodes, index, context=2, future=3)
+    np.testing.assert_array_equal(got.obs_actions[0], [W.NO_ACTION, W.NO_ACTION], err_msg=impl)
+    np.testing.assert_array_equal(got.obs_frames[0], rgb[[0, 0]], err_msg=impl)
+    np.testing.assert_array_equal(got.future_actions[0], [G, R, R], err_msg=impl)
+    np.testing.assert_array_equal(got.init_state[0], [[S_BG, fg_d], [S_RA, S_BG]], err_msg=impl)
+    np.testing.assert_array_equal(got.init_state[1], [[S_BG, 2], [S_RA, S_BG]], err_msg=impl)  # t = 1 as before
+
+
 def test_window_index_rejects_a_bad_min_context():
-  for bad in (0, 11):
+  for bad in (-1, 11):
     with pytest.raises(ValueError, match="min_context"):
       W.window_index([20], context=10, min_context=bad)
 

@@ -8,7 +8,8 @@ Every command to a robot goes through the ``Assistant``, so it sees every
    (the last ``c`` pairs; ``frames[j]`` is the frame shown when ``actions[j]``
    was issued, the convention of ``sats_jax.data.windows``).
 2. Suggestions (Fig. 9b).  Once the window holds the predictor's
-   ``min_context`` pairs (``ready``; 1 for a model trained with warm-start
+   ``min_context`` pairs (``ready``; 0 for a model trained with cold-start
+   windows: suggestions from the task's first frame on; 1 with warm-start
    windows, c for one trained on full windows only; a shorter window is padded
    as in training, ``predictor.pad_window``), and after every new step, the
    robot's suggestions are stale; ``refresh()`` recomputes the
@@ -32,8 +33,9 @@ Every command to a robot goes through the ``Assistant``, so it sees every
 CAR's numerator and denominator, ``metrics.car``).  ``reset(i)`` starts a new
 task on robot ``i``: the window restarts, because the model was trained on
 windows inside one episode (the datasets do not record the return to S), so
-the first ``min_context`` commands of every task are manual (with warm-start
-training: only the first, the grip).
+the first ``min_context`` commands of every task are manual (none with
+cold-start training, ``min_context = 0``: the first list of a task is
+predicted from its first frame; only the first, the grip, with ``1``).
 
 The assistant talks to robots only through ``Robot`` and to the model only
 through ``Predictor``.  The current ACSS state needs the segmentation of the
@@ -297,7 +299,8 @@ class Assistant:
 
   def ready(self, i: int) -> bool:
     """Whether robot ``i`` has seen enough steps of its task for suggestions (the predictor's ``min_context``)."""
-    return len(self._slots[i].actions) >= self.min_context
+    slot = self._slots[i]
+    return slot.obs is not None and len(slot.actions) >= self.min_context
 
   def suggestions(self, i: int) -> ShownSuggestions | None:
     """Robot ``i``'s current suggestions (recomputed if stale), or None before ``min_context`` steps."""
@@ -320,11 +323,10 @@ class Assistant:
     rows = [todo[0]] * self.num_robots          # padding: a fixed batch (one trace)
     for n, i in enumerate(todo):
       rows[n] = i
-    windows = [pad_window(np.stack(self._slots[i].frames), list(self._slots[i].actions), self.context)
-               for i in rows]
+    windows = [self._window(i) for i in rows]
     frames = np.stack([w[0] for w in windows])
     actions = np.stack([w[1] for w in windows])
-    segs = np.stack([self._slots[i].last_seg for i in rows]).astype(np.uint8)
+    segs = np.stack([w[2] for w in windows]).astype(np.uint8)
     prediction = self.predictor.predict(frames, actions, segs)
     decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=self.k, eps=self.eps,
                                beam_per_state=self.beam_per_state, fork_at=self.fork_at)
@@ -352,6 +354,19 @@ class Assistant:
 
   def _to_manual(self, slot: _Slot) -> None:
     slot.mode, slot.queue, slot.accepted = MANUAL, collections.deque(), -1
+
+  def _window(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robot ``i``'s padded window and the labels of its current state's frame.
+
+    With no step yet (a cold start, min_context = 0) the window is the task's
+    first frame in every slot and the labels are that frame's.
+    """
+    slot = self._slots[i]
+    if slot.actions:
+      frames, actions = pad_window(np.stack(slot.frames), list(slot.actions), self.context)
+      return frames, actions, slot.last_seg
+    frames, actions = pad_window(None, [], self.context, first_frame=slot.obs.frame)
+    return frames, actions, self._segmentation(slot.obs)
 
   def _segmentation(self, obs) -> np.ndarray:
     seg = getattr(obs, "seg", None)

@@ -58,8 +58,8 @@ class DemoConfig:
   Attributes:
     image_size: frames of the dataset, the model and the robot.
     context: c, observed steps.
-    min_context: train on warm-start windows from t >= this (1: suggestions
-      after the first command of a task).
+    min_context: train on windows from t >= this (0: suggestions from the
+      first frame of a task, its grip included; 1: after its first command).
     horizon: L, predicted steps.
     instances: dataset instances per gm sequence type (22 types).
     train_steps: optimisation steps of the ``small`` network (batch 8).
@@ -69,7 +69,7 @@ class DemoConfig:
   """
   image_size: int = 16
   context: int = 10
-  min_context: int = 1
+  min_context: int = 0
   horizon: int = 10
   instances: int = 4
   train_steps: int = 600
@@ -84,6 +84,10 @@ class DemoConfig:
               f"-s{self.train_steps}-seed{self.seed}")
     types = ";".join(f"{t.name}:{t.letters}:{t.background}:{t.mu}:{t.sigma}" for t in Q.SEQUENCE_TYPES["gm"])
     return recipe + "-" + hashlib.sha1((recipe + types).encode()).hexdigest()[:8]
+
+
+def _from_step(min_context: int) -> str:
+  return "from the first frame" if min_context == 0 else f"after command {min_context}"
 
 
 def cache_dir() -> Path:
@@ -271,7 +275,7 @@ def run_demo(out, checkpoint=None, config: DemoConfig = DemoConfig(), force: boo
   assistant = Assistant([robot], predictor)
   operator = O.SimulatedOperator(O.VISUAL, seed=config.seed)
   log(f"mission: {config.tasks} gm tasks, 1 robot ({size}x{size} camera), c={predictor.context} observed steps "
-      f"(suggestions from the {predictor.min_context}. command of each task on), top-5 suggestions of "
+      f"(suggestions {_from_step(predictor.min_context)} of each task on), top-5 suggestions of "
       f"L={predictor.horizon} steps")
   recorder = _Recorder(config.tasks, log)
   result = M.run_mission(assistant, operator, [tasks], on_event=recorder)

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sats_jax.actions import NO_ACTION, NUM_ACSS, acss_state
+from sats_jax.actions import NO_ACTION, NUM_ACSS, START_ACTION, acss_state
 
 
 class Prediction(NamedTuple):
@@ -68,34 +68,45 @@ def init_states_from(segs, last_actions):
 
   Args:
     segs: [B, H, W] int labels BG=0 RA=1 FG=2 of the last observed frame.
-    last_actions: [B] int the action issued at that frame.
+    last_actions: [B] int the action issued at that frame; ``NO_ACTION`` (a
+      window with no observed step) reads as ``START_ACTION``, the
+      convention of ``sats_jax.data.windows``.
 
   Returns:
     [B, H, W, S] float32.
   """
   segs = jnp.asarray(segs, jnp.int32)
   last = jnp.asarray(last_actions, jnp.int32)[:, None, None]
+  last = jnp.where(last == NO_ACTION, START_ACTION, last)
   return jax.nn.one_hot(acss_state(segs, last), NUM_ACSS, dtype=jnp.float32)
 
 
-def pad_window(frames, actions, context: int) -> tuple[np.ndarray, np.ndarray]:
+def pad_window(frames, actions, context: int, first_frame=None) -> tuple[np.ndarray, np.ndarray]:
   """A window of ``n <= c`` real steps -> ``c`` slots: ``NO_ACTION`` and the first frame in front.
 
   The warm-start convention of ``sats_jax.data.windows`` (its first frame is
   the task's first, the reset view).
 
   Args:
-    frames: [n, H, W, 3] uint8, oldest first, 1 <= n <= c.
+    frames: [n, H, W, 3] uint8, oldest first, 0 <= n <= c.
     actions: [n] int.
     context: c.
+    first_frame: [H, W, 3] the task's first frame, needed when n = 0 (a
+      cold start: every slot is that frame with ``NO_ACTION``).
 
   Returns:
     ``(frames [c, H, W, 3] uint8, actions [c] int32)``.
   """
-  frames, actions = np.asarray(frames, np.uint8), np.asarray(actions, np.int32)
+  actions = np.asarray(actions, np.int32).reshape(-1)
   n = len(actions)
-  if not 1 <= n <= context or len(frames) != n:
-    raise ValueError(f"a window needs 1..{context} steps with one frame each, got {n} actions and {len(frames)} frames")
+  if n == 0:
+    if first_frame is None:
+      raise ValueError("a window with no step needs the task's first frame (first_frame)")
+    return (np.repeat(np.asarray(first_frame, np.uint8)[None], context, axis=0),
+            np.full(context, NO_ACTION, np.int32))
+  frames = np.asarray(frames, np.uint8)
+  if not n <= context or len(frames) != n:
+    raise ValueError(f"a window needs 0..{context} steps with one frame each, got {n} actions and {len(frames)} frames")
   pad = context - n
   return (np.concatenate([np.repeat(frames[:1], pad, axis=0), frames]),
           np.concatenate([np.full(pad, NO_ACTION, np.int32), actions]))

@@ -14,10 +14,15 @@ with ``context <= t <= T - 1``:
   state to the first predicted step, and the action of the FG state reached by
   transition ``j`` is ``future_actions[j]``;
 * warm start: a window may also start early, ``min_context <= t < context``
-  (``window_index(..., min_context=m)``, m >= 1).  Observed slots before the
+  (``window_index(..., min_context=m)``, m >= 0).  Observed slots before the
   episode's start are padding: action ``NO_ACTION`` (-1; its one-hot is all
   zeros) and the episode's first frame ``f[0]``.  So the model can suggest
   right after the first command of a task instead of after ``c`` of them.
+* cold start, ``t = 0`` (m = 0): no step observed, every slot is padding (so
+  the frames are ``f[0]``, the view at the task's start), and the current
+  state is ``acss(seg[0], START_ACTION)``: the task before ended with its drop
+  (``sats_jax.actions.START_ACTION`` = D).  The model then suggests the whole
+  task, its first command (the grip) included.
 * ``future_valid[j]`` is ``t + j <= T - 1``.  Past the end the targets are
   padding (they repeat the last valid step, so every value is a valid index)
   and the loss must mask them.  The frame after the last action, ``f[T]``, has
@@ -43,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sats_jax.actions import NO_ACTION, acss_state
+from sats_jax.actions import NO_ACTION, START_ACTION, acss_state
 
 CONTEXT = 10  # c: observed steps (paper, section IV-E)
 FUTURE = 20   # L: predicted steps
@@ -145,7 +150,7 @@ def window_index(lengths, context: int = CONTEXT, min_context: int | None = None
     lengths: [E] actions per episode (``PackedEpisodes.length``), or a
       ``PackedEpisodes``; ``e`` indexes these episodes.
     context: c, observed steps.
-    min_context: m, the fewest real observed steps a window has (1 <= m <= c;
+    min_context: m, the fewest real observed steps a window has (0 <= m <= c;
       default c: full windows only).  Windows with ``t < c`` are warm-start
       windows, padded before the episode's start (module docstring).  An
       episode with ``T_e <= m`` has no window.
@@ -154,8 +159,8 @@ def window_index(lengths, context: int = CONTEXT, min_context: int | None = None
     [N, 2] int32 rows (e, t), N = sum_e max(0, T_e - m).
   """
   first = context if min_context is None else int(min_context)
-  if not 1 <= first <= context:
-    raise ValueError(f"min_context must be in [1, c={context}], got {min_context}")
+  if not 0 <= first <= context:
+    raise ValueError(f"min_context must be in [0, c={context}], got {min_context}")
   if isinstance(lengths, PackedEpisodes):
     lengths = lengths.length
   lengths = np.asarray(lengths, np.int64).reshape(-1)
@@ -215,13 +220,14 @@ def _window(packed: PackedEpisodes, episode, t, context: int, future: int) -> Wi
   slots = start + jnp.minimum(steps, length - 1)
   future_actions = packed.actions[slots]
   future_seg = packed.seg[slots].astype(jnp.int32)
-  prev = start + t - 1
+  prev = start + jnp.maximum(t - 1, 0)                             # t = 0: seg[0] and START_ACTION
+  prev_action = jnp.where(t > 0, packed.actions[prev], START_ACTION)
   return Windows(
       obs_actions=obs_actions,
       obs_frames=obs_frames,
       future_actions=future_actions,
       future_valid=valid,
-      init_state=acss_state(packed.seg[prev].astype(jnp.int32), packed.actions[prev]).astype(jnp.int32),
+      init_state=acss_state(packed.seg[prev].astype(jnp.int32), prev_action).astype(jnp.int32),
       future_states=acss_state(future_seg, future_actions[:, None, None]).astype(jnp.int32),
       episode=packed.episode_id[episode],
       t=t,
@@ -237,8 +243,8 @@ def batch_windows(packed: PackedEpisodes, episode, t, *, context: int = CONTEXT,
     packed: ``PackedEpisodes`` (device arrays; NumPy works but is copied each call).
     episode: [B] int32 packed-episode positions (``window_index`` column 0).
     t: [B] int32 current times (column 1); each must satisfy
-      ``1 <= t <= T - 1`` (not checked on device); ``t < context`` is a
-      warm-start window, padded before the episode's start.
+      ``0 <= t <= T - 1`` (not checked on device); ``t < context`` is a
+      warm-start window, padded before the episode's start (t = 0: cold start).
     context: c, static.
     future: L, static.
 
@@ -275,7 +281,7 @@ def windows_reference(episodes, index, context: int = CONTEXT, future: int = FUT
     a = np.asarray(ep["actions"], np.int32)
     seg = np.asarray(ep["seg"], np.int32)
     big_t = len(a)
-    assert 1 <= t <= big_t - 1, (e, t, big_t)
+    assert 0 <= t <= big_t - 1, (e, t, big_t)
     steps = [min(t + j, big_t - 1) for j in range(future)]
     pad = max(context - t, 0)
     rgb = np.asarray(ep["rgb"], np.uint8)
@@ -284,7 +290,7 @@ def windows_reference(episodes, index, context: int = CONTEXT, future: int = FUT
         obs_frames=np.concatenate([np.repeat(rgb[:1], pad, axis=0), rgb[max(t - context, 0):t]]),
         future_actions=a[steps],
         future_valid=np.array([t + j <= big_t - 1 for j in range(future)]),
-        init_state=acss_state(seg[t - 1], a[t - 1]).astype(np.int32),
+        init_state=(acss_state(seg[t - 1], a[t - 1]) if t else acss_state(seg[0], START_ACTION)).astype(np.int32),
         future_states=np.stack([acss_state(seg[s], a[s]) for s in steps]).astype(np.int32),
         episode=np.int32(e if episode_ids is None else episode_ids[e]),
         t=np.int32(t),

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 
-from sats_jax.cli_args import fail, positive_int
+from sats_jax.cli_args import fail, non_negative_int, positive_int
 
 
 def _fail(message: str, code: int) -> int:
@@ -56,9 +56,9 @@ def add_model_commands(subparsers) -> None:
   p.add_argument("--bf16", action="store_true", help="bfloat16 compute (params stay float32)")
   p.add_argument("--image-size", type=positive_int, default=None,
                  help="frame size the model is built for (default: the config's: paper 64, small 32)")
-  p.add_argument("--min-context", type=positive_int, default=None,
-                 help="train on windows from t >= M (1: warm start, suggestions after the first command; "
-                      "c: full windows only); default: the config's (1)")
+  p.add_argument("--min-context", type=non_negative_int, default=None,
+                 help="train on windows from t >= M (0: cold start, suggestions from a task's first frame; "
+                      "1: after the first command; c: full windows only); default: the config's (0)")
   p.add_argument("--learning-rate", type=float, default=None, help="Adam's step size (default: the config's)")
   p.add_argument("--eval-every", type=positive_int, default=None, help="steps between held-out evaluations")
   p.add_argument("--checkpoint-every", type=positive_int, default=None, help="steps between checkpoints")

@@ -107,10 +107,12 @@ class TrainConfig:
     eval_examples: held-out windows evaluated (evenly spaced; all if fewer).
     max_checkpoints: step folders kept.
     test_fraction: held-out share of the sequence instances (paper: 20%).
-    min_context: training windows start at ``t >= min_context`` (1 <= m <= c):
+    min_context: training windows start at ``t >= min_context`` (0 <= m <= c):
       the ones with ``t < c`` are warm-start windows, padded before the
       episode's start (``sats_jax.data.windows``), so the trained model can
-      suggest after the first command of a task rather than after c of them.
+      suggest after the first command of a task rather than after c of them;
+      with m = 0 (the default) also before it, from the task's first frame
+      (a cold-start window: the grip is suggested too).
       m = c trains on full windows only (the paper's).  The held-out
       evaluation always uses full windows (t >= c), the paper's metric.
       A config saved before this field existed reads as m = c.
@@ -127,7 +129,7 @@ class TrainConfig:
   eval_examples: int = 1024
   max_checkpoints: int = 3
   test_fraction: float = 0.2
-  min_context: int = 1
+  min_context: int = 0
 
   def validate(self) -> "TrainConfig":
     """Returns self, or raises ValueError naming the bad field."""
@@ -145,8 +147,8 @@ class TrainConfig:
       raise ValueError(f"action_weight (lambda) must be >= 0, got {self.action_weight}")
     if not 0 < self.test_fraction < 1:
       raise ValueError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
-    if not isinstance(self.min_context, int) or isinstance(self.min_context, bool) or self.min_context < 1:
-      raise ValueError(f"train config min_context must be an int >= 1, got {self.min_context!r}")
+    if not isinstance(self.min_context, int) or isinstance(self.min_context, bool) or self.min_context < 0:
+      raise ValueError(f"train config min_context must be an int >= 0, got {self.min_context!r}")
     return self
 
 
