@@ -2,6 +2,7 @@
 # The GPU runs of one session, in parts that each fit the device tool's 10-minute command.
 #
 #   bash benchmarks/gpu_session.sh bench        # decoder speed, dataset generation, gm physics/render
+#   bash benchmarks/gpu_session.sh bench_min    # the same without end-to-end, one batch size (short lease)
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; the bundled model
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
 #
@@ -10,7 +11,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|train|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|train|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -48,6 +49,12 @@ case "$part" in
       --out benchmarks/results/world_throughput_gpu_gm.json
     step 190 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --chunk 64 \
       --out benchmarks/results/decoder_e2e_gpu.json
+    ;;
+  bench_min)   # what a short lease can still measure: #3, #5 (decoder only), #2 at one batch size
+    step 100 dataset_generation python benchmarks/dataset_generation.py
+    step 60 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 110 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
+      --batches 131072 --render-impl aos --repeats 3 --out benchmarks/results/world_throughput_gpu_gm.json
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
