@@ -134,13 +134,14 @@ class ModelPredictor:
       params: the network's params (the ``params`` collection).
       model_config: its ``sats_jax.model.ModelConfig``.
       min_context: the fewest real steps of a window it was trained on (the
-        train config's ``min_context``; default c: full windows only).
+        train config's ``min_context``; default c: full windows only; 0: it
+        also predicts from a task's first frame alone).
     """
     self.model_config = model_config
     self.context = int(model_config.c)
     self.min_context = self.context if min_context is None else int(min_context)
-    if not 1 <= self.min_context <= self.context:
-      raise ValueError(f"min_context must be in [1, c={self.context}], got {min_context}")
+    if not 0 <= self.min_context <= self.context:
+      raise ValueError(f"min_context must be in [0, c={self.context}], got {min_context}")
     self.horizon = int(model_config.L)
     self.image_size = tuple(int(v) for v in model_config.image_size)
     self.params = params

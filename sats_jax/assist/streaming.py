@@ -87,7 +87,9 @@ def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per
 def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context):
   _, transition_logits = incremental.window_logits(params, state, config=config)
   suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state)
-  return mask_unready(suggestions, is_ready(state, min_context))
+  # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
+  # comes from ModelPredictor's padded window; the stream starts suggesting after its first push.
+  return mask_unready(suggestions, is_ready(state, None if min_context is None else max(min_context, 1)))
 
 
 def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context):
