@@ -81,10 +81,9 @@ def _render_impl(name: str):
   """A context manager that installs ray-caster formulation ``name`` (``aos``: the library's own)."""
   if name == "aos":
     return contextlib.nullcontext
-  if name == "soa":
-    from benchmarks import render_soa  # pylint: disable=g-import-not-at-top
-    return render_soa.installed
-  raise SystemExit(f"--render-impl: unknown formulation {name!r}; choose from aos, soa")
+  # A candidate formulation lives in benchmarks/ as a module with an ``installed`` context manager and is
+  # added here; the last one (soa, component-wise) gave other images on the GPU and was slower on the CPU.
+  raise SystemExit(f"--render-impl: unknown formulation {name!r}; choose from aos")
 
 
 def _sample_images(scene: S.SceneConfig) -> list[np.ndarray]:
@@ -127,8 +126,8 @@ def main():
   parser.add_argument("--scenes", default=None, help="comma-separated subset of the sweep's scenes (e.g. gm)")
   parser.add_argument("--batches", default=None, help="comma-separated batch sizes replacing the sweep's")
   parser.add_argument("--render-impl", default="aos",
-                      help="comma-separated ray-caster formulations to time: aos (the library's), soa "
-                           "(benchmarks/render_soa.py); each is checked to give the library's images first")
+                      help="comma-separated ray-caster formulations to time: aos (the library's); each is "
+                           "checked to give the library's images first")
   args = parser.parse_args()
   parts = set(args.parts.split(","))
   on_gpu = jax.devices()[0].platform == "gpu"
