@@ -71,7 +71,7 @@ def full_windows(dataset, ids, context: int, horizon: int, max_windows: int | No
   return rows
 
 
-def make_scorer(predictor, k: int, eps: float):
+def make_scorer(predictor, k: int, eps: float, fork_at: str = "segment"):
   """``(frames, actions, segs, prev, next, real, temperatures [G])`` -> per temperature the top-k and the FG-row CE.
 
   Returns ``(probs [G, B, k], actions [G, B, k, L], valid [G, B, k], ce_sum [G], ce_count [G])``; the network
@@ -103,7 +103,7 @@ def make_scorer(predictor, k: int, eps: float):
     init = P.init_states_from(segs, actions[:, -1])
     out = []
     for temperature in temperatures:
-      decoded = dec.decode_batch(jax.nn.softmax(logits / temperature, axis=-1), init, k=k, eps=eps)
+      decoded = dec.decode_batch(jax.nn.softmax(logits / temperature, axis=-1), init, k=k, eps=eps, fork_at=fork_at)
       ce = fg_row_ce(logits, jnp.asarray(prev), jnp.asarray(nxt), jnp.asarray(real), jnp.float32(temperature))
       out.append(jax.device_get((decoded.probs, decoded.actions, decoded.valid) + ce))
     return [np.stack(x) for x in zip(*out)]
@@ -111,14 +111,15 @@ def make_scorer(predictor, k: int, eps: float):
   return score
 
 
-def events(predictor, dataset, rows, temperatures, k: int = 5, eps: float = 0.1, batch_size: int = 16) -> dict:
+def events(predictor, dataset, rows, temperatures, k: int = 5, eps: float = 0.1, batch_size: int = 16,
+           fork_at: str = "segment") -> dict:
   """Top-k suggestions of ``rows`` at each temperature, and what the episode did next.
 
   Returns:
     ``{"probs" [G, N, k], "actions" [G, N, k, L], "valid" [G, N, k] bool, "truth" [N, L], "fg_row_ce" [G]}``.
   """
   context, horizon = predictor.context, predictor.horizon
-  score = make_scorer(predictor, k, eps)
+  score = make_scorer(predictor, k, eps, fork_at)
   episodes = {e: dataset.episode(e) for e in {e for e, _ in rows}}
   probs, actions, valid, truths = [], [], [], []
   ce_sum, ce_count = np.zeros(len(temperatures)), np.zeros(len(temperatures))
@@ -265,6 +266,8 @@ def main(argv=None) -> int:
                       help="prefix: the next --match-steps actions (what an operator accepts on); exact: all L")
   parser.add_argument("--match-steps", type=int, default=None,
                       help="m of the prefix event (default: the simulated operator's match_steps)")
+  parser.add_argument("--fork-at", default="segment", choices=("segment", "centroid"),
+                      help="the decoder's fork rule (the assistant's default: segment)")
   parser.add_argument("--k", type=int, default=5)
   parser.add_argument("--eps", type=float, default=0.1)
   parser.add_argument("--bins", type=int, default=10)
@@ -306,19 +309,19 @@ def main(argv=None) -> int:
     test_rows = full_windows(dataset, test_ids, predictor.context, predictor.horizon, cap)
     if not train_rows or not test_rows:
       raise SystemExit(f"{data}: no full window (c={predictor.context}, L={predictor.horizon}) on one side")
-    fit = events(predictor, dataset, train_rows, GRID, args.k, args.eps, args.batch_size)
+    fit = events(predictor, dataset, train_rows, GRID, args.k, args.eps, args.batch_size, args.fork_at)
     fit_events = [event_set(fit, g, args.event, args.match_steps) for g in range(len(GRID))]
     fit_ece = [M.expected_calibration_error(p, y, args.bins) for p, y, _ in fit_events]
     temperature = GRID[int(np.argmin(fit["fg_row_ce"]))]
     temperature_ece = GRID[int(np.nanargmin(fit_ece))] if np.isfinite(fit_ece).any() else 1.0
     test = events(predictor, dataset, test_rows, (1.0, temperature, temperature_ece), args.k, args.eps,
-                  args.batch_size)
+                  args.batch_size, args.fork_at)
     before, after, after_ece = (summary(test, g, args.bins, args.event, args.match_steps) for g in range(3))
     model = common.model_record(checkpoint, untrained, predictor)
   print(f"ECE {before['ece']:.3f} at T=1 -> {after['ece']:.3f} at T={temperature:.2f} (CE fit), "
         f"{after_ece['ece']:.3f} at T={temperature_ece:.2f} (ECE fit); {len(test_rows)} held-out windows")
   record = {**common.header(args.quick), "model": model, "data": data_label, "k": args.k, "eps": args.eps,
-            "event": args.event, "match_steps": args.match_steps if args.event == "prefix" else None,
+            "event": args.event, "fork_at": args.fork_at, "match_steps": args.match_steps if args.event == "prefix" else None,
             "bins": args.bins, "train_windows": len(train_rows), "test_windows": len(test_rows),
             "ece_before": before["ece"], "ece_after": after["ece"], "temperature": temperature,
             "temperature_ece": temperature_ece, "ece_after_ece_fit": after_ece["ece"],

@@ -57,7 +57,7 @@ def prediction_time(predictor, robots: int, repeats: int = 5) -> dict:
 
   def once():
     pred = predictor.predict(frames, actions, segs)
-    return dec.decode_batch(pred.transitions, pred.init_states, k=5)
+    return dec.decode_batch(pred.transitions, pred.init_states, k=5, fork_at="segment")
 
   t0 = time.perf_counter()
   jax.block_until_ready(once())

@@ -197,7 +197,7 @@ def evaluate_hmm(data_dir, context: int = 10, horizon: int = 20, predictor=None,
     acts = np.stack([episodes[e]["actions"][t - context:t] for e, t in padded]).astype(np.int32)
     segs = np.stack([episodes[e]["seg"][t - 1] for e, t in padded])
     prediction = predictor.predict(frames, acts, segs)
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=1)
+    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=1, fork_at="segment")  # the assistant's rule
     top1.append(np.asarray(decoded.actions[:len(chunk), 0]))
     argmax.append(np.asarray(prediction.action_probs[:len(chunk)]).argmax(-1))
   out["sats_top1_accuracy"], per = metrics.future_action_accuracy(np.concatenate(top1), future, valid)
