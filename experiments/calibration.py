@@ -37,6 +37,13 @@ set with its seed, the training side is the paper's training split (and a
 model fitted by cross-entropy there sits near T = 1 by construction);
 otherwise it is a calibration set the model never saw.
 
+A third fix needs no fit: divide each window's top-k probabilities by their
+sum (``list_normalised``, ``ece_after_list_normalised``), i.e. read the list
+as a distribution over the futures it shows.  With ``fork_at="segment"`` the
+fork rows are means over the whole FG segment and spread their mass over
+more branches, so the raw sequence probabilities are small (under-confident)
+while the ranking improves.
+
 Writes ``calibration.json`` (``ece_before``, ``ece_after``, ``temperature``,
 ``temperature_ece``, ``ece_after_ece_fit``, the bins of each, top-1 ECE, the
 fit's curves), ``calibration.md`` and ``calibration_reliability.png``.
@@ -172,6 +179,13 @@ def log_loss(probs, outcomes) -> float:
   return float(-(np.where(y, np.log(p), np.log1p(-p))).mean()) if p.size else float("nan")
 
 
+def list_normalised(ev: dict) -> dict:
+  """The events with each window's valid probabilities divided by their sum (the list shown as a distribution)."""
+  probs = np.where(ev["valid"], ev["probs"], 0.0)
+  total = probs.sum(-1, keepdims=True)
+  return {**ev, "probs": np.where(total > 0, probs / np.where(total > 0, total, 1.0), 0.0)}
+
+
 def summary(ev: dict, g: int, bins: int, event: str = "exact", m: int = 3) -> dict:
   """ECE, bins, log-loss and coverage of the events at grid index ``g``."""
   p, y, w = event_set(ev, g, event, m)
@@ -234,7 +248,8 @@ def markdown(record: dict) -> str:
            "| | T | ECE (top-k) | ECE (top-1) | log-loss | truth in top-k | mean top-k mass | events |",
            "|---|---|---|---|---|---|---|---|"]
   for name, r, t in (("before", b, 1.0), ("after (CE fit)", a, record["temperature"]),
-                      ("after (ECE fit)", e, record["temperature_ece"])):
+                      ("after (ECE fit)", e, record["temperature_ece"]),
+                      ("after (T = 1, list normalised to sum 1)", record["after_list_normalised"], 1.0)):
     lines.append(f"| {name} | {t:.3f} | {common.fmt(r['ece'])} | {common.fmt(r['ece_top1'])} | "
                  f"{common.fmt(r['log_loss'])} | {common.fmt(r['truth_in_top_k'])} | "
                  f"{common.fmt(r['mean_top_k_mass'])} | {r['events']} |")
@@ -317,6 +332,7 @@ def main(argv=None) -> int:
     test = events(predictor, dataset, test_rows, (1.0, temperature, temperature_ece), args.k, args.eps,
                   args.batch_size, args.fork_at)
     before, after, after_ece = (summary(test, g, args.bins, args.event, args.match_steps) for g in range(3))
+    normalised = summary(list_normalised(test), 0, args.bins, args.event, args.match_steps)
     model = common.model_record(checkpoint, untrained, predictor)
   print(f"ECE {before['ece']:.3f} at T=1 -> {after['ece']:.3f} at T={temperature:.2f} (CE fit), "
         f"{after_ece['ece']:.3f} at T={temperature_ece:.2f} (ECE fit); {len(test_rows)} held-out windows")
@@ -326,14 +342,15 @@ def main(argv=None) -> int:
             "ece_before": before["ece"], "ece_after": after["ece"], "temperature": temperature,
             "temperature_ece": temperature_ece, "ece_after_ece_fit": after_ece["ece"],
             "fg_row_ce_before": float(test["fg_row_ce"][0]), "fg_row_ce_after": float(test["fg_row_ce"][1]),
-            "before": before, "after": after, "after_ece_fit": after_ece,
+            "before": before, "after": after, "after_ece_fit": after_ece, "after_list_normalised": normalised,
+            "ece_after_list_normalised": normalised["ece"],
             "fit": {"objective": "mean cross-entropy of the true next state at FG-state pixels (training side)",
                     "grid": list(GRID), "fg_row_ce": fit["fg_row_ce"].tolist(),
                     "top_k_log_loss": [log_loss(p, y) for p, y, _ in fit_events],
                     "ece": fit_ece}}
   folder = common.write(NAME, record, markdown(record), args.quick or untrained, args.out_dir)
   fileio.write_png(folder / f"{NAME}_reliability.png",
-                   figure([("T = 1", before), (f"T = {temperature:.2f} (CE fit)", after),
+                   figure([("T = 1", before), ("list normalised", normalised), (f"T = {temperature:.2f} (CE fit)", after),
                            (f"T = {temperature_ece:.2f} (ECE fit)", after_ece)]))
   return 0
 
