@@ -138,6 +138,9 @@ def test_cli_suggest_writes_json_and_png(checkpoint, tmp_path, capsys):
   assert np.array(payload["images"]).shape == (5, TINY.model.L, 16, 16)
   assert payload["probs"] == sorted(payload["probs"], reverse=True)
   assert payload["ground_truth_actions"] and (out / "suggestions.png").stat().st_size > 0
+  assert cli.main(args[:-2] + ["--out", str(tmp_path / "cold"), "--t", "0"]) == 0   # min_context 0: a cold start
+  cold = json.loads((tmp_path / "cold" / "suggestions.json").read_text())
+  assert cold["t"] == 0 and cold["ground_truth_actions"].startswith("G") and cold["fork_at"] == "segment"
   capsys.readouterr()
-  assert cli.main(args[:-2] + ["--out", str(tmp_path / "bad"), "--t", "1"]) == 2   # t < c
-  assert "--t must be in" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+  assert cli.main(args[:-2] + ["--out", str(tmp_path / "bad"), "--t", "100000"]) == 2   # past the episode's end
+  assert "--t must be in [0, " in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -66,6 +66,7 @@ def _cmd_suggest(args) -> int:
   from sats_jax.data import store  # pylint: disable=g-import-not-at-top
   try:
     payload = SG.suggest(args.checkpoint, args.data, args.episode, args.t, args.out, k=args.k, eps=args.eps,
+                         fork_at=args.fork_at,
                          force=args.force)
   except (ValueError, FileNotFoundError, FileExistsError, store.DatasetError) as e:
     return fail("suggest", str(e))
@@ -95,9 +96,12 @@ def add_assist_commands(subparsers) -> None:
   sg.add_argument("--checkpoint", required=True, help="a `sats train` workdir")
   sg.add_argument("--data", required=True, help="a dataset folder (same image size as the model)")
   sg.add_argument("--episode", type=int, required=True)
-  sg.add_argument("--t", type=int, required=True, help="the current step: c <= t <= T-1")
+  sg.add_argument("--t", type=int, required=True,
+                  help="the current step: min_context <= t <= T-1 (t < c: a padded window, as in training)")
   sg.add_argument("--k", type=positive_int, default=5)
   sg.add_argument("--eps", type=float, default=0.1)
+  sg.add_argument("--fork-at", default="segment", choices=("segment", "centroid"),
+                  help="the decoder's fork rule (the assistant's default: segment; centroid: the paper's)")
   sg.add_argument("--out", required=True)
   sg.add_argument("--force", action="store_true")
   sg.set_defaults(func=_cmd_suggest)

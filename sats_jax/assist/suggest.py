@@ -2,7 +2,11 @@
 
 Observed window: actions and frames ``t-c .. t-1`` of the episode; the current
 ACSS state is the segmentation of frame ``t-1`` under action ``t-1`` (the
-windowing convention).  Writes ``suggestions.json`` (the decoder's fields as
+windowing convention).  For ``t < c`` (down to the model's ``min_context``;
+0 for a cold-start model) the window is padded as in training
+(``predictor.pad_window``; at t = 0 the state is frame 0's labels under
+``START_ACTION``).  Decoded with the assistant's fork rule unless
+``fork_at`` says otherwise.  Writes ``suggestions.json`` (the decoder's fields as
 lists, plus the ground-truth future actions) and ``suggestions.png`` (the
 Fig. 9-style list with the ground-truth future as its first row), atomically.
 """
@@ -14,13 +18,13 @@ import numpy as np
 
 from sats_jax import actions as A
 from sats_jax import fileio
-from sats_jax.assist.predictor import load_predictor
+from sats_jax.assist.predictor import load_predictor, pad_window
 from sats_jax.data import store
 from sats_jax.decode import decode_batch, render_suggestions, suggestions_to_json
 
 
 def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: float = 0.1,
-            force: bool = False) -> dict:
+            force: bool = False, fork_at: str = "segment") -> dict:
   """Predicts and decodes at step ``t`` of ``episode``; writes the JSON and PNG into ``out``.
 
   Returns:
@@ -40,22 +44,26 @@ def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: fl
   ep = dataset.episode(episode)
   c, horizon = predictor.context, predictor.horizon
   n = len(ep["actions"])
-  if not c <= t <= n - 1:
-    raise ValueError(f"--t must be in [{c}, {n - 1}] for episode {episode} (T={n}, c={c}), got {t}")
+  first = min(c, int(getattr(predictor, "min_context", c)))
+  if not first <= t <= n - 1:
+    raise ValueError(f"--t must be in [{first}, {n - 1}] for episode {episode} (T={n}, c={c}, the model's "
+                     f"min_context {first}), got {t}")
   actions = np.asarray(ep["actions"], np.int32)
-  pred = predictor.predict(ep["rgb"][None, t - c:t], actions[None, t - c:t], ep["seg"][None, t - 1])
+  frames, window = pad_window(ep["rgb"][max(t - c, 0):t], actions[max(t - c, 0):t], c, first_frame=ep["rgb"][0])
+  pred = predictor.predict(frames[None], window[None], ep["seg"][None, max(t - 1, 0)])
   suggestions = jax.device_get(jax.tree.map(lambda x: x[0], decode_batch(pred.transitions, pred.init_states,
-                                                                        k=k, eps=eps)))
+                                                                        k=k, eps=eps, fork_at=fork_at)))
   steps = min(horizon, n - t)
   truth_actions = actions[t:t + steps]
   truth_images = (np.asarray(ep["seg"][t:t + steps]) == A.FG).astype(np.float32)
   payload = {
       "episode": episode, "t": t, "sequence_type": ep["meta"]["sequence_type"], "k": k, "eps": eps,
+      "fork_at": fork_at,
       **suggestions_to_json(suggestions, include_images=True),
       "actions_letters": ["".join(A.ACTIONS[a] for a in row if a >= 0) for row in np.asarray(suggestions.actions)],
       "ground_truth_actions": "".join(A.ACTIONS[a] for a in truth_actions),
   }
-  image = render_suggestions(ep["rgb"][t - 1], suggestions, ground_truth=(truth_actions, truth_images))
+  image = render_suggestions(ep["rgb"][max(t - 1, 0)], suggestions, ground_truth=(truth_actions, truth_images))
   with fileio.staged_dir(out, force=force) as tmp:
     fileio.write_json(tmp / "suggestions.json", payload)
     fileio.write_png(tmp / "suggestions.png", image)
