@@ -129,7 +129,8 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
     state, got = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1)
   window = frames[None, -3:], actions[None, -3:], segs[None, -1]
   prediction = PR.ModelPredictor(params, TINY).predict(*window)   # the assistant: predict, then decode_batch
-  want = jax.tree.map(lambda x: x[0], dec.decode_batch(prediction.transitions, prediction.init_states, k=5, eps=0.1))
+  want = jax.tree.map(lambda x: x[0], dec.decode_batch(prediction.transitions, prediction.init_states, k=5, eps=0.1,
+                                                       fork_at="segment"))   # the assistant's rule
   assert bool(got.valid.any())
   _assert_same_suggestions(got, want)
   _assert_same_suggestions(ST.predict_and_decode(params, state, segs[-1], config=TINY, k=5, eps=0.1), want)

@@ -120,3 +120,11 @@ def test_data_order_is_a_pure_function_of_seed_and_step():
   np.testing.assert_array_equal(ids(3), ids(3))
   big = np.asarray(T.batch_ids(key, *T.epoch_offset(1, 25, size), batch_size=25, size=size))
   assert big.shape == (25,) and big.min() >= 0 and big.max() < size
+
+
+def test_resuming_with_other_windows_is_refused(tmp_path):
+  saved = C.get_config("small", image_size=16, c=4, min_context=1)
+  ckpt.write_config(tmp_path, saved)
+  ckpt.check_workdir(tmp_path, saved)                                    # the same run: fine
+  with pytest.raises(ckpt.CheckpointError, match="pass --min-context 1"):
+    ckpt.check_workdir(tmp_path, C.get_config("small", image_size=16, c=4, min_context=0))

@@ -140,7 +140,7 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
 
 
 def evaluate_hmm(data_dir, context: int = 10, horizon: int = 20, predictor=None, seed: int = 0,
-                 max_windows: int | None = None, batch_size: int = 16) -> dict:
+                 max_windows: int | None = None, batch_size: int = 16, fork_at: str = "segment") -> dict:
   """Future-action accuracy of the HMM baseline (and of SATS, with a predictor) on held-out windows.
 
   Args:
@@ -150,6 +150,7 @@ def evaluate_hmm(data_dir, context: int = 10, horizon: int = 20, predictor=None,
     seed: the split's seed (``windows.split_episodes``).
     max_windows: score at most this many held-out windows (evenly spaced).
     batch_size: windows per predictor call (a fixed batch: one trace).
+    fork_at: the decoder's fork rule for SATS's top suggestion (``"centroid"``: the paper's).
 
   Returns:
     A JSON-ready dict with the HMM's parameters, ``hmm_accuracy`` and per
@@ -188,6 +189,7 @@ def evaluate_hmm(data_dir, context: int = 10, horizon: int = 20, predictor=None,
                  "emission_diagonal": np.diag(model.emission).tolist(), "smoothing": model.smoothing}}
   if predictor is None:
     return out
+  out["fork_at"] = fork_at   # the decoder's rule for SATS's top suggestion (the assistant's by default)
   top1, argmax = [], []
   episodes = {k: dataset.episode(k) for k in {e for e, _ in rows}}
   for start in range(0, len(rows), batch_size):
@@ -197,7 +199,7 @@ def evaluate_hmm(data_dir, context: int = 10, horizon: int = 20, predictor=None,
     acts = np.stack([episodes[e]["actions"][t - context:t] for e, t in padded]).astype(np.int32)
     segs = np.stack([episodes[e]["seg"][t - 1] for e, t in padded])
     prediction = predictor.predict(frames, acts, segs)
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=1, fork_at="segment")  # the assistant's rule
+    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=1, fork_at=fork_at)
     top1.append(np.asarray(decoded.actions[:len(chunk), 0]))
     argmax.append(np.asarray(prediction.action_probs[:len(chunk)]).argmax(-1))
   out["sats_top1_accuracy"], per = metrics.future_action_accuracy(np.concatenate(top1), future, valid)

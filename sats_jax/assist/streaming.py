@@ -34,8 +34,11 @@ the convention of ``sats_jax.data.windows``.  A window of fewer than ``c``
 pushes is padded as that module's warm-start windows are
 (``incremental``'s docstring); until ``min_context`` pairs were pushed (default
 ``c``; pass the train config's ``min_context`` for a model trained with
-warm-start windows) every suggestion row is invalid (the contract's fill:
-``valid`` False, ``probs`` 0, ``actions`` -1, zero images and waypoints).
+warm-start windows; 0 counts as 1 here, since a stream holds only pushed
+frames: a task's cold-start list comes from ``ModelPredictor``) every
+suggestion row is invalid (the contract's fill: ``valid`` False, ``probs``
+0, ``actions`` -1, zero images and waypoints).  Decoding uses the
+assistant's fork rule, ``fork_at="segment"``.
 
 Each jitted entry point traces once per (config, k, beam_per_state, shapes):
 ``eps`` is always passed as a float32 array, so a new value does not
@@ -77,11 +80,14 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       valid=valid)
 
 
-def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state):
-  """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do)."""
+def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state, fork_at: str = "segment"):
+  """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do).
+
+  Decoded with the assistant's fork rule (``Assistant(fork_at="segment")``).
+  """
   transitions = network.transition_probs(transition_logits)
   init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
-  return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state)
+  return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state, fork_at=fork_at)
 
 
 def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context):

@@ -6,7 +6,8 @@ what the camera shows when action ``i`` is issued) and a current time ``t``
 with ``context <= t <= T - 1``:
 
 * observed: ``obs_actions = a[t-c .. t-1]``, ``obs_frames = f[t-c .. t-1]``;
-* the current per-pixel state: ``init_state = acss(seg[t-1], a[t-1])``;
+* the current per-pixel state: ``init_state = acss(seg[t-1], a[t-1])``
+  (t = 0: ``acss(seg[0], START_ACTION)``, below);
 * future step ``j = 0 .. L-1``: ``future_actions[j] = a[t+j]`` and
   ``future_states[j] = acss(seg[t+j], a[t+j])``;
 * transition ``j`` is ``state[j-1] -> state[j]`` with ``state[-1] =
@@ -60,7 +61,7 @@ class Windows(NamedTuple):
   obs_frames: Any      # [c, H, W, 3] uint8 frames f[t-c .. t-1] (f[0] before the start)
   future_actions: Any  # [L] int32 a[t .. t+L-1] (padding past the end)
   future_valid: Any    # [L] bool t + j <= T - 1
-  init_state: Any      # [H, W] int32 ACSS index acss(seg[t-1], a[t-1])
+  init_state: Any      # [H, W] int32 ACSS index acss(seg[t-1], a[t-1]) (t = 0: acss(seg[0], START_ACTION))
   future_states: Any   # [L, H, W] int32 ACSS index acss(seg[t+j], a[t+j])
   episode: Any         # [] int32 the episode's id (its index in the dataset)
   t: Any               # [] int32 the current time

@@ -20,6 +20,12 @@ H, W, S, S]`` and the current per-pixel state ``init_states [H, W, S]`` into the
    FG columns renormalised ("which action affects the object next, given it
    stays an object"); a row without FG mass ends the branch.  A frame with no
    FG still forks, at the previous centroid.
+2b. ``fork_at="segment"`` (the assistant's default, beyond the paper): the fork
+   row is instead the P(FG)-weighted mean of the FG-s rows over the segment
+   (at step 0: each pixel's FG rows mixed by its FG states, weighted by its
+   FG mass); an empty segment falls back to the centroid's row.  With several
+   FG objects the centroid can fall between them, on pixels whose FG rows the
+   network never learned.
 3. Fork.  A branch forks to every action ``a`` whose fork probability exceeds
    ``eps`` (strictly); the child's probability is the parent's times it.  With
    ``eps = 0`` the children's probabilities sum to the parent's (Markov).

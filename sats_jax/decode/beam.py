@@ -13,8 +13,9 @@ The planes are stored pixel-major, ``[H, W, E]`` with ``E = 8 *
 beam_per_state`` entries last: entry ``e`` is in state ``e // beam_per_state``,
 so that all the entries of one pixel read the same 400-byte block of
 ``transitions[j, h, w]`` and a step can stream the transitions once.  Per step
-the decoder ranks the ``E * 8`` candidate children from their centroid rows
-alone (no pixel work) and propagates only the ``E`` it keeps.
+the decoder ranks the ``E * 8`` candidate children from their fork rows alone
+(``fork_at="centroid"``: no pixel work; ``"segment"``: one pass over the
+FG rows) and propagates only the ``E`` it keeps.
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ def segment_rows(rows: jax.Array, fg: jax.Array, threshold, fallback: jax.Array)
   """The P(FG)-weighted mean transition row over each branch's FG segment (``fork_at="segment"``).
 
   Args:
-    rows: [H, W, E, S] each branch's row (of its FG state) at every pixel.
+    rows: [H, W, E, S'] each branch's row (of its FG state) at every pixel (S' columns: all or the FG ones).
     fg: [H, W, E] the branches' FG likelihood images.
     threshold: the segment is ``fg > threshold``.
     fallback: [E, S] the row to use where a segment is empty (the centroid's).
@@ -222,11 +223,15 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
   state = jnp.arange(num_entries) // beam_per_state
-  # Rank the children from their centroid rows alone.
+  # Rank the children from their fork rows alone (the centroid's, or the segment's mean).
   r, c = centroid_pixel(beam.centroid, height, width)
   row = transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:]                 # [E, A]
-  if fork_at == "segment":
-    row = segment_rows(transitions_j[:, :, FG_OFFSET + state, FG_OFFSET:], beam.fg, threshold, row)
+  if fork_at == "segment":   # entry e is in state e // beam_per_state: group by state, no [H, W, E, A] gather
+    weight = jnp.where(beam.fg > threshold, beam.fg, 0.0)
+    mass = weight.sum((0, 1))
+    grouped = weight.reshape(height, width, NUM_ACTIONS, beam_per_state)
+    mean = jnp.einsum("hwab,hwac->abc", grouped, transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]).reshape(num_entries, -1)
+    row = jnp.where((mass > 0)[:, None], mean / jnp.where(mass > 0, mass, 1.0)[:, None], row)
   fork = fork_distribution(row)
   cand = beam.probs[:, None] * fork
   ok = beam.valid[:, None] & (fork > eps)

@@ -86,6 +86,13 @@ def check_workdir(workdir: str | os.PathLike, config: Config) -> None:
     raise CheckpointError(
         f"--workdir {workdir} holds a run of config {saved_config.name!r} ({where}) whose architecture differs "
         f"from config {config.name!r}: {'; '.join(diff)}; use another --workdir (nothing was changed)")
+  if saved_config.train.min_context != config.train.min_context:
+    # config.json is never rewritten: resuming with other windows would train on them while the saved
+    # config (and the predictor loaded from it) says otherwise.
+    raise CheckpointError(
+        f"--workdir {workdir} holds a run trained on windows from t >= {saved_config.train.min_context} "
+        f"({where}) but this run asks for t >= {config.train.min_context}: pass --min-context "
+        f"{saved_config.train.min_context} to resume it, or use another --workdir (nothing was changed)")
 
 
 def write_config(workdir: str | os.PathLike, config: Config) -> None:
