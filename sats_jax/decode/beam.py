@@ -87,21 +87,22 @@ def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Ar
 FORK_AT = ("centroid", "segment")
 
 
-def segment_rows(rows: jax.Array, fg: jax.Array, threshold, fallback: jax.Array) -> jax.Array:
-  """The P(FG)-weighted mean transition row over each branch's FG segment (``fork_at="segment"``).
+def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum) -> jax.Array:
+  """The P(FG)-weighted mean fork row over each branch's FG segment (``fork_at="segment"``).
 
   Args:
-    rows: [H, W, E, S'] each branch's row (of its FG state) at every pixel (S' columns: all or the FG ones).
     fg: [H, W, E] the branches' FG likelihood images.
     threshold: the segment is ``fg > threshold``.
     fallback: [E, S] the row to use where a segment is empty (the centroid's).
+    weighted_sum: ``weight [H, W, E] -> [E, S]``, the sum over pixels of each
+      branch's row weighted by ``weight`` (P(FG) on the segment, 0 elsewhere).
 
   Returns:
     [E, S].
   """
   weight = jnp.where(fg > threshold, fg, 0.0)
   mass = weight.sum((0, 1))
-  mean = jnp.einsum("hwe,hwes->es", weight, rows) / jnp.where(mass > 0, mass, 1.0)[:, None]
+  mean = weighted_sum(weight) / jnp.where(mass > 0, mass, 1.0)[:, None]
   return jnp.where((mass > 0)[:, None], mean, fallback)
 
 
@@ -191,11 +192,11 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   weight = jnp.where(total > 0, mass / jnp.where(total > 0, total, 1.0), 1.0 / NUM_ACTIONS)
   r, c = centroid_pixel(centroid[0], height, width)
   row = (weight[:, None] * transitions0[r, c, FG_OFFSET:, :]).sum(0)      # [S]
-  if fork_at == "segment":   # each pixel's mixture of FG rows by its own FG states, over the segment
-    p_fg = fg_states.sum(-1)
-    mix = jnp.einsum("hwa,hwas->hws", fg_states, transitions0[:, :, FG_OFFSET:, :])
-    mix = mix / jnp.where(p_fg > 0, p_fg, 1.0)[..., None]
-    row = segment_rows(mix[:, :, None], p_fg[..., None], threshold, row[None])[0]
+  if fork_at == "segment":   # each pixel's FG rows mixed by its own FG states, over the segment
+    p_fg = fg_states.sum(-1, keepdims=True)                                # [H, W, 1]
+    in_segment = lambda weight: jnp.einsum(                                 # noqa: E731
+        "hwa,hwas->s", fg_states * (weight > 0), transitions0[:, :, FG_OFFSET:, :])[None]
+    row = segment_rows(p_fg, threshold, row[None], in_segment)[0]
   fork = fork_distribution(row)                                             # [A]
   # Per-pixel Chapman-Kolmogorov step, then one child per action.
   q = (init_states[..., :, None] * transitions0).sum(-2)                   # [H, W, S]
@@ -227,11 +228,10 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   r, c = centroid_pixel(beam.centroid, height, width)
   row = transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:]                 # [E, A]
   if fork_at == "segment":   # entry e is in state e // beam_per_state: group by state, no [H, W, E, A] gather
-    weight = jnp.where(beam.fg > threshold, beam.fg, 0.0)
-    mass = weight.sum((0, 1))
-    grouped = weight.reshape(height, width, NUM_ACTIONS, beam_per_state)
-    mean = jnp.einsum("hwab,hwac->abc", grouped, transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]).reshape(num_entries, -1)
-    row = jnp.where((mass > 0)[:, None], mean / jnp.where(mass > 0, mass, 1.0)[:, None], row)
+    by_state = lambda weight: jnp.einsum(                                   # noqa: E731
+        "hwab,hwac->abc", weight.reshape(height, width, NUM_ACTIONS, beam_per_state),
+        transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]).reshape(num_entries, -1)
+    row = segment_rows(beam.fg, threshold, row, by_state)
   fork = fork_distribution(row)
   cand = beam.probs[:, None] * fork
   ok = beam.valid[:, None] & (fork > eps)
