@@ -29,6 +29,8 @@ def main(argv=None) -> int:
                       help="what to train on (the package ships gm; wb/pb bundles serve the builder runs)")
   parser.add_argument("--min-context", type=int, default=None,
                       help="training windows from t >= M (default: the config's, 0: cold start)")
+  parser.add_argument("--fg-weight", type=float, default=None,
+                      help="FG pixel weight of the transition loss (default: the config's; 1 is the paper's eq. 3)")
   parser.add_argument("--data", default="out/data/gm32")
   parser.add_argument("--workdir", default="out/runs/gm32_small")
   parser.add_argument("--out", default=None, help="bundle folder (default: the package's sats_jax/assets/gm_small)")
@@ -53,6 +55,8 @@ def main(argv=None) -> int:
       data, G.GenerateConfig(dataset=args.dataset, instances=2 if args.quick else args.instances, image_size=size,
                              backend="cpu" if args.quick else args.backend))
   overrides = {} if args.min_context is None else {"min_context": args.min_context}
+  if args.fg_weight is not None:
+    overrides["fg_weight"] = args.fg_weight
   config = C.get_config("small", image_size=size, eval_every=10**9, checkpoint_every=10**9, eval_examples=4096,
                         log_every=100, **overrides)
   workdir = Path(args.workdir + ("_quick" if args.quick else ""))

@@ -26,6 +26,17 @@ def non_negative_int(text: str) -> int:
   return positive_int(text, least=0)
 
 
+def positive_float(text: str) -> float:
+  """argparse type: a finite number > 0."""
+  try:
+    value = float(text)
+  except ValueError:
+    value = float("nan")
+  if not 0 < value < float("inf"):
+    raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+  return value
+
+
 def port(text: str, allow_zero: bool = False) -> int:
   """argparse type: a TCP port, 1..65535 (0 too with ``allow_zero``: bind a free one)."""
   try:

@@ -206,6 +206,39 @@ def test_loss_by_hand():
   assert float(metrics["transition_accuracy"]) == 1.0
 
 
+def test_fg_weight_by_hand():
+  """Pixel 0 goes BG -> FG-F (an FG pixel), pixel 1 RA -> RA: weights w and 1 in the step's mean."""
+  batch = _toy_batch()
+  fg_f = FG_OFFSET + 1
+  transition_logits = np.zeros((1, 2, 1, 2, S, S), np.float32)
+  transition_logits[0, 0, 0, 0, 0, fg_f] = np.log(11.0)
+  transition_logits[0, 0, 0, 1, 1, 1] = np.log(31.0)
+  ce_fg, ce_ra = -np.log(11 / 20), -np.log(31 / 40)
+  action_logits = jnp.zeros((1, 2, NUM_ACTIONS))
+  for w in (1.0, 4.0):
+    _, metrics = losses.loss_and_metrics(action_logits, jnp.asarray(transition_logits), batch, fg_weight=w)
+    np.testing.assert_allclose(metrics["transition_loss"], (w * ce_fg + ce_ra) / (w + 1), rtol=1e-5)
+  assert C.get_config("small").train.fg_weight == C.get_config("paper").train.fg_weight
+  with pytest.raises(ValueError, match="fg_weight"):
+    C.get_config("small", fg_weight=0.0)
+  old = C.get_config("small").to_dict()
+  del old["train"]["fg_weight"]                              # a config.json saved before the field
+  assert C.config_from_dict(old).train.fg_weight == 1.0      # reads as eq. 3
+
+
+def test_switch_accuracy_counts_only_fg_pixels_that_change_state():
+  """1x3 image, one step: FG-R -> FG-F (switch, hit), FG-R -> FG-D (switch, miss), FG-R -> FG-R (no switch)."""
+  fg_r, fg_f, fg_d = FG_OFFSET + 4, FG_OFFSET + 1, FG_OFFSET + 5
+  batch = {"future_actions": np.array([[1]], np.int32), "future_valid": np.array([[True]]),
+           "init_state": np.array([[[fg_r, fg_r, fg_r]]], np.int32),
+           "future_states": np.array([[[[fg_f, fg_d, fg_r]]]], np.int32)}
+  logits = np.zeros((1, 1, 1, 3, S, S), np.float32)
+  logits[0, 0, 0, :, fg_r, fg_f] = 5.0                     # every pixel's FG-R row says "F next"
+  _, metrics = losses.loss_and_metrics(jnp.zeros((1, 1, NUM_ACTIONS)), jnp.asarray(logits), batch)
+  assert float(metrics["switch_accuracy"]) == pytest.approx(0.5)
+  assert float(metrics["transition_accuracy"]) == pytest.approx(1 / 3)
+
+
 def test_loss_gradient_only_reaches_the_ground_truth_rows():
   batch = _toy_batch()
   action_logits = jnp.zeros((1, 2, NUM_ACTIONS))
@@ -250,3 +283,6 @@ def test_eval_summary_by_hand():
   assert out["acss_pixel_accuracy"] == pytest.approx(2 / 3)
   assert out["fg_dice"] == pytest.approx(0.6)
   assert (out["examples"], out["valid_steps"]) == (2, 3)
+  assert out["fg_switch_accuracy"] is None                   # no switch counts in these sums
+  out = E.summarize({**sums, "switch_hits": 3.0, "switch_pixels": 4.0}, action_weight=1.0)
+  assert out["fg_switch_accuracy"] == pytest.approx(0.75)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 
-from sats_jax.cli_args import fail, non_negative_int, positive_int
+from sats_jax.cli_args import fail, non_negative_int, positive_float, positive_int
 
 
 def _fail(message: str, code: int) -> int:
@@ -25,7 +25,7 @@ def _cmd_train(args) -> int:
     overrides["dtype"] = "bfloat16"
   if args.image_size is not None:
     overrides["image_size"] = args.image_size
-  for name in ("min_context", "learning_rate", "eval_every", "checkpoint_every", "eval_examples"):
+  for name in ("min_context", "fg_weight", "learning_rate", "eval_every", "checkpoint_every", "eval_examples"):
     if getattr(args, name) is not None:
       overrides[name] = getattr(args, name)
   try:
@@ -60,6 +60,8 @@ def add_model_commands(subparsers) -> None:
                  help="train on windows from t >= M (0: cold start, suggestions from a task's first frame; "
                       "1: after the first command; c: full windows only); default: the config's (0)")
   p.add_argument("--learning-rate", type=float, default=None, help="Adam's step size (default: the config's)")
+  p.add_argument("--fg-weight", type=positive_float, default=None,
+                 help="weight of an FG pixel in the transition loss (1: the paper's eq. 3; default: the config's)")
   p.add_argument("--eval-every", type=positive_int, default=None, help="steps between held-out evaluations")
   p.add_argument("--checkpoint-every", type=positive_int, default=None, help="steps between checkpoints")
   p.add_argument("--eval-examples", type=positive_int, default=None, help="held-out windows per evaluation")

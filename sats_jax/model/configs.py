@@ -99,6 +99,12 @@ class TrainConfig:
   Attributes:
     learning_rate, b1, b2: Adam's (paper: 1e-4, 0.9, 0.999).
     action_weight: lambda of eq. 4, the weight of the action loss.
+    fg_weight: weight of a pixel whose GT transition starts or ends in FG in
+      the transition loss's pixel mean (``sats_jax.model.losses``); 1 is the
+      paper's eq. 3.  Default 20: with 1 the FG rows learn "stay" and the
+      decoder forks a step late at every junction and drop (wb 16x16, same
+      data and budget: junction top-1 0.17 -> 0.45, CAR 0.934 -> 0.980).
+      A config saved before this field existed reads as 1.
     batch_size: global batch (split over all devices; a multiple of their count).
     steps: optimisation steps in all (a resumed run counts from its checkpoint).
     log_every: steps between progress lines and ``metrics.jsonl`` train records.
@@ -121,6 +127,7 @@ class TrainConfig:
   b1: float = 0.9
   b2: float = 0.999
   action_weight: float = 1.0
+  fg_weight: float = 20.0
   batch_size: int = 32
   steps: int = 100_000
   log_every: int = 50
@@ -145,6 +152,8 @@ class TrainConfig:
       raise ValueError(f"Adam b1 and b2 must be in [0, 1), got {self.b1}, {self.b2}")
     if not self.action_weight >= 0:
       raise ValueError(f"action_weight (lambda) must be >= 0, got {self.action_weight}")
+    if not self.fg_weight > 0:
+      raise ValueError(f"fg_weight must be > 0, got {self.fg_weight}")
     if not 0 < self.test_fraction < 1:
       raise ValueError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
     if not isinstance(self.min_context, int) or isinstance(self.min_context, bool) or self.min_context < 0:
@@ -222,6 +231,7 @@ def config_from_dict(d: dict[str, Any]) -> Config:
     model["image_size"] = tuple(model["image_size"])
     train = dict(d["train"])
     train.setdefault("min_context", int(model.get("c", ModelConfig.c)))  # saved before warm start: full windows
+    train.setdefault("fg_weight", 1.0)  # saved before FG weighting: eq. 3's plain mean
     return Config(str(d["name"]), ModelConfig(**model), TrainConfig(**train))
   except (KeyError, TypeError) as e:
     raise ValueError(f"not a sats_jax model config: {e}") from e

@@ -59,14 +59,14 @@ def rollout_marginals(transition_logits, init_state):
   return jnp.moveaxis(marginals, 0, 1)
 
 
-def eval_step_fn(config: ModelConfig, action_weight: float = 1.0) -> Callable:
+def eval_step_fn(config: ModelConfig, action_weight: float = 1.0, fg_weight: float = 1.0) -> Callable:
   """``eval_step(params, batch) -> sums`` (pure; jit it).  ``batch`` may carry ``weight`` [B]."""
   model = SatsNetwork(config)
 
   def eval_step(params, batch):
     action_logits, transition_logits = jax.vmap(model.apply, in_axes=(None, 0, 0))(
         {"params": params}, batch["obs_frames"], batch["obs_actions"])
-    terms = losses.per_step_losses(action_logits, transition_logits, batch)
+    terms = losses.per_step_losses(action_logits, transition_logits, batch, fg_weight)
     mask = losses.step_mask(batch)                                          # [B, L]
     marginals = rollout_marginals(transition_logits, batch["init_state"])  # [B, L, H, W, S]
     truth = batch["future_states"]
@@ -81,6 +81,8 @@ def eval_step_fn(config: ModelConfig, action_weight: float = 1.0) -> Callable:
         "transition_loss": per_step(terms["transition_loss"]),
         "action_hits": per_step(terms["action_hit"]),
         "transition_hits": per_step(terms["transition_hit"]),
+        "switch_hits": jnp.sum(terms["switch_hit"] * mask),
+        "switch_pixels": jnp.sum(terms["switch_pixels"] * mask),
         "pixel_hits": per_step(pixel_hit),
         "fg_intersection": jnp.sum(pixel_mask * (pred_fg & true_fg)),
         "fg_predicted": jnp.sum(pixel_mask * pred_fg),
@@ -125,6 +127,9 @@ def summarize(sums: dict, action_weight: float = 1.0) -> dict:
       "action_accuracy": float(sums["action_hits"].sum() / total),
       "action_accuracy_per_step": per_step(sums["action_hits"]),
       "transition_accuracy": float(sums["transition_hits"].sum() / total),
+      # FG pixels whose state switches (junctions, drops): the rows the decoder forks on.
+      "fg_switch_accuracy": (float(sums["switch_hits"] / sums["switch_pixels"])
+                             if "switch_hits" in sums and sums["switch_pixels"] > 0 else None),
       "acss_pixel_accuracy": float(sums["pixel_hits"].sum() / total),
       "acss_pixel_accuracy_per_step": per_step(sums["pixel_hits"]),
       "fg_dice": float(2.0 * sums["fg_intersection"] / fg_den) if fg_den > 0 else 1.0,

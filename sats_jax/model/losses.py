@@ -16,6 +16,16 @@ other states get no gradient.  The gather is a one-hot contraction over the
 S "from" states (XLA fuses it: no second [L, H, W, S, S] copy is made), and the
 softmax runs on the gathered S logits only, in float32.
 
+FG weighting (beyond the paper, ``fg_weight``).  The pixels that carry the
+plan are the FG ones: a few percent of the image at 32x32, and the rows that
+switch state (FG-R -> FG-F at a junction, FG-F -> FG-D at the drop) are a
+few percent of those.  Under eq. 3's plain pixel mean a model can reach a
+low loss with FG rows that always say "stay" (seen: 0.9 stay at every step,
+the action head right at the junction, the decoder one step late there).  So
+a pixel whose GT previous or next state is FG may weigh ``fg_weight`` times a
+BG/RA pixel in each step's mean (``sum(w * ce) / sum(w)``); ``fg_weight = 1``
+is eq. 3 exactly.
+
 Eq. 5 averages L_f over the L steps; steps past the end of an episode
 (``future_valid`` False) carry no loss, so the batch loss is the mean of L_f
 over the valid (example, step) pairs of the whole batch (``weight`` [B], if the
@@ -28,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from sats_jax.actions import FG_OFFSET
 from sats_jax.data import windows as W
 
 
@@ -57,29 +68,45 @@ def gather_rows(transition_logits, prev_states):
   return rows.astype(jnp.float32)
 
 
-def per_step_losses(action_logits, transition_logits, batch: dict):
+def pixel_weights(prev_states, next_states, fg_weight):
+  """[..., H, W] float32: ``fg_weight`` where the GT transition starts or ends in FG, else 1."""
+  fg = (prev_states >= FG_OFFSET) | (next_states >= FG_OFFSET)
+  return jnp.where(fg, jnp.float32(fg_weight), jnp.float32(1.0))
+
+
+def per_step_losses(action_logits, transition_logits, batch: dict, fg_weight: float = 1.0):
   """Unmasked per-step losses and hits.
 
   Args:
     action_logits: [B, L, A].
     transition_logits: [B, L, H, W, S, S].
     batch: ``future_actions`` [B, L], ``init_state`` [B, H, W], ``future_states`` [B, L, H, W].
+    fg_weight: weight of an FG pixel in the transition loss's pixel mean (1: eq. 3).
 
   Returns:
     dict of [B, L] float32: ``action_loss`` (SCE), ``transition_loss`` (eq. 3 with the
-    GT row, averaged over pixels), ``action_hit`` (argmax == GT), ``transition_hit``
-    (share of pixels whose GT-row argmax is the GT next state).
+    GT row, averaged over pixels, weighted by ``pixel_weights``), ``action_hit``
+    (argmax == GT), ``transition_hit`` (share of pixels whose GT-row argmax is
+    the GT next state), and for the FG pixels whose state switches (FG-a ->
+    FG-b, b != a: the junctions and drops the decoder forks on)
+    ``switch_hit`` (their count of GT-row argmax hits) and ``switch_pixels``.
   """
   prev_states, next_states = transition_pairs(batch)
   rows = gather_rows(transition_logits, prev_states)                      # [B, L, H, W, S]
   pixel_ce = optax.softmax_cross_entropy_with_integer_labels(rows, next_states)
+  weight = pixel_weights(prev_states, next_states, fg_weight)
   future_actions = batch["future_actions"]
   action_logits = action_logits.astype(jnp.float32)
+  hit = (jnp.argmax(rows, -1) == next_states).astype(jnp.float32)
+  switch = ((prev_states >= FG_OFFSET) & (next_states >= FG_OFFSET) & (prev_states != next_states)
+            ).astype(jnp.float32)
   return {
       "action_loss": optax.softmax_cross_entropy_with_integer_labels(action_logits, future_actions),
-      "transition_loss": jnp.mean(pixel_ce, axis=(-2, -1)),
+      "transition_loss": jnp.sum(weight * pixel_ce, axis=(-2, -1)) / jnp.sum(weight, axis=(-2, -1)),
       "action_hit": (jnp.argmax(action_logits, -1) == future_actions).astype(jnp.float32),
-      "transition_hit": jnp.mean((jnp.argmax(rows, -1) == next_states).astype(jnp.float32), axis=(-2, -1)),
+      "transition_hit": jnp.mean(hit, axis=(-2, -1)),
+      "switch_hit": jnp.sum(hit * switch, axis=(-2, -1)),
+      "switch_pixels": jnp.sum(switch, axis=(-2, -1)),
   }
 
 
@@ -91,7 +118,8 @@ def step_mask(batch: dict):
   return mask
 
 
-def loss_and_metrics(action_logits, transition_logits, batch: dict, action_weight: float = 1.0):
+def loss_and_metrics(action_logits, transition_logits, batch: dict, action_weight: float = 1.0,
+                     fg_weight: float = 1.0):
   """Eq. 5 over a batch, masked by ``future_valid``.
 
   Args:
@@ -99,13 +127,15 @@ def loss_and_metrics(action_logits, transition_logits, batch: dict, action_weigh
     transition_logits: [B, L, H, W, S, S] transition logits.
     batch: the training batch dict (``Windows`` fields with a leading [B]).
     action_weight: lambda of eq. 4.
+    fg_weight: an FG pixel's weight in the transition loss (``pixel_weights``; 1: eq. 3).
 
   Returns:
     ``(loss, metrics)``: the scalar float32 loss and a dict of float32 scalars
     ``loss``, ``action_loss``, ``transition_loss``, ``action_accuracy``,
-    ``transition_accuracy`` (means over the valid steps) and ``valid_steps``.
+    ``transition_accuracy`` (means over the valid steps), ``switch_accuracy``
+    (over the switching FG pixels of the valid steps) and ``valid_steps``.
   """
-  terms = per_step_losses(action_logits, transition_logits, batch)
+  terms = per_step_losses(action_logits, transition_logits, batch, fg_weight)
   mask = step_mask(batch)
   count = jnp.sum(mask)
   mean = lambda x: jnp.sum(x * mask) / jnp.maximum(count, 1.0)
@@ -117,6 +147,7 @@ def loss_and_metrics(action_logits, transition_logits, batch: dict, action_weigh
       "transition_loss": transition_loss,
       "action_accuracy": mean(terms["action_hit"]),
       "transition_accuracy": mean(terms["transition_hit"]),
+      "switch_accuracy": jnp.sum(terms["switch_hit"] * mask) / jnp.maximum(jnp.sum(terms["switch_pixels"] * mask), 1.0),
       "valid_steps": count,
   }
   return loss, metrics

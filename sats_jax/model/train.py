@@ -98,7 +98,7 @@ def train_step_fn(config: Config) -> Callable:
   """
   model = SatsNetwork(config.model)
   tx = make_optimizer(config.train)
-  action_weight = config.train.action_weight
+  action_weight, fg_weight = config.train.action_weight, config.train.fg_weight
 
   def train_step(state: TrainState, batch: dict, key):
     TRACE_COUNTS["train_step"] += 1
@@ -107,7 +107,7 @@ def train_step_fn(config: Config) -> Callable:
     def loss_fn(params):
       action_logits, transition_logits = jax.vmap(model.apply, in_axes=(None, 0, 0))(
           {"params": params}, batch["obs_frames"], batch["obs_actions"])
-      return losses.loss_and_metrics(action_logits, transition_logits, batch, action_weight)
+      return losses.loss_and_metrics(action_logits, transition_logits, batch, action_weight, fg_weight)
 
     (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -161,7 +161,8 @@ def _jitted_steps(step_config: Config, shardings: Shardings) -> Steps:
   return Steps(
       init=_jitted_init(step_config.model, shardings),
       train_step=jit_train_step(train_step_fn(step_config), shardings),
-      eval_step=jax.jit(E.eval_step_fn(step_config.model, step_config.train.action_weight),
+      eval_step=jax.jit(E.eval_step_fn(step_config.model, step_config.train.action_weight,
+                                       step_config.train.fg_weight),
                         in_shardings=(rep, shardings.batch), out_shardings=rep))
 
 
@@ -174,7 +175,7 @@ def jitted_steps(config: Config, shardings: Shardings) -> Steps:
   """
   tc = config.train
   key = Config("", config.model, TrainConfig(learning_rate=tc.learning_rate, b1=tc.b1, b2=tc.b2,
-                                              action_weight=tc.action_weight))
+                                              action_weight=tc.action_weight, fg_weight=tc.fg_weight))
   return _jitted_steps(key, shardings)
 
 
