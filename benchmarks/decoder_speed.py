@@ -68,7 +68,8 @@ POOL = 8    # distinct robots (or frames), tiled to the batch sizes on the devic
 WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the 3rd call
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
                 "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
-                "reference_repeats")
+                "reference_repeats", "variants", "variants_note", "best_variant", "best_jax_p50_ms",
+                "best_robots_per_s_1024")
 
 
 def _timed(fn, repeats: int, warmup: int = WARMUP) -> tuple[float, np.ndarray]:
@@ -132,7 +133,27 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float) -
                            robots_per_s=robots / float(np.median(times)))
     del batch_t, batch_s
 
+  # The decoder's static options side by side on the same inputs (the result does not
+  # depend on ``unroll``; ``fork_at`` changes the rule, the assistant's is "segment").
+  variants = {}
+  for fork_at, unroll in itertools.product(("centroid", "segment"), (1, True)):
+    name = f"{fork_at}/unroll_{'all' if unroll is True else unroll}"
+    first, times = _timed(lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll), repeats)
+    variants[name] = _latency(first, times)
+  best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/"))[1]
+  best_batch = None
+  if 1024 in sizes["robots"] and best != "centroid/unroll_1":
+    batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
+    first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
+    best_batch = 1024 / float(np.median(times))
+    del batch_t, batch_s
+
   return {
+      "variants": variants,
+      "variants_note": "decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop)",
+      "best_variant": best,
+      "best_jax_p50_ms": variants[best]["p50_ms"],
+      "best_robots_per_s_1024": best_batch,
       "sizes": dict(height=sizes["height"], width=sizes["width"], length=sizes["length"], k=k,
                     eps=eps, beam_per_state=k, states=10),
       "jax_p50_ms": _ms(jax_times, 50),

@@ -263,6 +263,33 @@ def test_one_trace_for_repeated_calls(monkeypatch):
     jax.block_until_ready(out)
 
 
+def test_unroll_gives_the_same_result():
+  transitions, init = synthetic.moving_blob(np.random.default_rng(5), length=5, height=8, width=8, fork_rate=0.5)
+  rolled = dec.decode(transitions, init, k=3, fork_at="segment")
+  chex.assert_trees_all_equal(rolled, dec.decode(transitions, init, k=3, fork_at="segment", unroll=True))
+  with pytest.raises(ValueError, match="unroll"):
+    dec.decode(transitions, init, k=3, unroll=0)
+
+
+def test_select_per_state_equals_a_two_key_sort():
+  """The counting selection against ``lax.sort`` on (key, lex rank), ties and invalid entries included."""
+  rng = np.random.default_rng(0)
+  entries, bps = 3 * NUM_ACTIONS, 3
+  cand = rng.choice([0.0, 0.125, 0.25, 0.5], size=(entries, NUM_ACTIONS)).astype(np.float32)  # many ties
+  ok = rng.uniform(size=cand.shape) < 0.7
+  lex = rng.permutation(entries).astype(np.int32)
+  parent, probs, valid = (np.asarray(x) for x in beam_lib.select_per_state(
+      jnp.asarray(cand), jnp.asarray(ok), jnp.asarray(lex), bps))
+  key = np.where(ok, -cand, 1.0).T
+  for a in range(NUM_ACTIONS):
+    order = sorted(range(entries), key=lambda e: (key[a, e], lex[e]))[:bps]
+    np.testing.assert_array_equal(parent[a * bps:(a + 1) * bps], order)
+    np.testing.assert_array_equal(valid[a * bps:(a + 1) * bps], key[a, order] <= 0)
+    np.testing.assert_allclose(probs[a * bps:(a + 1) * bps], np.where(key[a, order] <= 0, -key[a, order], 0.0))
+  keys = rng.permutation(50).astype(np.int32)
+  np.testing.assert_array_equal(np.asarray(beam_lib.lex_ranks(jnp.asarray(keys))), np.argsort(np.argsort(keys)))
+
+
 def test_deterministic():
   transitions, init = synthetic.moving_blob(np.random.default_rng(8), length=3, height=6, width=6)
   chex.assert_trees_all_equal(dec.decode(transitions, init, k=2), dec.decode(transitions, init, k=2))

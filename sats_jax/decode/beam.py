@@ -141,9 +141,18 @@ def condition_on_action(q_bg, q_ra, q_fg):
 
 
 def lex_ranks(keys: jax.Array) -> jax.Array:
-  """Rank of each key in ascending order (keys are distinct)."""
-  order = jnp.argsort(keys)
-  return jnp.zeros_like(order).at[order].set(jnp.arange(keys.shape[0], dtype=order.dtype))
+  """Rank of each key in ascending order (keys are distinct).
+
+  By counting (``rank[e] = #{e' : keys[e'] < keys[e]}``): one fused [E, E]
+  comparison instead of a sort and a scatter, a few kernels fewer per step.
+  """
+  return jnp.sum(keys[None, :] < keys[:, None], axis=-1, dtype=jnp.int32)
+
+
+def _total_order(x: jax.Array) -> jax.Array:
+  """float32 -> int32 with the order of ``lax.sort`` (-0.0 before 0.0; no NaNs here)."""
+  bits = jax.lax.bitcast_convert_type(x.astype(jnp.float32), jnp.int32)
+  return jnp.where(bits < 0, bits ^ jnp.int32(0x7FFFFFFF), bits)
 
 
 def select_per_state(cand: jax.Array, ok: jax.Array, lex_rank: jax.Array, beam_per_state: int):
@@ -164,10 +173,16 @@ def select_per_state(cand: jax.Array, ok: jax.Array, lex_rank: jax.Array, beam_p
   """
   num_entries = cand.shape[0]
   key = jnp.where(ok, -cand, 1.0).T                       # [A, E]: invalid last
-  tie = jnp.broadcast_to(lex_rank, key.shape)
-  parent = jnp.broadcast_to(jnp.arange(num_entries, dtype=jnp.int32), key.shape)
-  key, _, parent = jax.lax.sort((key, tie, parent), dimension=-1, num_keys=2)
-  key, parent = key[:, :beam_per_state], parent[:, :beam_per_state]
+  # Each candidate's place in its row's (key, lex_rank) order, by counting:
+  # the pairs are distinct (lex ranks are), so the places are a permutation,
+  # the same as a two-key sort's, without a sort per step.
+  k = _total_order(key)
+  before = (k[:, None, :] < k[:, :, None]) | ((k[:, None, :] == k[:, :, None]) &
+                                              (lex_rank[None, None, :] < lex_rank[None, :, None]))
+  place = jnp.sum(before, axis=-1, dtype=jnp.int32)        # [A, E]
+  pick = place[:, None, :] == jnp.arange(beam_per_state, dtype=jnp.int32)[None, :, None]  # [A, bps, E]
+  parent = jnp.sum(jnp.where(pick, jnp.arange(num_entries, dtype=jnp.int32), 0), axis=-1)
+  key = jnp.sum(jnp.where(pick, key[:, None, :], 0.0), axis=-1)
   valid = key <= 0
   probs = jnp.where(valid, -key, 0.0)
   return parent.reshape(-1), probs.reshape(-1), valid.reshape(-1)
@@ -284,7 +299,7 @@ def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
 
 
 def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
-            fork_at: str = "centroid") -> Suggestions:
+            fork_at: str = "centroid", unroll: int = 1) -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at)
 
@@ -294,7 +309,7 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
     return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at)
 
-  beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]))
+  beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
   index = _best(beam, k)
   actions, images, waypoints = _backtrack(root, steps, index, beam_per_state)
   valid = gather_beams(beam.valid, index, axis=0)
@@ -306,14 +321,26 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
       valid=valid)
 
 
-STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at")
+STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at", "unroll")
 _decode_one = jax.jit(_decode, static_argnames=STATIC_ARGNAMES)
 
 
 @functools.partial(jax.jit, static_argnames=STATIC_ARGNAMES)
-def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid"):
-  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at)
+def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid",
+                 unroll: int = 1):
+  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at, unroll=unroll)
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
+
+
+def check_unroll(unroll) -> int:
+  """The scan's unroll factor as an int >= 1 (True: the whole horizon, False: 1)."""
+  if unroll is True:
+    return 1 << 30   # lax.scan clips it to the trip count
+  if unroll is False:
+    return 1
+  if not isinstance(unroll, int) or unroll < 1:
+    raise ValueError(f"unroll must be an int >= 1 or a bool, got {unroll!r}")
+  return unroll
 
 
 def check_fork_at(fork_at) -> None:
@@ -328,7 +355,7 @@ def _scalars(eps, fg_threshold):
 
 
 def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-           fg_threshold=FG_THRESHOLD, fork_at: str = "centroid") -> Suggestions:
+           fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1) -> Suggestions:
   """The ``k`` most probable futures of one robot (jitted; vmap it or use ``decode_batch``).
 
   Args:
@@ -344,6 +371,9 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
     fork_at: where a branch reads its fork row (static): ``"centroid"`` (the
       paper: the row at the segment centroid's pixel) or ``"segment"`` (the
       P(FG)-weighted mean row over the segment; rule 2 of the module doc).
+    unroll: the step scan's unroll factor (static; ``True``: all L - 1 steps
+      inlined, no loop: fewer launches per step on a GPU, a longer compile).
+      The result does not depend on it.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
@@ -353,17 +383,17 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
   check_fork_at(fork_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                     eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at)
+                     eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll))
 
 
 def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-                 fg_threshold=FG_THRESHOLD, fork_at: str = "centroid") -> Suggestions:
+                 fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1) -> Suggestions:
   """``decode`` for a batch of robots in one jitted call.
 
   Args:
     transitions: [B, L, H, W, S, S].
     init_states: [B, H, W, S].
-    k, eps, beam_per_state, fg_threshold, fork_at: as for ``decode``, shared by the batch.
+    k, eps, beam_per_state, fg_threshold, fork_at, unroll: as for ``decode``, shared by the batch.
 
   Returns:
     ``Suggestions`` whose fields have a leading batch axis ``B``.
@@ -376,4 +406,4 @@ def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_stat
   check_fork_at(fork_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                      eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at)
+                      eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll))
