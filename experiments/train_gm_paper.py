@@ -16,8 +16,9 @@ Steps, each timed:
    same for each of a few lower thresholds.
 3. With ``--car-episodes N``: the trained model in the loop (``evaluate_car``,
    a simulated ``visual`` operator, N gm tasks) and the HMM baseline on the
-   same held-out windows (``evaluate_hmm``), written as ``car_gm.json`` and
-   ``hmm_gm.json`` beside the training result.
+   same held-out windows (``evaluate_hmm``), written as ``car_gm_paper.json``
+   and ``hmm_gm_paper.json`` beside the training result (``car_gm.json`` is
+   ``sats evaluate car --dataset gm``'s, the per-dataset result).
 
 Writes ``train_gm_paper.json`` (+ ``.md`` and the training curve PNG) under
 ``experiments/results/`` (``out/experiments`` with ``--quick``).  The
@@ -168,11 +169,11 @@ def main(argv=None) -> int:
     t1 = time.perf_counter()
     car = E.evaluate_car(predictor, "gm", episodes=args.car_episodes, seed=0)
     car.update({"checkpoint": str(workdir), "seconds": time.perf_counter() - t1, "operators": "simulated"})
-    common.write("car_gm", {**common.header(args.quick), **car}, f"# CAR on gm\n\nCAR {common.fmt(car['car'])} "
+    common.write("car_gm_paper", {**common.header(args.quick), **car}, f"# CAR on gm\n\nCAR {common.fmt(car['car'])} "
                  f"(paper: 0.9342 over its datasets), {args.car_episodes} tasks, simulated visual operator.",
                  args.quick, args.out_dir)
     hmm = E.evaluate_hmm(str(data), predictor=predictor, max_windows=4096, batch_size=64)
-    common.write("hmm_gm", {**common.header(args.quick), **hmm},
+    common.write("hmm_gm_paper", {**common.header(args.quick), **hmm},
                  f"# HMM vs SATS on gm held-out windows\n\nHMM {common.fmt(hmm['hmm_accuracy'])} (paper 0.3687), "
                  f"SATS argmax {common.fmt(hmm.get('sats_argmax_accuracy'))}, top-1 suggestion "
                  f"{common.fmt(hmm.get('sats_top1_accuracy'))}.", args.quick, args.out_dir)
