@@ -1,6 +1,6 @@
 """Wall Builder and Pyramid Builder (paper IV-F, IV-G, Figs. 16-17; issue #7): whole structures, assisted.
 
-  python experiments/builders.py --checkpoint-wb out/runs/wb16_cpu_small --checkpoint-pb out/runs/pb16_cpu_small
+  python experiments/builders.py              # the bundled wb and pb models (sats_jax/assets/{wb,pb}_small)
   python experiments/builders.py --quick                              # untrained tiny models: plumbing only
 
 Three missions, each built ``--repeats`` times (default 20; build i has seed
@@ -589,8 +589,10 @@ def _manual_share(runs: dict):
 
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument("--checkpoint-wb", default=None, help="a `sats train` workdir (or bundle) of a wb model")
-  parser.add_argument("--checkpoint-pb", default=None, help="a `sats train` workdir (or bundle) of a pb model")
+  parser.add_argument("--checkpoint-wb", default=None,
+                      help="a `sats train` workdir (or bundle) of a wb model (default: sats_jax/assets/wb_small)")
+  parser.add_argument("--checkpoint-pb", default=None,
+                      help="a `sats train` workdir (or bundle) of a pb model (default: sats_jax/assets/pb_small)")
   parser.add_argument("--seed", type=int, default=0, help="the first build's seed (build i: seed + i)")
   parser.add_argument("--repeats", type=positive_int, default=20, help="builds of each mission (quick: 1)")
   parser.add_argument("--operator", default="visual", choices=("visual", "text-only"))
@@ -600,10 +602,14 @@ def main(argv=None) -> int:
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   if args.seed < 0:
     parser.error(f"--seed must be >= 0, got {args.seed}")
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   given = {"wb": args.checkpoint_wb, "pb": args.checkpoint_pb}
   for key, path in given.items():
     if path is None and not args.quick:
-      parser.error(f"--checkpoint-{key} is required (or --quick)")
+      shipped = bundle.bundled_for(key)
+      if shipped is None:
+        parser.error(f"--checkpoint-{key} is required (no bundled {key} model; or --quick)")
+      given[key] = path = str(shipped)
     if path is not None and not Path(path).exists():
       parser.error(f"--checkpoint-{key} {path}: no such folder")
   repeats = 1 if args.quick else args.repeats

@@ -59,12 +59,15 @@ def test_corrupt_or_incomplete_bundles_are_refused(workdir, tmp_path):
     BU.load_bundle(out)
 
 
-def test_the_shipped_bundle_loads_if_present():
-  if not BU.is_bundle(BU.BUNDLED):
-    pytest.skip("no bundled model in this checkout")
-  predictor = BU.load_bundle()
-  info = BU.bundled_info()
+@pytest.mark.parametrize("dataset", ["gm", "wb", "pb"])
+def test_the_shipped_bundles_load_if_present(dataset):
+  path = BU.bundled_for(dataset)
+  if path is None:
+    pytest.skip(f"no bundled {dataset} model in this checkout")
+  predictor = BU.load_bundle(path)
+  info = BU.bundled_info(path)
   assert info["params_bytes"] <= 20 * 2**20 and info["command"]
+  assert info.get("dataset", "gm") == dataset
   h, w = predictor.image_size
   out = predictor.predict(np.zeros((1, predictor.context, h, w, 3), np.uint8),
                           np.zeros((1, predictor.context), np.int32), np.zeros((1, h, w), np.uint8))

@@ -13,7 +13,10 @@ needs, so it is small enough to ship inside the wheel (issue #6: <= 20 MB):
 ``export_bundle(workdir, out)`` writes one (staged, then renamed: never half
 written); ``load_bundle(dir)`` returns a ``ModelPredictor``.  ``BUNDLED`` is
 the one in the package (``sats_jax/assets/gm_small``), what ``sats demo``
-and ``sats evaluate car`` use when no ``--checkpoint`` is given.
+uses when no ``--checkpoint`` is given.  The builders' scenes have their own
+(``assets/wb_small``, ``assets/pb_small``: a gm model has never seen a wall):
+``bundled_for(dataset)`` is the one ``sats evaluate car --dataset NAME`` and
+``experiments/builders.py`` use by default, None for a dataset without one.
 """
 
 from __future__ import annotations
@@ -24,7 +27,9 @@ from pathlib import Path
 
 from sats_jax import fileio
 
-BUNDLED = Path(__file__).resolve().parent.parent / "assets" / "gm_small"
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+BUNDLED = ASSETS / "gm_small"
+BUNDLED_FOR = {"gm": BUNDLED, "wb": ASSETS / "wb_small", "pb": ASSETS / "pb_small"}
 CONFIG_FILE, PARAMS_FILE, INFO_FILE = "config.json", "params.msgpack", "bundle.json"
 
 
@@ -98,6 +103,12 @@ def load_bundle(path=BUNDLED):
   except (ValueError, KeyError, TypeError) as e:
     raise BundleError(f"{path}: the params do not fit the config in {CONFIG_FILE}: {e}") from e
   return P.ModelPredictor(params, config.model, min_context=int(info.get("min_context", config.train.min_context)))
+
+
+def bundled_for(dataset: str) -> Path | None:
+  """The shipped bundle trained on ``dataset``'s sequence types, or None when the package has none."""
+  path = BUNDLED_FOR.get(dataset)
+  return path if path is not None and is_bundle(path) else None
 
 
 def bundled_info(path=BUNDLED) -> dict | None:

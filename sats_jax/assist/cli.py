@@ -27,6 +27,7 @@ def _cmd_evaluate(args) -> int:
   import json  # pylint: disable=g-import-not-at-top
   from sats_jax import fileio  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import demo  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import evaluate as E  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import operators as O  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
@@ -36,9 +37,12 @@ def _cmd_evaluate(args) -> int:
   try:
     operator = O.operator_config(args.operator)
     checkpoint = args.checkpoint
+    if checkpoint is None and args.dataset != "gm":
+      checkpoint = bundle.bundled_for(args.dataset)
+      if checkpoint is None:
+        raise ValueError(f"no --checkpoint and no bundled {args.dataset} model: pass --checkpoint "
+                         f"(a `sats train` workdir or bundle trained on {args.dataset})")
     if checkpoint is None:
-      if args.dataset != "gm":
-        raise ValueError(f"no --checkpoint: the built-in demo model knows only gm, not {args.dataset}")
       checkpoint = demo.default_model(demo.DemoConfig(), log=lambda text: print(text, file=sys.stderr))
     predictor = P.load_predictor(checkpoint)
     record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator,
@@ -109,7 +113,9 @@ def add_assist_commands(subparsers) -> None:
   ev = subparsers.add_parser("evaluate", help="evaluate SATS with simulated operators")
   ev_sub = ev.add_subparsers(dest="evaluate_command", required=True)
   car = ev_sub.add_parser("car", help="command automation rate (paper Table 1) on a simulated mission")
-  car.add_argument("--checkpoint", default=None, help="a `sats train` workdir (default: the demo's gm model)")
+  car.add_argument("--checkpoint", default=None,
+                   help="a `sats train` workdir or bundle (default: the bundled model of --dataset: "
+                        "sats_jax/assets/<gm|wb|pb>_small)")
   car.add_argument("--dataset", required=True, help="sequence types of the tasks: gm, real, wb or pb")
   car.add_argument("--episodes", type=positive_int, default=20, help="tasks in the mission (default 20)")
   car.add_argument("--seed", type=int, default=0)
