@@ -207,17 +207,19 @@ def test_loss_by_hand():
 
 
 def test_fg_weight_by_hand():
-  """Pixel 0 goes BG -> FG-F (an FG pixel), pixel 1 RA -> RA: weights w and 1 in the step's mean."""
-  batch = _toy_batch()
-  fg_f = FG_OFFSET + 1
-  transition_logits = np.zeros((1, 2, 1, 2, S, S), np.float32)
-  transition_logits[0, 0, 0, 0, 0, fg_f] = np.log(11.0)
-  transition_logits[0, 0, 0, 1, 1, 1] = np.log(31.0)
-  ce_fg, ce_ra = -np.log(11 / 20), -np.log(31 / 40)
-  action_logits = jnp.zeros((1, 2, NUM_ACTIONS))
+  """1x2 image, one step: pixel 0 FG-F -> FG-R (an FG row: weight w), pixel 1 BG -> FG-F (a BG row: 1)."""
+  fg_f, fg_r = FG_OFFSET + 1, FG_OFFSET + 4
+  batch = {"future_actions": np.array([[4]], np.int32), "future_valid": np.array([[True]]),
+           "init_state": np.array([[[fg_f, 0]]], np.int32),
+           "future_states": np.array([[[[fg_r, fg_f]]]], np.int32)}
+  transition_logits = np.zeros((1, 1, 1, 2, S, S), np.float32)
+  transition_logits[0, 0, 0, 0, fg_f, fg_r] = np.log(11.0)   # P(FG-R | FG-F) = 11/20
+  transition_logits[0, 0, 0, 1, 0, fg_f] = np.log(31.0)      # P(FG-F | BG) = 31/40
+  ce_fg_row, ce_bg_row = -np.log(11 / 20), -np.log(31 / 40)
+  action_logits = jnp.zeros((1, 1, NUM_ACTIONS))
   for w in (1.0, 4.0):
     _, metrics = losses.loss_and_metrics(action_logits, jnp.asarray(transition_logits), batch, fg_weight=w)
-    np.testing.assert_allclose(metrics["transition_loss"], (w * ce_fg + ce_ra) / (w + 1), rtol=1e-5)
+    np.testing.assert_allclose(metrics["transition_loss"], (w * ce_fg_row + ce_bg_row) / (w + 1), rtol=1e-5)
   assert C.get_config("small").train.fg_weight == C.get_config("paper").train.fg_weight
   with pytest.raises(ValueError, match="fg_weight"):
     C.get_config("small", fg_weight=0.0)

@@ -99,11 +99,10 @@ class TrainConfig:
   Attributes:
     learning_rate, b1, b2: Adam's (paper: 1e-4, 0.9, 0.999).
     action_weight: lambda of eq. 4, the weight of the action loss.
-    fg_weight: weight of a pixel whose GT transition starts or ends in FG in
-      the transition loss's pixel mean (``sats_jax.model.losses``); 1 is the
-      paper's eq. 3.  Default 20: with 1 the FG rows learn "stay" and the
-      decoder forks a step late at every junction and drop (wb 16x16, same
-      data and budget: junction top-1 0.17 -> 0.45, CAR 0.934 -> 0.980).
+    fg_weight: weight of a pixel whose GT previous state is FG (it trains an
+      FG row) in the transition loss's pixel mean (``sats_jax.model.losses``);
+      1 is the paper's eq. 3.  Default 20: with 1 the FG rows learn "stay"
+      and the decoder forks a step late at every junction and drop.
       A config saved before this field existed reads as 1.
     batch_size: global batch (split over all devices; a multiple of their count).
     steps: optimisation steps in all (a resumed run counts from its checkpoint).

@@ -22,9 +22,12 @@ switch state (FG-R -> FG-F at a junction, FG-F -> FG-D at the drop) are a
 few percent of those.  Under eq. 3's plain pixel mean a model can reach a
 low loss with FG rows that always say "stay" (seen: 0.9 stay at every step,
 the action head right at the junction, the decoder one step late there).  So
-a pixel whose GT previous or next state is FG may weigh ``fg_weight`` times a
-BG/RA pixel in each step's mean (``sum(w * ce) / sum(w)``); ``fg_weight = 1``
-is eq. 3 exactly.
+a pixel whose GT previous state is FG (its loss trains an FG row) may weigh
+``fg_weight`` times a BG/RA pixel in each step's mean (``sum(w * ce) /
+sum(w)``); ``fg_weight = 1`` is eq. 3 exactly.  The weight depends on the
+row only, never on the target, so no row's conditional distribution is
+biased: weighting by the next state too (BG -> FG at 20x) made BG rows
+over-predict FG (held-out FG Dice 0.78 -> 0.58 on gm).
 
 Eq. 5 averages L_f over the L steps; steps past the end of an episode
 (``future_valid`` False) carry no loss, so the batch loss is the mean of L_f
@@ -68,10 +71,9 @@ def gather_rows(transition_logits, prev_states):
   return rows.astype(jnp.float32)
 
 
-def pixel_weights(prev_states, next_states, fg_weight):
-  """[..., H, W] float32: ``fg_weight`` where the GT transition starts or ends in FG, else 1."""
-  fg = (prev_states >= FG_OFFSET) | (next_states >= FG_OFFSET)
-  return jnp.where(fg, jnp.float32(fg_weight), jnp.float32(1.0))
+def pixel_weights(prev_states, fg_weight):
+  """[..., H, W] float32: ``fg_weight`` where the GT previous state is FG (an FG row is trained), else 1."""
+  return jnp.where(prev_states >= FG_OFFSET, jnp.float32(fg_weight), jnp.float32(1.0))
 
 
 def per_step_losses(action_logits, transition_logits, batch: dict, fg_weight: float = 1.0):
@@ -94,7 +96,7 @@ def per_step_losses(action_logits, transition_logits, batch: dict, fg_weight: fl
   prev_states, next_states = transition_pairs(batch)
   rows = gather_rows(transition_logits, prev_states)                      # [B, L, H, W, S]
   pixel_ce = optax.softmax_cross_entropy_with_integer_labels(rows, next_states)
-  weight = pixel_weights(prev_states, next_states, fg_weight)
+  weight = pixel_weights(prev_states, fg_weight)
   future_actions = batch["future_actions"]
   action_logits = action_logits.astype(jnp.float32)
   hit = (jnp.argmax(rows, -1) == next_states).astype(jnp.float32)
