@@ -137,8 +137,12 @@ def test_accepting_runs_exactly_the_suggestion_up_to_its_drop():
   assert assistant.window_full(0)
   shown = assistant.suggestions(0)
   assert shown.valid.sum() == 1 and shown.probs[0] == pytest.approx(1.0)
-  np.testing.assert_array_equal(shown.actions[0], parse_actions("FDRR"))
+  np.testing.assert_array_equal(shown.actions[0], parse_actions("FDDD"))  # stop_at_drop: the branch ends at D
   assert shown.letters(0) == "FD"                          # a drop ends the task
+  paper = AS.Assistant([FakeRobot()], RowsPredictor(fixed("FDRR")), stop_at_drop=False)
+  _ready(paper)
+  np.testing.assert_array_equal(paper.suggestions(0).actions[0], parse_actions("FDRR"))
+  assert paper.suggestions(0).letters(0) == "FD"
   np.testing.assert_array_equal(assistant.accept(0, 0), parse_actions("FD"))
   assert assistant.mode(0) == AS.AUTONOMOUS
   results = assistant.run_autonomous(0)

@@ -68,6 +68,7 @@ def test_the_shipped_bundles_load_if_present(dataset):
   info = BU.bundled_info(path)
   assert info["params_bytes"] <= 20 * 2**20 and info["command"]
   assert info.get("dataset", "gm") == dataset
+  assert BU.bundled_for("real") == BU.bundled_for("gm")     # the paper: synthetic training, real test
   h, w = predictor.image_size
   out = predictor.predict(np.zeros((1, predictor.context, h, w, 3), np.uint8),
                           np.zeros((1, predictor.context), np.int32), np.zeros((1, h, w), np.uint8))

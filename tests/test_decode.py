@@ -263,6 +263,37 @@ def test_one_trace_for_repeated_calls(monkeypatch):
     jax.block_until_ready(out)
 
 
+def test_stop_at_drop_by_hand():
+  """One pixel, three steps, FG-G now.  Step 0 forks F .4 / D .6; after D the next task forks G .5 / F .5.
+  The paper ranks the whole 3-step sequences: FFF .4 beats DGG and DFF (.3 each).  With stop_at=D the
+  drop ends its branch (DDD .6: the probability of what runs up to the drop), and it ranks first."""
+  t = identity_table(3, 1, 1)
+  t[0, :, :, fg(G)] = 0
+  t[0, :, :, fg(G), fg(F)], t[0, :, :, fg(G), fg(D)] = 0.4, 0.6
+  t[1, :, :, fg(D)] = 0
+  t[1, :, :, fg(D), fg(G)], t[1, :, :, fg(D), fg(F)] = 0.5, 0.5
+  init = np.zeros((1, 1, NUM_ACSS), np.float32)
+  init[..., fg(G)] = 1
+  paper, _ = both(t, init, k=3, eps=0.1)
+  assert [parse_actions("FFF"), parse_actions("DGG"), parse_actions("DFF")] == [list(r) for r in paper.actions]  # tie: G < F
+  np.testing.assert_allclose(paper.probs, [0.4, 0.3, 0.3], rtol=1e-5)
+  got, want = both(t, init, k=3, eps=0.1, stop_at=D)
+  assert_same(got, want)
+  assert [list(r) for r in got.actions[:2]] == [parse_actions("DDD"), parse_actions("FFF")]
+  np.testing.assert_allclose(got.probs[:2], [0.6, 0.4], rtol=1e-5)
+  assert not got.valid[2]
+  with pytest.raises(ValueError, match="stop_at"):
+    dec.decode(t, init, k=3, stop_at=8)
+
+
+@pytest.mark.parametrize("seed,fork_at", [(2, "centroid"), (3, "segment")])
+def test_stop_at_equals_reference(seed, fork_at):
+  transitions, init = synthetic.moving_blob(np.random.default_rng(seed), length=6, height=12, width=10,
+                                            fork_rate=0.5)
+  got, want = both(transitions, init, k=5, eps=0.1, fork_at=fork_at, stop_at=D)
+  assert_same(got, want)
+
+
 def test_unroll_gives_the_same_result():
   transitions, init = synthetic.moving_blob(np.random.default_rng(5), length=5, height=8, width=8, fork_rate=0.5)
   rolled = dec.decode(transitions, init, k=3, fork_at="segment")

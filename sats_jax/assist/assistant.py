@@ -142,7 +142,8 @@ class Assistant:
 
   def __init__(self, robots: Sequence, predictor, *, k: int = 5, eps: float = 0.1,
                beam_per_state: int | None = None, eager: bool = False, autonomous_tau: float = 1.0,
-               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None, fork_at: str = "segment"):
+               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None, fork_at: str = "segment",
+               stop_at_drop: bool = True):
     """Puts the assistant between an operator and ``robots``.
 
     Args:
@@ -159,6 +160,12 @@ class Assistant:
         ``"segment"`` (default; beyond the paper: the mean row over the FG
         segment, robust when several objects are FG and the centroid falls
         between them) or ``"centroid"`` (the paper's rule).
+      stop_at_drop: decode with ``stop_at=D`` (default; beyond the paper): a
+        suggestion runs up to its first drop, so a branch ends there and is
+        ranked by the probability of what it would run, not by that times the
+        forks of the next task; False: the paper's ranking of whole L-step
+        sequences (a drop then rarely makes the top 5 when the next task is
+        uncertain).
     """
     if not robots:
       raise ValueError("the assistant needs at least one robot")
@@ -170,6 +177,7 @@ class Assistant:
     self.k, self.eps, self.beam_per_state = int(k), float(eps), beam_per_state
     dec.beam.check_fork_at(fork_at)
     self.fork_at = fork_at
+    self.stop_at_drop = bool(stop_at_drop)
     self.eager = eager
     self.autonomous_tau = float(autonomous_tau)
     self.segment_fn = segment_fn
@@ -329,7 +337,8 @@ class Assistant:
     segs = np.stack([w[2] for w in windows]).astype(np.uint8)
     prediction = self.predictor.predict(frames, actions, segs)
     decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=self.k, eps=self.eps,
-                               beam_per_state=self.beam_per_state, fork_at=self.fork_at)
+                               beam_per_state=self.beam_per_state, fork_at=self.fork_at,
+                               stop_at=DROP if self.stop_at_drop else None)
     self.predict_calls += 1
     decoded, action_probs = jax.device_get((decoded, prediction.action_probs))
     for n, i in enumerate(todo):

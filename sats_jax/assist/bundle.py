@@ -16,7 +16,8 @@ the one in the package (``sats_jax/assets/gm_small``), what ``sats demo``
 uses when no ``--checkpoint`` is given.  The builders' scenes have their own
 (``assets/wb_small``, ``assets/pb_small``: a gm model has never seen a wall):
 ``bundled_for(dataset)`` is the one ``sats evaluate car --dataset NAME`` and
-``experiments/builders.py`` use by default, None for a dataset without one.
+``experiments/builders.py`` use by default (``real``: the gm model, trained on
+synthetic scenes only, as the paper's), None for a dataset without one.
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ from sats_jax import fileio
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 BUNDLED = ASSETS / "gm_small"
-BUNDLED_FOR = {"gm": BUNDLED, "wb": ASSETS / "wb_small", "pb": ASSETS / "pb_small"}
+# real: the gm model, as in the paper (trained on synthetic scenes, tested on the real robot's;
+# gm holds the six real types, each without rotation).
+BUNDLED_FOR = {"gm": BUNDLED, "real": BUNDLED, "wb": ASSETS / "wb_small", "pb": ASSETS / "pb_small"}
 CONFIG_FILE, PARAMS_FILE, INFO_FILE = "config.json", "params.msgpack", "bundle.json"
 
 

@@ -7,6 +7,8 @@ printed as ``sats <cmd>: error: ...`` on stderr, 1 anything else).
 
 from __future__ import annotations
 
+import argparse
+
 import sys
 
 from sats_jax.cli_args import fail, positive_int
@@ -37,7 +39,7 @@ def _cmd_evaluate(args) -> int:
   try:
     operator = O.operator_config(args.operator)
     checkpoint = args.checkpoint
-    if checkpoint is None and args.dataset != "gm":
+    if checkpoint is None and args.dataset not in ("gm", "real"):   # gm, real: the demo's model
       checkpoint = bundle.bundled_for(args.dataset)
       if checkpoint is None:
         raise ValueError(f"no --checkpoint and no bundled {args.dataset} model: pass --checkpoint "
@@ -46,7 +48,7 @@ def _cmd_evaluate(args) -> int:
       checkpoint = demo.default_model(demo.DemoConfig(), log=lambda text: print(text, file=sys.stderr))
     predictor = P.load_predictor(checkpoint)
     record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator,
-                            fork_at=args.fork_at)
+                            fork_at=args.fork_at, stop_at_drop=args.stop_at_drop)
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
     return fail("evaluate", str(e))
   from sats_jax import provenance  # pylint: disable=g-import-not-at-top
@@ -115,7 +117,7 @@ def add_assist_commands(subparsers) -> None:
   car = ev_sub.add_parser("car", help="command automation rate (paper Table 1) on a simulated mission")
   car.add_argument("--checkpoint", default=None,
                    help="a `sats train` workdir or bundle (default: the bundled model of --dataset: "
-                        "sats_jax/assets/<gm|wb|pb>_small)")
+                        "sats_jax/assets/<gm|wb|pb>_small; real: the gm one)")
   car.add_argument("--dataset", required=True, help="sequence types of the tasks: gm, real, wb or pb")
   car.add_argument("--episodes", type=positive_int, default=20, help="tasks in the mission (default 20)")
   car.add_argument("--seed", type=int, default=0)
@@ -125,5 +127,8 @@ def add_assist_commands(subparsers) -> None:
   car.add_argument("--fork-at", default="segment", choices=("segment", "centroid"),
                    help="where the decoder reads a branch's fork row: the FG segment's mean row (default) or "
                         "the centroid's pixel (the paper's rule)")
+  car.add_argument("--stop-at-drop", action=argparse.BooleanOptionalAction, default=True,
+                   help="a suggestion ends at its first drop and is ranked by what it would run (default); "
+                        "--no-stop-at-drop: the paper's ranking of whole L-step sequences")
   car.add_argument("--json", default=None, help="also write the result as JSON here")
   ev.set_defaults(func=_cmd_evaluate)

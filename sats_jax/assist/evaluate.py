@@ -91,7 +91,7 @@ class _SegmentTracker:
 
 def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int = 0, yaw: float | None = None,
                  operator: O.OperatorConfig = O.VISUAL, on_event=None, background: str | None = None,
-                 fork_at: str = "segment") -> dict:
+                 fork_at: str = "segment", stop_at_drop: bool = True) -> dict:
   """CAR of SATS with a simulated operator on a mission of ``episodes`` tasks.
 
   Args:
@@ -104,6 +104,7 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
     on_event: also called with every mission event (printing).
     background: backdrop for every task (default: each sequence type's own).
     fork_at: the decoder's fork rule (``Assistant``; ``"centroid"`` is the paper's).
+    stop_at_drop: whether a suggestion ends at its first drop (``Assistant``; False is the paper's).
 
   Returns:
     A JSON-ready dict: ``car``, ``car_per_action``, ``manual_commands``,
@@ -121,7 +122,7 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   tasks = O.mission_tasks(dataset, episodes, seed, yaw, background=background)
   robot = SimRobot(SimRobotConfig(scene=AP.SCENE_OF[dataset], image_size=height, yaw=tasks[0].yaw,
                                   background=tasks[0].background))
-  assistant = Assistant([robot], predictor, fork_at=fork_at)
+  assistant = Assistant([robot], predictor, fork_at=fork_at, stop_at_drop=stop_at_drop)
   tracker = _SegmentTracker(assistant)
 
   def events(event):
@@ -135,6 +136,7 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   out.update({"dataset": dataset, "episodes": episodes, "seed": seed, "yaw": tasks[0].yaw, "background": background,
               "image_size": [height, width], "context": predictor.context, "horizon": predictor.horizon,
               "predict_calls": assistant.predict_calls, "fork_at": assistant.fork_at,
+              "stop_at_drop": assistant.stop_at_drop,
               **operator_record(operator)})
   return out
 

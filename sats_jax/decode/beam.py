@@ -25,6 +25,7 @@ import functools
 from flax import struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sats_jax.decode.suggestions import (
     ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, INVALID_ACTION, NUM_ACTIONS, Suggestions,
@@ -234,7 +235,8 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   return beam, StepTrace(parent=jnp.zeros(num_entries, jnp.int32), images=beam.fg, waypoints=beam.centroid)
 
 
-def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid"):
+def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
+          stop_at: int | None = None):
   """One future step: fork every branch at its centroid (or segment), keep the best per state, propagate."""
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
@@ -248,6 +250,8 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
         transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]).reshape(num_entries, -1)
     row = segment_rows(beam.fg, threshold, row, by_state)
   fork = fork_distribution(row)
+  if stop_at is not None:   # a branch that took stop_at has ended: it stays there with probability 1
+    fork = jnp.where((state == stop_at)[:, None], jax.nn.one_hot(stop_at, NUM_ACTIONS, dtype=fork.dtype), fork)
   cand = beam.probs[:, None] * fork
   ok = beam.valid[:, None] & (fork > eps)
   parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
@@ -299,7 +303,7 @@ def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
 
 
 def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
-            fork_at: str = "centroid", unroll: int = 1) -> Suggestions:
+            fork_at: str = "centroid", unroll: int = 1, stop_at: int | None = None) -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at)
 
@@ -307,7 +311,7 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at)
 
   beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
   index = _best(beam, k)
@@ -321,14 +325,15 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
       valid=valid)
 
 
-STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at", "unroll")
+STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at", "unroll", "stop_at")
 _decode_one = jax.jit(_decode, static_argnames=STATIC_ARGNAMES)
 
 
 @functools.partial(jax.jit, static_argnames=STATIC_ARGNAMES)
 def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid",
-                 unroll: int = 1):
-  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at, unroll=unroll)
+                 unroll: int = 1, stop_at: int | None = None):
+  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at, unroll=unroll,
+                          stop_at=stop_at)
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
 
 
@@ -343,6 +348,15 @@ def check_unroll(unroll) -> int:
   return unroll
 
 
+def check_stop_at(stop_at) -> int | None:
+  """None, or an action index 0..7 (a Python int: it is static)."""
+  if stop_at is None:
+    return None
+  if isinstance(stop_at, bool) or not isinstance(stop_at, (int, np.integer)) or not 0 <= int(stop_at) < NUM_ACTIONS:
+    raise ValueError(f"stop_at must be None or an action index 0..{NUM_ACTIONS - 1}, got {stop_at!r}")
+  return int(stop_at)
+
+
 def check_fork_at(fork_at) -> None:
   if fork_at not in FORK_AT:
     raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
@@ -355,7 +369,8 @@ def _scalars(eps, fg_threshold):
 
 
 def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-           fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1) -> Suggestions:
+           fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
+           stop_at: int | None = None) -> Suggestions:
   """The ``k`` most probable futures of one robot (jitted; vmap it or use ``decode_batch``).
 
   Args:
@@ -374,6 +389,12 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
     unroll: the step scan's unroll factor (static; ``True``: all L - 1 steps
       inlined, no loop: fewer launches per step on a GPU, a longer compile).
       The result does not depend on it.
+    stop_at: an action that ends a branch (static; None: the paper, every
+      branch forks at every step).  The assistant passes D: a suggestion is
+      run up to its first drop, so a branch that took D stays in FG-D with
+      probability 1 from then on (its later actions read D) and its
+      probability is that of its actions up to the drop, not diluted by
+      forks of the next task it will not run.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
@@ -383,17 +404,19 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
   check_fork_at(fork_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                     eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll))
+                     eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll),
+                     stop_at=check_stop_at(stop_at))
 
 
 def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-                 fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1) -> Suggestions:
+                 fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
+                 stop_at: int | None = None) -> Suggestions:
   """``decode`` for a batch of robots in one jitted call.
 
   Args:
     transitions: [B, L, H, W, S, S].
     init_states: [B, H, W, S].
-    k, eps, beam_per_state, fg_threshold, fork_at, unroll: as for ``decode``, shared by the batch.
+    k, eps, beam_per_state, fg_threshold, fork_at, unroll, stop_at: as for ``decode``, shared by the batch.
 
   Returns:
     ``Suggestions`` whose fields have a leading batch axis ``B``.
@@ -406,4 +429,5 @@ def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_stat
   check_fork_at(fork_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                      eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll))
+                      eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll),
+                     stop_at=check_stop_at(stop_at))

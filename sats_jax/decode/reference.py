@@ -124,7 +124,7 @@ def segment_row(dist: np.ndarray, transitions_j: np.ndarray, threshold: float) -
 
 def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
                      beam_per_state: int | None = None, fg_threshold=FG_THRESHOLD,
-                     fork_at: str = "centroid") -> Suggestions:
+                     fork_at: str = "centroid", stop_at: int | None = None) -> Suggestions:
   """NumPy/OpenCV twin of ``beam.decode`` (same arguments, same result).
 
   Args:
@@ -137,6 +137,7 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
       exhaustive fork.
     fg_threshold: FG segment threshold.
     fork_at: ``"centroid"`` or ``"segment"`` (where a branch reads its fork row).
+    stop_at: an action after which a branch stays put with probability 1 (None: none).
 
   Returns:
     ``Suggestions`` of NumPy arrays.
@@ -168,6 +169,8 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
         mean = segment_row(b.dist, transitions[j], fg_threshold)
         row = row if mean is None else mean
       fork = fork_distribution(row)
+      if stop_at is not None and b.actions and b.actions[-1] == stop_at:
+        fork = np.eye(NUM_ACTIONS)[stop_at]
       q = np.einsum("hws,hwst->hwt", b.dist, transitions[j])
       for a in range(NUM_ACTIONS):
         if not fork[a] > eps:
