@@ -3,7 +3,8 @@
 #
 #   bash benchmarks/gpu_session.sh bench        # decoder speed, dataset generation, gm physics/render
 #   bash benchmarks/gpu_session.sh bench_min    # the same without end-to-end, one batch size (short lease)
-#   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; the bundled model
+#   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
+#   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
 #
 # Every part writes its JSON where the scripts put it (benchmarks/results/, experiments/results/)
@@ -11,7 +12,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|train|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -35,9 +36,20 @@ mkdir -p "$WORK/logs"
 touch "$WORK/.start"
 collect() {
   { find benchmarks/results experiments/results -type f -newer "$WORK/.start" 2>/dev/null
-    (cd "$WORK" && find logs bundle -type f 2>/dev/null | sed "s|^|$WORK/|"); } > "$WORK/list"
-  tar -czf "$OUT/results.tgz.tmp" -T "$WORK/list" 2>/dev/null && mv "$OUT/results.tgz.tmp" "$OUT/results.tgz"
+    (cd "$WORK" && find logs bundle -type f 2>/dev/null | sed "s|^|$WORK/|"); } > "$WORK/list.$BASHPID"
+  # Own names per process (bundles() runs steps at once): each archive is whole when it is renamed.
+  tar -czf "$OUT/results.tgz.$BASHPID" -T "$WORK/list.$BASHPID" 2>/dev/null && mv "$OUT/results.tgz.$BASHPID" "$OUT/results.tgz"
   return 0
+}
+
+bundles() {   # one process per dataset on the one GPU (the small model leaves it mostly idle)
+  local d
+  for d in gm wb pb; do
+    step $(( ${BUNDLE_SECONDS:-150} + 100 )) "bundle_$d" python experiments/train_bundled.py --dataset "$d" \
+      --time-limit "${BUNDLE_SECONDS:-150}" --data "out/data/${d}32" --workdir "out/runs/${d}32" \
+      --out "$WORK/bundle/${d}_small" &
+  done
+  wait
 }
 
 case "$part" in
@@ -59,8 +71,10 @@ case "$part" in
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
       --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-250}" --eval-every 500 --car-episodes 30
-    step 130 train_bundled python experiments/train_bundled.py --time-limit "${BUNDLE_SECONDS:-60}" \
-      --out "$WORK/bundle/gm_small"
+    bundles
+    ;;
+  bundles)   # the three shipped models (gm, wb, pb; 32x32 small) at once: ~4 min with BUNDLE_SECONDS=150
+    bundles
     ;;
   throughput)
     step 120 world_builders python benchmarks/world_throughput.py --parts physics --scenes wb,pb \
