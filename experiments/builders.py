@@ -573,8 +573,9 @@ def markdown(record: dict) -> str:
             "completed: every task ended and every brick placed correctly.",
             "- Where the manual commands went (all builds): " + ", ".join(
                 f"{a} {m} manual of {m + k}" for a, m, k in _manual_share(runs) if m) + ". Each task's window "
-            "starts empty (the model is trained on windows inside one task), so its first command is manual; the "
-            "operator accepts only a suggestion that agrees for >= 3 steps or for the exact rest of the plan.",
+            "starts empty (a cold start: the model suggests from the task's first frame when it was trained with "
+            "min_context 0); the operator accepts only a suggestion that agrees for >= 3 steps or for the exact "
+            "rest of the plan, and a suggestion ends at its first drop (the assistant's stop_at_drop).",
             f"- Videos and PNGs: the first build of each mission (seed {record['seed']}).",
             f"- Wall time {record['wall_s']:.0f} s on {record['device_kind']}."]
   return "\n".join(lines)

@@ -29,6 +29,11 @@ H, W, S, S]`` and the current per-pixel state ``init_states [H, W, S]`` into the
 3. Fork.  A branch forks to every action ``a`` whose fork probability exceeds
    ``eps`` (strictly); the child's probability is the parent's times it.  With
    ``eps = 0`` the children's probabilities sum to the parent's (Markov).
+3b. ``stop_at=a`` (the assistant passes D, beyond the paper): a branch whose
+   last action is ``a`` has ended; it forks only to ``a`` again, with
+   probability 1, so its probability stays that of its actions up to ``a``
+   and its later actions read ``a``.  A suggestion is run up to its first
+   drop, so this ranks it by what it would run.  None (default): the paper.
 4. Propagation.  ``q = sum_s p(s) transitions[j, h, w, s, :]`` per pixel; the
    child for action ``a`` conditions every pixel independently on "not FG-b for
    any b != a": ``p' = (q_BG, q_RA, q_FG-a) / Z``, and ``p' = FG-a`` where
