@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from sats_jax import decode as dec
+from sats_jax.actions import ACTION_INDEX
 from sats_jax.assist import predictor as PR
 from sats_jax.assist import streaming as ST
 from sats_jax.model import configs as C
@@ -130,7 +131,7 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
   window = frames[None, -3:], actions[None, -3:], segs[None, -1]
   prediction = PR.ModelPredictor(params, TINY).predict(*window)   # the assistant: predict, then decode_batch
   want = jax.tree.map(lambda x: x[0], dec.decode_batch(prediction.transitions, prediction.init_states, k=5, eps=0.1,
-                                                       fork_at="segment"))   # the assistant's rule
+                                                       fork_at="segment", stop_at=ACTION_INDEX["D"]))   # the assistant's rules
   assert bool(got.valid.any())
   _assert_same_suggestions(got, want)
   _assert_same_suggestions(ST.predict_and_decode(params, state, segs[-1], config=TINY, k=5, eps=0.1), want)

@@ -38,7 +38,7 @@ warm-start windows; 0 counts as 1 here, since a stream holds only pushed
 frames: a task's cold-start list comes from ``ModelPredictor``) every
 suggestion row is invalid (the contract's fill: ``valid`` False, ``probs``
 0, ``actions`` -1, zero images and waypoints).  Decoding uses the
-assistant's fork rule, ``fork_at="segment"``.
+assistant's rules, ``fork_at="segment"`` and ``stop_at=D``.
 
 Each jitted entry point traces once per (config, k, beam_per_state, shapes):
 ``eps`` is always passed as a float32 array, so a new value does not
@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 
 from sats_jax import decode as dec
+from sats_jax.actions import ACTION_INDEX
 from sats_jax.assist.predictor import init_states_from
 from sats_jax.model import incremental, network
 from sats_jax.model.configs import ModelConfig
@@ -83,11 +84,12 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
 def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state, fork_at: str = "segment"):
   """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do).
 
-  Decoded with the assistant's fork rule (``Assistant(fork_at="segment")``).
+  Decoded with the assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``).
   """
   transitions = network.transition_probs(transition_logits)
   init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
-  return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state, fork_at=fork_at)
+  return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state, fork_at=fork_at,
+                    stop_at=ACTION_INDEX["D"])
 
 
 def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context):
