@@ -36,44 +36,47 @@ import numpy as np  # noqa: E402
 from experiments import common  # noqa: E402
 
 
-def score(predictor, dataset, fork_at: str = "segment", stop_at_drop: bool = True) -> dict:
-  """Junction and non-junction first-action accuracies of one model over every episode of ``dataset``."""
+def score(predictor, dataset, fork_at: str = "segment", stop_at_drop: bool = True, batch_size: int = 64) -> dict:
+  """Junction and non-junction first-action accuracies of one model over every episode of ``dataset``.
+
+  All windows go through the model and the decoder in batches of one size
+  (the last one padded), so each is compiled once, whatever the episode lengths.
+  """
   from sats_jax import decode as D  # pylint: disable=g-import-not-at-top
   from sats_jax.actions import ACTION_INDEX  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   c = predictor.context
-  hits = {kind: np.zeros(3) for kind in ("junction", "other")}
-  counts = {"junction": 0, "other": 0}
+  frames, actions, segs, truth, junction = [], [], [], [], []
   for i in range(len(dataset.keys)):
     e = dataset.episode(i)
     a = e["actions"]
-    frames, actions, segs = [], [], []
     for t in range(1, len(a)):
       lo = max(0, t - c)
       f, w = P.pad_window(e["rgb"][lo:t], a[lo:t], c)
       frames.append(f)
       actions.append(w)
       segs.append(e["seg"][t - 1])
-    if not frames:
-      continue
-    pred = predictor.predict(np.stack(frames), np.stack(actions), np.stack(segs))
-    head = np.asarray(pred.action_probs)[:, 0].argmax(-1)
-    shown = D.decode_batch(pred.transitions, pred.init_states, k=5, eps=0.1, fork_at=fork_at,
-                           stop_at=ACTION_INDEX["D"] if stop_at_drop else None)
-    first = np.asarray(shown.actions)[:, :, 0]                        # [T-1, k]
-    valid = np.asarray(shown.valid)
-    truth = a[1:]
-    top1 = (first[:, 0] == truth) & valid[:, 0]
-    top5 = ((first == truth[:, None]) & valid).any(-1)
-    for t in range(1, len(a)):
-      kind = "junction" if a[t] != a[t - 1] else "other"
-      hits[kind] += [head[t - 1] == a[t], top1[t - 1], top5[t - 1]]
-      counts[kind] += 1
+      truth.append(a[t])
+      junction.append(a[t] != a[t - 1])
+  truth, junction = np.asarray(truth), np.asarray(junction, bool)
+  head, top1, top5 = (np.zeros(len(truth), bool) for _ in range(3))
+  stop_at = ACTION_INDEX["D"] if stop_at_drop else None
+  for start in range(0, len(truth), batch_size):
+    ids = np.arange(start, start + batch_size).clip(max=len(truth) - 1)   # padded with the last window
+    pred = predictor.predict(np.stack([frames[i] for i in ids]), np.stack([actions[i] for i in ids]),
+                             np.stack([segs[i] for i in ids]))
+    shown = D.decode_batch(pred.transitions, pred.init_states, k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
+    first, valid = np.asarray(shown.actions)[:, :, 0], np.asarray(shown.valid)   # [B, k]
+    n = min(batch_size, len(truth) - start)
+    want = truth[start:start + n]
+    head[start:start + n] = np.asarray(pred.action_probs)[:n, 0].argmax(-1) == want
+    top1[start:start + n] = (first[:n, 0] == want) & valid[:n, 0]
+    top5[start:start + n] = ((first[:n] == want[:, None]) & valid[:n]).any(-1)
   out = {}
-  for kind in hits:
-    n = max(counts[kind], 1)
-    out[kind] = {"windows": counts[kind], "head_accuracy": hits[kind][0] / n,
-                 "top1_accuracy": hits[kind][1] / n, "top5_accuracy": hits[kind][2] / n}
+  for kind, mask in (("junction", junction), ("other", ~junction)):
+    n = max(int(mask.sum()), 1)
+    out[kind] = {"windows": int(mask.sum()), "head_accuracy": float(head[mask].sum() / n),
+                 "top1_accuracy": float(top1[mask].sum() / n), "top5_accuracy": float(top5[mask].sum() / n)}
   return out
 
 

@@ -45,7 +45,8 @@ class _StayPredictor:
     n = len(actions)
     transitions = np.broadcast_to(np.eye(NUM_ACSS, dtype=np.float32), (n, L, H, W, NUM_ACSS, NUM_ACSS))
     head = np.zeros((n, L, NUM_ACTIONS), np.float32)
-    head[np.arange(n), 0, self.truth[1:n + 1]] = 1.0          # window t = i + 1 predicts a[t]
+    t = np.minimum(np.arange(n), len(self.truth) - 2) + 1    # window i is t = i + 1 (a padded batch repeats the last)
+    head[np.arange(n), 0, self.truth[t]] = 1.0
     return Prediction(action_probs=head, transitions=transitions,
                       init_states=np.asarray(init_states_from(segs, np.asarray(actions)[:, -1])))
 

@@ -303,7 +303,7 @@ def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
 
 
 def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
-            fork_at: str = "centroid", unroll: int = 1, stop_at: int | None = None) -> Suggestions:
+            fork_at: str = "centroid", unroll: int | bool = 1, stop_at: int | None = None) -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at)
 
@@ -331,19 +331,15 @@ _decode_one = jax.jit(_decode, static_argnames=STATIC_ARGNAMES)
 
 @functools.partial(jax.jit, static_argnames=STATIC_ARGNAMES)
 def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid",
-                 unroll: int = 1, stop_at: int | None = None):
+                 unroll: int | bool = 1, stop_at: int | None = None):
   one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at, unroll=unroll,
                           stop_at=stop_at)
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
 
 
-def check_unroll(unroll) -> int:
-  """The scan's unroll factor as an int >= 1 (True: the whole horizon, False: 1)."""
-  if unroll is True:
-    return 1 << 30   # lax.scan clips it to the trip count
-  if unroll is False:
-    return 1
-  if not isinstance(unroll, int) or unroll < 1:
+def check_unroll(unroll) -> int | bool:
+  """``unroll`` as ``lax.scan`` takes it: an int >= 1, or a bool (True: the whole horizon)."""
+  if not isinstance(unroll, (int, bool)) or (not isinstance(unroll, bool) and unroll < 1):
     raise ValueError(f"unroll must be an int >= 1 or a bool, got {unroll!r}")
   return unroll
 
