@@ -11,6 +11,7 @@ episode to the full size and labelled as such.  Writes
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import tempfile
 import time
@@ -19,10 +20,12 @@ from benchmarks import common
 from sats_jax.data import generate as G
 
 
-def timed_generate(config, root) -> tuple[float, dict]:
+def timed_generate(config, root) -> tuple[float, dict, dict]:
+  """Wall seconds of ``generate`` (the world's build included), its stats and its own breakdown."""
   t0 = time.perf_counter()
-  stats = G.generate(config, root, progress=False)
-  return time.perf_counter() - t0, stats
+  parts = {}
+  stats = G.generate(config, root, progress=False, timings=parts)
+  return time.perf_counter() - t0, stats, {k: round(v, 2) for k, v in parts.items()}
 
 
 def main():
@@ -36,11 +39,11 @@ def main():
   try:
     cfg = G.GenerateConfig(dataset="gm", instances=args.instances, backend="mjx", batch_size=args.batch_size,
                            shard_size=256)
-    first_s, _ = timed_generate(cfg, f"{tmp}/first")
-    steady_s, stats = timed_generate(cfg, f"{tmp}/second")
+    first_s, _, first_parts = timed_generate(cfg, f"{tmp}/first")
+    steady_s, stats, steady_parts = timed_generate(cfg, f"{tmp}/second")
     size_mb = sum(p.stat().st_size for p in __import__("pathlib").Path(f"{tmp}/second").iterdir()) / 1e6
     cpu_cfg = G.GenerateConfig(dataset="gm", instances=args.cpu_instances, backend="cpu", shard_size=256)
-    cpu_s, cpu_stats = timed_generate(cpu_cfg, f"{tmp}/cpu")
+    cpu_s, cpu_stats, _ = timed_generate(cpu_cfg, f"{tmp}/cpu")
   finally:
     shutil.rmtree(tmp, ignore_errors=True)
   frames = stats["actions_total"] + stats["sequences"]
@@ -52,6 +55,11 @@ def main():
       "mjx_batch_size": args.batch_size,
       "mjx_first_run_s_incl_compile": round(first_s, 2), "mjx_steady_s": round(steady_s, 2),
       "mjx_frames_per_s": frames / steady_s,
+      "mjx_first_run_parts_s": first_parts, "mjx_steady_parts_s": steady_parts,
+      "parts_note": ("generate()'s own clock: rollout_s = the batched device rollout and its copy to the host "
+                     "(the first run's includes the compile), store_s = the host's checks and the shard "
+                     "writes (deflate on a thread pool of min(16, CPUs)) the rollout did not hide"),
+      "host_cpus": os.cpu_count(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
       "cpu_backend_sequences": cpu_stats["sequences"], "cpu_backend_s": round(cpu_s, 2),
       "cpu_backend_s_per_sequence": per_ep_cpu,
       "cpu_backend_full_gm_s_extrapolated": per_ep_cpu * stats["sequences"],

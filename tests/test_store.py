@@ -131,6 +131,64 @@ def test_writer_exception_keeps_queued_episodes(tmp_path):
   assert len(ds) == 1 and not ds.complete
 
 
+def test_thread_pool_writes_the_same_bytes(tmp_path):
+  """workers > 1 only changes when shards are written: same files, same manifest, same order."""
+  def write(out, workers):
+    with S.DatasetWriter(out, "gm", (H, W), shard_size=2, workers=workers) as writer:
+      for k, (letters, meta) in enumerate(JOBS):
+        writer.add(make_episode(letters, seed=k), meta)
+    return out
+
+  one, pool = write(tmp_path / "one", 1), write(tmp_path / "pool", 3)
+  names = sorted(p.name for p in one.iterdir())
+  assert names == sorted(p.name for p in pool.iterdir()) == [
+      "manifest.json", "shard_00000.npz", "shard_00001.npz", "shard_00002.npz"]
+  for name in names:
+    assert (one / name).read_bytes() == (pool / name).read_bytes(), name
+  assert_same_dataset(S.load_dataset(pool), S.load_dataset(one))
+
+
+def test_shards_are_plain_npz_at_the_chosen_level(tmp_path):
+  default = write_all(tmp_path / "default", shard_size=5)
+  with S.DatasetWriter(tmp_path / "level9", "gm", (H, W), shard_size=5, compresslevel=9) as writer:
+    for k, (letters, meta) in enumerate(JOBS):
+      writer.add(make_episode(letters, seed=k), meta)
+  with np.load(default / "shard_00000.npz") as a, np.load(tmp_path / "level9" / "shard_00000.npz") as b:
+    assert sorted(a.files) == sorted(b.files)
+    for name in a.files:
+      np.testing.assert_array_equal(a[name], b[name])
+  with pytest.raises(ValueError, match="compresslevel must be 0..9"):
+    S.DatasetWriter(tmp_path / "bad", "gm", (H, W), compresslevel=10)
+  with pytest.raises(ValueError, match="workers must be at least 1"):
+    S.DatasetWriter(tmp_path / "bad", "gm", (H, W), workers=0)
+
+
+def test_failed_shard_write_stops_the_commits(tmp_path, monkeypatch):
+  """A shard that fails on the pool is raised, and nothing after it is committed."""
+  real = S._write_shard
+
+  def flaky(path, episodes, level):
+    if path.name == "shard_00001.npz":
+      raise OSError("disk full")
+    return real(path, episodes, level)
+
+  monkeypatch.setattr(S, "_write_shard", flaky)
+  out = tmp_path / "ds"
+  with pytest.raises(OSError, match="disk full"):
+    with S.DatasetWriter(out, "gm", (H, W), shard_size=1, workers=2) as writer:
+      for k, (letters, meta) in enumerate(JOBS):
+        writer.add(make_episode(letters, seed=k), meta)
+  ds = S.load_dataset(out)
+  assert ds.keys == [S.episode_key(JOBS[0][1])] and not ds.complete
+  monkeypatch.setattr(S, "_write_shard", real)
+  with S.DatasetWriter(out, "gm", (H, W), shard_size=1, workers=2) as writer:   # resumes; debris removed
+    assert writer.done_keys() == {S.episode_key(JOBS[0][1])}
+    for k, (letters, meta) in enumerate(JOBS):
+      if S.episode_key(meta) not in writer.done_keys():
+        writer.add(make_episode(letters, seed=k), meta)
+  assert_same_dataset(S.load_dataset(out), S.load_dataset(write_all(tmp_path / "whole", shard_size=1)))
+
+
 def test_corrupt_shard_is_named(tmp_path):
   out = write_all(tmp_path / "ds")
   path = out / "shard_00001.npz"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import sys
 import time
 
@@ -58,8 +59,17 @@ class Progress:
     print(file=self.stream, flush=True)
 
 
-def generate(config: GenerateConfig, out, progress: bool = True) -> dict:
+def generate(config: GenerateConfig, out, progress: bool = True, timings: dict | None = None) -> dict:
   """Generates (or finishes) the dataset ``config`` describes into ``out``.
+
+  Args:
+    config: what to generate.
+    out: the dataset folder (a partial one is resumed).
+    progress: a progress bar on stderr.
+    timings: if given, filled with wall seconds: ``rollout_s`` (device rollouts,
+      the first one's compile included, and the copies to the host),
+      ``store_s`` (the host: checking, queueing, and the shard writes the
+      rollouts did not hide) and ``total_s``.
 
   Returns:
     The dataset's summary statistics.
@@ -73,11 +83,23 @@ def generate(config: GenerateConfig, out, progress: bool = True) -> dict:
   instances = AP.plan_instances(config.dataset, n, config.seed, config.unseen, config.yaws,
                                fixed_yaw=config.fixed_yaw)
   name = config.dataset + ("-unseen" if config.unseen else "")
-  writer = store.DatasetWriter(out, name, config.image_size, shard_size=config.shard_size)
+  # Shards are compressed on a thread pool while the next batch rolls out (if any;
+  # one thread's deflate was half of the full gm dataset's time).
+  writer = store.DatasetWriter(out, name, config.image_size, shard_size=config.shard_size,
+                               workers=min(16, os.cpu_count() or 1))
   todo = [i for i in instances if (i.sequence_type, i.instance) not in writer.done_keys()]
   world = _world(AP.SCENE_OF[config.dataset], config.backend)
   cam = K.CameraConfig(height=config.image_size, width=config.image_size)
   bar = Progress(len(todo)) if progress else None
+  clock = {"rollout_s": 0.0, "store_s": 0.0}
+  t_start = time.perf_counter()
+
+  def timed(key, fn, *args):
+    t0 = time.perf_counter()
+    result = fn(*args)
+    clock[key] += time.perf_counter() - t0
+    return result
+
   with writer:
     if config.backend == "mjx":
       length = max(len(i.actions) for i in instances)   # one padded length: one compile
@@ -85,19 +107,23 @@ def generate(config: GenerateConfig, out, progress: bool = True) -> dict:
       for s in range(0, len(todo), size):
         batch = todo[s:s + size]
         batch_padded = batch + [batch[-1]] * (size - len(batch))   # same shapes: no recompile
-        episodes = AP.rollout_batch(world, cam, batch_padded, length)[:len(batch)]
+        episodes = timed("rollout_s", AP.rollout_batch, world, cam, batch_padded, length)[:len(batch)]
         for inst, ep in zip(batch, episodes):
-          writer.add(ep, inst.meta())
+          timed("store_s", writer.add, ep, inst.meta())
         if bar:
           bar.update(len(batch), sum(len(e["rgb"]) for e in episodes))
     else:
       for inst in todo:
-        ep = AP.rollout_cpu(world, cam, inst)
-        writer.add(ep, inst.meta())
+        ep = timed("rollout_s", AP.rollout_cpu, world, cam, inst)
+        timed("store_s", writer.add, ep, inst.meta())
         if bar:
           bar.update(1, len(ep["rgb"]))
+    t_close = time.perf_counter()
+  clock["store_s"] += time.perf_counter() - t_close   # the last shards, written as the writer closes
   if bar:
     bar.close()
+  if timings is not None:
+    timings.update(clock, total_s=time.perf_counter() - t_start)
   return store.load_dataset(out, verify=False).stats()
 
 

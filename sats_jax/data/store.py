@@ -17,7 +17,9 @@ order they were added: ``key`` [sequence_type, instance], ``shard``,
 ``subseq_start``, ``duration_s``, and ``meta``: the autopilot's metadata) and
 ``stats`` (``summarize`` of the episodes).
 
-A shard is a plain ``np.savez_compressed`` file (``np.load`` reads it) of
+A shard is a plain npz file (``np.load`` reads it; deflate level
+``compresslevel``, 3 by default: 2.2x faster than ``np.savez_compressed``'s 6
+and 1.5x the size) of
 ``n`` episodes, each array concatenated along time; episode ``k`` of
 ``actions`` int8 [sum T] and ``tau`` float32 [sum T] is ``[ao[k]:ao[k+1]]``
 with ``ao = action_offsets`` int64 [n+1]; of ``rgb`` uint8 [sum T+1, H, W, 3],
@@ -36,11 +38,19 @@ manifest does not list, or a temporary file, is debris of a killed writer:
 ``DatasetWriter`` removes it when it reopens the folder, and readers never
 look at it.  Episodes added but not yet in a committed shard are lost on a
 kill and are simply not in ``done_keys()``, so a resumed run makes them again.
+
+Concurrency.  With ``workers > 1`` the writer compresses and writes shards on
+a thread pool (zlib and sha256 release the GIL) while the caller goes on; the
+manifest is still committed by the calling thread, shard by shard in order,
+so what is on disk is always a prefix of what was added.  A shard whose
+encode or write failed stops the commits there (the error is raised by the
+next ``add``/``flush``/``close``); the shards written after it are debris.
 """
 
 from __future__ import annotations
 
 import collections
+from concurrent import futures
 import hashlib
 import io
 import json
@@ -60,6 +70,7 @@ FORMAT = "sats_jax.dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 DEFAULT_SHARD_SIZE = 64
+DEFAULT_COMPRESSLEVEL = 3
 SHARD_RE = re.compile(r"^shard_(\d{5})\.npz$")
 TEMP_RE = re.compile(r"^\..+\.tmp$")  # fileio's temporary names: .<name>.<random>.tmp
 
@@ -321,13 +332,24 @@ def _commit(root: Path, manifest: dict) -> None:
 
 # --- shards ----------------------------------------------------------------------------
 
-def _encode_shard(episodes: list[dict[str, np.ndarray]]) -> bytes:
+def _encode_shard(episodes: list[dict[str, np.ndarray]], compresslevel: int = DEFAULT_COMPRESSLEVEL) -> bytes:
+  """The npz bytes of a shard (what ``np.savez_compressed`` writes, at deflate level ``compresslevel``)."""
   out = {name: np.concatenate([ep[name] for ep in episodes], axis=0) for name in EPISODE_ARRAYS}
   for offsets, name in _ROWS_OF.items():
     out[offsets] = np.concatenate([[0], np.cumsum([len(ep[name]) for ep in episodes])]).astype(np.int64)
   buf = io.BytesIO()
-  np.savez_compressed(buf, **out)
+  with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as zf:
+    for name, array in out.items():
+      with zf.open(name + ".npy", "w", force_zip64=True) as f:
+        np.lib.format.write_array(f, np.ascontiguousarray(array), allow_pickle=False)
   return buf.getvalue()
+
+
+def _write_shard(path: Path, episodes: list[dict[str, np.ndarray]], compresslevel: int) -> dict:
+  """Encodes and atomically writes one shard; returns its manifest entry's ``bytes`` and ``sha256``."""
+  data = _encode_shard(episodes, compresslevel)
+  fileio.write_bytes(path, data)
+  return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
 
 
 def _read_verified(root: Path, shard: dict) -> bytes:
@@ -434,7 +456,8 @@ class DatasetWriter:
   """
 
   def __init__(self, out_dir: str | os.PathLike, dataset_name: str, image_size,
-               shard_size: int = DEFAULT_SHARD_SIZE):
+               shard_size: int = DEFAULT_SHARD_SIZE, workers: int = 1,
+               compresslevel: int = DEFAULT_COMPRESSLEVEL):
     """Opens ``out_dir`` for writing.
 
     Args:
@@ -442,6 +465,11 @@ class DatasetWriter:
       dataset_name: the dataset's name, stored in the manifest; reopening needs the same.
       image_size: H (square) or (H, W) of every frame.
       shard_size: episodes per shard (the last shard of a run may hold fewer).
+      workers: threads that compress and write shards.  1 (the default):
+        a full shard is written and committed inside the ``add`` that fills
+        it.  More: ``add`` hands it to the pool and returns; it is committed
+        by a later ``add``/``flush`` once written (``close`` waits for all).
+      compresslevel: deflate level of the shards, 0 (stored) to 9.
 
     Raises:
       DatasetError: the folder holds another dataset (name, image size or
@@ -451,6 +479,15 @@ class DatasetWriter:
       raise ValueError(f"dataset_name must be a non-empty str, got {dataset_name!r}")
     if int(shard_size) < 1:
       raise ValueError(f"shard_size must be at least 1, got {shard_size}")
+    workers = int(workers)
+    if workers < 1:
+      raise ValueError(f"workers must be at least 1, got {workers}")
+    if not 0 <= int(compresslevel) <= 9:
+      raise ValueError(f"compresslevel must be 0..9, got {compresslevel}")
+    self.compresslevel = int(compresslevel)
+    self._pool = futures.ThreadPoolExecutor(workers, thread_name_prefix="shard") if workers > 1 else None
+    self._inflight: collections.deque = collections.deque()   # (file, future, pending), in shard order
+    self._max_inflight = 2 * workers
     self.root = Path(out_dir)
     self.image_size = _image_size(image_size)
     self.shard_size = int(shard_size)
@@ -491,8 +528,12 @@ class DatasetWriter:
     """Keys (sequence_type, instance) of the episodes committed to disk."""
     return frozenset(self._done)
 
+  def _queued(self, key) -> bool:
+    return (any(episode_key(m) == key for _, m in self._pending) or
+            any(episode_key(m) == key for _, _, pending in self._inflight for _, m in pending))
+
   def add(self, episode: dict, meta: dict) -> None:
-    """Queues one episode; a full shard is written and committed at once.
+    """Queues one episode; a full shard is written (or handed to the pool) at once.
 
     Args:
       episode: the arrays (see ``check_episode``).
@@ -504,37 +545,69 @@ class DatasetWriter:
     """
     meta = check_meta(meta)
     key = episode_key(meta)
-    if key in self._done or any(episode_key(m) == key for _, m in self._pending):
+    if key in self._done or self._queued(key):
       raise ValueError(f"episode {key} is already in the dataset; skip the keys in done_keys()")
     arrays = check_episode(episode, self.image_size, self.manifest["n_objects"])
     if self.manifest["n_objects"] is None:
       self.manifest["n_objects"] = int(arrays["obj_pose"].shape[1])
     self._pending.append((arrays, meta))
     if len(self._pending) >= self.shard_size:
-      self.flush()
+      self.flush(wait=False)
 
-  def flush(self) -> None:
-    """Writes the queued episodes as one shard, then commits the manifest."""
-    if not self._pending:
-      return
-    file = f"shard_{len(self.manifest['shards']):05d}.npz"
-    data = _encode_shard([arrays for arrays, _ in self._pending])
-    fileio.write_bytes(self.root / file, data)
-    shard = {"file": file, "episodes": len(self._pending), "bytes": len(data),
-             "sha256": hashlib.sha256(data).hexdigest()}
-    entries = [{**_entry(arrays, meta), "shard": file, "index": i} for i, (arrays, meta) in enumerate(self._pending)]
+  def flush(self, wait: bool = True) -> None:
+    """Writes the queued episodes as one shard and commits the manifest.
+
+    Args:
+      wait: also wait for the shards still being written on the pool and
+        commit them (False: commit only those already done, and wait only
+        while more than ``2 * workers`` are in flight).
+    """
+    if self._pending:
+      pending, self._pending = self._pending, []
+      file = f"shard_{len(self.manifest['shards']) + len(self._inflight):05d}.npz"
+      episodes = [arrays for arrays, _ in pending]
+      if self._pool is None:
+        self._commit_shard(file, _write_shard(self.root / file, episodes, self.compresslevel), pending)
+      else:
+        self._inflight.append((file, self._pool.submit(_write_shard, self.root / file, episodes,
+                                                        self.compresslevel), pending))
+    while self._inflight and (wait or self._inflight[0][1].done() or len(self._inflight) > self._max_inflight):
+      file, job, pending = self._inflight.popleft()
+      try:
+        written = job.result()
+      except BaseException:
+        self._abandon()
+        raise
+      self._commit_shard(file, written, pending)
+
+  def _abandon(self) -> None:
+    """After a failed shard: nothing later is committed (its files are debris for the next writer)."""
+    for _, job, _ in self._inflight:
+      job.cancel()
+    futures.wait([job for _, job, _ in self._inflight])
+    self._inflight.clear()
+
+  def _commit_shard(self, file: str, written: dict, pending: list) -> None:
+    shard = {"file": file, "episodes": len(pending), **written}
+    entries = [{**_entry(arrays, meta), "shard": file, "index": i} for i, (arrays, meta) in enumerate(pending)]
     manifest = {**self.manifest, "shards": self.manifest["shards"] + [shard],
                 "episodes": self.manifest["episodes"] + entries}
     _commit(self.root, manifest)  # the commit point; before it the shard is debris
     self.manifest = manifest
-    self._done.update(episode_key(m) for _, m in self._pending)
-    self._pending = []
+    self._done.update(episode_key(m) for _, m in pending)
+
+  def _shutdown(self) -> None:
+    if self._pool is not None:
+      self._pool.shutdown(wait=True)
 
   def close(self) -> None:
-    """Flushes and marks the dataset complete."""
-    self.flush()
-    self.manifest["complete"] = True
-    _commit(self.root, self.manifest)
+    """Flushes, waits for every shard, and marks the dataset complete."""
+    try:
+      self.flush(wait=True)
+      self.manifest["complete"] = True
+      _commit(self.root, self.manifest)
+    finally:
+      self._shutdown()
 
   def __enter__(self) -> "DatasetWriter":
     return self
@@ -542,8 +615,11 @@ class DatasetWriter:
   def __exit__(self, exc_type, exc, tb) -> None:
     if exc_type is None:
       self.close()
-    else:
-      self.flush()  # the queued episodes are whole; keep them, but the run did not finish
+      return
+    try:
+      self.flush(wait=True)  # the queued episodes are whole; keep them, but the run did not finish
+    finally:
+      self._shutdown()
 
 
 # --- reading --------------------------------------------------------------------------
