@@ -42,8 +42,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -54,8 +56,9 @@ import numpy as np
 
 from sats_jax import fileio
 from sats_jax import provenance
-from sats_jax.assist import streaming
-from sats_jax.decode import decode, decode_batch, decode_reference, synthetic
+from sats_jax.assist import predictor, streaming
+from sats_jax.actions import ACTION_INDEX
+from sats_jax.decode import FG_THRESHOLD, beam, decode, decode_batch, decode_reference, synthetic
 from sats_jax.model import configs, incremental, network
 
 PARTS = ("decoder", "e2e")
@@ -69,7 +72,7 @@ WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
                 "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
                 "reference_repeats", "variants", "variants_note", "best_variant", "best_jax_p50_ms",
-                "best_robots_per_s_1024")
+                "best_robots_per_s_1024", "cost_note")
 
 
 def _timed(fn, repeats: int, warmup: int = WARMUP) -> tuple[float, np.ndarray]:
@@ -92,6 +95,23 @@ def _tile(pool: jax.Array, robots: int) -> jax.Array:
   reps = -(-robots // pool.shape[0])
   batch = jnp.tile(pool, (reps,) + (1,) * (pool.ndim - 1))
   return batch if batch.shape[0] == robots else batch[:robots]
+
+
+BANDWIDTH_GBS = {"nvidia_h100_80gb_hbm3": 3350.0, "nvidia_h200": 4800.0}   # HBM peak, GB/s (datasheets)
+
+
+def _cost(fn, *args) -> dict:
+  """XLA's cost analysis of ``fn`` compiled for ``args``: bytes accessed, flops, and the memory bound."""
+  try:
+    analysis = fn.lower(*args).compile().cost_analysis()
+  except Exception as e:  # pylint: disable=broad-except   # not every backend/version has it
+    return {"cost_error": str(e)[:200]}
+  analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
+  out = {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}
+  bandwidth = BANDWIDTH_GBS.get(provenance.device_slug())
+  if bandwidth and out["bytes_accessed"]:
+    out["memory_bound_robots_per_s"] = bandwidth * 1e9 / out["bytes_accessed"]
+  return out
 
 
 def _ms(times: np.ndarray, q: float) -> float:
@@ -140,12 +160,18 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float) -
     name = f"{fork_at}/unroll_{'all' if unroll is True else unroll}"
     first, times = _timed(lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll), repeats)
     variants[name] = _latency(first, times)
+    if unroll is True:   # every step inlined: the compiled module's cost analysis counts them all
+      variants[name].update(_cost(jax.jit(functools.partial(
+          beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True, stop_at=None)),
+          transitions, init, jnp.float32(eps), jnp.float32(FG_THRESHOLD)))
   best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/"))[1]
   best_batch = None
-  if 1024 in sizes["robots"] and best != "centroid/unroll_1":
+  if 1024 in sizes["robots"]:   # the unrolled decoder batched too, and what the memory bounds it to
     batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
     best_batch = 1024 / float(np.median(times))
+    batches["1024_unroll_all"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
+                                      robots_per_s=best_batch)
     del batch_t, batch_s
 
   return {
@@ -153,7 +179,11 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float) -
       "variants_note": "decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop)",
       "best_variant": best,
       "best_jax_p50_ms": variants[best]["p50_ms"],
-      "best_robots_per_s_1024": best_batch,
+      "best_robots_per_s_1024": (max(best_batch, batches[1024]["robots_per_s"])
+                                 if best_batch is not None and 1024 in batches else None),
+      "cost_note": ("bytes_accessed / flops: XLA's cost analysis of the compiled one-robot decoder with every step "
+                    "inlined (a loop body is counted once, so only unroll_all gives the whole); "
+                    "memory_bound_robots_per_s = the device's memory bandwidth (--bandwidth-gbs) / bytes_accessed"),
       "sizes": dict(height=sizes["height"], width=sizes["width"], length=sizes["length"], k=k,
                     eps=eps, beam_per_state=k, states=10),
       "jax_p50_ms": _ms(jax_times, 50),
@@ -216,7 +246,7 @@ def _step_loop(step_fn, state, inputs):
   return call
 
 
-def run_e2e(sizes: dict, repeats: int, eps: float) -> dict:
+def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) -> dict:
   """Model forward + decode for one robot (with and without reuse, fp32 and bf16) and batched."""
   base = configs.get_config(sizes["model"], **sizes["model_overrides"]).model
   k, c, chunk = sizes["k"], base.c, sizes["chunk"]
@@ -229,15 +259,37 @@ def run_e2e(sizes: dict, repeats: int, eps: float) -> dict:
   jax.block_until_ready(one)
   warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
 
-  single = {}
-  for dtype in ("float32", "bfloat16"):
+  single, variants = {}, {}
+  for dtype, unroll in itertools.product(("float32", "bfloat16"), (1, True)):
     cfg = dataclasses.replace(base, dtype=dtype)
-    call = _step_loop(lambda s, f, a, g, cfg=cfg: streaming.step(params, s, f, a, g, config=cfg, k=k, eps=eps_dev),
-                      streaming.init_stream(cfg), one)
-    single[dtype] = _latency(*_timed(call, repeats, warmup))
-    if dtype == base.dtype:
+    call = _step_loop(lambda s, f, a, g, cfg=cfg, u=unroll: streaming.step(
+        params, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u), streaming.init_stream(cfg), one)
+    variants[f"{dtype}/unroll_{'all' if unroll is True else unroll}"] = _latency(*_timed(call, repeats, warmup))
+    if unroll == 1:
+      single[dtype] = variants[f"{dtype}/unroll_1"]
+    if dtype == base.dtype and unroll == 1:
       last_state, last = call()   # for the check against the full window below
       pushed = int(last_state.count)
+  best = min((v["p50_ms"], n) for n, v in variants.items())[1]
+  if single_only:
+    return {"e2e_variants": variants, "e2e_best_variant": best, "e2e_best_p50_ms": variants[best]["p50_ms"],
+            "e2e_p50_ms": single[base.dtype]["p50_ms"], "e2e_p99_ms": single[base.dtype]["p99_ms"],
+            "e2e_bf16_p50_ms": single["bfloat16"]["p50_ms"], "e2e_note": "--e2e-single-only: the step variants only"}
+
+  # Where one robot's time goes: the model alone (LSTM over the buffer, predict, transition_probs,
+  # init_states) and the decoder alone on the model's own output, each rolled and unrolled.
+  state = last_state
+  seg = one[0][2]
+  breakdown = {}
+  for unroll in (1, True):
+    tag = "all" if unroll is True else unroll
+    model_fn = jax.jit(lambda p, st, g, u=unroll: (
+        network.transition_probs(incremental.window_logits(p, st, config=base, unroll=u)[1]),
+        predictor.init_states_from(g[None], st.actions[-1:])[0]))
+    breakdown[f"model_unroll_{tag}"] = _latency(*_timed(lambda: model_fn(params, state, seg), repeats))
+    transitions, init_states = jax.block_until_ready(model_fn(params, state, seg))
+    breakdown[f"decode_unroll_{tag}"] = _latency(*_timed(lambda u=unroll: decode(
+        transitions, init_states, k=k, eps=eps_dev, fork_at="segment", stop_at=ACTION_INDEX["D"], unroll=u), repeats))
 
   push_jit = jax.jit(lambda p, s, f, a: incremental.push(p, s, f, a, config=base))
 
@@ -282,6 +334,14 @@ def run_e2e(sizes: dict, repeats: int, eps: float) -> dict:
     del batch, call
 
   return {
+      "e2e_variants": variants,
+      "e2e_best_variant": best,
+      "e2e_best_p50_ms": variants[best]["p50_ms"],
+      "e2e_breakdown": breakdown,
+      "e2e_breakdown_note": ("one robot, the config's dtype: model_* = window_logits (LSTM over the c buffered "
+                             "features + predict: L LSTM steps and the transposed convs) + transition_probs + "
+                             "init_states; decode_* = decode(fork_at='segment', stop_at=D) on that output; "
+                             "unroll_all inlines the scans (LSTM and decoder); e2e_push_p50_ms is the encoder"),
       "e2e_p50_ms": single[base.dtype]["p50_ms"],
       "e2e_p99_ms": single[base.dtype]["p99_ms"],
       "e2e_compile_s": single[base.dtype]["compile_s"],
@@ -334,6 +394,9 @@ def main(argv=None) -> int:
   parser.add_argument("--eps", type=float, default=0.1)
   parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated subset of {', '.join(PARTS)}")
   parser.add_argument("--chunk", type=int, default=None, help="e2e batched: most robots in flight at once")
+  parser.add_argument("--robots", default=None, help="batch sizes, comma-separated (default 64,1024)")
+  parser.add_argument("--e2e-single-only", action="store_true",
+                      help="e2e: only the one-robot step variants (a quick run, e.g. under other XLA_FLAGS)")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
   parser.add_argument("--quick", action="store_true", help="tiny sizes, small config: a smoke run on the CPU")
   args = parser.parse_args(argv)
@@ -345,10 +408,17 @@ def main(argv=None) -> int:
   repeats = args.repeats or (20 if args.quick else 50)
   if args.chunk is not None:
     sizes["chunk"] = args.chunk
+  if args.robots:
+    try:
+      sizes["robots"] = tuple(int(r) for r in args.robots.split(","))
+    except ValueError:
+      parser.error(f"--robots takes comma-separated integers, got {args.robots!r}")
+    if any(r < 1 for r in sizes["robots"]):
+      parser.error(f"--robots must be positive, got {args.robots!r}")
   out = args.out or Path(__file__).resolve().parent / "results" / (
       f"decoder_speed_{provenance.device_slug()}{'_quick' if args.quick else ''}.json")
   command = "python " + " ".join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))
-  header = {**provenance.header(), "command": command}
+  header = {**provenance.header(), "command": command, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
   previous = json.loads(out.read_text()) if out.is_file() and set(parts) != set(PARTS) else {}
   if previous.get("device_kind") not in (None, header["device_kind"]):
@@ -357,7 +427,7 @@ def main(argv=None) -> int:
   if "decoder" in parts:
     results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps))
   if "e2e" in parts:
-    results.update(run_e2e(sizes, repeats, args.eps))
+    results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only))
   provenance_of = dict(previous.get("part_provenance", {}))
   provenance_of.update({p: {key: header[key] for key in ("command", "git_commit", "date")} for p in parts})
   results = {**results, **header, "parts": sorted(provenance_of), "part_provenance": provenance_of}
@@ -368,6 +438,9 @@ def main(argv=None) -> int:
           f"speedup {results['speedup_p50']:.0f}x; batched " + ", ".join(
               f"{r}: {v['robots_per_s']:.0f} robots/s" for r, v in results["batched"].items()))
   if "e2e" in parts:
+    print("e2e variants: " + ", ".join(f"{n} {v['p50_ms']:.2f} ms" for n, v in results["e2e_variants"].items()))
+  if "e2e" in parts and not args.e2e_single_only:
+    print("e2e breakdown: " + ", ".join(f"{n} {v['p50_ms']:.2f} ms" for n, v in results["e2e_breakdown"].items()))
     print(f"e2e: {results['e2e_p50_ms']:.2f} ms p50 ({results['e2e_p99_ms']:.2f} p99), bf16 "
           f"{results['e2e_bf16_p50_ms']:.2f} ms, full window {results['e2e_full_p50_ms']:.2f} ms, push "
           f"{results['e2e_push_p50_ms']:.2f} ms; batched " + ", ".join(

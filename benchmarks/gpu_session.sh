@@ -3,6 +3,8 @@
 #
 #   bash benchmarks/gpu_session.sh bench        # decoder speed, dataset generation, gm physics/render
 #   bash benchmarks/gpu_session.sh bench_min    # the same without end-to-end, one batch size (short lease)
+#   bash benchmarks/gpu_session.sh generation   # dataset generation (+ a compile probe), decoder, gm physics/render
+#   bash benchmarks/gpu_session.sh latency      # one robot end to end: unroll variants, breakdown, command buffers
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -12,7 +14,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -67,6 +69,25 @@ case "$part" in
     step 60 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 110 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 131072 --render-impl aos --repeats 3 --out benchmarks/results/world_throughput_gpu_gm.json
+    ;;
+  generation)   # #3 (with the threaded writer), #5's decoder, #2 at the largest batch
+    step 100 dataset_generation python benchmarks/dataset_generation.py
+    step 60 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 110 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
+      --batches 131072 --render-impl aos --repeats 3 --out benchmarks/results/world_throughput_gpu_gm.json
+    # A compile probe: the same generation without XLA's GPU autotuning (a flag, not a default).
+    XLA_FLAGS="--xla_gpu_autotune_level=0" step 80 dataset_generation_autotune0 python benchmarks/dataset_generation.py \
+      --out "benchmarks/results/dataset_generation_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())')_autotune0.json"
+    ;;
+  latency)   # #5: the e2e step's variants and breakdown, then the same step under other command-buffer settings
+    slug="$(python -c 'from sats_jax import provenance as p; print(p.device_slug())')"
+    step 200 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+      --out "benchmarks/results/decoder_e2e_${slug}.json"
+    XLA_FLAGS="--xla_gpu_enable_command_buffer=" step 90 e2e_no_command_buffer python benchmarks/decoder_speed.py \
+      --parts e2e --e2e-single-only --out "benchmarks/results/decoder_e2e_${slug}_no_command_buffer.json"
+    XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
+      step 90 e2e_command_buffer_while python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+      --out "benchmarks/results/decoder_e2e_${slug}_command_buffer_while.json"
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \

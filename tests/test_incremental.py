@@ -139,6 +139,22 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
   _assert_same_suggestions(no_reuse, want)
 
 
+def test_unrolled_step_suggests_the_same(params):
+  """``unroll`` (LSTM scans and decoder scan inlined) is a compile option: same logits, same suggestions."""
+  frames, actions, segs = _episode(6, 5)
+  rolled, unrolled = ST.init_stream(TINY), ST.init_stream(TINY)
+  for frame, action, seg in zip(frames, actions, segs):
+    rolled, want = ST.step(params, rolled, frame, action, seg, config=TINY, k=5, eps=0.1)
+    unrolled, got = ST.step(params, unrolled, frame, action, seg, config=TINY, k=5, eps=0.1, unroll=True)
+  assert bool(want.valid.any())
+  _assert_same_suggestions(got, want)
+  for a, b in zip(INC.window_logits(params, unrolled, config=TINY, unroll=2),
+                  INC.window_logits(params, rolled, config=TINY)):
+    np.testing.assert_allclose(a, b, **TOL)
+  with pytest.raises(ValueError, match="unroll must be"):
+    ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, unroll=0)
+
+
 def test_no_suggestions_before_min_context(params):
   frames, actions, segs = _episode(4, 2)
   state = ST.init_stream(TINY)

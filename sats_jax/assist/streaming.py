@@ -61,8 +61,8 @@ from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
 _TRACES: collections.Counter = collections.Counter()
-_STATIC = ("config", "k", "beam_per_state", "min_context")
-_WINDOW_STATIC = ("config", "k", "beam_per_state")
+_STATIC = ("config", "k", "beam_per_state", "min_context", "unroll")
+_WINDOW_STATIC = ("config", "k", "beam_per_state", "unroll")
 
 
 def trace_counts() -> dict[str, int]:
@@ -81,7 +81,8 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       valid=valid)
 
 
-def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state, fork_at: str = "segment"):
+def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state, fork_at: str = "segment",
+                   unroll: int | bool = 1):
   """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do).
 
   Decoded with the assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``).
@@ -89,45 +90,47 @@ def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per
   transitions = network.transition_probs(transition_logits)
   init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
   return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state, fork_at=fork_at,
-                    stop_at=ACTION_INDEX["D"])
+                    stop_at=ACTION_INDEX["D"], unroll=unroll)
 
 
-def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context):
-  _, transition_logits = incremental.window_logits(params, state, config=config)
-  suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state)
+def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll=1):
+  _, transition_logits = incremental.window_logits(params, state, config=config, unroll=unroll)
+  suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state,
+                               unroll=unroll)
   # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
   # comes from ModelPredictor's padded window; the stream starts suggesting after its first push.
   return mask_unready(suggestions, is_ready(state, None if min_context is None else max(min_context, 1)))
 
 
-def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context):
+def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll=1):
   state = incremental.push(params, state, frame, action, config=config)
   return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                         min_context=min_context)
+                         min_context=min_context, unroll=unroll)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context):
+def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll):
   _TRACES["predict_and_decode"] += 1  # a Python side effect: runs once per trace
   return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                  min_context=min_context)
+                  min_context=min_context, unroll=unroll)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context):
+def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll):
   _TRACES["step"] += 1
   return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-               min_context=min_context)
+               min_context=min_context, unroll=unroll)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("chunk",))
-def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, min_context, chunk):
+def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, min_context, chunk,
+                    unroll):
   _TRACES["step_batch"] += 1
 
   def one(inputs):
     state, frame, action, seg = inputs
     return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                 min_context=min_context)
+                 min_context=min_context, unroll=unroll)
 
   inputs = (states, frames, actions, segs)
   if chunk is None or chunk >= frames.shape[0]:
@@ -136,10 +139,10 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
 
 
 @functools.partial(jax.jit, static_argnames=_WINDOW_STATIC)
-def _window_jit(params, frames, actions, seg, eps, *, config, k, beam_per_state):
+def _window_jit(params, frames, actions, seg, eps, *, config, k, beam_per_state, unroll):
   _TRACES["predict_window_and_decode"] += 1
-  _, transition_logits = network.SatsNetwork(config).apply({"params": params}, frames, actions)
-  return _decode_logits(transition_logits, seg, actions[-1], eps, k=k, beam_per_state=beam_per_state)
+  _, transition_logits = network.SatsNetwork(config, unroll=unroll).apply({"params": params}, frames, actions)
+  return _decode_logits(transition_logits, seg, actions[-1], eps, k=k, beam_per_state=beam_per_state, unroll=unroll)
 
 
 def _eps(eps):
@@ -149,7 +152,8 @@ def _eps(eps):
 
 
 def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-                       beam_per_state: int | None = None, min_context: int | None = None) -> dec.Suggestions:
+                       beam_per_state: int | None = None, min_context: int | None = None,
+                       unroll: int | bool = 1) -> dec.Suggestions:
   """Suggestions from the buffered window (jitted; no push).
 
   Args:
@@ -161,6 +165,9 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
     eps: the decoder's fork threshold (traced: a new value does not retrace).
     beam_per_state: the decoder's branches per FG state (static; default k).
     min_context: suggest once this many pairs were pushed (static; default c).
+    unroll: the unroll factor of the LSTM scans and of the decoder's step
+      scan (static; True: every step inlined, fewer kernel launches on a
+      GPU, a longer compile; the result does not depend on it).
 
   Returns:
     ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
@@ -168,11 +175,12 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
     ``is_ready(state, min_context)``.
   """
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
-                      beam_per_state=beam_per_state, min_context=min_context)
+                      beam_per_state=beam_per_state, min_context=min_context, unroll=dec.check_unroll(unroll))
 
 
 def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-         beam_per_state: int | None = None, min_context: int | None = None) -> tuple[StreamState, dec.Suggestions]:
+         beam_per_state: int | None = None, min_context: int | None = None,
+         unroll: int | bool = 1) -> tuple[StreamState, dec.Suggestions]:
   """The call per new frame: push (encode one frame) + predict + decode, one jit.
 
   Args:
@@ -181,7 +189,7 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
     frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
     action: [] int, that action.
     seg: [H, W] uint8 segmentation of ``frame``.
-    config, k, eps, beam_per_state, min_context: as for ``predict_and_decode``.
+    config, k, eps, beam_per_state, min_context, unroll: as for ``predict_and_decode``.
 
   Returns:
     ``(new state, Suggestions)``; the suggestions are those of
@@ -189,12 +197,12 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
   """
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
                    jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
-                   min_context=min_context)
+                   min_context=min_context, unroll=dec.check_unroll(unroll))
 
 
 def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
                beam_per_state: int | None = None, min_context: int | None = None,
-               chunk: int | None = None) -> tuple[StreamState, dec.Suggestions]:
+               chunk: int | None = None, unroll: int | bool = 1) -> tuple[StreamState, dec.Suggestions]:
   """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
 
   Args:
@@ -204,7 +212,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
     frames: [B, H, W, 3] uint8.
     actions: [B] int.
     segs: [B, H, W] uint8.
-    config, k, eps, beam_per_state, min_context: as for ``step``, shared by the batch.
+    config, k, eps, beam_per_state, min_context, unroll: as for ``step``, shared by the batch.
     chunk: at most this many robots in flight at once (static; None: all B).
       The chunks run one after the other inside the same call, which bounds
       the memory of the [chunk, L, H, W, S, S] transitions.
@@ -214,7 +222,8 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
   """
   return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                          jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
-                         beam_per_state=beam_per_state, min_context=min_context, chunk=chunk)
+                         beam_per_state=beam_per_state, min_context=min_context, chunk=chunk,
+                         unroll=dec.check_unroll(unroll))
 
 
 def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
@@ -223,7 +232,7 @@ def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
 
 
 def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-                              beam_per_state: int | None = None) -> dec.Suggestions:
+                              beam_per_state: int | None = None, unroll: int | bool = 1) -> dec.Suggestions:
   """The same prediction from a whole window, without reuse: all c frames encoded (one jit).
 
   Args:
@@ -231,10 +240,11 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
     frames: [c, H, W, 3] uint8, the window ``f[t-c .. t-1]``, oldest first.
     actions: [c] int, ``a[t-c .. t-1]``.
     seg: [H, W] uint8 segmentation of ``frames[-1]``.
-    config, k, eps, beam_per_state: as for ``predict_and_decode``.
+    config, k, eps, beam_per_state, unroll: as for ``predict_and_decode``.
 
   Returns:
     ``Suggestions``.
   """
   return _window_jit(params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
-                     jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state)
+                     jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
+                     unroll=dec.check_unroll(unroll))

@@ -141,14 +141,14 @@ def push(params, state: StreamState, frame, action, *, config: ModelConfig) -> S
   return push_features(state, encode_frame(params, frame, config=config), action)
 
 
-def window_carry(params, state: StreamState, *, config: ModelConfig) -> network.RecurrentState:
+def window_carry(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1) -> network.RecurrentState:
   """The LSTM carry after the c buffered steps, from ``initial_carry`` (as ``__call__`` does)."""
-  return network.SatsNetwork(config).apply(
+  return network.SatsNetwork(config, unroll=unroll).apply(
       {"params": params}, network.initial_carry(config), state.features, state.actions,
       method=network.SatsNetwork.observe_sequence)
 
 
-def window_logits(params, state: StreamState, *, config: ModelConfig):
+def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1):
   """The network's output on the buffered window: observe the c steps, then predict.
 
   Args:
@@ -156,16 +156,18 @@ def window_logits(params, state: StreamState, *, config: ModelConfig):
     state: a buffer with at least one push (before ``c`` pushes the window is
       the warm-start padding of the module docstring).
     config: the network's ``ModelConfig`` (static).
+    unroll: the LSTM scans' unroll factor (static; ``SatsNetwork.unroll``).
 
   Returns:
     ``(action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute
     dtype)``, as ``SatsNetwork.__call__`` on the window.
   """
-  carry = window_carry(params, state, config=config)
-  return network.SatsNetwork(config).apply({"params": params}, carry, method=network.SatsNetwork.predict)
+  carry = window_carry(params, state, config=config, unroll=unroll)
+  return network.SatsNetwork(config, unroll=unroll).apply({"params": params}, carry,
+                                                          method=network.SatsNetwork.predict)
 
 
-def step_logits(params, state: StreamState, frame, action, *, config: ModelConfig):
+def step_logits(params, state: StreamState, frame, action, *, config: ModelConfig, unroll: int | bool = 1):
   """``push`` then ``window_logits``: (new state, (action_logits, transition_logits))."""
   state = push(params, state, frame, action, config=config)
-  return state, window_logits(params, state, config=config)
+  return state, window_logits(params, state, config=config, unroll=unroll)

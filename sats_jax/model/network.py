@@ -166,8 +166,16 @@ def _future_body(recurrent: Recurrent, state, query):
 
 
 class SatsNetwork(nn.Module):
-  """N: (c observed frames and actions) -> (L future action logits, L per-pixel transition logits)."""
+  """N: (c observed frames and actions) -> (L future action logits, L per-pixel transition logits).
+
+  ``unroll`` is the LSTM scans' unroll factor (``lax.scan``'s: an int, or True
+  for all steps inlined).  It changes how the loops are compiled, not the
+  params or the result (up to float rounding): a latency option for one-robot
+  inference on a GPU, where each loop iteration's kernels are launched one by
+  one.
+  """
   config: ModelConfig
+  unroll: int | bool = 1
 
   def setup(self):
     cfg = self.config
@@ -188,13 +196,13 @@ class SatsNetwork(nn.Module):
 
   def observe_sequence(self, carry: RecurrentState, features, actions) -> RecurrentState:
     """``observe`` scanned over [n, F] features and [n] actions."""
-    scan = nn.scan(_observe_body, variable_broadcast="params", split_rngs={"params": False})
+    scan = nn.scan(_observe_body, variable_broadcast="params", split_rngs={"params": False}, unroll=self.unroll)
     carry, _ = scan(self.recurrent, carry, (features, jnp.asarray(actions, jnp.int32)))
     return carry
 
   def predict(self, carry: RecurrentState):
     """carry -> (action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute dtype)."""
-    scan = nn.scan(_future_body, variable_broadcast="params", split_rngs={"params": False})
+    scan = nn.scan(_future_body, variable_broadcast="params", split_rngs={"params": False}, unroll=self.unroll)
     _, (rows, action_logits) = scan(self.recurrent, carry, self.future_queries)
     return action_logits, self.decoder(rows)
 
