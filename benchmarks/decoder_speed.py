@@ -287,6 +287,8 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
         network.transition_probs(incremental.window_logits(p, st, config=base, unroll=u)[1]),
         predictor.init_states_from(g[None], st.actions[-1:])[0]))
     breakdown[f"model_unroll_{tag}"] = _latency(*_timed(lambda: model_fn(params, state, seg), repeats))
+    if unroll is True:
+      breakdown["model_unroll_all"].update(_cost(model_fn, params, state, seg))
     transitions, init_states = jax.block_until_ready(model_fn(params, state, seg))
     breakdown[f"decode_unroll_{tag}"] = _latency(*_timed(lambda u=unroll: decode(
         transitions, init_states, k=k, eps=eps_dev, fork_at="segment", stop_at=ACTION_INDEX["D"], unroll=u), repeats))
@@ -316,21 +318,23 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
 
   batched = {}
   pool = tuple(jax.device_put(x) for x in (frames, actions, segs))
-  for robots in sizes["robots"]:
+  for robots, dtype in itertools.product(sizes["robots"], (base.dtype, "bfloat16")):
     # POOL steps of (frames, actions, segs) [robots, ...]: robot r sees pool step (r + i) % POOL at step i.
     batch = [tuple(_tile(jnp.roll(x, -i, axis=0), robots) for x in pool) for i in range(POOL)]
     jax.block_until_ready(batch)
     robot_chunk = chunk if robots > chunk else None
-    call = _step_loop(lambda s, f, a, g, ch=robot_chunk: streaming.step_batch(
-        params, s, f, a, g, config=base, k=k, eps=eps_dev, chunk=ch), streaming.init_stream_batch(base, robots), batch)
+    cfg = dataclasses.replace(base, dtype=dtype)
+    name = str(robots) if dtype == base.dtype else f"{robots}_{dtype}"
+    call = _step_loop(lambda s, f, a, g, ch=robot_chunk, cfg=cfg: streaming.step_batch(
+        params, s, f, a, g, config=cfg, k=k, eps=eps_dev, chunk=ch), streaming.init_stream_batch(cfg, robots), batch)
     try:
       first, times = _timed(call, max(3, repeats // 5), warmup)
     except jax.errors.JaxRuntimeError as e:   # out of device memory at this size: say so, keep the rest
-      print(f"e2e batched {robots} robots (chunk {robot_chunk}) failed: {str(e)[:200]}", file=sys.stderr)
-      batched[robots] = dict(error=str(e)[:400], chunk=robot_chunk, robots_per_s=None)
+      print(f"e2e batched {robots} robots {dtype} (chunk {robot_chunk}) failed: {str(e)[:200]}", file=sys.stderr)
+      batched[name] = dict(error=str(e)[:400], chunk=robot_chunk, dtype=dtype, robots_per_s=None)
     else:
-      batched[robots] = dict(**_latency(first, times), robots_per_s=robots / float(np.median(times)),
-                             chunk=robot_chunk)
+      batched[name] = dict(**_latency(first, times), robots_per_s=robots / float(np.median(times)),
+                           chunk=robot_chunk, dtype=dtype)
     del batch, call
 
   return {
@@ -358,6 +362,9 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
       "e2e_matches_full": matches,
       "e2e_batched": {str(r): v for r, v in batched.items()},
       **{f"e2e_robots_per_s_{r}": v["robots_per_s"] for r, v in batched.items()},
+      "e2e_cost_note": ("e2e_breakdown.model_unroll_all.flops / bytes_accessed: XLA's cost analysis of the "
+                        "compiled unrolled model part on this device; robots/s end to end is at most the "
+                        "device's FLOP/s over that"),
       "e2e_model": dict(config=sizes["model"], overrides={k_: list(v) if isinstance(v, tuple) else v
                                                           for k_, v in sizes["model_overrides"].items()},
                         dtype=base.dtype, image_size=list(base.image_size), c=c, L=base.L,
@@ -444,7 +451,7 @@ def main(argv=None) -> int:
     print(f"e2e: {results['e2e_p50_ms']:.2f} ms p50 ({results['e2e_p99_ms']:.2f} p99), bf16 "
           f"{results['e2e_bf16_p50_ms']:.2f} ms, full window {results['e2e_full_p50_ms']:.2f} ms, push "
           f"{results['e2e_push_p50_ms']:.2f} ms; batched " + ", ".join(
-              f"{r}: {v['robots_per_s']:.0f} robots/s" for r, v in results["e2e_batched"].items())
+              f"{r}: {v['robots_per_s'] or 0:.0f} robots/s" for r, v in results["e2e_batched"].items())
           + f"; matches full window: {results['e2e_matches_full']}")
   print(f"wrote {out}")
   return 0

@@ -81,7 +81,7 @@ case "$part" in
     ;;
   latency)   # #5: the e2e step's variants and breakdown, then the same step under other command-buffer settings
     slug="$(python -c 'from sats_jax import provenance as p; print(p.device_slug())')"
-    step 200 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+    step 300 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64,1024 --chunk 256 \
       --out "benchmarks/results/decoder_e2e_${slug}.json"
     XLA_FLAGS="--xla_gpu_enable_command_buffer=" step 90 e2e_no_command_buffer python benchmarks/decoder_speed.py \
       --parts e2e --e2e-single-only --out "benchmarks/results/decoder_e2e_${slug}_no_command_buffer.json"
