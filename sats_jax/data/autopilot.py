@@ -8,7 +8,8 @@ information about the operator's intent.
 
 ``rollout_batch`` is one jitted function of the MJX world: ``vmap`` over
 episodes, ``lax.scan`` over the (padded) steps, rendering a frame before each
-action and one after the last.  Steps past an episode's length hold the state
+action and one after the last (the scan runs T + 1 steps, the last one's
+action padding, so the renderer is in the program once).  Steps past an episode's length hold the state
 (padding).  ``rollout_cpu`` is the MuJoCo C fallback with the same output.
 """
 
@@ -167,19 +168,22 @@ def make_rollout(world, cam: K.CameraConfig, real_look: bool = False):
     state = world.reset(jax.random.key(0), ep["positions"])
 
     def body(carry, x):
+      # Film the state after i actions, then take action i: one render in the
+      # program (filming the first frame outside the scan compiled it twice).
       st, clock = carry
       a, t, i = x
+      frame = film(st, ep["yaw"], ep["bg"], None if look is None else look.replace(time=clock))
       new, _ = world.step(st, a, t)
       keep = i < ep["length"]
       st = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new, st)
-      clock = clock + jnp.where(keep, t, 0.0)
-      frame_look = None if look is None else look.replace(time=clock)
-      return (st, clock), film(st, ep["yaw"], ep["bg"], frame_look)
+      return (st, clock + jnp.where(keep, t, 0.0)), frame
 
-    first = film(state, ep["yaw"], ep["bg"], look)
-    xs = (ep["actions"], ep["tau"], jnp.arange(ep["actions"].shape[0]))
-    _, rest = jax.lax.scan(body, (state, jnp.float32(0.0)), xs)
-    return jax.tree.map(lambda f, r: jnp.concatenate([f[None], r]), first, rest)
+    # T + 1 frames: the last step's action is padding (i >= length holds the state).
+    actions = jnp.concatenate([ep["actions"], jnp.zeros((1,), ep["actions"].dtype)])
+    taus = jnp.concatenate([ep["tau"], jnp.ones((1,), ep["tau"].dtype)])
+    xs = (actions, taus, jnp.arange(actions.shape[0]))
+    _, frames = jax.lax.scan(body, (state, jnp.float32(0.0)), xs)
+    return frames
 
   return jax.jit(jax.vmap(one))
 
