@@ -5,6 +5,7 @@
 #   bash benchmarks/gpu_session.sh bench_min    # the same without end-to-end, one batch size (short lease)
 #   bash benchmarks/gpu_session.sh generation   # dataset generation (+ a compile probe), decoder, gm physics/render
 #   bash benchmarks/gpu_session.sh latency      # one robot end to end: unroll variants, breakdown, command buffers
+#   bash benchmarks/gpu_session.sh confirm      # one short lease: dataset, gm physics at 131072, decoder, e2e (64 robots)
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -14,7 +15,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -88,6 +89,14 @@ case "$part" in
     XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
       step 90 e2e_command_buffer_while python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
       --out "benchmarks/results/decoder_e2e_${slug}_command_buffer_while.json"
+    ;;
+  confirm)   # what one short H100 lease can show, most important first (render at 131072 ran past 110 s)
+    step 70 dataset_generation python benchmarks/dataset_generation.py
+    step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
+      --batches 131072 --repeats 3 --out benchmarks/results/world_throughput_gpu_gm_h100.json
+    step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+      --out "benchmarks/results/decoder_e2e_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \

@@ -517,6 +517,7 @@ class DatasetWriter:
     self.manifest["complete"] = False
     _commit(self.root, self.manifest)
     self._done = {tuple(e["key"]) for e in self.manifest["episodes"]}
+    self._queued: set[tuple[str, int]] = set()   # added, not yet committed (pending or on the pool)
 
   def _remove_debris(self) -> None:
     listed = {s["file"] for s in self.manifest["shards"]}
@@ -527,10 +528,6 @@ class DatasetWriter:
   def done_keys(self) -> frozenset[tuple[str, int]]:
     """Keys (sequence_type, instance) of the episodes committed to disk."""
     return frozenset(self._done)
-
-  def _queued(self, key) -> bool:
-    return (any(episode_key(m) == key for _, m in self._pending) or
-            any(episode_key(m) == key for _, _, pending in self._inflight for _, m in pending))
 
   def add(self, episode: dict, meta: dict) -> None:
     """Queues one episode; a full shard is written (or handed to the pool) at once.
@@ -545,12 +542,13 @@ class DatasetWriter:
     """
     meta = check_meta(meta)
     key = episode_key(meta)
-    if key in self._done or self._queued(key):
+    if key in self._done or key in self._queued:
       raise ValueError(f"episode {key} is already in the dataset; skip the keys in done_keys()")
     arrays = check_episode(episode, self.image_size, self.manifest["n_objects"])
     if self.manifest["n_objects"] is None:
       self.manifest["n_objects"] = int(arrays["obj_pose"].shape[1])
     self._pending.append((arrays, meta))
+    self._queued.add(key)
     if len(self._pending) >= self.shard_size:
       self.flush(wait=False)
 
@@ -585,6 +583,8 @@ class DatasetWriter:
     for _, job, _ in self._inflight:
       job.cancel()
     futures.wait([job for _, job, _ in self._inflight])
+    for _, _, pending in self._inflight:
+      self._queued.difference_update(episode_key(m) for _, m in pending)
     self._inflight.clear()
 
   def _commit_shard(self, file: str, written: dict, pending: list) -> None:
@@ -594,7 +594,9 @@ class DatasetWriter:
                 "episodes": self.manifest["episodes"] + entries}
     _commit(self.root, manifest)  # the commit point; before it the shard is debris
     self.manifest = manifest
-    self._done.update(episode_key(m) for _, m in pending)
+    keys = {episode_key(m) for _, m in pending}
+    self._done.update(keys)
+    self._queued.difference_update(keys)
 
   def _shutdown(self) -> None:
     if self._pool is not None:
