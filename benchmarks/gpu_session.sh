@@ -93,7 +93,7 @@ case "$part" in
   confirm)   # what one short H100 lease can show, most important first (render at 131072 ran past 110 s)
     step 70 dataset_generation python benchmarks/dataset_generation.py
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
-      --batches 131072 --repeats 3 --out benchmarks/results/world_throughput_gpu_gm_h100.json
+      --batches 131072 --repeats 2 --out benchmarks/results/world_throughput_gpu_gm_h100.json
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
