@@ -122,7 +122,7 @@ def _latency(first: float, times: np.ndarray) -> dict:
   return dict(p50_ms=_ms(times, 50), p99_ms=_ms(times, 99), compile_s=first - float(np.median(times)))
 
 
-def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float) -> dict:
+def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, batched_unroll: bool = False) -> dict:
   """The decoder alone: jitted vs reference on one robot, and batched."""
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=sizes["length"], height=sizes["height"],
@@ -166,7 +166,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float) -
           transitions, init, jnp.float32(eps), jnp.float32(FG_THRESHOLD)))
   best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/"))[1]
   best_batch = None
-  if 1024 in sizes["robots"]:   # the unrolled decoder batched too, and what the memory bounds it to
+  # The unrolled decoder batched too: opt-in, since XLA took over 2 minutes to compile it for 1024
+  # robots on an H100 (session 5: "Very slow compile" of jit__decode_many; the step was killed).
+  if batched_unroll and 1024 in sizes["robots"]:
     batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
     best_batch = 1024 / float(np.median(times))
@@ -402,6 +404,8 @@ def main(argv=None) -> int:
   parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated subset of {', '.join(PARTS)}")
   parser.add_argument("--chunk", type=int, default=None, help="e2e batched: most robots in flight at once")
   parser.add_argument("--robots", default=None, help="batch sizes, comma-separated (default 64,1024)")
+  parser.add_argument("--batched-unroll", action="store_true",
+                      help="decoder: also decode_batch(unroll=True) for 1024 robots (its compile takes minutes on a GPU)")
   parser.add_argument("--e2e-single-only", action="store_true",
                       help="e2e: only the one-robot step variants (a quick run, e.g. under other XLA_FLAGS)")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
@@ -432,7 +436,7 @@ def main(argv=None) -> int:
     previous = {}   # another device's numbers are not merged
   results = {**_null_decoder(), **_null_e2e(), **previous}
   if "decoder" in parts:
-    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps))
+    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, batched_unroll=args.batched_unroll))
   if "e2e" in parts:
     results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only))
   provenance_of = dict(previous.get("part_provenance", {}))

@@ -58,7 +58,7 @@ bundles() {   # one process per dataset on the one GPU (the small model leaves i
 case "$part" in
   bench)
     step 100 dataset_generation python benchmarks/dataset_generation.py
-    step 80 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 65536,131072 --render-impl aos --repeats 3 \
       --out benchmarks/results/world_throughput_gpu_gm.json
@@ -67,15 +67,16 @@ case "$part" in
     ;;
   bench_min)   # what a short lease can still measure: #3, #5 (decoder only), #2 at one batch size
     step 100 dataset_generation python benchmarks/dataset_generation.py
-    step 60 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 110 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 131072 --render-impl aos --repeats 3 --out benchmarks/results/world_throughput_gpu_gm.json
     ;;
   generation)   # #3 (with the threaded writer), #5's decoder, #2 at the largest batch
     step 100 dataset_generation python benchmarks/dataset_generation.py
-    step 60 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    step 110 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
-      --batches 131072 --render-impl aos --repeats 3 --out benchmarks/results/world_throughput_gpu_gm.json
+    step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
+      --batches 131072 --repeats 2 \
+      --out "benchmarks/results/world_throughput_gm_physics_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
     # A compile probe: the same generation without XLA's GPU autotuning (a flag, not a default).
     XLA_FLAGS="--xla_gpu_autotune_level=0" step 80 dataset_generation_autotune0 python benchmarks/dataset_generation.py \
       --out "benchmarks/results/dataset_generation_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())')_autotune0.json"
@@ -93,7 +94,8 @@ case "$part" in
   confirm)   # what one short H100 lease can show, most important first (render at 131072 ran past 110 s)
     step 70 dataset_generation python benchmarks/dataset_generation.py
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
-      --batches 131072 --repeats 2 --out benchmarks/results/world_throughput_gpu_gm_h100.json
+      --batches 131072 --repeats 2 \
+      --out "benchmarks/results/world_throughput_gm_physics_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
