@@ -1,0 +1,100 @@
+"""What bounds a prediction, from XLA's cost analysis: bytes and flops of the compiled programs.
+
+Compiles (does not run) on whatever backend is there:
+
+* the decoder for one robot (64x64, L=20, k=5, ``synthetic.moving_blob``
+  inputs), every step inlined (``unroll=True``: a loop body would be counted
+  once), for ``fork_at`` centroid and segment: ``bytes_accessed`` per robot,
+  and the batched throughput a memory bandwidth allows (``--bandwidth-gbs``,
+  default an H100's 3,350 GB/s);
+* the paper network's model part for one robot (``window_logits``, unrolled):
+  ``flops`` per robot, and the batched throughput a FLOP rate allows
+  (``--tflops``, default an H100's 989 dense bf16 TFLOP/s, an upper bound).
+
+The figures are the compiler's estimate for the backend it ran on (the CPU
+compiler fuses differently from the GPU's); ``backend`` says which.  Writes
+``benchmarks/results/decoder_cost_<device>.json``.
+
+  JAX_PLATFORMS=cpu python benchmarks/decoder_cost.py     # ~1 minute on a 2-core CPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sats_jax import fileio, provenance
+from sats_jax.decode import FG_THRESHOLD, beam, synthetic
+from sats_jax.model import configs, incremental, network
+
+
+def _analysis(compiled) -> dict:
+  analysis = compiled.cost_analysis()
+  analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
+  return {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}
+
+
+def decoder_cost(height: int, width: int, length: int, k: int, bandwidth_gbs: float) -> dict:
+  transitions, init = synthetic.moving_blob(np.random.default_rng(0), length=length, height=height, width=width,
+                                            fork_rate=0.5)
+  args = (jnp.asarray(transitions), jnp.asarray(init), jnp.float32(0.1), jnp.float32(FG_THRESHOLD))
+  out = {"transitions_bytes": int(transitions.astype(np.float32).nbytes)}
+  for fork_at in ("centroid", "segment"):
+    fn = jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True, stop_at=None))
+    cost = _analysis(fn.lower(*args).compile())
+    cost["memory_bound_robots_per_s"] = bandwidth_gbs * 1e9 / cost["bytes_accessed"]
+    cost["bytes_per_transition_byte"] = cost["bytes_accessed"] / out["transitions_bytes"]
+    out[fork_at] = cost
+  return out
+
+
+def model_cost(tflops: float) -> dict:
+  config = configs.get_config("paper").model
+  params = jax.eval_shape(lambda key: network.init_params(config, key), jax.random.key(0))
+  state = jax.eval_shape(lambda: incremental.init_stream(config))
+  frame = jax.ShapeDtypeStruct((*config.image_size, 3), jnp.uint8)
+  window = _analysis(jax.jit(lambda p, s: incremental.window_logits(p, s, config=config, unroll=True))
+                     .lower(params, state).compile())
+  encode = _analysis(jax.jit(lambda p, f: incremental.encode_frame(p, f, config=config)).lower(params, frame).compile())
+  return {"window_logits": window, "encode_frame": encode,
+          "compute_bound_robots_per_s": tflops * 1e12 / (window["flops"] + encode["flops"])}
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--bandwidth-gbs", type=float, default=3350.0, help="memory bandwidth for the bound (GB/s)")
+  parser.add_argument("--tflops", type=float, default=989.0, help="FLOP rate for the bound (TFLOP/s)")
+  parser.add_argument("--skip-model", action="store_true", help="the decoder only")
+  parser.add_argument("--out", type=Path, default=None)
+  args = parser.parse_args(argv)
+  results = {**provenance.header(), "backend": jax.default_backend(),
+             "sizes": dict(height=64, width=64, length=20, k=5), "bandwidth_gbs": args.bandwidth_gbs,
+             "tflops": args.tflops, "decoder": decoder_cost(64, 64, 20, 5, args.bandwidth_gbs)}
+  if not args.skip_model:
+    results["model"] = model_cost(args.tflops)
+  results["note"] = ("XLA cost analysis of compiled (not run) programs on this backend; unrolled so every step "
+                     "counts. memory_bound_robots_per_s = bandwidth / bytes_accessed; "
+                     "compute_bound_robots_per_s = tflops / (window_logits + encode_frame flops)")
+  out = args.out or Path(__file__).resolve().parent / "results" / f"decoder_cost_{provenance.device_slug()}.json"
+  out.parent.mkdir(parents=True, exist_ok=True)
+  fileio.write_json(out, results)
+  for fork_at in ("centroid", "segment"):
+    d = results["decoder"][fork_at]
+    print(f"decoder {fork_at}: {d['bytes_accessed'] / 1e6:.0f} MB per robot "
+          f"({d['bytes_per_transition_byte']:.1f}x the transitions): at most {d['memory_bound_robots_per_s']:.0f} robots/s")
+  if "model" in results:
+    m = results["model"]
+    print(f"model: {m['window_logits']['flops'] / 1e9:.1f} GFLOP window + {m['encode_frame']['flops'] / 1e9:.2f} "
+          f"encode per robot: at most {m['compute_bound_robots_per_s']:.0f} robots/s at {args.tflops:.0f} TFLOP/s")
+  print(f"wrote {out}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
