@@ -42,3 +42,10 @@ def write_results(path: str, results: dict) -> None:
   os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
   fileio.write_json(path, results)
   print(f"wrote {path}")
+
+
+def cost_analysis(compiled) -> dict:
+  """``bytes_accessed`` and ``flops`` of a compiled program (XLA's estimate; a loop body counts once)."""
+  analysis = compiled.cost_analysis()
+  analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
+  return {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}

@@ -13,11 +13,16 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import sys
 import tempfile
 import time
+from pathlib import Path
 
-from benchmarks import common
-from sats_jax.data import generate as G
+# Runnable as `python benchmarks/<name>.py` from anywhere: the repo root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import common  # noqa: E402
+from sats_jax.data import generate as G  # noqa: E402
 
 
 def timed_generate(config, root) -> tuple[float, dict, dict]:
@@ -41,7 +46,7 @@ def main():
                            shard_size=256)
     first_s, _, first_parts = timed_generate(cfg, f"{tmp}/first")
     steady_s, stats, steady_parts = timed_generate(cfg, f"{tmp}/second")
-    size_mb = sum(p.stat().st_size for p in __import__("pathlib").Path(f"{tmp}/second").iterdir()) / 1e6
+    size_mb = sum(p.stat().st_size for p in Path(f"{tmp}/second").iterdir()) / 1e6
     cpu_cfg = G.GenerateConfig(dataset="gm", instances=args.cpu_instances, backend="cpu", shard_size=256)
     cpu_s, cpu_stats, _ = timed_generate(cpu_cfg, f"{tmp}/cpu")
   finally:

@@ -29,15 +29,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sats_jax import fileio, provenance
-from sats_jax.decode import FG_THRESHOLD, beam, synthetic
-from sats_jax.model import configs, incremental, network
+# Runnable as `python benchmarks/<name>.py` from anywhere: the repo root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-
-def _analysis(compiled) -> dict:
-  analysis = compiled.cost_analysis()
-  analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
-  return {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}
+from benchmarks import common  # noqa: E402
+from sats_jax import fileio, provenance  # noqa: E402
+from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # noqa: E402
+from sats_jax.model import configs, incremental, network  # noqa: E402
 
 
 def decoder_cost(height: int, width: int, length: int, k: int, bandwidth_gbs: float) -> dict:
@@ -47,7 +45,7 @@ def decoder_cost(height: int, width: int, length: int, k: int, bandwidth_gbs: fl
   out = {"transitions_bytes": int(transitions.astype(np.float32).nbytes)}
   for fork_at in ("centroid", "segment"):
     fn = jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True, stop_at=None))
-    cost = _analysis(fn.lower(*args).compile())
+    cost = common.cost_analysis(fn.lower(*args).compile())
     cost["memory_bound_robots_per_s"] = bandwidth_gbs * 1e9 / cost["bytes_accessed"]
     cost["bytes_per_transition_byte"] = cost["bytes_accessed"] / out["transitions_bytes"]
     out[fork_at] = cost
@@ -59,9 +57,9 @@ def model_cost(tflops: float) -> dict:
   params = jax.eval_shape(lambda key: network.init_params(config, key), jax.random.key(0))
   state = jax.eval_shape(lambda: incremental.init_stream(config))
   frame = jax.ShapeDtypeStruct((*config.image_size, 3), jnp.uint8)
-  window = _analysis(jax.jit(lambda p, s: incremental.window_logits(p, s, config=config, unroll=True))
+  window = common.cost_analysis(jax.jit(lambda p, s: incremental.window_logits(p, s, config=config, unroll=True))
                      .lower(params, state).compile())
-  encode = _analysis(jax.jit(lambda p, f: incremental.encode_frame(p, f, config=config)).lower(params, frame).compile())
+  encode = common.cost_analysis(jax.jit(lambda p, f: incremental.encode_frame(p, f, config=config)).lower(params, frame).compile())
   return {"window_logits": window, "encode_frame": encode,
           "compute_bound_robots_per_s": tflops * 1e12 / (window["flops"] + encode["flops"])}
 

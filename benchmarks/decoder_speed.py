@@ -54,12 +54,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sats_jax import fileio
-from sats_jax import provenance
-from sats_jax.assist import predictor, streaming
-from sats_jax.actions import ACTION_INDEX
-from sats_jax.decode import FG_THRESHOLD, beam, decode, decode_batch, decode_reference, synthetic
-from sats_jax.model import configs, incremental, network
+# Runnable as `python benchmarks/<name>.py` from anywhere: the repo root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import common  # noqa: E402
+from sats_jax import fileio  # noqa: E402
+from sats_jax import provenance  # noqa: E402
+from sats_jax.assist import predictor, streaming  # noqa: E402
+from sats_jax.actions import ACTION_INDEX  # noqa: E402
+from sats_jax.decode import FG_THRESHOLD, beam, decode, decode_batch, decode_reference, synthetic  # noqa: E402
+from sats_jax.model import configs, incremental, network  # noqa: E402
 
 PARTS = ("decoder", "e2e")
 FULL = dict(height=64, width=64, length=20, k=5, robots=(64, 1024),
@@ -103,11 +107,9 @@ BANDWIDTH_GBS = {"nvidia_h100_80gb_hbm3": 3350.0, "nvidia_h200": 4800.0}   # HBM
 def _cost(fn, *args) -> dict:
   """XLA's cost analysis of ``fn`` compiled for ``args``: bytes accessed, flops, and the memory bound."""
   try:
-    analysis = fn.lower(*args).compile().cost_analysis()
+    out = common.cost_analysis(fn.lower(*args).compile())
   except Exception as e:  # pylint: disable=broad-except   # not every backend/version has it
     return {"cost_error": str(e)[:200]}
-  analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
-  out = {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}
   bandwidth = BANDWIDTH_GBS.get(provenance.device_slug())
   if bandwidth and out["bytes_accessed"]:
     out["memory_bound_robots_per_s"] = bandwidth * 1e9 / out["bytes_accessed"]

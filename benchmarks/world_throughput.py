@@ -13,18 +13,23 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks import common
-from sats_jax import actions as A
-from sats_jax.world import camera as K
-from sats_jax.world import scene as S
-from sats_jax.world.c_world import CWorld
-from sats_jax.world.mjx_world import MjxWorld
+# Runnable as `python benchmarks/<name>.py` from anywhere: the repo root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import common  # noqa: E402
+from sats_jax import actions as A  # noqa: E402
+from sats_jax.world import camera as K  # noqa: E402
+from sats_jax.world import scene as S  # noqa: E402
+from sats_jax.world.c_world import CWorld  # noqa: E402
+from sats_jax.world.mjx_world import MjxWorld  # noqa: E402
 
 # R and L alternate so the carriage never clamps; G/D exercise the magnet and the contacts.
 SCRIPT = "GRLRLBFBFD"
