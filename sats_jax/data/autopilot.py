@@ -6,15 +6,17 @@ not recorded: the world is reset between sequences, so every episode starts
 from the same place, and the return (a homing move in the paper) carries no
 information about the operator's intent.
 
-``rollout_batch`` is one jitted function of the MJX world: ``vmap`` over
-episodes, ``lax.scan`` over the (padded) steps, rendering a frame before each
-action and one after the last (the scan runs T + 1 steps, the last one's
-action padding, so the renderer is in the program once).  Steps past an episode's length hold the state
+``rollout_batch`` runs two jitted programs of the MJX world (``Rollout``):
+the physics (``vmap`` over episodes, ``lax.scan`` over the padded steps plus
+one, the last one's action padding) records the poses of every frame, a frame
+before each action and one after the last; the renderer then films them.
+Both compile at once on the first call.  Steps past an episode's length hold the state
 (padding).  ``rollout_cpu`` is the MuJoCo C fallback with the same output.
 """
 
 from __future__ import annotations
 
+from concurrent import futures
 import dataclasses
 import functools
 
@@ -153,39 +155,92 @@ def scene_positions(sm) -> np.ndarray:
   return np.asarray(sm.model.qpos0[sm.object_qpos[:, None] + np.arange(3)], np.float32)
 
 
+class Rollout:
+  """The batched rollout of an ``MjxWorld`` and camera: two jitted programs, compiled at once.
+
+  ``physics(ep)`` scans the (padded) script and returns, per episode and
+  frame, the geom poses, the object poses and the clock (the frame's time
+  since the episode started); ``film(...)`` renders those frames, one time
+  step of the whole batch at a time (``lax.map`` over time, ``vmap`` over
+  episodes: the memory of one frame per episode in flight, as before).
+
+  Why two programs: on the first call both are compiled, the physics on a
+  worker thread while this one lowers and compiles the renderer (XLA's compile
+  runs outside the GIL), so a fresh process waits for the longer of the two
+  compiles, not their sum.  The frames are the same as one program's.
+  """
+
+  def __init__(self, world, cam: K.CameraConfig, real_look: bool = False):
+    self.world, self.cam, self.real_look = world, cam, real_look
+    self._tables = K.geom_tables(world.sm)
+    self._textures = jnp.asarray(K.make_backgrounds())
+    self._compiled: dict = {}
+
+  def _physics(self, ep):
+    world = self.world
+
+    def one(ep):
+      state = world.reset(jax.random.key(0), ep["positions"])
+
+      def body(carry, x):
+        # The state after i actions (frame i), then action i; the last step's action is padding.
+        st, clock = carry
+        a, t, i = x
+        frame = (*world.geom_poses(st), world.object_poses(st), clock)
+        new, _ = world.step(st, a, t)
+        keep = i < ep["length"]
+        st = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new, st)
+        return (st, clock + jnp.where(keep, t, 0.0)), frame
+
+      actions = jnp.concatenate([ep["actions"], jnp.zeros((1,), ep["actions"].dtype)])
+      taus = jnp.concatenate([ep["tau"], jnp.ones((1,), ep["tau"].dtype)])
+      xs = (actions, taus, jnp.arange(actions.shape[0]))
+      _, frames = jax.lax.scan(body, (state, jnp.float32(0.0)), xs)
+      return frames
+
+    return jax.vmap(one)({key: ep[key] for key in ("positions", "actions", "tau", "length")})
+
+  def _film(self, xpos, xmat, clock, yaw, bg, look):
+    """Frames [B, T+1] of poses -> (rgb [B, T+1, H, W, 3], seg [B, T+1, H, W])."""
+
+    def one(xpos, xmat, clock, yaw, bg, look):
+      frame_look = None if look is None else look.replace(time=clock)
+      img = K.render(self._tables, xpos, xmat, self.cam, yaw, self._textures[bg], frame_look)
+      return img["rgb"], img["seg"]
+
+    def at_time(x):   # one time step of every episode
+      xpos_t, xmat_t, clock_t = x
+      return jax.vmap(one)(xpos_t, xmat_t, clock_t, yaw, bg, look)
+
+    time_major = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), (xpos, xmat, clock))
+    rgb, seg = jax.lax.map(at_time, time_major)
+    return jnp.swapaxes(rgb, 0, 1), jnp.swapaxes(seg, 0, 1)
+
+  def _compile(self, ep):
+    """Both programs for ``ep``'s shapes, compiled concurrently (cached per shapes)."""
+    key = (str(jax.tree_util.tree_structure(ep)),
+           tuple((np.shape(x), np.asarray(x).dtype.str) for x in jax.tree.leaves(ep)))
+    if key not in self._compiled:
+      traced = jax.jit(self._physics).trace(ep)
+      with futures.ThreadPoolExecutor(1) as pool:
+        physics = pool.submit(lambda: traced.lower().compile())
+        xpos, xmat, _, clock = traced.out_info
+        film = jax.jit(self._film).lower(xpos, xmat, clock, ep["yaw"], ep["bg"], ep.get("look")).compile()
+        self._compiled[key] = (physics.result(), film)
+    return self._compiled[key]
+
+  def __call__(self, ep):
+    """ep (``pad_batch``'s dict) -> (rgb [B, T+1, H, W, 3], seg [B, T+1, H, W], poses [B, T+1, n_obj, 7])."""
+    physics, film = self._compile(ep)
+    xpos, xmat, poses, clock = physics(ep)
+    rgb, seg = film(xpos, xmat, clock, ep["yaw"], ep["bg"], ep.get("look"))
+    return rgb, seg, poses
+
+
 @functools.lru_cache(maxsize=None)
-def make_rollout(world, cam: K.CameraConfig, real_look: bool = False):
-  """The jitted batched rollout for an ``MjxWorld`` and camera (cached per triple)."""
-  tables = K.geom_tables(world.sm)
-  textures = jnp.asarray(K.make_backgrounds())
-
-  def film(state, yaw, bg, look):
-    img = K.render(tables, *world.geom_poses(state), cam, yaw, textures[bg], look)
-    return img["rgb"], img["seg"], world.object_poses(state)
-
-  def one(ep):
-    look = ep.get("look")
-    state = world.reset(jax.random.key(0), ep["positions"])
-
-    def body(carry, x):
-      # Film the state after i actions, then take action i: one render in the
-      # program (filming the first frame outside the scan compiled it twice).
-      st, clock = carry
-      a, t, i = x
-      frame = film(st, ep["yaw"], ep["bg"], None if look is None else look.replace(time=clock))
-      new, _ = world.step(st, a, t)
-      keep = i < ep["length"]
-      st = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new, st)
-      return (st, clock + jnp.where(keep, t, 0.0)), frame
-
-    # T + 1 frames: the last step's action is padding (i >= length holds the state).
-    actions = jnp.concatenate([ep["actions"], jnp.zeros((1,), ep["actions"].dtype)])
-    taus = jnp.concatenate([ep["tau"], jnp.ones((1,), ep["tau"].dtype)])
-    xs = (actions, taus, jnp.arange(actions.shape[0]))
-    _, frames = jax.lax.scan(body, (state, jnp.float32(0.0)), xs)
-    return frames
-
-  return jax.jit(jax.vmap(one))
+def make_rollout(world, cam: K.CameraConfig, real_look: bool = False) -> Rollout:
+  """The batched rollout for an ``MjxWorld`` and camera (cached per triple)."""
+  return Rollout(world, cam, real_look)
 
 
 def rollout_batch(world, cam, batch: list[Instance], length: int):
