@@ -77,7 +77,9 @@ def main(argv=None) -> int:
   if not args.skip_model:
     results["model"] = model_cost(args.tflops)
   results["note"] = ("XLA cost analysis of compiled (not run) programs on this backend; unrolled so every step "
-                     "counts. memory_bound_robots_per_s = bandwidth / bytes_accessed; "
+                     "counts. bytes_accessed counts each fusion's operands whole (a gather of a few rows counts "
+                     "its whole source), so it can overstate the traffic, and memory_bound_robots_per_s = "
+                     "bandwidth / bytes_accessed is then no bound (the H200 measured 5,268 robots/s batched). "
                      "compute_bound_robots_per_s = tflops / (window_logits + encode_frame flops)")
   out = args.out or Path(__file__).resolve().parent / "results" / f"decoder_cost_{provenance.device_slug()}.json"
   out.parent.mkdir(parents=True, exist_ok=True)
@@ -85,7 +87,8 @@ def main(argv=None) -> int:
   for fork_at in ("centroid", "segment"):
     d = results["decoder"][fork_at]
     print(f"decoder {fork_at}: {d['bytes_accessed'] / 1e6:.0f} MB per robot "
-          f"({d['bytes_per_transition_byte']:.1f}x the transitions): at most {d['memory_bound_robots_per_s']:.0f} robots/s")
+          f"({d['bytes_per_transition_byte']:.1f}x the transitions; gathers counted whole, an overcount): "
+          f"bandwidth / bytes = {d['memory_bound_robots_per_s']:.0f} robots/s")
   if "model" in results:
     m = results["model"]
     print(f"model: {m['window_logits']['flops'] / 1e9:.1f} GFLOP window + {m['encode_frame']['flops'] / 1e9:.2f} "
