@@ -187,7 +187,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
                                  if best_batch is not None and 1024 in batches else None),
       "cost_note": ("bytes_accessed / flops: XLA's cost analysis of the compiled one-robot decoder with every step "
                     "inlined (a loop body is counted once, so only unroll_all gives the whole); "
-                    "memory_bound_robots_per_s = the device's memory bandwidth (--bandwidth-gbs) / bytes_accessed"),
+                    "memory_bound_robots_per_s = the device's HBM bandwidth (BANDWIDTH_GBS) / bytes_accessed; "
+                    "bytes_accessed counts a gather's whole operand, so it can overstate the traffic and that "
+                    "figure is then no bound"),
       "sizes": dict(height=sizes["height"], width=sizes["width"], length=sizes["length"], k=k,
                     eps=eps, beam_per_state=k, states=10),
       "jax_p50_ms": _ms(jax_times, 50),
