@@ -48,8 +48,8 @@ JOBS = [  # (letters, meta)
 ]
 
 
-def write_all(out, jobs=JOBS, shard_size=2):
-  with S.DatasetWriter(out, "gm", (H, W), shard_size=shard_size) as writer:
+def write_all(out, jobs=JOBS, shard_size=2, **writer_options):
+  with S.DatasetWriter(out, "gm", (H, W), shard_size=shard_size, **writer_options) as writer:
     for k, (letters, meta) in enumerate(jobs):
       writer.add(make_episode(letters, seed=k), meta)
   return out
@@ -133,13 +133,7 @@ def test_writer_exception_keeps_queued_episodes(tmp_path):
 
 def test_thread_pool_writes_the_same_bytes(tmp_path):
   """workers > 1 only changes when shards are written: same files, same manifest, same order."""
-  def write(out, workers):
-    with S.DatasetWriter(out, "gm", (H, W), shard_size=2, workers=workers) as writer:
-      for k, (letters, meta) in enumerate(JOBS):
-        writer.add(make_episode(letters, seed=k), meta)
-    return out
-
-  one, pool = write(tmp_path / "one", 1), write(tmp_path / "pool", 3)
+  one, pool = write_all(tmp_path / "one", workers=1), write_all(tmp_path / "pool", workers=3)
   names = sorted(p.name for p in one.iterdir())
   assert names == sorted(p.name for p in pool.iterdir()) == [
       "manifest.json", "shard_00000.npz", "shard_00001.npz", "shard_00002.npz"]
@@ -150,10 +144,8 @@ def test_thread_pool_writes_the_same_bytes(tmp_path):
 
 def test_shards_are_plain_npz_at_the_chosen_level(tmp_path):
   default = write_all(tmp_path / "default", shard_size=5)
-  with S.DatasetWriter(tmp_path / "level9", "gm", (H, W), shard_size=5, compresslevel=9) as writer:
-    for k, (letters, meta) in enumerate(JOBS):
-      writer.add(make_episode(letters, seed=k), meta)
-  with np.load(default / "shard_00000.npz") as a, np.load(tmp_path / "level9" / "shard_00000.npz") as b:
+  level9 = write_all(tmp_path / "level9", shard_size=5, compresslevel=9)
+  with np.load(default / "shard_00000.npz") as a, np.load(level9 / "shard_00000.npz") as b:
     assert sorted(a.files) == sorted(b.files)
     for name in a.files:
       np.testing.assert_array_equal(a[name], b[name])
@@ -175,9 +167,7 @@ def test_failed_shard_write_stops_the_commits(tmp_path, monkeypatch):
   monkeypatch.setattr(S, "_write_shard", flaky)
   out = tmp_path / "ds"
   with pytest.raises(OSError, match="disk full"):
-    with S.DatasetWriter(out, "gm", (H, W), shard_size=1, workers=2) as writer:
-      for k, (letters, meta) in enumerate(JOBS):
-        writer.add(make_episode(letters, seed=k), meta)
+    write_all(out, shard_size=1, workers=2)
   ds = S.load_dataset(out)
   assert ds.keys == [S.episode_key(JOBS[0][1])] and not ds.complete
   monkeypatch.setattr(S, "_write_shard", real)
