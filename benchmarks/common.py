@@ -44,8 +44,18 @@ def write_results(path: str, results: dict) -> None:
   print(f"wrote {path}")
 
 
-def cost_analysis(compiled) -> dict:
-  """``bytes_accessed`` and ``flops`` of a compiled program (XLA's estimate; a loop body counts once)."""
+# HBM peak bandwidth by device slug, GB/s (datasheets).
+BANDWIDTH_GBS = {"nvidia_h100_80gb_hbm3": 3350.0, "nvidia_h200": 4800.0}
+
+
+def cost_analysis(compiled, bandwidth_gbs: float | None = None) -> dict:
+  """``bytes_accessed`` and ``flops`` of a compiled program (XLA's estimate; a loop body counts once).
+
+  With ``bandwidth_gbs`` also ``memory_bound_robots_per_s`` = bandwidth / bytes (one robot per program).
+  """
   analysis = compiled.cost_analysis()
   analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
-  return {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}
+  out = {"bytes_accessed": float(analysis.get("bytes accessed", 0.0)), "flops": float(analysis.get("flops", 0.0))}
+  if bandwidth_gbs and out["bytes_accessed"]:
+    out["memory_bound_robots_per_s"] = bandwidth_gbs * 1e9 / out["bytes_accessed"]
+  return out

@@ -45,8 +45,7 @@ def decoder_cost(height: int, width: int, length: int, k: int, bandwidth_gbs: fl
   out = {"transitions_bytes": int(transitions.astype(np.float32).nbytes)}
   for fork_at in ("centroid", "segment"):
     fn = jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True, stop_at=None))
-    cost = common.cost_analysis(fn.lower(*args).compile())
-    cost["memory_bound_robots_per_s"] = bandwidth_gbs * 1e9 / cost["bytes_accessed"]
+    cost = common.cost_analysis(fn.lower(*args).compile(), bandwidth_gbs)
     cost["bytes_per_transition_byte"] = cost["bytes_accessed"] / out["transitions_bytes"]
     out[fork_at] = cost
   return out
@@ -66,7 +65,8 @@ def model_cost(tflops: float) -> dict:
 
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--bandwidth-gbs", type=float, default=3350.0, help="memory bandwidth for the bound (GB/s)")
+  parser.add_argument("--bandwidth-gbs", type=float, default=common.BANDWIDTH_GBS["nvidia_h100_80gb_hbm3"],
+                      help="memory bandwidth for the bound (GB/s; default an H100's)")
   parser.add_argument("--tflops", type=float, default=989.0, help="FLOP rate for the bound (TFLOP/s)")
   parser.add_argument("--skip-model", action="store_true", help="the decoder only")
   parser.add_argument("--out", type=Path, default=None)

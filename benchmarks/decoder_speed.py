@@ -101,19 +101,12 @@ def _tile(pool: jax.Array, robots: int) -> jax.Array:
   return batch if batch.shape[0] == robots else batch[:robots]
 
 
-BANDWIDTH_GBS = {"nvidia_h100_80gb_hbm3": 3350.0, "nvidia_h200": 4800.0}   # HBM peak, GB/s (datasheets)
-
-
 def _cost(fn, *args) -> dict:
   """XLA's cost analysis of ``fn`` compiled for ``args``: bytes accessed, flops, and the memory bound."""
   try:
-    out = common.cost_analysis(fn.lower(*args).compile())
+    return common.cost_analysis(fn.lower(*args).compile(), common.BANDWIDTH_GBS.get(provenance.device_slug()))
   except Exception as e:  # pylint: disable=broad-except   # not every backend/version has it
     return {"cost_error": str(e)[:200]}
-  bandwidth = BANDWIDTH_GBS.get(provenance.device_slug())
-  if bandwidth and out["bytes_accessed"]:
-    out["memory_bound_robots_per_s"] = bandwidth * 1e9 / out["bytes_accessed"]
-  return out
 
 
 def _ms(times: np.ndarray, q: float) -> float:
@@ -187,7 +180,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
                                  if best_batch is not None and 1024 in batches else None),
       "cost_note": ("bytes_accessed / flops: XLA's cost analysis of the compiled one-robot decoder with every step "
                     "inlined (a loop body is counted once, so only unroll_all gives the whole); "
-                    "memory_bound_robots_per_s = the device's HBM bandwidth (BANDWIDTH_GBS) / bytes_accessed; "
+                    "memory_bound_robots_per_s = the device's HBM bandwidth (common.BANDWIDTH_GBS) / bytes_accessed; "
                     "bytes_accessed counts a gather's whole operand, so it can overstate the traffic and that "
                     "figure is then no bound"),
       "sizes": dict(height=sizes["height"], width=sizes["width"], length=sizes["length"], k=k,

@@ -45,6 +45,10 @@ collect() {
   return 0
 }
 
+slug() {   # the device as a file-name part (sats_jax.provenance.device_slug)
+  python -c 'from sats_jax import provenance as p; print(p.device_slug())'
+}
+
 bundles() {   # one process per dataset on the one GPU (the small model leaves it mostly idle)
   local d
   for d in gm wb pb; do
@@ -76,29 +80,28 @@ case "$part" in
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --repeats 2 \
-      --out "benchmarks/results/world_throughput_gm_physics_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
+      --out "benchmarks/results/world_throughput_gm_physics_$(slug).json"
     # A compile probe: the same generation without XLA's GPU autotuning (a flag, not a default).
     XLA_FLAGS="--xla_gpu_autotune_level=0" step 80 dataset_generation_autotune0 python benchmarks/dataset_generation.py \
-      --out "benchmarks/results/dataset_generation_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())')_autotune0.json"
+      --out "benchmarks/results/dataset_generation_$(slug)_autotune0.json"
     ;;
   latency)   # #5: the e2e step's variants and breakdown, then the same step under other command-buffer settings
-    slug="$(python -c 'from sats_jax import provenance as p; print(p.device_slug())')"
     step 300 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64,1024 --chunk 256 \
-      --out "benchmarks/results/decoder_e2e_${slug}.json"
+      --out "benchmarks/results/decoder_e2e_$(slug).json"
     XLA_FLAGS="--xla_gpu_enable_command_buffer=" step 90 e2e_no_command_buffer python benchmarks/decoder_speed.py \
-      --parts e2e --e2e-single-only --out "benchmarks/results/decoder_e2e_${slug}_no_command_buffer.json"
+      --parts e2e --e2e-single-only --out "benchmarks/results/decoder_e2e_$(slug)_no_command_buffer.json"
     XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
       step 90 e2e_command_buffer_while python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-      --out "benchmarks/results/decoder_e2e_${slug}_command_buffer_while.json"
+      --out "benchmarks/results/decoder_e2e_$(slug)_command_buffer_while.json"
     ;;
   confirm)   # what one short H100 lease can show, most important first (render at 131072 ran past 110 s)
     step 70 dataset_generation python benchmarks/dataset_generation.py
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --repeats 2 \
-      --out "benchmarks/results/world_throughput_gm_physics_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
+      --out "benchmarks/results/world_throughput_gm_physics_$(slug).json"
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
-      --out "benchmarks/results/decoder_e2e_$(python -c 'from sats_jax import provenance as p; print(p.device_slug())').json"
+      --out "benchmarks/results/decoder_e2e_$(slug).json"
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \

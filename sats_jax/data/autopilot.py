@@ -170,8 +170,8 @@ class Rollout:
   compiles, not their sum.  The frames are the same as one program's.
   """
 
-  def __init__(self, world, cam: K.CameraConfig, real_look: bool = False):
-    self.world, self.cam, self.real_look = world, cam, real_look
+  def __init__(self, world, cam: K.CameraConfig):
+    self.world, self.cam = world, cam
     self._tables = K.geom_tables(world.sm)
     self._textures = jnp.asarray(K.make_backgrounds())
     self._compiled: dict = {}
@@ -238,15 +238,16 @@ class Rollout:
 
 
 @functools.lru_cache(maxsize=None)
-def make_rollout(world, cam: K.CameraConfig, real_look: bool = False) -> Rollout:
-  """The batched rollout for an ``MjxWorld`` and camera (cached per triple)."""
-  return Rollout(world, cam, real_look)
+def make_rollout(world, cam: K.CameraConfig) -> Rollout:
+  """The batched rollout for an ``MjxWorld`` and camera (cached per pair; with the real look or
+  without, its programs are compiled per ``ep`` structure)."""
+  return Rollout(world, cam)
 
 
 def rollout_batch(world, cam, batch: list[Instance], length: int):
   """Rolls out and films ``batch`` on the MJX world.  Returns a list of episode dicts."""
   ep = pad_batch(batch, length, scene_positions(world.sm))
-  fn = make_rollout(world, cam, "look" in ep)
+  fn = make_rollout(world, cam)
   rgb, seg, poses = jax.device_get(fn(ep))
   return [_episode(inst, rgb[k], seg[k], poses[k]) for k, inst in enumerate(batch)]
 

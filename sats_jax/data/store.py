@@ -485,9 +485,6 @@ class DatasetWriter:
     if not 0 <= int(compresslevel) <= 9:
       raise ValueError(f"compresslevel must be 0..9, got {compresslevel}")
     self.compresslevel = int(compresslevel)
-    self._pool = futures.ThreadPoolExecutor(workers, thread_name_prefix="shard") if workers > 1 else None
-    self._inflight: collections.deque = collections.deque()   # (file, future, pending), in shard order
-    self._max_inflight = 2 * workers
     self.root = Path(out_dir)
     self.image_size = _image_size(image_size)
     self.shard_size = int(shard_size)
@@ -518,6 +515,9 @@ class DatasetWriter:
     _commit(self.root, self.manifest)
     self._done = {tuple(e["key"]) for e in self.manifest["episodes"]}
     self._queued: set[tuple[str, int]] = set()   # added, not yet committed (pending or on the pool)
+    self._pool = futures.ThreadPoolExecutor(workers, thread_name_prefix="shard") if workers > 1 else None
+    self._inflight: collections.deque = collections.deque()   # (file, future, pending), in shard order
+    self._max_inflight = 2 * workers
 
   def _remove_debris(self) -> None:
     listed = {s["file"] for s in self.manifest["shards"]}

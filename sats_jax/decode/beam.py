@@ -361,6 +361,12 @@ def check_fork_at(fork_at) -> None:
     raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
 
 
+def _static_options(fork_at, unroll, stop_at) -> dict:
+  """The checked static options shared by ``decode`` and ``decode_batch``."""
+  check_fork_at(fork_at)
+  return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at))
+
+
 def _scalars(eps, fg_threshold):
   # Arrays of one dtype, so that a Python float, a NumPy scalar or a new value
   # never starts a new trace.
@@ -400,11 +406,10 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
     ``waypoints [k, L, 2]`` and ``valid [k]``.
   """
   beam = check_inputs(jnp.shape(transitions), jnp.shape(init_states), k, beam_per_state)
-  check_fork_at(fork_at)
+  options = _static_options(fork_at, unroll, stop_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                     eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll),
-                     stop_at=check_stop_at(stop_at))
+                     eps, fg_threshold, k=k, beam_per_state=beam, **options)
 
 
 def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
@@ -425,8 +430,7 @@ def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_stat
     raise ValueError(f"decode_batch wants [B, L, H, W, S, S] and [B, H, W, S], got "
                      f"{jnp.shape(transitions)} and {jnp.shape(init_states)}")
   beam = check_inputs(jnp.shape(transitions)[1:], jnp.shape(init_states)[1:], k, beam_per_state)
-  check_fork_at(fork_at)
+  options = _static_options(fork_at, unroll, stop_at)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                      eps, fg_threshold, k=k, beam_per_state=beam, fork_at=fork_at, unroll=check_unroll(unroll),
-                     stop_at=check_stop_at(stop_at))
+                      eps, fg_threshold, k=k, beam_per_state=beam, **options)
