@@ -18,8 +18,8 @@ order they were added: ``key`` [sequence_type, instance], ``shard``,
 ``stats`` (``summarize`` of the episodes).
 
 A shard is a plain npz file (``np.load`` reads it; deflate level
-``compresslevel``, 3 by default: 2.2x faster than ``np.savez_compressed``'s 6
-and 1.5x the size) of
+``compresslevel``, 3 by default: faster than ``np.savez_compressed``'s 6, and
+larger: the full gm dataset is 39 MB instead of 27) of
 ``n`` episodes, each array concatenated along time; episode ``k`` of
 ``actions`` int8 [sum T] and ``tau`` float32 [sum T] is ``[ao[k]:ao[k+1]]``
 with ``ao = action_offsets`` int64 [n+1]; of ``rgb`` uint8 [sum T+1, H, W, 3],
