@@ -161,8 +161,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           transitions, init, jnp.float32(eps), jnp.float32(FG_THRESHOLD)))
   best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/"))[1]
   best_batch = None
-  # The unrolled decoder batched too: opt-in, since XLA took over 2 minutes to compile it for 1024
-  # robots on an H100 (session 5: "Very slow compile" of jit__decode_many; the step was killed).
+  # The unrolled decoder batched too: opt-in.  Session 5 saw "Very slow compile" of jit__decode_many
+  # here on an H100 and blamed unroll; session 6's bisect on the H100 put it on the backtrack of
+  # commit 1d1dd0d (reverted), so this variant's compile time on a GPU is still unmeasured.
   if batched_unroll and 1024 in sizes["robots"]:
     batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))

@@ -286,23 +286,20 @@ def _best(beam: Beam, k: int):
 
 
 def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
-  """Follows parent pointers from the final entries back to step 0.
+  """Follows parent pointers from the final entries back to step 0."""
 
-  The pointer chase touches only the [E] parent indices (a chain of tiny
-  gathers, unrolled); the images and waypoints of every step are then
-  gathered at once, instead of one image gather per step of the chase.
-  """
+  def back(entry, trace: StepTrace):
+    out = (entry // beam_per_state, gather_beams(trace.images, entry, axis=-1),
+           gather_beams(trace.waypoints, entry, axis=0))
+    return gather_beams(trace.parent, entry, axis=0), out
 
-  def back(entry, parent):
-    return gather_beams(parent, entry, axis=0), entry
-
-  first, entries = jax.lax.scan(back, index, steps.parent, reverse=True, unroll=True)   # [k], [L - 1, k]
-  actions = jnp.concatenate([first[None], entries], 0).T // beam_per_state            # [k, L]
-  images = jnp.concatenate([gather_beams(root.images, first, axis=-1)[None],
-                            jnp.take_along_axis(steps.images, entries[:, None, None, :], axis=-1, mode="clip")], 0)
-  waypoints = jnp.concatenate([gather_beams(root.waypoints, first, axis=0)[None],
-                               jnp.take_along_axis(steps.waypoints, entries[..., None], axis=1, mode="clip")], 0)
-  return actions, images.transpose(3, 0, 1, 2), waypoints.transpose(1, 0, 2)   # [k, L], [k, L, H, W], [k, L, 2]
+  entry, (actions, images, waypoints) = jax.lax.scan(back, index, steps, reverse=True)
+  first = (entry // beam_per_state, gather_beams(root.images, entry, axis=-1),
+           gather_beams(root.waypoints, entry, axis=0))
+  actions = jnp.concatenate([first[0][None], actions], 0).T                  # [k, L]
+  images = jnp.concatenate([first[1][None], images], 0).transpose(3, 0, 1, 2)  # [k, L, H, W]
+  waypoints = jnp.concatenate([first[2][None], waypoints], 0).transpose(1, 0, 2)  # [k, L, 2]
+  return actions, images, waypoints
 
 
 def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
