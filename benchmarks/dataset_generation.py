@@ -1,8 +1,12 @@
 """Dataset generation time: the full ``gm`` dataset (22 types x 100 instances) at 64x64, written.
 
-Runs ``sats_jax.data.generate`` twice on the MJX backend: the first run
-includes the compile of the batched rollout, the second is the steady state
-(the target: <= 30 s on one H100, writing included).  Then the MuJoCo C backend
+First ``sats generate`` in two fresh processes sharing an empty persistent
+compilation cache (``cli_cold_cache_s``: what the first run on a machine
+costs, compile included; ``cli_warm_cache_s``: every later run).  Then
+``sats_jax.data.generate`` twice in this process on the MJX backend, without
+the persistent cache: the first run includes the compile of the batched
+rollout, the second is the steady state (the target: <= 30 s on one H100,
+writing included).  Then the MuJoCo C backend
 on a slice (``--cpu-instances`` per type) for comparison, extrapolated per
 episode to the full size and labelled as such.  Writes
 ``benchmarks/results/dataset_generation_<device>.json``.
@@ -13,13 +17,15 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 # Runnable as `python benchmarks/<name>.py` from anywhere: the repo root on the path.
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
 from benchmarks import common  # noqa: E402
 from sats_jax.data import generate as G  # noqa: E402
@@ -33,15 +39,45 @@ def timed_generate(config, root) -> tuple[float, dict, dict]:
   return time.perf_counter() - t0, stats, {k: round(v, 2) for k, v in parts.items()}
 
 
+def cli_runs(args, tmp) -> dict:
+  """``sats generate`` as a user runs it: fresh processes, JAX's persistent compilation cache
+  (``sats_jax.xla_cache``) in an empty folder for the first, filled by it for the second.
+
+  Wall seconds from the process's start (interpreter, imports, device start-up, the world's
+  build, the compile or the cache read, the rollout and the writes) to its exit.
+  """
+  command = [sys.executable, "-m", "sats_jax.cli", "generate", "--dataset", "gm", "--backend", "mjx",
+             "--instances", str(args.instances), "--batch-size", str(args.batch_size), "--shard-size", "256"]
+  env = {**os.environ, "SATS_XLA_CACHE": f"{tmp}/xla_cache",
+         "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+  out = {}
+  for name in ("cold_cache", "warm_cache"):
+    t0 = time.perf_counter()
+    run = subprocess.run(command + ["--out", f"{tmp}/cli_{name}"], env=env, cwd=tmp, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if run.returncode != 0:
+      raise SystemExit(f"sats generate failed ({name}, exit {run.returncode}):\n{run.stderr[-3000:]}")
+    out[f"cli_{name}_s"] = round(wall, 2)
+  out["cli_command"] = " ".join(["sats"] + command[3:] + ["--out", "DIR"])
+  out["cli_note"] = ("two fresh processes, run before the in-process runs (the first on the machine pays "
+                     "the cold start of the CUDA libraries); SATS_XLA_CACHE in an empty folder for the "
+                     "first (it compiles and writes the cache), the same folder for the second (it reads it)")
+  out["cli_cache_mb"] = round(sum(p.stat().st_size for p in Path(f"{tmp}/xla_cache").rglob("*") if p.is_file())
+                              / 1e6, 1)
+  return out
+
+
 def main():
   parser = argparse.ArgumentParser()
   parser.add_argument("--instances", type=int, default=100, help="per sequence type (paper: 100)")
   parser.add_argument("--batch-size", type=int, default=2200)
   parser.add_argument("--cpu-instances", type=int, default=1)
   parser.add_argument("--out", default=None)
+  parser.add_argument("--no-cli", action="store_true", help="skip the two `sats generate` processes")
   args = parser.parse_args()
   tmp = tempfile.mkdtemp(prefix="sats_gen_bench_")
   try:
+    cli = {} if args.no_cli else cli_runs(args, tmp)
     cfg = G.GenerateConfig(dataset="gm", instances=args.instances, backend="mjx", batch_size=args.batch_size,
                            shard_size=256)
     first_s, _, first_parts = timed_generate(cfg, f"{tmp}/first")
@@ -68,12 +104,13 @@ def main():
       "cpu_backend_sequences": cpu_stats["sequences"], "cpu_backend_s": round(cpu_s, 2),
       "cpu_backend_s_per_sequence": per_ep_cpu,
       "cpu_backend_full_gm_s_extrapolated": per_ep_cpu * stats["sequences"],
+      **cli,
       "target_h100_s": 30,
   }
   out = args.out or f"benchmarks/results/dataset_generation_{common.device_slug()}.json"
   common.write_results(out, results)
-  print({k: results[k] for k in ("mjx_first_run_s_incl_compile", "mjx_steady_s", "mjx_frames_per_s",
-                                 "cpu_backend_full_gm_s_extrapolated")})
+  print({k: results.get(k) for k in ("cli_cold_cache_s", "cli_warm_cache_s", "mjx_first_run_s_incl_compile",
+                                     "mjx_steady_s", "mjx_frames_per_s", "cpu_backend_full_gm_s_extrapolated")})
 
 
 if __name__ == "__main__":

@@ -61,7 +61,7 @@ bundles() {   # one process per dataset on the one GPU (the small model leaves i
 
 case "$part" in
   bench)
-    step 100 dataset_generation python benchmarks/dataset_generation.py
+    step 150 dataset_generation python benchmarks/dataset_generation.py
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 170 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 65536,131072 --render-impl aos --repeats 3 \
@@ -70,19 +70,19 @@ case "$part" in
       --out benchmarks/results/decoder_e2e_gpu.json
     ;;
   bench_min)   # what a short lease can still measure: #3, #5 (decoder only), #2 at one batch size
-    step 100 dataset_generation python benchmarks/dataset_generation.py
+    step 150 dataset_generation python benchmarks/dataset_generation.py
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 110 world_gm python benchmarks/world_throughput.py --parts physics,render --scenes gm \
       --batches 131072 --render-impl aos --repeats 3 --out benchmarks/results/world_throughput_gpu_gm.json
     ;;
   generation)   # #3 (with the threaded writer), #5's decoder, #2 at the largest batch
-    step 100 dataset_generation python benchmarks/dataset_generation.py
+    step 150 dataset_generation python benchmarks/dataset_generation.py
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --repeats 2 \
       --out "benchmarks/results/world_throughput_gm_physics_$(slug).json"
     # A compile probe: the same generation without XLA's GPU autotuning (a flag, not a default).
-    XLA_FLAGS="--xla_gpu_autotune_level=0" step 80 dataset_generation_autotune0 python benchmarks/dataset_generation.py \
+    XLA_FLAGS="--xla_gpu_autotune_level=0" step 80 dataset_generation_autotune0 python benchmarks/dataset_generation.py --no-cli \
       --out "benchmarks/results/dataset_generation_$(slug)_autotune0.json"
     ;;
   latency)   # #5: the e2e step's variants and breakdown, then the same step under other command-buffer settings
@@ -95,7 +95,7 @@ case "$part" in
       --out "benchmarks/results/decoder_e2e_$(slug)_command_buffer_while.json"
     ;;
   confirm)   # what one short H100 lease can show, most important first (render at 131072 ran past 110 s)
-    step 70 dataset_generation python benchmarks/dataset_generation.py
+    step 130 dataset_generation python benchmarks/dataset_generation.py
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --repeats 2 \
       --out "benchmarks/results/world_throughput_gm_physics_$(slug).json"

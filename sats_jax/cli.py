@@ -1,5 +1,8 @@
 """The ``sats`` command: parse, call one library function per subcommand, print.
 
+JAX's persistent compilation cache is on for every command (``sats_jax.xla_cache``:
+``SATS_XLA_CACHE`` names the folder, ``off`` turns it off).
+
 Exit codes: 0 success, 2 bad input (what was wrong, where, what to do is
 printed on stderr; nothing already written is touched), 1 anything else.
 """
@@ -10,6 +13,7 @@ import argparse
 import sys
 
 from sats_jax import actions as A
+from sats_jax import xla_cache
 
 
 class UsageError(Exception):
@@ -161,6 +165,7 @@ def _plugins():
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
+  xla_cache.enable()   # compiled programs kept on disk (SATS_XLA_CACHE; "off" turns it off)
   try:
     return int(args.func(args) or 0)
   except UsageError as e:
