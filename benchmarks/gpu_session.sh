@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_session.sh generation   # dataset generation (+ a compile probe), decoder, gm physics/render
 #   bash benchmarks/gpu_session.sh latency      # one robot end to end: unroll variants, breakdown, command buffers
 #   bash benchmarks/gpu_session.sh confirm      # one short lease: dataset, gm physics at 131072, decoder, e2e (64 robots)
+#   bash benchmarks/gpu_session.sh recheck      # confirm without the physics step
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -15,7 +16,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -99,6 +100,12 @@ case "$part" in
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --repeats 2 \
       --out "benchmarks/results/world_throughput_gm_physics_$(slug).json"
+    step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+      --out "benchmarks/results/decoder_e2e_$(slug).json"
+    ;;
+  recheck)   # confirm without the physics: generation (CLI, cache), decoder, e2e (64 robots)
+    step 150 dataset_generation python benchmarks/dataset_generation.py
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
