@@ -163,7 +163,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   best_batch = None
   # The unrolled decoder batched too: opt-in.  Session 5 saw "Very slow compile" of jit__decode_many
   # here on an H100 and blamed unroll; session 6's bisect on the H100 put it on the backtrack of
-  # commit 1d1dd0d (reverted), so this variant's compile time on a GPU is still unmeasured.
+  # commit 1d1dd0d (reverted).  Since then it compiles, but for 1024 robots it asked the H100 for
+  # 31.3 GiB and ran out of memory (session 6).
   if batched_unroll and 1024 in sizes["robots"]:
     batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
