@@ -13,8 +13,9 @@ on, so a command pays its compile once per machine, JAX version and shapes.
 
 A program's cache key covers its HLO, the compile options, the JAX/XLA
 versions and the device, so a stale entry is never used; entries under
-``MIN_COMPILE_S`` of compile time are not written, and past ``MAX_BYTES``
-the least recently used entries go.
+``MIN_COMPILE_S`` of compile time are not written.  The folder is not capped
+(JAX's ``jax_compilation_cache_max_size`` needs the ``filelock`` package, which
+the GPU image lacks, and turns the cache off without it): delete it to clear it.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ from pathlib import Path
 ENV = "SATS_XLA_CACHE"
 OFF = ("off", "0", "none", "false", "no")
 MIN_COMPILE_S = 1.0
-MAX_BYTES = 4 << 30   # the cache evicts its least recently used entries past this
 
 
 def cache_dir(environ=None) -> Path | None:
@@ -58,5 +58,4 @@ def enable(environ=None, min_compile_s: float = MIN_COMPILE_S) -> Path | None:
   import jax  # pylint: disable=g-import-not-at-top
   jax.config.update("jax_compilation_cache_dir", str(path))
   jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
-  jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
   return path

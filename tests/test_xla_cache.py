@@ -26,7 +26,6 @@ from sats_jax import xla_cache
 print(xla_cache.enable(min_compile_s=0.0))
 f = jax.jit(lambda x: jnp.sin(x) @ jnp.cos(x).T + x.sum())
 print(float(f(jnp.ones((8, 8))).sum()))
-print(jax.config.jax_compilation_cache_max_size)
 """
 
 
@@ -38,13 +37,12 @@ def _run(env):
 
 def test_a_second_process_reads_what_the_first_wrote(tmp_path):
   env = {**os.environ, "JAX_PLATFORMS": "cpu", "SATS_XLA_CACHE": str(tmp_path / "xla")}
-  path, value, max_size = _run(env)
+  path, value = _run(env)
   assert path == str(tmp_path / "xla")
-  assert int(max_size) == xla_cache.MAX_BYTES
   entries = sorted(p.name for p in (tmp_path / "xla").iterdir())
   assert entries, "the first process wrote no cache entry"
   stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "xla").iterdir()}
-  assert _run(env) == [path, value, max_size]                          # same answer from the cached program
+  assert _run(env) == [path, value]                            # same answer from the cached program
   assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == entries   # no new entry: it was a hit
   assert all(p.stat().st_mtime_ns == stamps[p.name] for p in (tmp_path / "xla").iterdir())
 
