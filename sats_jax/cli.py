@@ -163,9 +163,9 @@ def _plugins():
 
 
 def main(argv=None) -> int:
+  xla_cache.enable()   # before anything compiles: programs kept on disk (SATS_XLA_CACHE; "off" turns it off)
   parser = build_parser()
   args = parser.parse_args(argv)
-  xla_cache.enable()   # compiled programs kept on disk (SATS_XLA_CACHE; "off" turns it off)
   try:
     return int(args.func(args) or 0)
   except UsageError as e:

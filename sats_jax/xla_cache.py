@@ -9,7 +9,7 @@ on, so a command pays its compile once per machine, JAX version and shapes.
 ``SATS_XLA_CACHE`` chooses:
   unset       ``$XDG_CACHE_HOME/sats_jax/xla`` (``~/.cache/sats_jax/xla``)
   a path      that folder
-  ``off``     no persistent cache (also ``0``, ``none``, ``false``)
+  ``off``     no persistent cache (also ``0``, ``none``, ``false``, ``no``)
 
 A program's cache key covers its HLO, the compile options, the JAX/XLA
 versions and the device, so a stale entry is never used; entries under
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+import sys
 
 ENV = "SATS_XLA_CACHE"
 OFF = ("off", "0", "none", "false", "no")
@@ -44,16 +45,19 @@ def enable(environ=None, min_compile_s: float = MIN_COMPILE_S) -> Path | None:
   """Points JAX's persistent compilation cache at ``cache_dir()``; returns it (None: off).
 
   Call before the first compile of the process (JAX reads the setting when it
-  first compiles).  A folder that cannot be made leaves the cache off and says so.
+  first compiles).  A folder that cannot be made or written leaves the cache
+  off and says so on stderr (stdout may be a command's JSON).
   """
   path = cache_dir(environ)
   if path is None:
     return None
   try:
     path.mkdir(parents=True, exist_ok=True)
+    if not os.access(path, os.W_OK | os.X_OK):
+      raise PermissionError("not writable")
   except OSError as e:
-    print(f"sats: compilation cache off: cannot make {path} ({e}); set {ENV}=off or another folder",
-          flush=True)
+    print(f"sats: compilation cache off: cannot write to {path} ({e}); set {ENV}=off or another folder",
+          file=sys.stderr, flush=True)
     return None
   import jax  # pylint: disable=g-import-not-at-top
   jax.config.update("jax_compilation_cache_dir", str(path))
