@@ -1,8 +1,10 @@
 """Dataset generation time: the full ``gm`` dataset (22 types x 100 instances) at 64x64, written.
 
-First ``sats generate`` in two fresh processes sharing an empty persistent
-compilation cache (``cli_cold_cache_s``: what the first run on a machine
-costs, compile included; ``cli_warm_cache_s``: every later run).  Then
+First ``sats generate`` in fresh processes (``cli_runs``): with an empty
+persistent compilation cache (``cli_cold_cache_s``: what the first run on a
+machine costs, compile included), with the cache it filled
+(``cli_warm_cache_s``: a later run), and with another empty cache
+(``cli_cold_cache_again_s``).  Then
 ``sats_jax.data.generate`` twice in this process on the MJX backend, without
 the persistent cache: the first run includes the compile of the batched
 rollout, the second is the steady state (the target: <= 30 s on one H100,
@@ -40,30 +42,37 @@ def timed_generate(config, root) -> tuple[float, dict, dict]:
 
 
 def cli_runs(args, tmp) -> dict:
-  """``sats generate`` as a user runs it: fresh processes, JAX's persistent compilation cache
-  (``sats_jax.xla_cache``) in an empty folder for the first, filled by it for the second.
+  """``sats generate`` as a user runs it: fresh processes and JAX's persistent compilation cache.
 
-  Wall seconds from the process's start (interpreter, imports, device start-up, the world's
-  build, the compile or the cache read, the rollout and the writes) to its exit.
+  Three processes: ``cold_cache`` (an empty cache folder; the first process on a fresh
+  machine also pays the CUDA libraries' first read from disk), ``warm_cache`` (the folder
+  the first one filled) and ``cold_cache_again`` (a second empty folder: the compile again,
+  without the libraries' first read).  Wall seconds from the process's start (interpreter,
+  imports, device start-up, the world's build, the compile or the cache read, the rollout and
+  the writes) to its exit.  A failed process is recorded with its exit code and stderr's tail.
   """
   command = [sys.executable, "-m", "sats_jax.cli", "generate", "--dataset", "gm", "--backend", "mjx",
              "--instances", str(args.instances), "--batch-size", str(args.batch_size), "--shard-size", "256"]
-  env = {**os.environ, "SATS_XLA_CACHE": f"{tmp}/xla_cache",
-         "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+  path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
   out = {}
-  for name in ("cold_cache", "warm_cache"):
+  for name, cache in (("cold_cache", "xla_cache"), ("warm_cache", "xla_cache"), ("cold_cache_again", "xla_cache_2")):
+    env = {**os.environ, "SATS_XLA_CACHE": f"{tmp}/{cache}", "PYTHONPATH": path}
     t0 = time.perf_counter()
     run = subprocess.run(command + ["--out", f"{tmp}/cli_{name}"], env=env, cwd=tmp, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if run.returncode != 0:
-      raise SystemExit(f"sats generate failed ({name}, exit {run.returncode}):\n{run.stderr[-3000:]}")
+      out[f"cli_{name}_error"] = f"exit {run.returncode}: {run.stderr[-2000:]}"
+      print(f"sats generate failed ({name}, exit {run.returncode}):\n{run.stderr[-2000:]}", file=sys.stderr)
+      break
     out[f"cli_{name}_s"] = round(wall, 2)
+    files = sorted(p for p in Path(f"{tmp}/{cache}").rglob("*") if p.is_file())
+    out[f"cli_{name}_cache_files"] = len(files)
   out["cli_command"] = " ".join(["sats"] + command[3:] + ["--out", "DIR"])
-  out["cli_note"] = ("two fresh processes, run before the in-process runs (the first on the machine pays "
-                     "the cold start of the CUDA libraries); SATS_XLA_CACHE in an empty folder for the "
-                     "first (it compiles and writes the cache), the same folder for the second (it reads it)")
-  out["cli_cache_mb"] = round(sum(p.stat().st_size for p in Path(f"{tmp}/xla_cache").rglob("*") if p.is_file())
-                              / 1e6, 1)
+  out["cli_note"] = ("fresh processes, run before the in-process runs: cold_cache (empty SATS_XLA_CACHE folder; "
+                     "the first process on the machine, so it also pays the CUDA libraries' first read from "
+                     "disk), warm_cache (the folder cold_cache filled: compiled programs and XLA's GPU autotune "
+                     "results), cold_cache_again (another empty folder: the compile again, the libraries "
+                     "already in the page cache)")
   return out
 
 
@@ -109,7 +118,8 @@ def main():
   }
   out = args.out or f"benchmarks/results/dataset_generation_{common.device_slug()}.json"
   common.write_results(out, results)
-  print({k: results.get(k) for k in ("cli_cold_cache_s", "cli_warm_cache_s", "mjx_first_run_s_incl_compile",
+  print({k: results.get(k) for k in ("cli_cold_cache_s", "cli_warm_cache_s", "cli_cold_cache_again_s",
+                                     "mjx_first_run_s_incl_compile",
                                      "mjx_steady_s", "mjx_frames_per_s", "cpu_backend_full_gm_s_extrapolated")})
 
 

@@ -16,6 +16,7 @@ sys.path.insert(0, sys.argv[1] if len(sys.argv) > 1 else ".")
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import sats_jax  # noqa: E402
 from sats_jax.decode import decode, decode_batch  # noqa: E402
 
 L, H, W, S = 20, 64, 64, 10   # decoder_speed's sizes (k = 5, eps = 0.1)
@@ -24,6 +25,7 @@ L, H, W, S = 20, 64, 64, 10   # decoder_speed's sizes (k = 5, eps = 0.1)
 def main():
   root = sys.argv[1] if len(sys.argv) > 1 else "."
   batch = int(sys.argv[2]) if len(sys.argv) > 2 else 64
+  print("timing", sats_jax.__file__, flush=True)   # which tree was imported
   t1 = jnp.full((L, H, W, S, S), 0.1, jnp.float32)
   s1 = jnp.full((H, W, S), 0.1, jnp.float32)
   t0 = time.perf_counter()

@@ -96,12 +96,13 @@ case "$part" in
       --out "benchmarks/results/decoder_e2e_$(slug)_command_buffer_while.json"
     ;;
   confirm)   # what one short H100 lease can show, most important first (render at 131072 ran past 110 s)
-    step 130 dataset_generation python benchmarks/dataset_generation.py
+    # Limits sum to 560 s, under the device tool's 600 s per command (s6: 89, 100, 37, 75 s).
+    step 150 dataset_generation python benchmarks/dataset_generation.py
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --repeats 2 \
       --out "benchmarks/results/world_throughput_gm_physics_$(slug).json"
-    step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+    step 110 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 180 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
     ;;
   recheck)   # confirm without the physics: generation (CLI, cache), decoder, e2e (64 robots)
