@@ -167,10 +167,15 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   # 31.3 GiB and ran out of memory (session 6).
   if batched_unroll and 1024 in sizes["robots"]:
     batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
-    first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
-    best_batch = 1024 / float(np.median(times))
-    batches["1024_unroll_all"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
-                                      robots_per_s=best_batch)
+    try:
+      first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
+    except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
+      print(f"decode_batch(unroll=True) for 1024 robots failed: {str(e)[:200]}", file=sys.stderr)
+      batches["1024_unroll_all"] = dict(error=str(e)[:400], robots_per_s=None)
+    else:
+      best_batch = 1024 / float(np.median(times))
+      batches["1024_unroll_all"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
+                                        robots_per_s=best_batch)
     del batch_t, batch_s
 
   return {
