@@ -11,6 +11,8 @@ import os
 import statistics
 import time
 
+import functools
+
 import jax
 
 from sats_jax import fileio
@@ -59,3 +61,11 @@ def cost_analysis(compiled, bandwidth_gbs: float | None = None) -> dict:
   if bandwidth_gbs and out["bytes_accessed"]:
     out["memory_bound_robots_per_s"] = bandwidth_gbs * 1e9 / out["bytes_accessed"]
   return out
+
+
+def unrolled_decoder(k: int, fork_at: str):
+  """The one-robot decoder with every step inlined, jitted, for XLA's cost analysis (a loop body
+  counts once): ``fn(transitions, init_states, eps, threshold)``."""
+  from sats_jax.decode import beam  # pylint: disable=g-import-not-at-top   (the world benchmarks need none of it)
+  return jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True,  # pylint: disable=protected-access
+                                   stop_at=None))

@@ -21,7 +21,6 @@ compiler fuses differently from the GPU's); ``backend`` says which.  Writes
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from pathlib import Path
 
@@ -33,8 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import common  # noqa: E402
-from sats_jax import fileio, provenance  # noqa: E402
-from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # noqa: E402
+from sats_jax.decode import FG_THRESHOLD, synthetic  # noqa: E402
 from sats_jax.model import configs, incremental, network  # noqa: E402
 
 
@@ -44,8 +42,7 @@ def decoder_cost(height: int, width: int, length: int, k: int, bandwidth_gbs: fl
   args = (jnp.asarray(transitions), jnp.asarray(init), jnp.float32(0.1), jnp.float32(FG_THRESHOLD))
   out = {"transitions_bytes": int(transitions.astype(np.float32).nbytes)}
   for fork_at in ("centroid", "segment"):
-    fn = jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True, stop_at=None))
-    cost = common.cost_analysis(fn.lower(*args).compile(), bandwidth_gbs)
+    cost = common.cost_analysis(common.unrolled_decoder(k, fork_at).lower(*args).compile(), bandwidth_gbs)
     cost["bytes_per_transition_byte"] = cost["bytes_accessed"] / out["transitions_bytes"]
     out[fork_at] = cost
   return out
@@ -71,7 +68,7 @@ def main(argv=None) -> int:
   parser.add_argument("--skip-model", action="store_true", help="the decoder only")
   parser.add_argument("--out", type=Path, default=None)
   args = parser.parse_args(argv)
-  results = {**provenance.header(), "backend": jax.default_backend(),
+  results = {**common.header(), "backend": jax.default_backend(),
              "sizes": dict(height=64, width=64, length=20, k=5), "bandwidth_gbs": args.bandwidth_gbs,
              "tflops": args.tflops, "decoder": decoder_cost(64, 64, 20, 5, args.bandwidth_gbs)}
   if not args.skip_model:
@@ -81,9 +78,8 @@ def main(argv=None) -> int:
                      "its whole source), so it can overstate the traffic, and memory_bound_robots_per_s = "
                      "bandwidth / bytes_accessed is then no bound (the H200 measured 5,268 robots/s batched). "
                      "compute_bound_robots_per_s = tflops / (window_logits + encode_frame flops)")
-  out = args.out or Path(__file__).resolve().parent / "results" / f"decoder_cost_{provenance.device_slug()}.json"
-  out.parent.mkdir(parents=True, exist_ok=True)
-  fileio.write_json(out, results)
+  out = args.out or Path(__file__).resolve().parent / "results" / f"decoder_cost_{common.device_slug()}.json"
+  common.write_results(str(out), results)
   for fork_at in ("centroid", "segment"):
     d = results["decoder"][fork_at]
     print(f"decoder {fork_at}: {d['bytes_accessed'] / 1e6:.0f} MB per robot "
@@ -93,7 +89,6 @@ def main(argv=None) -> int:
     m = results["model"]
     print(f"model: {m['window_logits']['flops'] / 1e9:.1f} GFLOP window + {m['encode_frame']['flops'] / 1e9:.2f} "
           f"encode per robot: at most {m['compute_bound_robots_per_s']:.0f} robots/s at {args.tflops:.0f} TFLOP/s")
-  print(f"wrote {out}")
   return 0
 
 

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import itertools
 import json
 import os
@@ -62,7 +61,7 @@ from sats_jax import fileio  # noqa: E402
 from sats_jax import provenance  # noqa: E402
 from sats_jax.assist import predictor, streaming  # noqa: E402
 from sats_jax.actions import ACTION_INDEX  # noqa: E402
-from sats_jax.decode import FG_THRESHOLD, beam, decode, decode_batch, decode_reference, synthetic  # noqa: E402
+from sats_jax.decode import FG_THRESHOLD, decode, decode_batch, decode_reference, synthetic  # noqa: E402
 from sats_jax.model import configs, incremental, network  # noqa: E402
 
 PARTS = ("decoder", "e2e")
@@ -156,9 +155,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
     first, times = _timed(lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll), repeats)
     variants[name] = _latency(first, times)
     if unroll is True:   # every step inlined: the compiled module's cost analysis counts them all
-      variants[name].update(_cost(jax.jit(functools.partial(
-          beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True, stop_at=None)),
-          transitions, init, jnp.float32(eps), jnp.float32(FG_THRESHOLD)))
+      variants[name].update(_cost(common.unrolled_decoder(k, fork_at), transitions, init, jnp.float32(eps),
+                                  jnp.float32(FG_THRESHOLD)))
   best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/"))[1]
   best_batch = None
   # The unrolled decoder batched too: opt-in.  Session 5 saw "Very slow compile" of jit__decode_many
