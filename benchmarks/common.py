@@ -7,11 +7,12 @@ timed from the third call (the second can recompile on weak types).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
+import re
 import statistics
 import time
-
-import functools
 
 import jax
 
@@ -69,3 +70,23 @@ def unrolled_decoder(k: int, fork_at: str):
   from sats_jax.decode import beam  # pylint: disable=g-import-not-at-top   (the world benchmarks need none of it)
   return jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True,  # pylint: disable=protected-access
                                    stop_at=None))
+
+
+_SOLVER_SPEC = re.compile(r"^i(\d+)l(\d+)([pe])$")
+
+
+def solver_variant(scene, spec: str | None):
+  """``scene`` with the solver ``spec`` "i<iterations>l<ls_iterations><p|e>" (e: elliptic cones);
+  None or "" keeps the scene's own.  Raises ValueError naming the bad spec."""
+  if not spec:
+    return scene
+  m = _SOLVER_SPEC.match(spec)
+  if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+    raise ValueError(f"solver spec {spec!r}: expected i<iterations>l<ls_iterations><p|e>, e.g. i4l4p or i3l2e")
+  return dataclasses.replace(scene, iterations=int(m.group(1)), ls_iterations=int(m.group(2)),
+                             cone="elliptic" if m.group(3) == "e" else "pyramidal")
+
+
+def solver_spec(scene) -> str:
+  """The spec of ``scene``'s own solver settings (the inverse of ``solver_variant``)."""
+  return f"i{scene.iterations}l{scene.ls_iterations}{'e' if scene.cone == 'elliptic' else 'p'}"

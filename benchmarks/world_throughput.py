@@ -55,7 +55,8 @@ def mjx_physics(scene: S.SceneConfig, batch: int, repeats: int) -> dict:
   _, run_s, out = common.timed(fn, states, repeats=repeats, warmup=1)
   n_actions = batch * actions.shape[0]
   assert np.isfinite(np.asarray(out.data.qpos)).all()
-  return {"scene": scene.name, "welds_per_object": scene.grip_yaws, "batch": batch,
+  return {"scene": scene.name, "welds_per_object": scene.grip_yaws, "solver": common.solver_spec(scene),
+          "batch": batch,
           "compile_s": round(compile_s, 2), "run_s": run_s,
           "physics_steps_per_s": n_actions * scene.substeps / run_s, "actions_per_s": n_actions / run_s}
 
@@ -130,6 +131,10 @@ def main():
   parser.add_argument("--parts", default="physics,render,cpu", help="comma-separated subset of physics,render,cpu")
   parser.add_argument("--scenes", default=None, help="comma-separated subset of the sweep's scenes (e.g. gm)")
   parser.add_argument("--batches", default=None, help="comma-separated batch sizes replacing the sweep's")
+  parser.add_argument("--solvers", default="",
+                      help="comma-separated solver settings to time the physics under, each "
+                           "i<iterations>l<ls_iterations><p|e> (e: elliptic cones), e.g. i4l4p,i3l2p; "
+                           "default: each scene's own (see benchmarks/solver_accuracy.py for what they cost)")
   parser.add_argument("--render-impl", default="aos",
                       help="comma-separated ray-caster formulations to time: aos (the library's); each is "
                            "checked to give the library's images first")
@@ -163,13 +168,20 @@ def main():
   out = args.out or f"benchmarks/results/world_throughput_{common.device_slug()}{'_quick' if args.quick else ''}.json"
   results = {**common.header(), "physics": [], "render": [], "cpu_backend": [],
              "targets_h100": {"physics_steps_per_s": 5_000_000, "frames_per_s": 1_000_000}}
+  solvers = [s for s in args.solvers.split(",") if s] or [None]
+  try:
+    for s in solvers:
+      common.solver_variant(S.make_scene("gm"), s)
+  except ValueError as e:
+    parser.error(str(e))
   for name, batches in (phys.items() if "physics" in parts else []):
     for b in batches:
-      r = mjx_physics(scene_of(name), b, args.repeats)
-      print(f"physics {name:9s} B={b:6d}: {r['physics_steps_per_s']:,.0f} steps/s, "
-            f"{r['actions_per_s']:,.0f} actions/s (compile {r['compile_s']} s)", flush=True)
-      results["physics"].append(r)
-      common.write_results(out, results)   # partial results survive a time-out
+      for s in solvers:
+        r = mjx_physics(common.solver_variant(scene_of(name), s), b, args.repeats)
+        print(f"physics {name:9s} {r['solver']} B={b:6d}: {r['physics_steps_per_s']:,.0f} steps/s, "
+              f"{r['actions_per_s']:,.0f} actions/s (compile {r['compile_s']} s)", flush=True)
+        results["physics"].append(r)
+        common.write_results(out, results)   # partial results survive a time-out
   impls = args.render_impl.split(",")
   for impl in (impls if "render" in parts else []):
     context = _render_impl(impl)
@@ -190,8 +202,11 @@ def main():
     print(f"mujoco C {name}: {r['physics_steps_per_s']:,.0f} steps/s, {r['frames_per_s_jax_cpu']:,.0f} frames/s", flush=True)
     results["cpu_backend"].append(r)
   best = lambda rows, key, scene: max((r[key] for r in rows if r["scene"] == scene), default=None)
+  default_solver = common.solver_spec(S.make_scene("gm"))
   results["best"] = {
-      "gm_physics_steps_per_s": best(results["physics"], "physics_steps_per_s", "gm"),
+      "gm_physics_steps_per_s": best([r for r in results["physics"] if r["solver"] == default_solver],
+                                     "physics_steps_per_s", "gm"),
+      "gm_physics_solver": default_solver,
       "gm_frames_per_s": best(results["render"], "frames_per_s", "gm")}
   common.write_results(out, results)
 

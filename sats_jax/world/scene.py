@@ -82,6 +82,7 @@ class SceneConfig:
   timestep: float = 0.02
   iterations: int = 4
   ls_iterations: int = 4
+  cone: str = "pyramidal"                 # friction cone: pyramidal (4 rows per contact) or elliptic (3)
   max_contact_points: int = -1            # MJX contact budget for crowded scenes (-1: all)
   max_geom_pairs: int = -1
   welds_per_object: int = 0               # 0: automatic (4 with the rotation DoF, else 1)
@@ -243,7 +244,7 @@ def build_mjcf(scene: SceneConfig) -> str:
   return f"""<mujoco model="sats_crane_{scene.name}">
   <compiler angle="radian"/>
   <option timestep="{scene.timestep}" iterations="{scene.iterations}" ls_iterations="{scene.ls_iterations}"
-          gravity="0 -9.81 0" cone="pyramidal" solver="Newton">
+          gravity="0 -9.81 0" cone="{scene.cone}" solver="Newton">
     <flag eulerdamp="disable"/>
   </option>
   <custom>{"".join(custom)}</custom>
