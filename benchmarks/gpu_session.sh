@@ -115,7 +115,7 @@ case "$part" in
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), then where the device time goes (#5's batched decoder, #2's step)
     step 330 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
-      --solvers "${SOLVERS:-i4l4p,i1l4p,i4l2p,i2l2p,i4l4e}" --repeats 1 \
+      --solvers "${SOLVERS:-i4l4p,i2l2p,i2l4p,i4l2p}" --repeats 1 \
       --out "benchmarks/results/world_solvers_$(slug).json"
     step 200 profile python benchmarks/profile_kernels.py --targets decoder,decoder_segment,physics \
       --out "benchmarks/results/profile_kernels_$(slug).json"

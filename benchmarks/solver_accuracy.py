@@ -19,7 +19,13 @@ largest deviation in pixels of a 64x64 frame (the table is ~1.2 m across the
 image, so 1 px ~ 19 mm), so the effect can be read against what the camera
 sees.
 
+With ``--mjx SPEC,...`` the same episodes also run batched on the MJX backend
+(float32, on whatever device JAX has) under each listed setting, against the C
+backend's default runs: the deviation a dataset made on the GPU with that
+setting would have from one made with the default on the CPU.
+
   python benchmarks/solver_accuracy.py --solvers i4l2p,i3l3p,i3l2p,i2l2p,i4l4e,i3l2e   # ~3 min CPU
+  python benchmarks/solver_accuracy.py --mjx i4l4p,i1l4p                               # + MJX, ~3 min more
 """
 
 from __future__ import annotations
@@ -53,6 +59,28 @@ def run_episode(world: CWorld, inst) -> tuple[np.ndarray, np.ndarray]:
   return np.stack(pos), np.asarray(held)
 
 
+def mjx_runs(scene, insts) -> list:
+  """The episodes batched on MJX under ``scene``'s settings, as ``run_episode``'s pairs (cut to each length)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from sats_jax.world.mjx_world import MjxWorld  # pylint: disable=g-import-not-at-top
+  world = MjxWorld(scene)
+  length = max(len(i.actions) for i in insts)
+  pad = autopilot.pad_batch(insts, length, autopilot.scene_positions(world.sm))
+
+  def one(key, positions, actions, taus):
+    st = world.reset(key, positions)
+    _, (poses, _, held, _) = world.rollout(st, actions, taus)
+    first = world.object_poses(st)[:, :3]
+    return jnp.concatenate([first[None], poses[:, :, :3]]), jnp.concatenate([st.held[None], held])
+
+  keys = jax.random.split(jax.random.key(0), len(insts))
+  poses, held = jax.jit(jax.vmap(one))(keys, jnp.asarray(pad["positions"]), jnp.asarray(pad["actions"]),
+                                       jnp.asarray(pad["tau"]))
+  poses, held = np.asarray(poses, np.float64), np.asarray(held)
+  return [(poses[b, :len(i.actions) + 1], held[b, :len(i.actions) + 1]) for b, i in enumerate(insts)]
+
+
 def compare(runs: list, refs: list, tolerance_mm: float) -> dict:
   worst = np.array([1e3 * np.abs(p - q).max() for (p, _), (q, _) in zip(runs, refs)])   # per episode, mm
   every = np.concatenate([1e3 * np.abs(p - q).max(axis=(1, 2)) for (p, _), (q, _) in zip(runs, refs)])
@@ -71,11 +99,13 @@ def main(argv=None) -> int:
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--tolerance-mm", type=float, default=5.0,
                       help="deviation counted as the same physics (the MJX-C parity test allows 5 mm)")
+  parser.add_argument("--mjx", default="", help="comma-separated settings to also run on MJX (e.g. i4l4p,i1l4p)")
   parser.add_argument("--out", default=None)
   args = parser.parse_args(argv)
   base = S.make_scene("gm")
   try:
     variants = [common.solver_variant(base, s) for s in args.solvers.split(",") if s]
+    on_mjx = [common.solver_variant(base, s) for s in args.mjx.split(",") if s]
   except ValueError as e:
     parser.error(str(e))
   insts = autopilot.plan_instances("gm", args.instances, seed=args.seed)
@@ -98,6 +128,16 @@ def main(argv=None) -> int:
     rows.append({"solver": common.solver_spec(v), "default": False, "cpu_s": secs,
                  "vs_converged": compare(runs, converged[v.cone], args.tolerance_mm),
                  "vs_default": compare(runs, default_runs, args.tolerance_mm)})
+  mjx_rows = []
+  for v in on_mjx:
+    t0 = time.perf_counter()
+    runs = mjx_runs(v, insts)
+    mjx_rows.append({"solver": common.solver_spec(v), "backend": "mjx (float32)", "seconds": time.perf_counter() - t0,
+                     "vs_c_default": compare(runs, default_runs, args.tolerance_mm)})
+    vd = mjx_rows[-1]["vs_c_default"]
+    print(f"mjx {mjx_rows[-1]['solver']} vs C default: max {vd['max_mm']:6.2f} mm, p99 {vd['p99_step_mm']:5.2f} mm, "
+          f"within {args.tolerance_mm} mm {vd['share_episodes_within_tolerance']:.2f}, same grips "
+          f"{vd['same_grips_and_drops']}", flush=True)
   for r in rows:
     vc, vd = r["vs_converged"], r.get("vs_default")
     print(f"{r['solver']:6s}{' (default)' if r['default'] else '          '} vs converged: max {vc['max_mm']:6.2f} mm, "
@@ -108,7 +148,7 @@ def main(argv=None) -> int:
   results = {**common.header(), "scene": "gm", "episodes": len(insts), "instances_per_type": args.instances,
              "seed": args.seed, "tolerance_mm": args.tolerance_mm, "backend": "mujoco_c_cpu (float64)",
              "converged": "same cone, iterations=100, ls_iterations=50", "mm_per_px_64": MM_PER_PX_64,
-             "variants": rows}
+             "variants": rows, "mjx": mjx_rows}
   common.write_results(args.out or "benchmarks/results/solver_accuracy_cpu.json", results)
   return 0
 
