@@ -113,12 +113,16 @@ case "$part" in
       --out "benchmarks/results/decoder_e2e_$(slug).json"
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
-    # benchmarks/solver_accuracy.py on the CPU), then where the device time goes (#5's batched decoder, #2's step)
-    step 330 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
+    # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),
+    # then the default and the cheapest accurate setting at the largest batch
+    step 260 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
       --solvers "${SOLVERS:-i4l4p,i2l2p,i2l4p,i4l2p}" --repeats 1 \
       --out "benchmarks/results/world_solvers_$(slug).json"
-    step 200 profile python benchmarks/profile_kernels.py --targets decoder,decoder_segment,physics \
+    step 130 profile python benchmarks/profile_kernels.py --targets decoder,decoder_segment,physics \
       --out "benchmarks/results/profile_kernels_$(slug).json"
+    step 170 world_solvers_131072 python benchmarks/world_throughput.py --parts physics --scenes gm \
+      --batches 131072 --solvers "${SOLVERS_BIG:-i4l4p,i2l2p}" --repeats 1 \
+      --out "benchmarks/results/world_solvers_131072_$(slug).json"
     ;;
   train)
     step 450 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
