@@ -39,7 +39,7 @@ TARGETS = ("decoder", "decoder_segment", "physics")
 
 def _decoder_target(robots: int, size: int, length: int, fork_at: str):
   from sats_jax.actions import ACTION_INDEX  # pylint: disable=g-import-not-at-top
-  from sats_jax.decode import beam, synthetic  # pylint: disable=g-import-not-at-top
+  from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=length, height=size, width=size, fork_rate=0.5) for _ in range(8)]
   reps = -(-robots // len(pool))
@@ -47,7 +47,8 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str):
   s = jnp.tile(jnp.stack([p[1] for p in pool]), (reps, 1, 1, 1))[:robots]
   options = dict(k=5, beam_per_state=5, fork_at=fork_at, unroll=1,
                  stop_at=ACTION_INDEX["D"] if fork_at == "segment" else None)
-  fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(0.05), **options))  # pylint: disable=protected-access
+  fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
+                                                    **options))  # pylint: disable=protected-access
   return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options}
 
 
