@@ -114,13 +114,14 @@ case "$part" in
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),
-    # then the default and the cheapest accurate setting at the largest batch
-    step 260 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
+    # then the default and the cheapest accurate setting at the largest batch (one timed call each: about
+    # 77 s per setting at 131072 on the H100, compile included)
+    step 240 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
       --solvers "${SOLVERS:-i4l4p,i2l2p,i2l4p,i4l2p}" --repeats 1 \
       --out "benchmarks/results/world_solvers_$(slug).json"
-    step 130 profile python benchmarks/profile_kernels.py --targets decoder,decoder_segment,physics \
+    step 120 profile python benchmarks/profile_kernels.py --targets decoder,decoder_segment,physics \
       --out "benchmarks/results/profile_kernels_$(slug).json"
-    step 170 world_solvers_131072 python benchmarks/world_throughput.py --parts physics --scenes gm \
+    step 200 world_solvers_131072 python benchmarks/world_throughput.py --parts physics --scenes gm \
       --batches 131072 --solvers "${SOLVERS_BIG:-i4l4p,i2l2p}" --repeats 1 \
       --out "benchmarks/results/world_solvers_131072_$(slug).json"
     ;;
