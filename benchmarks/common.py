@@ -15,6 +15,7 @@ import statistics
 import time
 
 import jax
+import jax.numpy as jnp
 
 from sats_jax import fileio
 from sats_jax import provenance
@@ -39,6 +40,14 @@ def timed(fn, *args, repeats: int = 5, warmup: int = 2):
     out = jax.block_until_ready(fn(*args))
     times.append(time.perf_counter() - t0)
   return first, statistics.median(times), out
+
+
+def tile_batch(pool: jax.Array, size: int) -> jax.Array:
+  """``size`` items (robots) from a pool of them along axis 0, on the device (one copy, no slice of a
+  full batch)."""
+  reps = -(-size // pool.shape[0])
+  batch = jnp.tile(pool, (reps,) + (1,) * (pool.ndim - 1))
+  return batch if batch.shape[0] == size else batch[:size]
 
 
 def write_results(path: str, results: dict) -> None:

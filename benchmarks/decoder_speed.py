@@ -93,13 +93,6 @@ def _timed(fn, repeats: int, warmup: int = WARMUP) -> tuple[float, np.ndarray]:
   return first, np.array(times)
 
 
-def _tile(pool: jax.Array, robots: int) -> jax.Array:
-  """``robots`` robots from a pool of them, on the device (one copy, no slice of a full batch)."""
-  reps = -(-robots // pool.shape[0])
-  batch = jnp.tile(pool, (reps,) + (1,) * (pool.ndim - 1))
-  return batch if batch.shape[0] == robots else batch[:robots]
-
-
 def _cost(fn, *args) -> dict:
   """XLA's cost analysis of ``fn`` compiled for ``args``: bytes accessed, flops, and the memory bound."""
   try:
@@ -140,7 +133,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   pool_s = jnp.stack([p[1] for p in pool])
   batches = {}
   for robots in sizes["robots"]:
-    batch_t, batch_s = _tile(pool_t, robots), _tile(pool_s, robots)
+    batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps), max(3, repeats // 5))
     batches[robots] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
@@ -164,7 +157,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   # commit 1d1dd0d (reverted).  Since then it compiles, but for 1024 robots it asked the H100 for
   # 31.3 GiB and ran out of memory (session 6).
   if batched_unroll and 1024 in sizes["robots"]:
-    batch_t, batch_s = _tile(pool_t, 1024), _tile(pool_s, 1024)
+    batch_t, batch_s = common.tile_batch(pool_t, 1024), common.tile_batch(pool_s, 1024)
     try:
       first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
     except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
@@ -324,7 +317,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
   pool = tuple(jax.device_put(x) for x in (frames, actions, segs))
   for robots, dtype in itertools.product(sizes["robots"], (base.dtype, "bfloat16")):
     # POOL steps of (frames, actions, segs) [robots, ...]: robot r sees pool step (r + i) % POOL at step i.
-    batch = [tuple(_tile(jnp.roll(x, -i, axis=0), robots) for x in pool) for i in range(POOL)]
+    batch = [tuple(common.tile_batch(jnp.roll(x, -i, axis=0), robots) for x in pool) for i in range(POOL)]
     jax.block_until_ready(batch)
     robot_chunk = chunk if robots > chunk else None
     cfg = dataclasses.replace(base, dtype=dtype)

@@ -42,9 +42,8 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str):
   from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=length, height=size, width=size, fork_rate=0.5) for _ in range(8)]
-  reps = -(-robots // len(pool))
-  t = jnp.tile(jnp.stack([p[0] for p in pool]), (reps, 1, 1, 1, 1, 1))[:robots]
-  s = jnp.tile(jnp.stack([p[1] for p in pool]), (reps, 1, 1, 1))[:robots]
+  t = common.tile_batch(jnp.stack([p[0] for p in pool]), robots)
+  s = common.tile_batch(jnp.stack([p[1] for p in pool]), robots)
   options = dict(k=5, beam_per_state=5, fork_at=fork_at, unroll=1,
                  stop_at=ACTION_INDEX["D"] if fork_at == "segment" else None)
   fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
@@ -61,7 +60,6 @@ def _physics_target(batch: int, solver: str | None):
   action = jnp.int32(A.parse_actions(W.SCRIPT)[1])   # R: the carriage moves, a block rests, contacts live
   states = jax.jit(jax.vmap(world.reset))(jax.random.split(jax.random.key(0), batch))
   fn = jax.jit(lambda st: jax.vmap(world.step, in_axes=(0, None, None))(st, action, jnp.float32(1.0))[0])
-  states = jax.block_until_ready(fn(fn(states)))    # the step's own output type (no weak-type recompile)
   return fn, (states,), batch * scene.substeps, {"batch": batch, "solver": common.solver_spec(scene),
                                                  "substeps_per_call": scene.substeps}
 
@@ -135,7 +133,7 @@ def main(argv=None) -> int:
     compiled = fn.lower(*fargs).compile()
     hlo_path = f"{os.path.splitext(out)[0]}_{name}.hlo.txt"
     fileio.write_bytes(hlo_path, compiled.as_text().encode())
-    prof = profile(fn, fargs, args.calls, args.top)
+    prof = profile(compiled, fargs, args.calls, args.top)   # the executable compiled above: no second compile
     prof.update(config=config, unit=unit, units_per_call=units,
                 units_per_s_wall=units / (prof["wall_ms_per_call"] / 1e3), hlo=os.path.basename(hlo_path),
                 cost=common.cost_analysis(compiled, common.BANDWIDTH_GBS.get(common.device_slug())))
