@@ -8,6 +8,7 @@
 #   bash benchmarks/gpu_session.sh confirm      # one short lease: dataset, gm physics at 131072, decoder, e2e (64 robots)
 #   bash benchmarks/gpu_session.sh recheck      # confirm without the physics step
 #   bash benchmarks/gpu_session.sh solvers      # gm physics under other solver settings; kernel profiles
+#   bash benchmarks/gpu_session.sh profile2     # the default and i2l2p at 65536 worlds; #5's kernels, one robot too
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -17,7 +18,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|profile2|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -111,6 +112,12 @@ case "$part" in
     step 150 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
+    ;;
+  profile2)   # a short lease: #2's default vs i2l2p side by side, then where #5's time goes (batched and one robot)
+    step 200 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
+      --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
+    step 240 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
+      --out "benchmarks/results/profile_kernels_$(slug).json"
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

@@ -34,7 +34,7 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-TARGETS = ("decoder", "decoder_segment", "physics")
+TARGETS = ("decoder", "decoder_segment", "decoder_one", "e2e_one", "physics")
 
 
 def _decoder_target(robots: int, size: int, length: int, fork_at: str):
@@ -49,6 +49,26 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str):
   fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
                                                     **options))  # pylint: disable=protected-access
   return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options}
+
+
+def _e2e_target(quick: bool, dtype: str):
+  """One robot's ``streaming.step`` (push, LSTM over the buffer, predict, decode): issue #5's 2 ms."""
+  import dataclasses  # pylint: disable=g-import-not-at-top
+  from benchmarks import decoder_speed as D  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import streaming  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs  # pylint: disable=g-import-not-at-top
+  sizes = D.QUICK if quick else D.FULL
+  config = dataclasses.replace(configs.get_config(sizes["model"], **sizes["model_overrides"]).model, dtype=dtype)
+  params = D.random_params(config)
+  frames, actions, segs = D._robot_pool(config, np.random.default_rng(1))  # pylint: disable=protected-access
+  state = streaming.init_stream(config)
+  for i in range(config.c):   # a full buffer, as the benchmark's timed steps have
+    state = streaming.incremental.push(params, state, frames[i], actions[i], config=config)
+  step = jax.jit(lambda p, st, f, a, g: streaming._step(  # pylint: disable=protected-access
+      p, st, f, a, g, jnp.float32(0.1), config=config, k=5, beam_per_state=None, min_context=None))
+  args = (params, state, jnp.asarray(frames[0]), jnp.int32(actions[0]), jnp.asarray(segs[0]))
+  return step, args, 1, {"robots": 1, "model": sizes["model"], "dtype": dtype, "c": config.c, "L": config.L,
+                          "image": list(config.image_size), "rules": "streaming.step: fork_at=segment, stop_at=D, k=5"}
 
 
 def _physics_target(batch: int, solver: str | None):
@@ -92,7 +112,7 @@ def profile(fn, args, calls: int, top: int) -> dict:
       if not sums:
         continue
       total = sum(sums.values())
-      rows = [{"name": name, "ms_per_call": ns / calls / 1e6, "share": ns / total,
+      rows = [{"name": name, "ms_per_call": ns / calls / 1e6, "share": ns / total if total else 0.0,
                "count_per_call": counts[name] / calls} for name, ns in sums.most_common(top)]
       lines[f"{plane.name} | {line.name}"] = {"ms_per_call": total / calls / 1e6,
                                               "distinct": len(sums), "top": rows}
@@ -106,6 +126,7 @@ def main(argv=None) -> int:
   parser.add_argument("--robots", type=int, default=1024, help="decoder batch")
   parser.add_argument("--batch", type=int, default=65536, help="physics batch (worlds)")
   parser.add_argument("--solver", default=None, help="physics solver spec (see world_throughput --solvers)")
+  parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"), help="e2e_one's compute dtype")
   parser.add_argument("--calls", type=int, default=3)
   parser.add_argument("--top", type=int, default=25)
   parser.add_argument("--quick", action="store_true", help="CPU smoke run: 8 robots at 16x16, 16 worlds")
@@ -127,8 +148,12 @@ def main(argv=None) -> int:
     if name == "physics":
       fn, fargs, units, config = _physics_target(batch, args.solver)
       unit = "physics_steps"
+    elif name == "e2e_one":
+      fn, fargs, units, config = _e2e_target(args.quick, args.dtype)
+      unit = "robots"
     else:
-      fn, fargs, units, config = _decoder_target(robots, size, 20, "segment" if name == "decoder_segment" else "centroid")
+      fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
+                                                 "centroid" if name == "decoder" else "segment")
       unit = "robots"
     compiled = fn.lower(*fargs).compile()
     hlo_path = f"{os.path.splitext(out)[0]}_{name}.hlo.txt"
