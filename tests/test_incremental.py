@@ -102,6 +102,25 @@ def test_warm_start_window_logits_equal_the_full_forward_on_the_padded_window(pa
   np.testing.assert_allclose(got[1], want[1], **TOL)
 
 
+def test_carries_in_flight_are_the_window_observed_from_zero_at_every_count(params):
+  """The slot ring (module doc) wraps twice: after every push the window's carry is observe_sequence's."""
+  frames, actions, _ = _episode(40, 2 * TINY.c + 2)
+  push = jax.jit(functools.partial(INC.push, config=TINY))
+  carry = jax.jit(functools.partial(INC.window_carry, config=TINY))
+  buffer = jax.jit(functools.partial(INC.buffer_carry, config=TINY))
+  state = INC.init_stream(TINY)
+  for n in range(1, len(actions) + 1):
+    state = push(params, state, frames[n - 1], actions[n - 1])
+    got = carry(params, state)
+    window_frames, window_actions = _padded(frames[max(0, n - TINY.c):n], actions[max(0, n - TINY.c):n])
+    encode = N.SatsNetwork(TINY).apply({"params": params}, jnp.asarray(window_frames), method=N.SatsNetwork.encode)
+    want = N.SatsNetwork(TINY).apply({"params": params}, N.initial_carry(TINY), encode, jnp.asarray(window_actions),
+                                     method=N.SatsNetwork.observe_sequence)
+    for a, b, c in zip(jax.tree.leaves(got), jax.tree.leaves(want), jax.tree.leaves(buffer(params, state))):
+      np.testing.assert_allclose(a, b, **TOL, err_msg=f"after {n} pushes")
+      np.testing.assert_allclose(c, b, **TOL, err_msg=f"buffer, after {n} pushes")
+
+
 def test_bfloat16_compute_streams_what_its_full_forward_computes(params):
   config = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
                         lstm_layers=2, lstm_features=32, dtype="bfloat16").model
@@ -200,6 +219,27 @@ def test_vmap_over_robots_is_step_per_robot(params):
         np.testing.assert_allclose(batched[chunk].features[r], singles[r].features, rtol=1e-6, atol=1e-6)
   assert ST.trace_counts()["step_batch"] - before == 2   # one per chunk setting, none per call
   assert bool(got.valid.any())
+
+
+def test_robots_at_different_counts_batch_as_they_step_alone(params):
+  """A batch where some robots have full windows and some are warm-starting (one started a new task)."""
+  robots, steps = 3, 2 * TINY.c
+  episodes = [_episode(50 + r, steps) for r in range(robots)]
+  frames, actions, segs = (np.stack([e[i] for e in episodes], axis=1) for i in range(3))   # [T, B, ...]
+  singles = [ST.init_stream(TINY) for _ in range(robots)]
+  batched = ST.init_stream_batch(TINY, robots)
+  for t in range(steps):
+    if t == TINY.c + 1:   # robot 1 starts a new task: its buffer and slots start over
+      singles[1] = ST.init_stream(TINY)
+      batched = jax.tree.map(lambda b, x: b.at[1].set(x), batched, ST.init_stream(TINY))
+    outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, k=5, eps=0.1,
+                    min_context=1) for r in range(robots)]
+    singles = [o[0] for o in outs]
+    batched, got = ST.step_batch(params, batched, frames[t], actions[t], segs[t], config=TINY, k=5, eps=0.1,
+                                 min_context=1)
+    for r in range(robots):
+      _assert_same_suggestions(jax.tree.map(lambda x: x[r], got), outs[r][1])
+  assert int(batched.count[1]) < TINY.c <= int(batched.count[0])   # the last call mixed the two kinds
 
 
 def test_push_vmaps_over_robots(params):

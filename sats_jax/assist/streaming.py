@@ -7,8 +7,10 @@ our target 2 ms p50 on one H100) calls ``step`` instead: one jitted function
 that
 
 1. encodes ONLY the new frame and shifts it into the robot's buffer of encoded
-   features (``sats_jax.model.incremental``),
-2. runs the LSTM over the ``c`` buffered steps and predicts the ``L`` rows,
+   features, and advances the ``c`` LSTM carries in flight by one observed
+   step (``sats_jax.model.incremental``),
+2. reads the carry of the window of the last ``c`` pushes (the LSTM over the
+   buffer before ``c`` pushes) and predicts the ``L`` rows,
 3. turns them into the decoder's inputs exactly as ``predictor`` does
    (``transition_probs``, ``init_states_from(seg, last action)``), and
 4. decodes them (``sats_jax.decode.decode``),
@@ -93,8 +95,8 @@ def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per
                     stop_at=ACTION_INDEX["D"], unroll=unroll)
 
 
-def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll=1):
-  _, transition_logits = incremental.window_logits(params, state, config=config, unroll=unroll)
+def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll=1, all_full=None):
+  _, transition_logits = incremental.window_logits(params, state, config=config, unroll=unroll, all_full=all_full)
   suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state,
                                unroll=unroll)
   # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
@@ -102,10 +104,11 @@ def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context,
   return mask_unready(suggestions, is_ready(state, None if min_context is None else max(min_context, 1)))
 
 
-def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll=1):
+def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll=1,
+          all_full=None):
   state = incremental.push(params, state, frame, action, config=config)
   return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                         min_context=min_context, unroll=unroll)
+                         min_context=min_context, unroll=unroll, all_full=all_full)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
@@ -127,10 +130,14 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
                     unroll):
   _TRACES["step_batch"] += 1
 
+  # After this push every robot has a full window (the usual case): one predicate for the batch keeps
+  # window_carry's cond a cond under the vmap, so the LSTM does not re-run the buffers too.
+  all_full = jnp.all(states.count + 1 >= config.c)
+
   def one(inputs):
     state, frame, action, seg = inputs
     return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                 min_context=min_context, unroll=unroll)
+                 min_context=min_context, unroll=unroll, all_full=all_full)
 
   inputs = (states, frames, actions, segs)
   if chunk is None or chunk >= frames.shape[0]:

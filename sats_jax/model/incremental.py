@@ -31,13 +31,26 @@ push ``(f[i], a[i])``, the frame shown when action ``i`` was issued, so after
 pushing step ``t - 1`` the buffer holds ``f[t-c .. t-1]`` and ``a[t-c .. t-1]``,
 oldest first, and the prediction is of ``a[t ..]``.
 
-Why the LSTM is not carried over too: the network was trained on windows that
-start from the zero carry, so the LSTM must re-run the ``c`` observed steps
-from ``initial_carry`` each time (c steps of small matmuls; the encoder's
-convolutions are what is saved).  Why a shift and not a ring index: the buffer
-is ``c x F`` numbers (960 in ``paper``), so shifting it costs nothing next to
-one encoder pass, and it stays oldest-first, which is the order
-``observe_sequence`` reads.
+The LSTM cannot simply be carried over from call to call: the network was
+trained on windows that start from the zero carry, so the window of the last
+``c`` pushes must be observed from ``initial_carry``.  Re-running the ``c``
+observed steps on every call (what ``SatsNetwork.__call__`` does) puts ``c x
+lstm_layers`` dependent cell steps (40 in ``paper``) before the ``L x
+lstm_layers`` of the prediction, each a few small kernels on a GPU.  So the
+stream keeps ``c`` LSTM carries in flight instead, ``slots``: slot ``m mod c``
+is the window that will be complete after push ``m``, started from
+``initial_carry`` at push ``m - c``.  A push resets the slot read last (it
+starts the window ``c`` pushes later) and advances all ``c`` slots by one
+observed step, batched: ``lstm_layers`` dependent steps per call instead of
+``c x lstm_layers``, the same FLOPs.  Once ``c`` pairs were pushed
+``window_carry`` reads its slot; before that (a warm-start window, padded) it
+runs the ``c`` steps over the buffer as before.  Both give the carry of
+``observe_sequence`` on the window, up to float rounding (the batch size of
+the matmuls; tested to 1e-5 in float32).
+
+Why a shift and not a ring index for the buffer: it is ``c x F`` numbers (960
+in ``paper``), so shifting it costs nothing next to one encoder pass, and it
+stays oldest-first, which is the order ``observe_sequence`` reads.
 
 Everything here is pure and written for ONE robot: ``jax.jit`` it with
 ``config`` static, ``jax.vmap`` it over robots (``state``, ``frame`` and
@@ -67,6 +80,7 @@ class StreamState(NamedTuple):
   features: jax.Array  # [c, F] compute dtype: encoded frames of the last c pushes, oldest first
   actions: jax.Array   # [c] int32: the actions issued at those frames (NO_ACTION before the first)
   count: jax.Array     # [] int32: pushes since init_stream (the buffer is full when >= c)
+  slots: network.RecurrentState  # every leaf with a leading [c]: the LSTM carries in flight (module doc)
 
 
 def init_stream(config: ModelConfig) -> StreamState:
@@ -81,7 +95,12 @@ def init_stream(config: ModelConfig) -> StreamState:
   return StreamState(
       features=jnp.zeros((config.c, config.visual_features), network.compute_dtype(config)),
       actions=jnp.full((config.c,), NO_ACTION, jnp.int32),
-      count=jnp.zeros((), jnp.int32))
+      count=jnp.zeros((), jnp.int32),
+      slots=_initial_slots(config))
+
+
+def _initial_slots(config: ModelConfig) -> network.RecurrentState:
+  return jax.tree.map(lambda x: jnp.broadcast_to(x, (config.c,) + x.shape), network.initial_carry(config))
 
 
 def is_ready(state: StreamState, min_context: int | None = None) -> jax.Array:
@@ -111,22 +130,32 @@ def encode_frame(params, frame, *, config: ModelConfig) -> jax.Array:
   return features[0]
 
 
-def push_features(state: StreamState, features, action) -> StreamState:
+def push_features(params, state: StreamState, features, action, *, config: ModelConfig) -> StreamState:
   """Shifts already-encoded ``features`` [F] and ``action`` [] into the buffer (the oldest pair out).
 
-  The first push of a task also writes ``features`` into every older slot:
-  the warm-start padding repeats the task's first frame.
+  The first push of a task also writes ``features`` into every older slot of
+  the buffer: the warm-start padding repeats the task's first frame.  The
+  LSTM slot read last is reset to ``initial_carry`` and every slot observes
+  the new pair (the module docstring).
   """
   features = features.astype(state.features.dtype)
+  action = jnp.asarray(action, jnp.int32)
   older = jnp.where(state.count == 0, features[None], state.features)
+  c = state.actions.shape[-1]
+  fresh = jnp.arange(c) == state.count % c
+  slots = jax.tree.map(lambda x, x0: jnp.where(fresh.reshape((c,) + (1,) * (x.ndim - 1)), x0[None], x),
+                       state.slots, network.initial_carry(config))
+  observe = lambda carry: network.SatsNetwork(config).apply(  # noqa: E731
+      {"params": params}, carry, features, action, method=network.SatsNetwork.observe)
   return StreamState(
       features=jnp.concatenate([older[1:], features[None]], axis=0),
-      actions=jnp.concatenate([state.actions[1:], jnp.asarray(action, jnp.int32).reshape(1)], axis=0),
-      count=state.count + 1)
+      actions=jnp.concatenate([state.actions[1:], action.reshape(1)], axis=0),
+      count=state.count + 1,
+      slots=jax.vmap(observe)(slots))
 
 
 def push(params, state: StreamState, frame, action, *, config: ModelConfig) -> StreamState:
-  """Encodes ONLY the new frame and shifts it into the buffer.
+  """Encodes ONLY the new frame and shifts it into the buffer; the LSTM slots observe it.
 
   Args:
     params: the network's params.
@@ -138,17 +167,42 @@ def push(params, state: StreamState, frame, action, *, config: ModelConfig) -> S
   Returns:
     The new ``StreamState`` (``count`` + 1).
   """
-  return push_features(state, encode_frame(params, frame, config=config), action)
+  return push_features(params, state, encode_frame(params, frame, config=config), action, config=config)
 
 
-def window_carry(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1) -> network.RecurrentState:
-  """The LSTM carry after the c buffered steps, from ``initial_carry`` (as ``__call__`` does)."""
+def buffer_carry(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1) -> network.RecurrentState:
+  """The LSTM carry after the c buffered steps, from ``initial_carry``, run over the buffer (as ``__call__`` does)."""
   return network.SatsNetwork(config, unroll=unroll).apply(
       {"params": params}, network.initial_carry(config), state.features, state.actions,
       method=network.SatsNetwork.observe_sequence)
 
 
-def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1):
+def window_carry(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1,
+                 all_full=None) -> network.RecurrentState:
+  """The LSTM carry after the c buffered steps, from ``initial_carry``.
+
+  Read from the slot that observed them once ``c`` pairs were pushed, else
+  ``buffer_carry`` (a ``lax.cond``: one robot runs one branch).
+
+  Args:
+    params, state, config, unroll: as for ``window_logits``.
+    all_full: None, or a [] bool computed outside a ``vmap`` over robots
+      (whether every robot has ``c`` pushes): then the cond is on it and stays
+      a cond under the vmap, where a per-robot predicate would run both
+      branches for every robot.
+  """
+  c = state.actions.shape[-1]
+  full = state.count >= c
+  slot = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, state.count % c, keepdims=False), state.slots)
+
+  def from_buffer():
+    carry = buffer_carry(params, state, config=config, unroll=unroll)
+    return jax.tree.map(lambda a, b: jnp.where(full, a, b), slot, carry)
+
+  return jax.lax.cond(full if all_full is None else all_full, lambda: slot, from_buffer)
+
+
+def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1, all_full=None):
   """The network's output on the buffered window: observe the c steps, then predict.
 
   Args:
@@ -157,12 +211,13 @@ def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: in
       the warm-start padding of the module docstring).
     config: the network's ``ModelConfig`` (static).
     unroll: the LSTM scans' unroll factor (static; ``SatsNetwork.unroll``).
+    all_full: see ``window_carry`` (a batch's shared predicate; None for one robot).
 
   Returns:
     ``(action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute
     dtype)``, as ``SatsNetwork.__call__`` on the window.
   """
-  carry = window_carry(params, state, config=config, unroll=unroll)
+  carry = window_carry(params, state, config=config, unroll=unroll, all_full=all_full)
   return network.SatsNetwork(config, unroll=unroll).apply({"params": params}, carry,
                                                           method=network.SatsNetwork.predict)
 
