@@ -9,6 +9,7 @@
 #   bash benchmarks/gpu_session.sh recheck      # confirm without the physics step
 #   bash benchmarks/gpu_session.sh solvers      # gm physics under other solver settings; kernel profiles
 #   bash benchmarks/gpu_session.sh profile2     # the default and i2l2p at 65536 worlds; #5's kernels, one robot too
+#   bash benchmarks/gpu_session.sh stream       # profile2 + one robot's step now and at PREV_TREE's commit, side by side
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -18,7 +19,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|profile2|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|profile2|stream|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -117,6 +118,22 @@ case "$part" in
     step 200 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
       --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
     step 240 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
+      --out "benchmarks/results/profile_kernels_$(slug).json"
+    ;;
+  stream)   # profile2, and one robot's e2e step of this tree beside the same benchmark run from PREV_TREE
+    # (an export of an earlier commit, PREV_COMMIT: `git archive $PREV_COMMIT | tar -x -C out/prev`, carried)
+    step 200 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
+      --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
+    step 100 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+      --out "benchmarks/results/decoder_e2e_$(slug)_stream.json"
+    if [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ]; then
+      here="$PWD"
+      (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
+        step 100 e2e_prev python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+        --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
+      collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
+    fi
+    step 200 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
       --out "benchmarks/results/profile_kernels_$(slug).json"
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
