@@ -63,7 +63,7 @@ def _e2e_target(quick: bool, dtype: str):
   frames, actions, segs = D._robot_pool(config, np.random.default_rng(1))  # pylint: disable=protected-access
   state = streaming.init_stream(config)
   for i in range(config.c):   # a full buffer, as the benchmark's timed steps have
-    state = streaming.incremental.push(params, state, frames[i], actions[i], config=config)
+    state = streaming.incremental.push(params, state, frames[i % len(frames)], actions[i % len(frames)], config=config)
   step = jax.jit(lambda p, st, f, a, g: streaming._step(  # pylint: disable=protected-access
       p, st, f, a, g, jnp.float32(0.1), config=config, k=5, beam_per_state=None, min_context=None))
   args = (params, state, jnp.asarray(frames[0]), jnp.int32(actions[0]), jnp.asarray(segs[0]))
