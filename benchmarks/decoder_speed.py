@@ -138,6 +138,17 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps), max(3, repeats // 5))
     batches[robots] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
                            robots_per_s=robots / float(np.median(times)))
+    # The assistant's rules (fork_at="segment", stop_at=D) on the same batch, beside the paper's.
+    try:
+      first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, fork_at="segment",
+                                                 stop_at=ACTION_INDEX["D"]), max(3, repeats // 5))
+    except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
+      print(f"decode_batch(fork_at='segment', stop_at=D) for {robots} robots failed: {str(e)[:200]}", file=sys.stderr)
+      batches[f"{robots}_assistant"] = dict(error=str(e)[:400], robots_per_s=None)
+    else:
+      batches[f"{robots}_assistant"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
+                                            robots_per_s=robots / float(np.median(times)),
+                                            rules="fork_at=segment, stop_at=D")
     del batch_t, batch_s
 
   # The decoder's static options side by side on the same inputs (the result does not
@@ -193,6 +204,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       "batched": {str(r): v for r, v in batches.items()},
       "robots_per_s_1024": batches[1024]["robots_per_s"] if 1024 in batches else None,
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
+      "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
+                       "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,

@@ -9,6 +9,7 @@
 #   bash benchmarks/gpu_session.sh recheck      # confirm without the physics step
 #   bash benchmarks/gpu_session.sh solvers      # gm physics under other solver settings; kernel profiles
 #   bash benchmarks/gpu_session.sh profile2     # the default and i2l2p at 65536 worlds; #5's kernels, one robot too
+#   bash benchmarks/gpu_session.sh decoder2     # #5 after the reduction/gather rewrite: decoder, e2e, kernel profiles
 #   bash benchmarks/gpu_session.sh stream       # profile2 + one robot's step now and at PREV_TREE's commit, side by side
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
@@ -19,7 +20,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|profile2|stream|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|profile2|decoder2|stream|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -118,6 +119,13 @@ case "$part" in
     step 200 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
       --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
     step 240 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
+      --out "benchmarks/results/profile_kernels_$(slug).json"
+    ;;
+  decoder2)   # #5: the decoder (one robot, batched, both rules), one robot end to end, and their kernels
+    step 200 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 200 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+      --out "benchmarks/results/decoder_e2e_$(slug).json"
+    step 150 profile python benchmarks/profile_kernels.py --targets decoder_one,e2e_one,decoder,decoder_segment \
       --out "benchmarks/results/profile_kernels_$(slug).json"
     ;;
   stream)   # profile2, and one robot's e2e step of this tree beside the same benchmark run from PREV_TREE

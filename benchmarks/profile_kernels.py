@@ -155,10 +155,17 @@ def main(argv=None) -> int:
       fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
                                                  "centroid" if name == "decoder" else "segment")
       unit = "robots"
-    compiled = fn.lower(*fargs).compile()
-    hlo_path = f"{os.path.splitext(out)[0]}_{name}.hlo.txt"
-    fileio.write_bytes(hlo_path, compiled.as_text().encode())
-    prof = profile(compiled, fargs, args.calls, args.top)   # the executable compiled above: no second compile
+    try:
+      compiled = fn.lower(*fargs).compile()
+      hlo_path = f"{os.path.splitext(out)[0]}_{name}.hlo.txt"
+      fileio.write_bytes(hlo_path, compiled.as_text().encode())
+      prof = profile(compiled, fargs, args.calls, args.top)   # the executable compiled above: no second compile
+    except jax.errors.JaxRuntimeError as e:   # e.g. out of device memory: recorded, the other targets still run
+      print(f"{name}: failed: {str(e)[:300]}", file=sys.stderr, flush=True)
+      results["targets"][name] = {"config": config, "error": str(e)[:1000]}
+      common.write_results(out, results)
+      del fn, fargs
+      continue
     prof.update(config=config, unit=unit, units_per_call=units,
                 units_per_s_wall=units / (prof["wall_ms_per_call"] / 1e3), hlo=os.path.basename(hlo_path),
                 cost=common.cost_analysis(compiled, common.BANDWIDTH_GBS.get(common.device_slug())))

@@ -57,6 +57,21 @@ def gather_beams(x: jax.Array, index: jax.Array, axis: int) -> jax.Array:
   return jnp.take(x, index, axis=axis, mode="clip")
 
 
+def sum_pixels(*xs: jax.Array):
+  """Sums over the two leading (pixel) axes ``[H, W, ...] -> [...]``, in two passes: rows, then the image.
+
+  One reduction of ``[H * W, E]`` to ``E`` (about 40) numbers gives a GPU
+  too few outputs to spread over its cores: 28 us per call at 64x64x40 on
+  an H100 (``benchmarks/profile_kernels.py``), where a pass over each row's
+  ``W`` pixels first has ``H x E`` outputs.  XLA merges two consecutive
+  reductions into one, so an ``optimization_barrier`` keeps them apart.
+  Several arrays of the same leading shape are summed in the same passes.
+  """
+  partial = jax.lax.optimization_barrier(tuple(x.sum(1) for x in xs))
+  out = tuple(x.sum(0) for x in partial)
+  return out if len(xs) > 1 else out[0]
+
+
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array:
   """P(FG)-weighted centroid of the thresholded FG mask, all blobs together.
 
@@ -70,10 +85,12 @@ def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array
   """
   height, width = fg.shape[:2]
   weight = jnp.where(fg > threshold, fg, 0.0)
-  rows = jnp.arange(height, dtype=jnp.float32)[:, None, None]
   cols = jnp.arange(width, dtype=jnp.float32)[None, :, None]
-  mass = weight.sum((0, 1))
-  moments = jnp.stack([(weight * rows).sum((0, 1)), (weight * cols).sum((0, 1))], axis=-1)
+  # Per row first (mass and column moment), then the row moment from the row masses.
+  row_mass, row_cols = jax.lax.optimization_barrier((weight.sum(1), (weight * cols).sum(1)))   # [H, E]
+  rows = jnp.arange(height, dtype=jnp.float32)[:, None]
+  mass = row_mass.sum(0)
+  moments = jnp.stack([(row_mass * rows).sum(0), row_cols.sum(0)], axis=-1)
   found = mass > 0
   centroid = moments / jnp.where(found, mass, 1.0)[:, None]
   return jnp.where(found[:, None], centroid, previous)
@@ -97,12 +114,15 @@ def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum) ->
     fallback: [E, S] the row to use where a segment is empty (the centroid's).
     weighted_sum: ``weight [H, W, E] -> [E, S]``, the sum over pixels of each
       branch's row weighted by ``weight`` (P(FG) on the segment, 0 elsewhere).
+      Written as products and ``sum_pixels``, not an einsum: XLA makes an
+      einsum a dot, which runs at TF32 on a GPU by default and, contracting
+      the 4096 pixels for a handful of outputs, took 20 us per step.
 
   Returns:
     [E, S].
   """
   weight = jnp.where(fg > threshold, fg, 0.0)
-  mass = weight.sum((0, 1))
+  mass = sum_pixels(weight)
   mean = weighted_sum(weight) / jnp.where(mass > 0, mass, 1.0)[:, None]
   return jnp.where((mass > 0)[:, None], mean, fallback)
 
@@ -210,8 +230,8 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   row = (weight[:, None] * transitions0[r, c, FG_OFFSET:, :]).sum(0)      # [S]
   if fork_at == "segment":   # each pixel's FG rows mixed by its own FG states, over the segment
     p_fg = fg_states.sum(-1, keepdims=True)                                # [H, W, 1]
-    in_segment = lambda weight: jnp.einsum(                                 # noqa: E731
-        "hwa,hwas->s", fg_states * (weight > 0), transitions0[:, :, FG_OFFSET:, :])[None]
+    in_segment = lambda weight: sum_pixels(                                 # noqa: E731
+        ((fg_states * (weight > 0))[..., None] * transitions0[:, :, FG_OFFSET:, :]).sum(2))[None]
     row = segment_rows(p_fg, threshold, row[None], in_segment)[0]
   fork = fork_distribution(row)                                             # [A]
   # Per-pixel Chapman-Kolmogorov step, then one child per action.
@@ -245,9 +265,9 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   r, c = centroid_pixel(beam.centroid, height, width)
   row = transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:]                 # [E, A]
   if fork_at == "segment":   # entry e is in state e // beam_per_state: group by state, no [H, W, E, A] gather
-    by_state = lambda weight: jnp.einsum(                                   # noqa: E731
-        "hwab,hwac->abc", weight.reshape(height, width, NUM_ACTIONS, beam_per_state),
-        transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]).reshape(num_entries, -1)
+    by_state = lambda weight: sum_pixels(                                   # noqa: E731
+        weight.reshape(height, width, NUM_ACTIONS, beam_per_state, 1)
+        * transitions_j[:, :, FG_OFFSET:, None, FG_OFFSET:]).reshape(num_entries, -1)
     row = segment_rows(beam.fg, threshold, row, by_state)
   fork = fork_distribution(row)
   if stop_at is not None:   # a branch that took stop_at has ended: it stays there with probability 1
@@ -256,21 +276,33 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   ok = beam.valid[:, None] & (fork > eps)
   parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
   # Propagate only the kept children: rows BG, RA, FG-<parent state> to
-  # columns BG, RA, FG-<child state>.
-  src = FG_OFFSET + parent // beam_per_state                               # [E]
-  dst = FG_OFFSET + state                                                  # [E]
+  # columns BG, RA, FG-<child state>.  Entry e's child state is static (e //
+  # beam_per_state), so those columns are slices repeated per entry; its
+  # parent's state is not, and is picked by a one-hot sum over the 8 FG rows
+  # (exact: one product by 1, seven by 0).  With a per-entry gather of
+  # transitions_j[h, w, src, dst] instead, the H100 compile for 1024 robots
+  # transposed all L transitions source-state-major before the loop (31 GB,
+  # which did not fit beside them); slices and sums leave nothing to gather.
   p_bg = gather_beams(beam.bg, parent, axis=-1)
   p_ra = gather_beams(beam.ra, parent, axis=-1)
   p_fg = gather_beams(beam.fg, parent, axis=-1)
+  parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
 
-  def plane(source, to):  # transitions_j[h, w, source, to] as [H, W, E] or [H, W, 1]
-    x = transitions_j[:, :, source, to]
-    return x if x.ndim == 3 else x[..., None]
+  def per_entry(x):  # [H, W, A] (one per child state) -> [H, W, E]
+    return jnp.repeat(x, beam_per_state, axis=-1)
+
+  def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
+    return (x * parent_state).sum(2)
 
   def column(to):  # propagated P(state ``to``) of each kept child, [H, W, E]
-    return p_bg * plane(ACSS_BG, to) + p_ra * plane(ACSS_RA, to) + p_fg * plane(src, to)
+    if to == "child":
+      return (p_bg * per_entry(transitions_j[:, :, ACSS_BG, FG_OFFSET:])
+              + p_ra * per_entry(transitions_j[:, :, ACSS_RA, FG_OFFSET:])
+              + p_fg * from_parent(jnp.repeat(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:], beam_per_state, -1)))
+    return (p_bg * transitions_j[:, :, ACSS_BG, to, None] + p_ra * transitions_j[:, :, ACSS_RA, to, None]
+            + p_fg * from_parent(transitions_j[:, :, FG_OFFSET:, to, None]))
 
-  bg, ra, fg = condition_on_action(column(ACSS_BG), column(ACSS_RA), column(dst))
+  bg, ra, fg = condition_on_action(column(ACSS_BG), column(ACSS_RA), column("child"))
   centroid = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state))
