@@ -121,7 +121,10 @@ case "$part" in
     step 240 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
       --out "benchmarks/results/profile_kernels_$(slug).json"
     ;;
-  decoder2)   # #5: the decoder (one robot, batched, both rules), one robot end to end, and their kernels
+  decoder2)   # #2's gm physics at the default (65536 worlds); #5: the decoder (one robot, batched, both
+    # rules), one robot end to end, and their kernels
+    step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
+      --repeats 3 --out "benchmarks/results/world_throughput_gm_65536_$(slug).json"
     step 200 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 200 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
