@@ -270,11 +270,17 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
   warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
 
   single, variants = {}, {}
-  for dtype, unroll in itertools.product(("float32", "bfloat16"), (1, True)):
+  # (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs)
+  settings = [(d, u, None) for d, u in itertools.product(("float32", "bfloat16"), (1, True))]
+  settings += [(d, 1, True) for d in ("float32", "bfloat16")]   # the decoder inlined, the LSTM rolled
+  for dtype, unroll, decode_unroll in settings:
     cfg = dataclasses.replace(base, dtype=dtype)
-    call = _step_loop(lambda s, f, a, g, cfg=cfg, u=unroll: streaming.step(
-        params, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u), streaming.init_stream(cfg), one)
-    variants[f"{dtype}/unroll_{'all' if unroll is True else unroll}"] = _latency(*_timed(call, repeats, warmup))
+    call = _step_loop(lambda s, f, a, g, cfg=cfg, u=unroll, du=decode_unroll: streaming.step(
+        params, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du), streaming.init_stream(cfg), one)
+    name = f"{dtype}/unroll_{'all' if unroll is True else unroll}" + ("_decode_all" if decode_unroll else "")
+    variants[name] = _latency(*_timed(call, repeats, warmup))
+    if decode_unroll is not None:
+      continue
     if unroll == 1:
       single[dtype] = variants[f"{dtype}/unroll_1"]
     if dtype == base.dtype and unroll == 1:

@@ -161,17 +161,22 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
 def test_unrolled_step_suggests_the_same(params):
   """``unroll`` (LSTM scans and decoder scan inlined) is a compile option: same logits, same suggestions."""
   frames, actions, segs = _episode(6, 5)
-  rolled, unrolled = ST.init_stream(TINY), ST.init_stream(TINY)
+  rolled, unrolled, decoder_only = ST.init_stream(TINY), ST.init_stream(TINY), ST.init_stream(TINY)
   for frame, action, seg in zip(frames, actions, segs):
     rolled, want = ST.step(params, rolled, frame, action, seg, config=TINY, k=5, eps=0.1)
     unrolled, got = ST.step(params, unrolled, frame, action, seg, config=TINY, k=5, eps=0.1, unroll=True)
+    decoder_only, inlined = ST.step(params, decoder_only, frame, action, seg, config=TINY, k=5, eps=0.1,
+                                    decode_unroll=True)   # the LSTM rolled, the decoder inlined
   assert bool(want.valid.any())
   _assert_same_suggestions(got, want)
+  _assert_same_suggestions(inlined, want)
   for a, b in zip(INC.window_logits(params, unrolled, config=TINY, unroll=2),
                   INC.window_logits(params, rolled, config=TINY)):
     np.testing.assert_allclose(a, b, **TOL)
   with pytest.raises(ValueError, match="unroll must be"):
     ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, unroll=0)
+  with pytest.raises(ValueError, match="unroll must be"):
+    ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, decode_unroll=0)
 
 
 def test_no_suggestions_before_min_context(params):

@@ -318,19 +318,21 @@ def _best(beam: Beam, k: int):
 
 
 def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
-  """Follows parent pointers from the final entries back to step 0."""
+  """Follows parent pointers from the final entries back to step 0.
 
-  def back(entry, trace: StepTrace):
-    out = (entry // beam_per_state, gather_beams(trace.images, entry, axis=-1),
-           gather_beams(trace.waypoints, entry, axis=0))
-    return gather_beams(trace.parent, entry, axis=0), out
-
-  entry, (actions, images, waypoints) = jax.lax.scan(back, index, steps, reverse=True)
-  first = (entry // beam_per_state, gather_beams(root.images, entry, axis=-1),
-           gather_beams(root.waypoints, entry, axis=0))
-  actions = jnp.concatenate([first[0][None], actions], 0).T                  # [k, L]
-  images = jnp.concatenate([first[1][None], images], 0).transpose(3, 0, 1, 2)  # [k, L, H, W]
-  waypoints = jnp.concatenate([first[2][None], waypoints], 0).transpose(1, 0, 2)  # [k, L, 2]
+  Only the [k] entry indices are chased through the steps (an unrolled scan
+  of tiny gathers, no loop: on a GPU every iteration of a loop waits for the
+  host); the images and waypoints are then gathered once, at every step.
+  """
+  entry, entries = jax.lax.scan(lambda e, parent: (gather_beams(parent, e, axis=0), e), index, steps.parent,
+                                reverse=True, unroll=True)                    # [k], [L - 1, k]
+  actions = jnp.concatenate([entry[None], entries], 0).T // beam_per_state   # [k, L]
+  images = jnp.concatenate([gather_beams(root.images, entry, axis=-1)[None],
+                            jnp.take_along_axis(steps.images, entries[:, None, None, :], axis=-1, mode="clip")],
+                           0).transpose(3, 0, 1, 2)                          # [k, L, H, W]
+  waypoints = jnp.concatenate([gather_beams(root.waypoints, entry, axis=0)[None],
+                               jnp.take_along_axis(steps.waypoints, entries[..., None], axis=1, mode="clip")],
+                              0).transpose(1, 0, 2)                          # [k, L, 2]
   return actions, images, waypoints
 
 
