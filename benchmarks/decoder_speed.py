@@ -101,6 +101,14 @@ def _cost(fn, *args) -> dict:
     return {"cost_error": str(e)[:200]}
 
 
+_START = time.perf_counter()
+
+
+def _progress(message: str) -> None:
+  """One line per stage as it ends (a step that runs past its time limit still shows how far it got)."""
+  print(f"[{time.perf_counter() - _START:7.1f} s] {message}", flush=True)
+
+
 def _ms(times: np.ndarray, q: float) -> float:
   return float(np.percentile(times, q) * 1e3)
 
@@ -119,12 +127,14 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   transitions, init = jax.device_put(transitions_np), jax.device_put(init_np)
 
   compile_s, jax_times = _timed(lambda: decode(transitions, init, k=k, eps=eps), repeats)
+  _progress(f"decoder, one robot: {_ms(jax_times, 50):.2f} ms p50 (first call {compile_s:.1f} s)")
   ref_times = []
   for _ in range(reference_repeats):
     start = time.perf_counter()
     reference = decode_reference(transitions_np, init_np, k=k, eps=eps)
     ref_times.append(time.perf_counter() - start)
   ref_times = np.array(ref_times)
+  _progress(f"reference, one robot: {_ms(ref_times, 50):.1f} ms p50")
   got = jax.tree.map(np.asarray, decode(transitions, init, k=k, eps=eps))
   agree = bool(np.array_equal(got.actions, reference.actions)
                and np.allclose(got.probs, reference.probs, rtol=1e-4))
@@ -138,6 +148,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
     first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps), max(3, repeats // 5))
     batches[robots] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
                            robots_per_s=robots / float(np.median(times)))
+    _progress(f"decode_batch, {robots} robots: {batches[robots]['robots_per_s']:,.0f} robots/s")
     # The assistant's rules (fork_at="segment", stop_at=D) on the same batch, beside the paper's.
     try:
       first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, fork_at="segment",
@@ -149,6 +160,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       batches[f"{robots}_assistant"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
                                             robots_per_s=robots / float(np.median(times)),
                                             rules="fork_at=segment, stop_at=D")
+      _progress(f"decode_batch, {robots} robots, the assistant's rules: "
+                f"{batches[f'{robots}_assistant']['robots_per_s']:,.0f} robots/s")
     del batch_t, batch_s
 
   # The decoder's static options side by side on the same inputs (the result does not
@@ -158,6 +171,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
     name = f"{fork_at}/unroll_{'all' if unroll is True else unroll}"
     first, times = _timed(lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll), repeats)
     variants[name] = _latency(first, times)
+    _progress(f"decoder variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
     if unroll is True:   # every step inlined: the compiled module's cost analysis counts them all
       variants[name].update(_cost(common.unrolled_decoder(k, fork_at), transitions, init, jnp.float32(eps),
                                   jnp.float32(FG_THRESHOLD)))
@@ -279,6 +293,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
         params, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du), streaming.init_stream(cfg), one)
     name = f"{dtype}/unroll_{'all' if unroll is True else unroll}" + ("_decode_all" if decode_unroll else "")
     variants[name] = _latency(*_timed(call, repeats, warmup))
+    _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
     if decode_unroll is not None:
       continue
     if unroll == 1:
@@ -308,6 +323,8 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
     transitions, init_states = jax.block_until_ready(model_fn(params, state, seg))
     breakdown[f"decode_unroll_{tag}"] = _latency(*_timed(lambda u=unroll: decode(
         transitions, init_states, k=k, eps=eps_dev, fork_at="segment", stop_at=ACTION_INDEX["D"], unroll=u), repeats))
+    _progress(f"e2e breakdown, unroll {tag}: model {breakdown[f'model_unroll_{tag}']['p50_ms']:.2f} ms, "
+              f"decode {breakdown[f'decode_unroll_{tag}']['p50_ms']:.2f} ms p50")
 
   push_jit = jax.jit(lambda p, s, f, a: incremental.push(p, s, f, a, config=base))
 
@@ -327,6 +344,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
                                                k=k, eps=eps_dev)
 
   full = _latency(*_timed(full_call, repeats))
+  _progress(f"e2e push {push['p50_ms']:.2f} ms, full window {full['p50_ms']:.2f} ms p50")
   reference = jax.tree.map(np.asarray, full_call())
   last = jax.tree.map(np.asarray, last)
   matches = bool(np.array_equal(last.actions, reference.actions)
@@ -351,6 +369,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
     else:
       batched[name] = dict(**_latency(first, times), robots_per_s=robots / float(np.median(times)),
                            chunk=robot_chunk, dtype=dtype)
+      _progress(f"e2e batched {name}: {batched[name]['robots_per_s']:,.0f} robots/s")
     del batch, call
 
   return {

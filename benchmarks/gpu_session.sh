@@ -125,8 +125,8 @@ case "$part" in
     # rules), one robot end to end, and their kernels
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
       --repeats 3 --out "benchmarks/results/world_throughput_gm_65536_$(slug).json"
-    step 200 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    step 200 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
+    step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 300 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
     step 150 profile python benchmarks/profile_kernels.py --targets decoder_one,e2e_one,decoder,decoder_segment \
       --out "benchmarks/results/profile_kernels_$(slug).json"
