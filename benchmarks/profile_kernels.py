@@ -180,6 +180,9 @@ def main(argv=None) -> int:
       for row in shown[1]["top"][:15]:
         print(f"   {row['ms_per_call']:8.3f} ms {row['share']:6.1%} x{row['count_per_call']:<6g} {row['name'][:90]}")
     common.write_results(out, results)
+    # Free this target's inputs before the next is built: 1024 robots' transitions are 31 GiB, and
+    # session 8's decoder_segment ran out of memory while the decoder target's were still alive.
+    del fn, fargs, compiled
   return 0
 
 
