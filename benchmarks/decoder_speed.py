@@ -162,6 +162,13 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
                                             rules="fork_at=segment, stop_at=D")
       _progress(f"decode_batch, {robots} robots, the assistant's rules: "
                 f"{batches[f'{robots}_assistant']['robots_per_s']:,.0f} robots/s")
+    # The paper's rule with the planes read by selects, not a gather (the same numbers; a compile option).
+    first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, plane_gather="select"),
+                          max(3, repeats // 5))
+    batches[f"{robots}_select"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
+                                       robots_per_s=robots / float(np.median(times)), plane_gather="select")
+    _progress(f"decode_batch, {robots} robots, plane_gather=select: "
+              f"{batches[f'{robots}_select']['robots_per_s']:,.0f} robots/s")
     del batch_t, batch_s
 
   # The decoder's static options side by side on the same inputs (the result does not
@@ -219,7 +226,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       "robots_per_s_1024": batches[1024]["robots_per_s"] if 1024 in batches else None,
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
-                       "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch"),
+                       "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
+                       "<robots>_select: the paper's rule with plane_gather=select"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,

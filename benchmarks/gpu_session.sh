@@ -128,7 +128,7 @@ case "$part" in
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 300 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
-    step 150 profile python benchmarks/profile_kernels.py --targets decoder_one,e2e_one,decoder,decoder_segment \
+    step 200 profile python benchmarks/profile_kernels.py --targets decoder_one,e2e_one,decoder,decoder_select,decoder_segment \
       --out "benchmarks/results/profile_kernels_$(slug).json"
     ;;
   stream)   # profile2, and one robot's e2e step of this tree beside the same benchmark run from PREV_TREE

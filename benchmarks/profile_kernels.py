@@ -34,10 +34,10 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-TARGETS = ("decoder", "decoder_segment", "decoder_one", "e2e_one", "physics")
+TARGETS = ("decoder", "decoder_select", "decoder_segment", "decoder_one", "e2e_one", "physics")
 
 
-def _decoder_target(robots: int, size: int, length: int, fork_at: str):
+def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "take"):
   from sats_jax.actions import ACTION_INDEX  # pylint: disable=g-import-not-at-top
   from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
@@ -45,7 +45,7 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str):
   t = common.tile_batch(jnp.stack([p[0] for p in pool]), robots)
   s = common.tile_batch(jnp.stack([p[1] for p in pool]), robots)
   options = dict(k=5, beam_per_state=5, fork_at=fork_at, unroll=1,
-                 stop_at=ACTION_INDEX["D"] if fork_at == "segment" else None)
+                 stop_at=ACTION_INDEX["D"] if fork_at == "segment" else None, plane_gather=plane_gather)
   fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
                                                     **options))  # pylint: disable=protected-access
   return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options}
@@ -153,7 +153,8 @@ def main(argv=None) -> int:
       unit = "robots"
     else:
       fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
-                                                 "centroid" if name == "decoder" else "segment")
+                                                 "centroid" if name in ("decoder", "decoder_select") else "segment",
+                                                 "select" if name == "decoder_select" else "take")
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

@@ -72,6 +72,32 @@ def sum_pixels(*xs: jax.Array):
   return out if len(xs) > 1 else out[0]
 
 
+def select_beams(x: jax.Array, index: jax.Array) -> jax.Array:
+  """``gather_beams(x, index, axis=-1)`` as a chain of selects, one per source entry.
+
+  The same numbers bit for bit, with no gather in the program: on an H100
+  the take along the 40-entry minor axis of 1024 robots' [H, W, E] planes
+  compiles to transpose fusions that are most of a batched step and keep the
+  propagation that consumes them in a fusion of its own (session 8's
+  profile); elementwise selects can fuse into it.  Costs ``E`` selects per
+  output element instead of one load.
+
+  Args:
+    x: [..., E] entries last.
+    index: [E'] int entries of ``x`` to take (in range).
+
+  Returns:
+    [..., E'].
+  """
+  out = jnp.broadcast_to(x[..., :1], x.shape[:-1] + index.shape)
+  for source in range(1, x.shape[-1]):
+    out = jnp.where(index == source, x[..., source:source + 1], out)
+  return out
+
+
+PLANE_GATHERS = ("take", "select")
+
+
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array:
   """P(FG)-weighted centroid of the thresholded FG mask, all blobs together.
 
@@ -256,7 +282,7 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
 
 
 def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          stop_at: int | None = None):
+          stop_at: int | None = None, plane_gather: str = "take"):
   """One future step: fork every branch at its centroid (or segment), keep the best per state, propagate."""
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
@@ -283,9 +309,9 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   # transitions_j[h, w, src, dst] instead, the H100 compile for 1024 robots
   # transposed all L transitions source-state-major before the loop (31 GB,
   # which did not fit beside them); slices and sums leave nothing to gather.
-  p_bg = gather_beams(beam.bg, parent, axis=-1)
-  p_ra = gather_beams(beam.ra, parent, axis=-1)
-  p_fg = gather_beams(beam.fg, parent, axis=-1)
+  take = (lambda x: gather_beams(x, parent, axis=-1)) if plane_gather == "take" else (  # noqa: E731
+      lambda x: select_beams(x, parent))
+  p_bg, p_ra, p_fg = take(beam.bg), take(beam.ra), take(beam.fg)
   parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
 
   def per_entry(x):  # [H, W, A] (one per child state) -> [H, W, E]
@@ -337,7 +363,8 @@ def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
 
 
 def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
-            fork_at: str = "centroid", unroll: int | bool = 1, stop_at: int | None = None) -> Suggestions:
+            fork_at: str = "centroid", unroll: int | bool = 1, stop_at: int | None = None,
+            plane_gather: str = "take") -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at)
 
@@ -345,7 +372,7 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather)
 
   beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
   index = _best(beam, k)
@@ -359,15 +386,15 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
       valid=valid)
 
 
-STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at", "unroll", "stop_at")
+STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at", "unroll", "stop_at", "plane_gather")
 _decode_one = jax.jit(_decode, static_argnames=STATIC_ARGNAMES)
 
 
 @functools.partial(jax.jit, static_argnames=STATIC_ARGNAMES)
 def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid",
-                 unroll: int | bool = 1, stop_at: int | None = None):
+                 unroll: int | bool = 1, stop_at: int | None = None, plane_gather: str = "take"):
   one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at, unroll=unroll,
-                          stop_at=stop_at)
+                          stop_at=stop_at, plane_gather=plane_gather)
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
 
 
@@ -392,10 +419,12 @@ def check_fork_at(fork_at) -> None:
     raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
 
 
-def _static_options(fork_at, unroll, stop_at) -> dict:
+def _static_options(fork_at, unroll, stop_at, plane_gather="take") -> dict:
   """The checked static options shared by ``decode`` and ``decode_batch``."""
   check_fork_at(fork_at)
-  return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at))
+  if plane_gather not in PLANE_GATHERS:
+    raise ValueError(f"plane_gather must be one of {', '.join(PLANE_GATHERS)}, got {plane_gather!r}")
+  return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at), plane_gather=plane_gather)
 
 
 def _scalars(eps, fg_threshold):
@@ -406,7 +435,7 @@ def _scalars(eps, fg_threshold):
 
 def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
            fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
-           stop_at: int | None = None) -> Suggestions:
+           stop_at: int | None = None, plane_gather: str = "take") -> Suggestions:
   """The ``k`` most probable futures of one robot (jitted; vmap it or use ``decode_batch``).
 
   Args:
@@ -431,13 +460,16 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
       probability 1 from then on (its later actions read D) and its
       probability is that of its actions up to the drop, not diluted by
       forks of the next task it will not run.
+    plane_gather: how a kept branch reads its parent's planes (static):
+      ``"take"`` (a gather) or ``"select"`` (``select_beams``: the same
+      numbers, no gather in the program).  A compile option, like ``unroll``.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
     ``waypoints [k, L, 2]`` and ``valid [k]``.
   """
   beam = check_inputs(jnp.shape(transitions), jnp.shape(init_states), k, beam_per_state)
-  options = _static_options(fork_at, unroll, stop_at)
+  options = _static_options(fork_at, unroll, stop_at, plane_gather)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
                      eps, fg_threshold, k=k, beam_per_state=beam, **options)
@@ -445,13 +477,14 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
 
 def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
                  fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
-                 stop_at: int | None = None) -> Suggestions:
+                 stop_at: int | None = None, plane_gather: str = "take") -> Suggestions:
   """``decode`` for a batch of robots in one jitted call.
 
   Args:
     transitions: [B, L, H, W, S, S].
     init_states: [B, H, W, S].
-    k, eps, beam_per_state, fg_threshold, fork_at, unroll, stop_at: as for ``decode``, shared by the batch.
+    k, eps, beam_per_state, fg_threshold, fork_at, unroll, stop_at, plane_gather: as for ``decode``,
+      shared by the batch.
 
   Returns:
     ``Suggestions`` whose fields have a leading batch axis ``B``.
@@ -461,7 +494,7 @@ def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_stat
     raise ValueError(f"decode_batch wants [B, L, H, W, S, S] and [B, H, W, S], got "
                      f"{jnp.shape(transitions)} and {jnp.shape(init_states)}")
   beam = check_inputs(jnp.shape(transitions)[1:], jnp.shape(init_states)[1:], k, beam_per_state)
-  options = _static_options(fork_at, unroll, stop_at)
+  options = _static_options(fork_at, unroll, stop_at, plane_gather)
   eps, fg_threshold = _scalars(eps, fg_threshold)
   return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
                       eps, fg_threshold, k=k, beam_per_state=beam, **options)
