@@ -163,12 +163,21 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       _progress(f"decode_batch, {robots} robots, the assistant's rules: "
                 f"{batches[f'{robots}_assistant']['robots_per_s']:,.0f} robots/s")
     # The paper's rule with the planes read by selects, not a gather (the same numbers; a compile option).
-    first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, plane_gather="select"),
-                          max(3, repeats // 5))
-    batches[f"{robots}_select"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
-                                       robots_per_s=robots / float(np.median(times)), plane_gather="select")
-    _progress(f"decode_batch, {robots} robots, plane_gather=select: "
-              f"{batches[f'{robots}_select']['robots_per_s']:,.0f} robots/s")
+    try:
+      first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, plane_gather="select"),
+                            max(3, repeats // 5))
+      same = all(bool(jnp.array_equal(a, b)) for a, b in zip(
+          jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps, plane_gather="select")),
+          jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps))))
+    except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
+      print(f"decode_batch(plane_gather='select') for {robots} robots failed: {str(e)[:200]}", file=sys.stderr)
+      batches[f"{robots}_select"] = dict(error=str(e)[:400], robots_per_s=None)
+    else:
+      batches[f"{robots}_select"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
+                                         robots_per_s=robots / float(np.median(times)), plane_gather="select",
+                                         equals_take=same)
+      _progress(f"decode_batch, {robots} robots, plane_gather=select: "
+                f"{batches[f'{robots}_select']['robots_per_s']:,.0f} robots/s (equal to take: {same})")
     del batch_t, batch_s
 
   # The decoder's static options side by side on the same inputs (the result does not
@@ -315,7 +324,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
             "e2e_p50_ms": single[base.dtype]["p50_ms"], "e2e_p99_ms": single[base.dtype]["p99_ms"],
             "e2e_bf16_p50_ms": single["bfloat16"]["p50_ms"], "e2e_note": "--e2e-single-only: the step variants only"}
 
-  # Where one robot's time goes: the model alone (LSTM over the buffer, predict, transition_probs,
+  # Where one robot's time goes: the model alone (the window's carry, predict, transition_probs,
   # init_states) and the decoder alone on the model's own output, each rolled and unrolled.
   state = last_state
   seg = one[0][2]
@@ -385,8 +394,10 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
       "e2e_best_variant": best,
       "e2e_best_p50_ms": variants[best]["p50_ms"],
       "e2e_breakdown": breakdown,
-      "e2e_breakdown_note": ("one robot, the config's dtype: model_* = window_logits (LSTM over the c buffered "
-                             "features + predict: L LSTM steps and the transposed convs) + transition_probs + "
+      "e2e_breakdown_note": ("one robot, the config's dtype: model_* = window_logits (the window's carry: read "
+                             "from its LSTM slot once the buffer is full, so the observed steps run in push since "
+                             "session 8 and this split is not comparable with earlier ones; + predict: L LSTM "
+                             "steps and the transposed convs) + transition_probs + "
                              "init_states; decode_* = decode(fork_at='segment', stop_at=D) on that output; "
                              "unroll_all inlines the scans (LSTM and decoder); e2e_push_p50_ms is the encoder"),
       "e2e_p50_ms": single[base.dtype]["p50_ms"],
@@ -418,8 +429,8 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
                    "the latency does not depend on the weights, every shape being fixed (the decoder's beam "
                    "too). e2e_p50_ms is "
                    "sats_jax.assist.streaming.step in the config's dtype: push one new frame (encode it, "
-                   "shift it into the buffer of the last c encoded frames), LSTM over the c buffered steps "
-                   "from the zero carry, predict L rows, transition_probs, init_states from seg + the last "
+                   "shift it into the buffer of the last c encoded frames, advance the c LSTM carries in "
+                   "flight by one step), read the window's carry, predict L rows, transition_probs, init_states from seg + the last "
                    "action, decode; one jit, nothing on the host in between. e2e_full_* encodes all c "
                    f"frames (no reuse). Batched: vmap over robots, at most {chunk} robots in flight at once "
                    "(lax.map over chunks) for memory. Inputs: random frames, segs with one 6x6 FG block, "

@@ -52,7 +52,7 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gat
 
 
 def _e2e_target(quick: bool, dtype: str):
-  """One robot's ``streaming.step`` (push, LSTM over the buffer, predict, decode): issue #5's 2 ms."""
+  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode): issue #5's 2 ms."""
   import dataclasses  # pylint: disable=g-import-not-at-top
   from benchmarks import decoder_speed as D  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import streaming  # pylint: disable=g-import-not-at-top

@@ -121,6 +121,18 @@ def test_carries_in_flight_are_the_window_observed_from_zero_at_every_count(para
       np.testing.assert_allclose(c, b, **TOL, err_msg=f"buffer, after {n} pushes")
 
 
+def test_a_full_window_is_read_from_its_slot_not_the_buffer(params):
+  """Once c pairs were pushed the buffer no longer enters the carry; before that it is all there is."""
+  frames, actions, _ = _episode(41, TINY.c + 2)
+  carry = jax.jit(functools.partial(INC.window_carry, config=TINY))
+  noise = lambda st: st._replace(features=jnp.full_like(st.features, 0.7))  # noqa: E731
+  warm = _pushed(params, frames[:TINY.c - 1], actions[:TINY.c - 1])
+  assert not np.allclose(carry(params, noise(warm)).cells[-1][1], carry(params, warm).cells[-1][1], **TOL)
+  full = _pushed(params, frames, actions)
+  for a, b in zip(jax.tree.leaves(carry(params, noise(full))), jax.tree.leaves(carry(params, full))):
+    np.testing.assert_array_equal(a, b)
+
+
 def test_bfloat16_compute_streams_what_its_full_forward_computes(params):
   config = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
                         lstm_layers=2, lstm_features=32, dtype="bfloat16").model

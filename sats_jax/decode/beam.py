@@ -79,8 +79,8 @@ def select_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   the take along the 40-entry minor axis of 1024 robots' [H, W, E] planes
   compiles to transpose fusions that are most of a batched step and keep the
   propagation that consumes them in a fusion of its own (session 8's
-  profile); elementwise selects can fuse into it.  Costs ``E`` selects per
-  output element instead of one load.
+  profile); elementwise selects can fuse into it.  Costs ``E - 1`` selects
+  per output element instead of one load.
 
   Args:
     x: [..., E] entries last.
@@ -88,7 +88,7 @@ def select_beams(x: jax.Array, index: jax.Array) -> jax.Array:
 
   Returns:
     [..., E'].
-  """
+  """  # E - 1 selects per output
   out = jnp.broadcast_to(x[..., :1], x.shape[:-1] + index.shape)
   for source in range(1, x.shape[-1]):
     out = jnp.where(index == source, x[..., source:source + 1], out)
@@ -318,6 +318,8 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     return jnp.repeat(x, beam_per_state, axis=-1)
 
   def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
+    # Exact for finite transitions (softmax outputs); a NaN or inf in any FG row of a pixel would now
+    # reach every entry there, not only the entries whose parent is in that row's state.
     return (x * parent_state).sum(2)
 
   def column(to):  # propagated P(state ``to``) of each kept child, [H, W, E]
@@ -462,7 +464,8 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
       forks of the next task it will not run.
     plane_gather: how a kept branch reads its parent's planes (static):
       ``"take"`` (a gather) or ``"select"`` (``select_beams``: the same
-      numbers, no gather in the program).  A compile option, like ``unroll``.
+      numbers, no gather of the planes; the small per-entry gathers stay).
+      A compile option, like ``unroll``.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,

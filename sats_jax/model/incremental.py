@@ -38,15 +38,22 @@ observed steps on every call (what ``SatsNetwork.__call__`` does) puts ``c x
 lstm_layers`` dependent cell steps (40 in ``paper``) before the ``L x
 lstm_layers`` of the prediction, each a few small kernels on a GPU.  So the
 stream keeps ``c`` LSTM carries in flight instead, ``slots``: slot ``m mod c``
-is the window that will be complete after push ``m``, started from
-``initial_carry`` at push ``m - c``.  A push resets the slot read last (it
-starts the window ``c`` pushes later) and advances all ``c`` slots by one
-observed step, batched: ``lstm_layers`` dependent steps per call instead of
-``c x lstm_layers``, the same FLOPs.  Once ``c`` pairs were pushed
-``window_carry`` reads its slot; before that (a warm-start window, padded) it
-runs the ``c`` steps over the buffer as before.  Both give the carry of
-``observe_sequence`` on the window, up to float rounding (the batch size of
-the matmuls; tested to 1e-5 in float32).
+holds the window that is complete once ``m`` pairs were pushed; the push that
+made the count ``m - c + 1`` (the first pair of that window) reset it to
+``initial_carry``.  A push resets the slot read last (it starts the window
+``c`` pushes later) and advances all ``c`` slots by one observed step,
+batched: ``lstm_layers`` dependent steps per call instead of ``c x
+lstm_layers``, the same FLOPs.  Once ``c`` pairs were pushed ``window_carry``
+reads its slot; before that (a warm-start window, padded) it runs the ``c``
+steps over the buffer as before.  Both give the carry of ``observe_sequence``
+on the window, up to float rounding (the batch size of the matmuls; tested to
+1e-5 in float32).
+
+Measured on one H100 (session 8, README): no faster end to end than
+re-running the buffer (fp32 5.04 vs 5.07 ms, bf16 4.75 vs 4.55 ms).  The
+``lax.cond`` that picks slot or buffer probably waits for its predicate on
+the host, as a loop iteration does.  And a batch in which some robot is still
+within its first ``c`` pushes runs both paths for every robot (``all_full``).
 
 Why a shift and not a ring index for the buffer: it is ``c x F`` numbers (960
 in ``paper``), so shifting it costs nothing next to one encoder pass, and it

@@ -133,9 +133,10 @@ def _gm(rotation: bool, name: str) -> SceneConfig:
   # Ten steps (0.25 m) apart, so the dataset's ~10-step subsequences end on them.
   targets = ((-0.05, 0.10), (-0.05, -0.15), (0.20, -0.15), (0.20, 0.10), (-0.30, -0.15))
   # Two Newton and two line-search iterations: as close to a converged solve as the default 4/4 on the gm
-  # dataset's scripts (benchmarks/results/solver_accuracy_cpu.json: MJX within 6.6 mm of the C backend, 97 %
-  # of episodes within 5 mm; 4/4: 7.2 mm, 97 %) and 1.04x its physics steps/s on an H100 at 65536 worlds
-  # (world_solvers_nvidia_h100_80gb_hbm3.json).  The builder scenes' stacks keep 4/4 (not studied).
+  # dataset's scripts (benchmarks/results/solver_accuracy_cpu.json: MJX within 6.6 mm of the C backend at
+  # most, 97 % of episodes within 5 mm; 4/4: 7.2 mm, 97 %; per step the 99th percentile is 2.6 mm against
+  # 2.2 mm) and 1.04x its physics steps/s on an H100 at 65536 worlds (world_solvers_nvidia_h100_80gb_hbm3.json).
+  # The builder scenes' stacks keep 4/4 (not studied).
   return SceneConfig(name, objects, source, targets, rotation=rotation, iterations=2, ls_iterations=2)
 
 
