@@ -142,42 +142,33 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   pool_t = jnp.stack([p[0] for p in pool])
   pool_s = jnp.stack([p[1] for p in pool])
   batches = {}
+  # name suffix -> (decode_batch options, what the row is); "" is the default, the paper's rule
+  rows = {"": ({}, "the paper's rule"),
+          "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
+          "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select")}
   for robots in sizes["robots"]:
     batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
-    first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps), max(3, repeats // 5))
-    batches[robots] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
-                           robots_per_s=robots / float(np.median(times)))
-    _progress(f"decode_batch, {robots} robots: {batches[robots]['robots_per_s']:,.0f} robots/s")
-    # The assistant's rules (fork_at="segment", stop_at=D) on the same batch, beside the paper's.
-    try:
-      first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, fork_at="segment",
-                                                 stop_at=ACTION_INDEX["D"]), max(3, repeats // 5))
-    except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
-      print(f"decode_batch(fork_at='segment', stop_at=D) for {robots} robots failed: {str(e)[:200]}", file=sys.stderr)
-      batches[f"{robots}_assistant"] = dict(error=str(e)[:400], robots_per_s=None)
-    else:
-      batches[f"{robots}_assistant"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
-                                            robots_per_s=robots / float(np.median(times)),
-                                            rules="fork_at=segment, stop_at=D")
-      _progress(f"decode_batch, {robots} robots, the assistant's rules: "
-                f"{batches[f'{robots}_assistant']['robots_per_s']:,.0f} robots/s")
-    # The paper's rule with the planes read by selects, not a gather (the same numbers; a compile option).
-    try:
-      first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, plane_gather="select"),
-                            max(3, repeats // 5))
-      same = all(bool(jnp.array_equal(a, b)) for a, b in zip(
-          jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps, plane_gather="select")),
-          jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps))))
-    except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
-      print(f"decode_batch(plane_gather='select') for {robots} robots failed: {str(e)[:200]}", file=sys.stderr)
-      batches[f"{robots}_select"] = dict(error=str(e)[:400], robots_per_s=None)
-    else:
-      batches[f"{robots}_select"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
-                                         robots_per_s=robots / float(np.median(times)), plane_gather="select",
-                                         equals_take=same)
-      _progress(f"decode_batch, {robots} robots, plane_gather=select: "
-                f"{batches[f'{robots}_select']['robots_per_s']:,.0f} robots/s (equal to take: {same})")
+    for suffix, (options, what) in rows.items():
+      name = robots if not suffix else f"{robots}{suffix}"
+      run = lambda options=options: decode_batch(batch_t, batch_s, k=k, eps=eps, **options)  # noqa: E731
+      try:
+        first, times = _timed(run, max(3, repeats // 5))
+        row = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
+                   robots_per_s=robots / float(np.median(times)),
+                   **({"options": {o: str(v) for o, v in options.items()}} if options else {}))
+        if "plane_gather" in options:   # a compile option: the same numbers as the default's, on this device too
+          row["equals_take"] = all(bool(jnp.array_equal(a, b)) for a, b in zip(
+              jax.tree.leaves(run()), jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps))))
+      except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
+        if not suffix:
+          raise
+        print(f"decode_batch for {robots} robots, {what}, failed: {str(e)[:200]}", file=sys.stderr)
+        row = dict(error=str(e)[:400], robots_per_s=None)
+      batches[name] = row
+      _progress(f"decode_batch, {robots} robots, {what}: " + (
+          f"{row['robots_per_s']:,.0f} robots/s" if row["robots_per_s"] else "failed")
+          + (f" (equal to take: {row['equals_take']})" if "equals_take" in row else ""))
     del batch_t, batch_s
 
   # The decoder's static options side by side on the same inputs (the result does not
