@@ -8,9 +8,9 @@
 #   bash benchmarks/gpu_session.sh confirm      # one short lease: dataset, gm physics at 131072, decoder, e2e (64 robots)
 #   bash benchmarks/gpu_session.sh recheck      # confirm without the physics step
 #   bash benchmarks/gpu_session.sh solvers      # gm physics under other solver settings; kernel profiles
-#   bash benchmarks/gpu_session.sh profile2     # the default and i2l2p at 65536 worlds; #5's kernels, one robot too
 #   bash benchmarks/gpu_session.sh decoder2     # #5 after the reduction/gather rewrite: decoder, e2e, kernel profiles
-#   bash benchmarks/gpu_session.sh stream       # profile2 + one robot's step now and at PREV_TREE's commit, side by side
+#   bash benchmarks/gpu_session.sh stream       # 4/4 vs 2/2 at 65536 worlds, one robot's step now and at PREV_TREE's
+#                                               # commit side by side, #5's kernel profiles
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -20,7 +20,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|profile2|decoder2|stream|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -52,6 +52,12 @@ collect() {
 
 slug() {   # the device as a file-name part (sats_jax.provenance.device_slug)
   python -c 'from sats_jax import provenance as p; print(p.device_slug())'
+}
+
+profile_decoder() {   # #5's kernel profiles (one robot and batched); PROFILE_TARGETS picks them
+  step 200 profile python benchmarks/profile_kernels.py \
+    --targets "${PROFILE_TARGETS:-decoder_one,e2e_one,decoder,decoder_select,decoder_segment}" \
+    --out "benchmarks/results/profile_kernels_$(slug).json"
 }
 
 bundles() {   # one process per dataset on the one GPU (the small model leaves it mostly idle)
@@ -115,12 +121,6 @@ case "$part" in
     step 220 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
     ;;
-  profile2)   # a short lease: #2's default vs i2l2p side by side, then where #5's time goes (batched and one robot)
-    step 200 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
-      --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
-    step 240 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
-      --out "benchmarks/results/profile_kernels_$(slug).json"
-    ;;
   decoder2)   # #2's gm physics at the default (65536 worlds); #5: the decoder (one robot, batched, both
     # rules), one robot end to end, and their kernels
     step 120 world_gm_physics python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
@@ -128,10 +128,9 @@ case "$part" in
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 300 decoder_e2e python benchmarks/decoder_speed.py --parts e2e --robots 64 \
       --out "benchmarks/results/decoder_e2e_$(slug).json"
-    step 200 profile python benchmarks/profile_kernels.py --targets decoder_one,e2e_one,decoder,decoder_select,decoder_segment \
-      --out "benchmarks/results/profile_kernels_$(slug).json"
+    profile_decoder
     ;;
-  stream)   # profile2, and one robot's e2e step of this tree beside the same benchmark run from PREV_TREE
+  stream)   # #2's solver side by side, one robot's e2e step of this tree beside the same benchmark run from PREV_TREE
     # (an export of an earlier commit, PREV_COMMIT: `git archive $PREV_COMMIT | tar -x -C out/prev`, carried)
     step 200 world_solvers python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 \
       --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
@@ -144,8 +143,7 @@ case "$part" in
         --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
       collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
     fi
-    step 200 profile python benchmarks/profile_kernels.py --targets e2e_one,decoder_one,decoder_segment,decoder \
-      --out "benchmarks/results/profile_kernels_$(slug).json"
+    profile_decoder
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

@@ -57,18 +57,25 @@ def gather_beams(x: jax.Array, index: jax.Array, axis: int) -> jax.Array:
   return jnp.take(x, index, axis=axis, mode="clip")
 
 
+def sum_rows(*xs: jax.Array) -> tuple[jax.Array, ...]:
+  """The first pass of ``sum_pixels``: ``[H, W, ...] -> [H, ...]``, each row's W pixels summed.
+
+  The ``optimization_barrier`` keeps XLA from merging this pass with a
+  following sum over rows into one reduction (``sum_pixels`` says why).
+  """
+  return jax.lax.optimization_barrier(tuple(x.sum(1) for x in xs))
+
+
 def sum_pixels(*xs: jax.Array):
   """Sums over the two leading (pixel) axes ``[H, W, ...] -> [...]``, in two passes: rows, then the image.
 
   One reduction of ``[H * W, E]`` to ``E`` (about 40) numbers gives a GPU
   too few outputs to spread over its cores: 28 us per call at 64x64x40 on
   an H100 (``benchmarks/profile_kernels.py``), where a pass over each row's
-  ``W`` pixels first has ``H x E`` outputs.  XLA merges two consecutive
-  reductions into one, so an ``optimization_barrier`` keeps them apart.
-  Several arrays of the same leading shape are summed in the same passes.
+  ``W`` pixels first has ``H x E`` outputs.  Several arrays of the same
+  leading shape are summed in the same passes.
   """
-  partial = jax.lax.optimization_barrier(tuple(x.sum(1) for x in xs))
-  out = tuple(x.sum(0) for x in partial)
+  out = tuple(x.sum(0) for x in sum_rows(*xs))
   return out if len(xs) > 1 else out[0]
 
 
@@ -88,7 +95,7 @@ def select_beams(x: jax.Array, index: jax.Array) -> jax.Array:
 
   Returns:
     [..., E'].
-  """  # E - 1 selects per output
+  """
   out = jnp.broadcast_to(x[..., :1], x.shape[:-1] + index.shape)
   for source in range(1, x.shape[-1]):
     out = jnp.where(index == source, x[..., source:source + 1], out)
@@ -113,7 +120,7 @@ def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array
   weight = jnp.where(fg > threshold, fg, 0.0)
   cols = jnp.arange(width, dtype=jnp.float32)[None, :, None]
   # Per row first (mass and column moment), then the row moment from the row masses.
-  row_mass, row_cols = jax.lax.optimization_barrier((weight.sum(1), (weight * cols).sum(1)))   # [H, E]
+  row_mass, row_cols = sum_rows(weight, weight * cols)                     # [H, E]
   rows = jnp.arange(height, dtype=jnp.float32)[:, None]
   mass = row_mass.sum(0)
   moments = jnp.stack([(row_mass * rows).sum(0), row_cols.sum(0)], axis=-1)
@@ -314,7 +321,7 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   p_bg, p_ra, p_fg = take(beam.bg), take(beam.ra), take(beam.fg)
   parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
 
-  def per_entry(x):  # [H, W, A] (one per child state) -> [H, W, E]
+  def per_entry(x):  # [..., A] (one per child state) -> [..., E]
     return jnp.repeat(x, beam_per_state, axis=-1)
 
   def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
@@ -326,7 +333,7 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     if to == "child":
       return (p_bg * per_entry(transitions_j[:, :, ACSS_BG, FG_OFFSET:])
               + p_ra * per_entry(transitions_j[:, :, ACSS_RA, FG_OFFSET:])
-              + p_fg * from_parent(jnp.repeat(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:], beam_per_state, -1)))
+              + p_fg * from_parent(per_entry(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:])))
     return (p_bg * transitions_j[:, :, ACSS_BG, to, None] + p_ra * transitions_j[:, :, ACSS_RA, to, None]
             + p_fg * from_parent(transitions_j[:, :, FG_OFFSET:, to, None]))
 
