@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import itertools
 import json
 import os
@@ -278,7 +279,35 @@ def _step_loop(step_fn, state, inputs):
   return call
 
 
-def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) -> dict:
+# name -> (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs,
+# params cast once to the compute dtype (network.inference_params), streaming.step's window)
+E2E_VARIANTS = {
+    f"{dtype}/unroll_{'all' if unroll is True else unroll}{'_decode_all' if du else ''}{'_cast' if cast else ''}"
+    f"{'_slots' if window == 'slots' else ''}": (dtype, unroll, du, cast, window)
+    for dtype, unroll, du, cast, window in [
+        ("float32", 1, None, False, "auto"), ("float32", True, None, False, "auto"),
+        ("bfloat16", 1, None, False, "auto"), ("bfloat16", True, None, False, "auto"),
+        ("float32", 1, True, False, "auto"), ("bfloat16", 1, True, False, "auto"),
+        ("float32", 1, None, False, "slots"), ("bfloat16", 1, None, True, "auto"),
+        ("bfloat16", 1, None, True, "slots"), ("bfloat16", True, None, True, "slots"),
+        ("bfloat16", 1, True, True, "slots")]}
+
+
+E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_all: "
+                     "the decoder's scan inlined, the LSTM's rolled; _cast: params cast once to the compute dtype "
+                     "(network.inference_params); _slots: window='slots' (the window's LSTM carry read from its "
+                     "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
+                     "call's suggestions, to compare one variant across XLA flags")
+
+
+def _digest(suggestions) -> str:
+  host = jax.tree.map(np.asarray, suggestions)
+  return hashlib.sha256(b"".join(np.ascontiguousarray(x).tobytes() for x in
+                                 (host.actions, host.probs, host.images, host.waypoints, host.valid))).hexdigest()[:16]
+
+
+def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
+            variant_names: tuple[str, ...] = tuple(E2E_VARIANTS)) -> dict:
   """Model forward + decode for one robot (with and without reuse, fp32 and bf16) and batched."""
   base = configs.get_config(sizes["model"], **sizes["model_overrides"]).model
   k, c, chunk = sizes["k"], base.c, sizes["chunk"]
@@ -292,28 +321,29 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
   warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
 
   single, variants = {}, {}
-  # (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs)
-  settings = [(d, u, None) for d, u in itertools.product(("float32", "bfloat16"), (1, True))]
-  settings += [(d, 1, True) for d in ("float32", "bfloat16")]   # the decoder inlined, the LSTM rolled
-  for dtype, unroll, decode_unroll in settings:
+  for name in variant_names:
+    dtype, unroll, decode_unroll, cast, window = E2E_VARIANTS[name]
     cfg = dataclasses.replace(base, dtype=dtype)
-    call = _step_loop(lambda s, f, a, g, cfg=cfg, u=unroll, du=decode_unroll: streaming.step(
-        params, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du), streaming.init_stream(cfg), one)
-    name = f"{dtype}/unroll_{'all' if unroll is True else unroll}" + ("_decode_all" if decode_unroll else "")
+    step_params = network.inference_params(params, cfg) if cast else params
+    call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window: streaming.step(
+        p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w),
+        streaming.init_stream(cfg), one)
     variants[name] = _latency(*_timed(call, repeats, warmup))
+    # What the last timed call returned, hashed: the same variant under other XLA flags (a
+    # command-buffer mode, say) must give these bits.
+    variants[name]["out_digest"] = _digest(call()[1])
     _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if decode_unroll is not None:
-      continue
-    if unroll == 1:
-      single[dtype] = variants[f"{dtype}/unroll_1"]
-    if dtype == base.dtype and unroll == 1:
+    if name == f"{dtype}/unroll_1":
+      single[dtype] = variants[name]
+    if name == f"{base.dtype}/unroll_1":
       last_state, last = call()   # for the check against the full window below
       pushed = int(last_state.count)
   best = min((v["p50_ms"], n) for n, v in variants.items())[1]
   if single_only:
     return {"e2e_variants": variants, "e2e_best_variant": best, "e2e_best_p50_ms": variants[best]["p50_ms"],
-            "e2e_p50_ms": single[base.dtype]["p50_ms"], "e2e_p99_ms": single[base.dtype]["p99_ms"],
-            "e2e_bf16_p50_ms": single["bfloat16"]["p50_ms"], "e2e_note": "--e2e-single-only: the step variants only"}
+            "e2e_p50_ms": single.get(base.dtype, {}).get("p50_ms"), "e2e_p99_ms": single.get(base.dtype, {}).get("p99_ms"),
+            "e2e_bf16_p50_ms": single.get("bfloat16", {}).get("p50_ms"),
+            "e2e_variants_note": E2E_VARIANTS_NOTE, "e2e_note": "--e2e-single-only: the step variants only"}
 
   # Where one robot's time goes: the model alone (the window's carry, predict, transition_probs,
   # init_states) and the decoder alone on the model's own output, each rolled and unrolled.
@@ -382,6 +412,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False) ->
 
   return {
       "e2e_variants": variants,
+      "e2e_variants_note": E2E_VARIANTS_NOTE,
       "e2e_best_variant": best,
       "e2e_best_p50_ms": variants[best]["p50_ms"],
       "e2e_breakdown": breakdown,
@@ -451,6 +482,9 @@ def main(argv=None) -> int:
                       help="decoder: also decode_batch(unroll=True) for 1024 robots (its compile takes minutes on a GPU)")
   parser.add_argument("--e2e-single-only", action="store_true",
                       help="e2e: only the one-robot step variants (a quick run, e.g. under other XLA_FLAGS)")
+  parser.add_argument("--e2e-variants", default=None,
+                      help=f"e2e: comma-separated one-robot variants (default all: {', '.join(E2E_VARIANTS)}); "
+                           "the rest of the part needs float32/unroll_1 and bfloat16/unroll_1")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
   parser.add_argument("--quick", action="store_true", help="tiny sizes, small config: a smoke run on the CPU")
   args = parser.parse_args(argv)
@@ -458,6 +492,14 @@ def main(argv=None) -> int:
   unknown = sorted(set(parts) - set(PARTS))
   if unknown or not parts:
     parser.error(f"--parts takes a comma-separated subset of {', '.join(PARTS)}, got {args.parts!r}")
+  variant_names = tuple(E2E_VARIANTS)
+  if args.e2e_variants:
+    variant_names = tuple(v.strip() for v in args.e2e_variants.split(",") if v.strip())
+    bad = sorted(set(variant_names) - set(E2E_VARIANTS))
+    if bad or not variant_names:
+      parser.error(f"--e2e-variants: unknown {', '.join(bad) or 'empty list'}; known: {', '.join(E2E_VARIANTS)}")
+    if not args.e2e_single_only and not {"float32/unroll_1", "bfloat16/unroll_1"} <= set(variant_names):
+      parser.error("--e2e-variants without --e2e-single-only must include float32/unroll_1 and bfloat16/unroll_1")
   sizes = dict(QUICK if args.quick else FULL)
   repeats = args.repeats or (20 if args.quick else 50)
   if args.chunk is not None:
@@ -481,7 +523,7 @@ def main(argv=None) -> int:
   if "decoder" in parts:
     results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, batched_unroll=args.batched_unroll))
   if "e2e" in parts:
-    results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only))
+    results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only, variant_names=variant_names))
   provenance_of = dict(previous.get("part_provenance", {}))
   provenance_of.update({p: {key: header[key] for key in ("command", "git_commit", "date")} for p in parts})
   results = {**results, **header, "parts": sorted(provenance_of), "part_provenance": provenance_of}

@@ -11,6 +11,8 @@
 #   bash benchmarks/gpu_session.sh decoder2     # #5 after the reduction/gather rewrite: decoder, e2e, kernel profiles
 #   bash benchmarks/gpu_session.sh stream       # 4/4 vs 2/2 at 65536 worlds, one robot's step now and at PREV_TREE's
 #                                               # commit side by side, #5's kernel profiles
+#   bash benchmarks/gpu_session.sh e2e3         # one robot's step: the variants (params cast, slots), the same under
+#                                               # XLA's command-buffer/PDL flags, and PREV_TREE's step beside them
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -20,7 +22,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e3|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -144,6 +146,26 @@ case "$part" in
       collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
     fi
     profile_decoder
+    ;;
+  e2e3)   # #5: one robot's step, every variant; then the fastest candidates under other XLA flags (each its
+    # own process; a flag this XLA does not know ends that step only); then PREV_TREE's step (as in stream)
+    step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+      --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
+    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_command_buffer_unroll_loops=true"
+    for flags in "pdl:--xla_gpu_enable_pdl=true" "never_update:--xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
+        "cb_while:$cb" "cb_while_never_update:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
+        "cb_while_never_update_pdl:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE --xla_gpu_enable_pdl=true"; do
+      XLA_FLAGS="${flags#*:}" step 70 "e2e_${flags%%:*}" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
+        --out "benchmarks/results/decoder_e2e_$(slug)_${flags%%:*}.json"
+    done
+    if [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ]; then
+      here="$PWD"
+      (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
+        step 100 e2e_prev python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+        --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
+      collect
+    fi
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

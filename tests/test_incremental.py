@@ -191,6 +191,27 @@ def test_unrolled_step_suggests_the_same(params):
     ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, decode_unroll=0)
 
 
+def test_window_chosen_on_the_host_suggests_the_same(params):
+  """window='slots' (no cond) equals 'auto' once c pairs were pushed and is all invalid before; 'buffer' always equals it."""
+  frames, actions, segs = _episode(8, TINY.c + 3)
+  states = {w: ST.init_stream(TINY) for w in ST.WINDOWS}
+  for n, (frame, action, seg) in enumerate(zip(frames, actions, segs), start=1):
+    got = {}
+    for w in ST.WINDOWS:
+      states[w], got[w] = ST.step(params, states[w], frame, action, seg, config=TINY, k=5, eps=0.1, window=w,
+                                  min_context=1)
+    _assert_same_suggestions(got["buffer"], got["auto"])
+    if n >= TINY.c:
+      assert bool(got["auto"].valid.any())
+      _assert_same_suggestions(got["slots"], got["auto"])
+    else:
+      assert bool(got["auto"].valid.any()) and not bool(got["slots"].valid.any())
+  _assert_same_suggestions(ST.predict_and_decode(params, states["slots"], segs[-1], config=TINY, window="slots"),
+                           ST.predict_and_decode(params, states["auto"], segs[-1], config=TINY))
+  with pytest.raises(ValueError, match="window='slot'"):
+    ST.step(params, states["auto"], frames[0], actions[0], segs[0], config=TINY, window="slot")
+
+
 def test_no_suggestions_before_min_context(params):
   frames, actions, segs = _episode(4, 2)
   state = ST.init_stream(TINY)

@@ -143,6 +143,58 @@ def test_bf16_compute_keeps_float32_params(tiny_params, tiny_example):
   np.testing.assert_allclose(N.transition_probs(t16).sum(-1), 1.0, atol=1e-5)
 
 
+@pytest.mark.parametrize("kernel", [1, 2, 3, 4, 5])
+def test_subpixel_conv_transpose_is_flax_conv_transpose(kernel):
+  """Same params (names, shapes, init) and the same output as nn.ConvTranspose(stride 2, SAME), to float32 rounding."""
+  import flax.linen as nn
+  x = jax.random.normal(jax.random.key(kernel), (2, 3, 5, 7, 6))   # two batch axes, odd and non-square maps
+  ref = nn.ConvTranspose(4, (kernel, kernel), strides=(2, 2), padding="SAME")
+  new = N.SubpixelConvTranspose(4, (kernel, kernel))
+  params = ref.init(jax.random.key(0), x)
+  for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(new.init(jax.random.key(0), x))):
+    np.testing.assert_array_equal(a, b)
+  params = jax.tree.map(lambda a: a + jax.random.normal(jax.random.key(1), a.shape), params)  # a nonzero bias
+  want, got = ref.apply(params, x), new.apply(params, x)
+  assert got.shape == want.shape == (2, 3, 10, 14, 4)
+  np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_subpixel_taps_by_hand():
+  # 5x5, 'SAME' (lax pads the dilated input by 3 low): even outputs read taps 1, 3 at offsets -1, 0;
+  # odd outputs taps 0, 2, 4 at -1, 0, +1 (5 marks no tap).
+  taps, lo = N.subpixel_taps(5)
+  np.testing.assert_array_equal(taps, [[1, 0], [3, 2], [5, 4]])
+  assert lo == 1
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_fused_lstm_cell_is_flax_optimized_lstm_cell(dtype):
+  import flax.linen as nn
+  carry = (0.3 * jax.random.normal(jax.random.key(1), (2, 16)), 0.3 * jax.random.normal(jax.random.key(2), (2, 16)))
+  x = jax.random.normal(jax.random.key(3), (2, 5)).astype(dtype)
+  ref = nn.OptimizedLSTMCell(16, dtype=jnp.dtype(dtype))
+  new = N.FusedLSTMCell(16, dtype=jnp.dtype(dtype))
+  params = ref.init(jax.random.key(0), carry, x)
+  assert jax.tree.structure(params) == jax.tree.structure(new.init(jax.random.key(0), carry, x))
+  for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(new.init(jax.random.key(0), carry, x))):
+    np.testing.assert_array_equal(a, b)
+  params = jax.tree.map(lambda a: a + 0.3 * jax.random.normal(jax.random.key(4), a.shape), params)
+  tol = dict(rtol=1e-6, atol=1e-6) if dtype == "float32" else dict(rtol=0, atol=3e-2)
+  for a, b in zip(jax.tree.leaves(new.apply(params, carry, x)), jax.tree.leaves(ref.apply(params, carry, x))):
+    np.testing.assert_allclose(np.asarray(a, np.float32), np.asarray(b, np.float32), **tol)
+
+
+def test_inference_params_change_nothing_under_bfloat16(tiny_params, tiny_example):
+  """Params cast once to bfloat16 give the bits that float32 params give under bfloat16 compute."""
+  cfg = dataclasses.replace(TINY, dtype="bfloat16")
+  cast = N.inference_params(tiny_params, cfg)
+  assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(cast))
+  assert N.inference_params(tiny_params, TINY) is tiny_params
+  frames, actions = tiny_example
+  for a, b in zip(_forward(cfg)(cast, frames, actions), _forward(cfg)(tiny_params, frames, actions)):
+    np.testing.assert_array_equal(np.asarray(a, np.float32), np.asarray(b, np.float32))
+
+
 def test_config_validation_and_json_round_trip():
   cfg = C.get_config("small", image_size=24, batch_size=4)
   assert C.config_from_dict(cfg.to_dict()) == cfg

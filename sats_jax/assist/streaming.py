@@ -63,7 +63,8 @@ from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
 _TRACES: collections.Counter = collections.Counter()
-_STATIC = ("config", "k", "beam_per_state", "min_context", "unroll", "decode_unroll")
+_STATIC = ("config", "k", "beam_per_state", "min_context", "unroll", "decode_unroll", "window")
+WINDOWS = ("auto", "slots", "buffer")
 _WINDOW_STATIC = ("config", "k", "beam_per_state", "unroll")
 
 
@@ -96,40 +97,45 @@ def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per
 
 
 def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll=1, all_full=None,
-             decode_unroll=None):
+             decode_unroll=None, window="auto"):
+  if window != "auto":
+    all_full = window == "slots"   # chosen on the host: no cond in the program
   _, transition_logits = incremental.window_logits(params, state, config=config, unroll=unroll, all_full=all_full)
   suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state,
                                unroll=unroll if decode_unroll is None else decode_unroll)
   # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
   # comes from ModelPredictor's padded window; the stream starts suggesting after its first push.
-  return mask_unready(suggestions, is_ready(state, None if min_context is None else max(min_context, 1)))
+  # window="slots" reads a slot, which holds the window's carry only once c pairs were pushed.
+  ready = config.c if min_context is None else max(min_context, 1)
+  return mask_unready(suggestions, is_ready(state, max(ready, config.c) if window == "slots" else ready))
 
 
 def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll=1,
-          all_full=None, decode_unroll=None):
+          all_full=None, decode_unroll=None, window="auto"):
   state = incremental.push(params, state, frame, action, config=config)
   return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                         min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll)
+                         min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll,
+                         window=window)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll, decode_unroll):
+def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll, decode_unroll, window):
   _TRACES["predict_and_decode"] += 1  # a Python side effect: runs once per trace
   return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                  min_context=min_context, unroll=unroll, decode_unroll=decode_unroll)
+                  min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll,
-              decode_unroll):
+              decode_unroll, window):
   _TRACES["step"] += 1
   return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-               min_context=min_context, unroll=unroll, decode_unroll=decode_unroll)
+               min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("chunk",))
 def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, min_context, chunk,
-                    unroll, decode_unroll):
+                    unroll, decode_unroll, window):
   _TRACES["step_batch"] += 1
 
   # After this push every robot has a full window (the usual case): one predicate for the batch keeps
@@ -139,7 +145,8 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
   def one(inputs):
     state, frame, action, seg = inputs
     return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                 min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll)
+                 min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll,
+                 window=window)
 
   inputs = (states, frames, actions, segs)
   if chunk is None or chunk >= frames.shape[0]:
@@ -158,6 +165,12 @@ def _decode_unroll(decode_unroll):
   return None if decode_unroll is None else dec.check_unroll(decode_unroll)
 
 
+def _window(window):
+  if window not in WINDOWS:
+    raise ValueError(f"window={window!r}: expected one of {', '.join(WINDOWS)}")
+  return window
+
+
 def _eps(eps):
   # One dtype whatever the caller passes (a Python float, a NumPy scalar), so a
   # new value never starts a new trace.
@@ -166,7 +179,8 @@ def _eps(eps):
 
 def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
                        beam_per_state: int | None = None, min_context: int | None = None,
-                       unroll: int | bool = 1, decode_unroll: int | bool | None = None) -> dec.Suggestions:
+                       unroll: int | bool = 1, decode_unroll: int | bool | None = None,
+                       window: str = "auto") -> dec.Suggestions:
   """Suggestions from the buffered window (jitted; no push).
 
   Args:
@@ -183,6 +197,13 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
       GPU, a longer compile; the result does not depend on it).
     decode_unroll: the decoder's step scan's own unroll factor (static;
       None: ``unroll``), e.g. the decoder inlined and the LSTM rolled.
+    window: where the window's LSTM carry comes from (static): ``"auto"``
+      picks on the device (a ``lax.cond``: the slot once ``c`` pairs were
+      pushed, else the buffer); ``"slots"`` always reads the slot, with no
+      cond, and every row is invalid until ``c`` pairs were pushed (for a
+      caller that counts its pushes: switch to it after the c-th); ``"buffer"``
+      re-runs the LSTM over the buffer on every call.  The suggestions are
+      the same (up to float rounding) wherever they are valid.
 
   Returns:
     ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
@@ -191,12 +212,13 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
   """
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
                       beam_per_state=beam_per_state, min_context=min_context, unroll=dec.check_unroll(unroll),
-                      decode_unroll=_decode_unroll(decode_unroll))
+                      decode_unroll=_decode_unroll(decode_unroll), window=_window(window))
 
 
 def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
          beam_per_state: int | None = None, min_context: int | None = None,
-         unroll: int | bool = 1, decode_unroll: int | bool | None = None) -> tuple[StreamState, dec.Suggestions]:
+         unroll: int | bool = 1, decode_unroll: int | bool | None = None,
+         window: str = "auto") -> tuple[StreamState, dec.Suggestions]:
   """The call per new frame: push (encode one frame) + predict + decode, one jit.
 
   Args:
@@ -205,7 +227,8 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
     frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
     action: [] int, that action.
     seg: [H, W] uint8 segmentation of ``frame``.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``predict_and_decode``.
+    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window: as for
+      ``predict_and_decode`` (``window="slots"`` once this push makes ``c``).
 
   Returns:
     ``(new state, Suggestions)``; the suggestions are those of
@@ -213,13 +236,14 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
   """
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
                    jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
-                   min_context=min_context, unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll))
+                   min_context=min_context, unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
+                   window=_window(window))
 
 
 def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
                beam_per_state: int | None = None, min_context: int | None = None,
                chunk: int | None = None, unroll: int | bool = 1,
-               decode_unroll: int | bool | None = None) -> tuple[StreamState, dec.Suggestions]:
+               decode_unroll: int | bool | None = None, window: str = "auto") -> tuple[StreamState, dec.Suggestions]:
   """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
 
   Args:
@@ -229,7 +253,8 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
     frames: [B, H, W, 3] uint8.
     actions: [B] int.
     segs: [B, H, W] uint8.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``step``, shared by the batch.
+    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window: as for ``step``, shared by
+      the batch (``"auto"`` decides for the whole batch at once: the slots when every robot has ``c`` pushes).
     chunk: at most this many robots in flight at once (static; None: all B).
       The chunks run one after the other inside the same call, which bounds
       the memory of the [chunk, L, H, W, S, S] transitions.
@@ -240,7 +265,8 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
   return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                          jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
                          beam_per_state=beam_per_state, min_context=min_context, chunk=chunk,
-                         unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll))
+                         unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
+                         window=_window(window))
 
 
 def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:

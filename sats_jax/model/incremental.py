@@ -196,11 +196,16 @@ def window_carry(params, state: StreamState, *, config: ModelConfig, unroll: int
     all_full: None, or a [] bool computed outside a ``vmap`` over robots
       (whether every robot has ``c`` pushes): then the cond is on it and stays
       a cond under the vmap, where a per-robot predicate would run both
-      branches for every robot.
+      branches for every robot.  Or a Python bool, the choice made on the
+      host, with no cond: True reads the slot (right once ``c`` pairs were
+      pushed; before that the slot holds a shorter window's carry, so the
+      caller must not use the result), False runs ``buffer_carry``.
   """
   c = state.actions.shape[-1]
   full = state.count >= c
   slot = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, state.count % c, keepdims=False), state.slots)
+  if isinstance(all_full, bool):
+    return slot if all_full else buffer_carry(params, state, config=config, unroll=unroll)
 
   def from_buffer():
     carry = buffer_carry(params, state, config=config, unroll=unroll)

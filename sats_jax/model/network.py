@@ -56,6 +56,9 @@ from typing import Any, NamedTuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
+from flax.linen.dtypes import promote_dtype
+from flax.linen.recurrent import DenseParams
 
 from sats_jax.data import windows as W
 from sats_jax.model.configs import POOLINGS, ModelConfig
@@ -99,13 +102,112 @@ class Encoder(nn.Module):
     return jnp.tanh(nn.Dense(cfg.visual_features, dtype=dtype, name="mlp_out")(x))
 
 
+class FusedLSTMCell(nn.Module):
+  """``nn.OptimizedLSTMCell`` with ONE matmul per step: [inputs, h] @ [input kernels; hidden kernels].
+
+  Its params are ``OptimizedLSTMCell``'s, by name, shape and initializer
+  (``ii if ig io`` without bias, ``hi hf hg ho`` with one), so checkpoints and
+  ``init`` are the same.  ``OptimizedLSTMCell`` does two matmuls per step
+  (inputs, then h) and adds them; one robot's prediction runs
+  ``L x lstm_layers`` (80 in ``paper``) of these steps one after the other,
+  each a kernel launch or two on a GPU, so the one matmul halves them.  In
+  float32 the result equals ``OptimizedLSTMCell``'s up to summation order; in
+  bfloat16 the sum of the two halves is no longer rounded to bfloat16 before
+  the gates (tested against it).
+  """
+  features: int
+  dtype: Any = None
+  param_dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, carry, inputs):
+    c, h = carry
+    kernels, biases = [], []
+    for gate in "ifgo":  # OptimizedLSTMCell's creation order and names
+      kernel_i, _ = DenseParams(self.features, use_bias=False, param_dtype=self.param_dtype,
+                                kernel_init=nn.initializers.lecun_normal(), name=f"i{gate}")(inputs)
+      kernel_h, bias = DenseParams(self.features, use_bias=True, param_dtype=self.param_dtype,
+                                   kernel_init=nn.initializers.orthogonal(), name=f"h{gate}")(h)
+      kernels.append(jnp.concatenate([kernel_i, kernel_h], axis=0))
+      biases.append(bias)
+    x = jnp.concatenate([inputs.astype(jnp.result_type(inputs, h)), h.astype(jnp.result_type(inputs, h))], axis=-1)
+    x, kernel, bias = promote_dtype(x, jnp.concatenate(kernels, axis=-1), jnp.concatenate(biases), dtype=self.dtype)
+    i, f, g, o = jnp.split(jnp.dot(x, kernel) + bias, 4, axis=-1)
+    new_c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+    new_h = jax.nn.sigmoid(o) * jnp.tanh(new_c)
+    return (new_c, new_h), new_h
+
+
+def subpixel_taps(kernel_size: int) -> tuple[np.ndarray, int]:
+  """Which tap of a stride-2 'SAME' transposed conv each (offset, output phase) of its stride-1 form reads.
+
+  ``lax.conv_transpose(x, K, (2,), 'SAME')`` (flax's ``ConvTranspose``) is a
+  correlation of the zero-dilated, padded input with ``K``: output ``y = 2m +
+  r`` reads input ``m + d`` through tap ``t = 2d + P - r`` (``P`` the low
+  padding ``lax`` picks), when ``0 <= t < k``.  Returns ``(taps [D, 2], lo)``:
+  ``taps[d + lo, r]`` is ``t``, or ``k`` where the pair reads no tap, and
+  ``lo`` the stride-1 conv's low padding (``-min d``; the high one is ``D - 1 - lo``).
+  """
+  k = kernel_size
+  pad = k - 1 if k < 3 else -(-k // 2)   # lax's _conv_transpose_padding(k, 2, 'SAME'): k+s-2 = k, ceil(k/2)
+  d_lo = min(-((pad - r) // 2) for r in (0, 1))
+  d_hi = max((k - 1 + r - pad) // 2 for r in (0, 1))
+  taps = np.full((d_hi - d_lo + 1, 2), k, np.int32)
+  for d in range(d_lo, d_hi + 1):
+    for r in (0, 1):
+      t = 2 * d + pad - r
+      if 0 <= t < k:
+        taps[d - d_lo, r] = t
+  return taps, -d_lo
+
+
+class SubpixelConvTranspose(nn.Module):
+  """``nn.ConvTranspose(features, kernel_size, strides=(2, 2), padding="SAME")``, as a stride-1 conv.
+
+  The transposed conv correlates a zero-dilated input, so 3 of every 4
+  products it computes are with zeros (cuDNN is handed the dilated, padded
+  image).  Here each of the four output phases is its own set of taps of the
+  same kernel (``subpixel_taps``): ONE stride-1 conv on the undilated input
+  with ``4 x features`` outputs, then depth-to-space.  For the ``paper``
+  decoder's last layer (5x5, 128 -> 100 at 64x64) that is 36 % of the
+  products.  Params (``kernel [kh, kw, in, features]``, ``bias``) and their
+  initializers are ``ConvTranspose``'s; the output equals it up to summation
+  order (tested).
+  """
+  features: int
+  kernel_size: tuple[int, int]
+  dtype: Any = None
+  param_dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, x):
+    kh, kw = self.kernel_size
+    batch_shape = x.shape[:-3]
+    x = x.reshape((-1,) + x.shape[-3:])
+    kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh, kw, x.shape[-1], self.features),
+                        self.param_dtype)
+    bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), self.param_dtype)
+    x, kernel, bias = promote_dtype(x, kernel, bias, dtype=self.dtype)
+    (taps_h, lo_h), (taps_w, lo_w) = subpixel_taps(kh), subpixel_taps(kw)
+    padded = jnp.pad(kernel, ((0, 1), (0, 1), (0, 0), (0, 0)))       # index k: the zero tap
+    phases = padded[taps_h[:, None, :, None], taps_w[None, :, None, :]]  # [Dh, Dw, 2, 2, in, out]
+    dh, dw, _, _, cin, cout = phases.shape
+    phases = phases.transpose(0, 1, 4, 2, 3, 5).reshape(dh, dw, cin, 4 * cout)
+    y = jax.lax.conv_general_dilated(x, phases, (1, 1), ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w)),
+                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    n, h, w, _ = y.shape
+    y = y.reshape(n, h, w, 2, 2, cout).transpose(0, 1, 3, 2, 4, 5).reshape(n, 2 * h, 2 * w, cout)
+    y = y + bias
+    return y.reshape(batch_shape + y.shape[1:])
+
+
 class Recurrent(nn.Module):
   """The stacked LSTM and the action head (one time step per call)."""
   config: ModelConfig
 
   def setup(self):
     cfg, dtype = self.config, compute_dtype(self.config)
-    self.cells = [nn.OptimizedLSTMCell(cfg.lstm_features, dtype=dtype, param_dtype=jnp.float32)
+    self.cells = [FusedLSTMCell(cfg.lstm_features, dtype=dtype, param_dtype=jnp.float32)
                   for _ in range(cfg.lstm_layers)]
     self.action_head = nn.Dense(cfg.num_actions, dtype=dtype)
 
@@ -151,7 +253,7 @@ class TransitionDecoder(nn.Module):
     x = x.reshape(x.shape[:-1] + (h0, w0, cfg.conv_features))
     features = (cfg.conv_features,) * (POOLINGS - 1) + (s * s,)
     for i, n in enumerate(features):
-      x = nn.ConvTranspose(n, k, strides=(2, 2), padding="SAME", dtype=dtype, name=f"deconv{i}")(x)
+      x = SubpixelConvTranspose(n, k, dtype=dtype, name=f"deconv{i}")(x)
       if i < POOLINGS - 1:
         x = nn.leaky_relu(x, LEAK)
     return x.reshape(x.shape[:-1] + (s, s))
@@ -232,6 +334,22 @@ def init_params(config: ModelConfig, key) -> dict:
   cells = {name: {**cell, "hf": {**cell["hf"], "bias": cell["hf"]["bias"] + FORGET_BIAS}}
            for name, cell in params["recurrent"].items() if name.startswith("cells_")}
   return {**params, "recurrent": {**params["recurrent"], **cells}}
+
+
+def inference_params(params, config: ModelConfig):
+  """``params`` with every float leaf in the compute dtype: cast once, for inference.
+
+  Every layer casts its float32 params to ``compute_dtype(config)`` when it
+  runs (flax's ``promote_dtype``), so under ``bfloat16`` the result of
+  ``apply`` is the same with these params (tested bit for bit), but a step no
+  longer reads float32 weights and converts them: one robot's prediction
+  reads the LSTM's weights ``L x lstm_layers`` times.  Not for training (the
+  optimizer keeps float32 params); float32 configs get ``params`` back.
+  """
+  dtype = compute_dtype(config)
+  if dtype == jnp.float32:
+    return params
+  return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, params)
 
 
 def param_count(params) -> int:
