@@ -58,7 +58,7 @@ slug() {   # the device as a file-name part (sats_jax.provenance.device_slug)
 
 profile_decoder() {   # #5's kernel profiles (one robot and batched); PROFILE_TARGETS picks them
   step 200 profile python benchmarks/profile_kernels.py \
-    --targets "${PROFILE_TARGETS:-decoder_one,e2e_one,decoder,decoder_select,decoder_segment}" \
+    --targets "${PROFILE_TARGETS:-decoder_one,e2e_one,e2e_one_fast,decoder,decoder_select,decoder_segment}" \
     --out "benchmarks/results/profile_kernels_$(slug).json"
 }
 

@@ -34,7 +34,7 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-TARGETS = ("decoder", "decoder_select", "decoder_segment", "decoder_one", "e2e_one", "physics")
+TARGETS = ("decoder", "decoder_select", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast", "physics")
 
 
 def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "take"):
@@ -51,8 +51,11 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gat
   return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options}
 
 
-def _e2e_target(quick: bool, dtype: str):
-  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode): issue #5's 2 ms."""
+def _e2e_target(quick: bool, dtype: str, fast: bool = False):
+  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode): issue #5's 2 ms.
+
+  ``fast``: params cast once to the compute dtype and ``window="slots"`` (no cond).
+  """
   import dataclasses  # pylint: disable=g-import-not-at-top
   from benchmarks import decoder_speed as D  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import streaming  # pylint: disable=g-import-not-at-top
@@ -64,11 +67,15 @@ def _e2e_target(quick: bool, dtype: str):
   state = streaming.init_stream(config)
   for i in range(config.c):   # a full buffer, as the benchmark's timed steps have
     state = streaming.incremental.push(params, state, frames[i % len(frames)], actions[i % len(frames)], config=config)
+  window = "slots" if fast else "auto"
   step = jax.jit(lambda p, st, f, a, g: streaming._step(  # pylint: disable=protected-access
-      p, st, f, a, g, jnp.float32(0.1), config=config, k=5, beam_per_state=None, min_context=None))
+      p, st, f, a, g, jnp.float32(0.1), config=config, k=5, beam_per_state=None, min_context=None, window=window))
+  if fast:
+    params = streaming.network.inference_params(params, config)
   args = (params, state, jnp.asarray(frames[0]), jnp.int32(actions[0]), jnp.asarray(segs[0]))
   return step, args, 1, {"robots": 1, "model": sizes["model"], "dtype": dtype, "c": config.c, "L": config.L,
-                          "image": list(config.image_size), "rules": "streaming.step: fork_at=segment, stop_at=D, k=5"}
+                          "image": list(config.image_size), "rules": "streaming.step: fork_at=segment, stop_at=D, k=5",
+                          "inference_params": fast, "window": window}
 
 
 def _physics_target(batch: int, solver: str | None):
@@ -148,8 +155,8 @@ def main(argv=None) -> int:
     if name == "physics":
       fn, fargs, units, config = _physics_target(batch, args.solver)
       unit = "physics_steps"
-    elif name == "e2e_one":
-      fn, fargs, units, config = _e2e_target(args.quick, args.dtype)
+    elif name in ("e2e_one", "e2e_one_fast"):
+      fn, fargs, units, config = _e2e_target(args.quick, args.dtype, fast=name == "e2e_one_fast")
       unit = "robots"
     else:
       fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
