@@ -13,6 +13,8 @@
 #                                               # commit side by side, #5's kernel profiles
 #   bash benchmarks/gpu_session.sh e2e3         # one robot's step: the variants (params cast, slots), the same under
 #                                               # XLA's command-buffer/PDL flags, and PREV_TREE's step beside them
+#   bash benchmarks/gpu_session.sh decoder3     # decoder_speed's decoder part (one robot, both rules batched, select);
+#                                               # kernel profiles (PROFILE_TARGETS, default e2e_one_fast,decoder_select)
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -22,7 +24,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e3|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e3|decoder3|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -146,6 +148,10 @@ case "$part" in
       collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
     fi
     profile_decoder
+    ;;
+  decoder3)   # #5: the official decoder part, then where the fastest one-robot step and the select gather spend time
+    step 320 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    PROFILE_TARGETS="${PROFILE_TARGETS:-e2e_one_fast,decoder_select}" profile_decoder
     ;;
   e2e3)   # #5: one robot's step, every variant; then the fastest candidates under other XLA flags (each its
     # own process; a flag this XLA does not know ends that step only); then PREV_TREE's step (as in stream)
