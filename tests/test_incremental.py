@@ -265,18 +265,26 @@ def test_robots_at_different_counts_batch_as_they_step_alone(params):
   episodes = [_episode(50 + r, steps) for r in range(robots)]
   frames, actions, segs = (np.stack([e[i] for e in episodes], axis=1) for i in range(3))   # [T, B, ...]
   singles = [ST.init_stream(TINY) for _ in range(robots)]
-  batched = ST.init_stream_batch(TINY, robots)
+  batched = slotted = ST.init_stream_batch(TINY, robots)
   for t in range(steps):
     if t == TINY.c + 1:   # robot 1 starts a new task: its buffer and slots start over
       singles[1] = ST.init_stream(TINY)
-      batched = jax.tree.map(lambda b, x: b.at[1].set(x), batched, ST.init_stream(TINY))
+      batched, slotted = (jax.tree.map(lambda b, x: b.at[1].set(x), b, ST.init_stream(TINY))
+                          for b in (batched, slotted))
     outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, k=5, eps=0.1,
                     min_context=1) for r in range(robots)]
     singles = [o[0] for o in outs]
     batched, got = ST.step_batch(params, batched, frames[t], actions[t], segs[t], config=TINY, k=5, eps=0.1,
                                  min_context=1)
+    # window="slots" for the batch: the robots with c pushes suggest as they do alone, the others nothing.
+    slotted, from_slots = ST.step_batch(params, slotted, frames[t], actions[t], segs[t], config=TINY, k=5,
+                                        eps=0.1, min_context=1, window="slots")
     for r in range(robots):
       _assert_same_suggestions(jax.tree.map(lambda x: x[r], got), outs[r][1])
+      if int(singles[r].count) >= TINY.c:
+        _assert_same_suggestions(jax.tree.map(lambda x: x[r], from_slots), outs[r][1])
+      else:
+        assert not bool(from_slots.valid[r].any())
   assert int(batched.count[1]) < TINY.c <= int(batched.count[0])   # the last call mixed the two kinds
 
 
