@@ -44,6 +44,13 @@ Where the paper is vague, what we chose (and why):
    recurrences, zero biases) except the LSTM forget-gate biases, set to 1 by
    ``init_params`` as TensorFlow's LSTM cells do (the paper's framework): the
    4-layer LSTM leaves its initial plateau about twice as fast.
+8. Two layers are flax's, computed another way (same params, same init, the
+   same output up to float rounding; tested against flax): the LSTM cell
+   (``FusedLSTMCell``: one matmul per step instead of ``OptimizedLSTMCell``'s
+   two) and the stride-2 transposed convs (``SubpixelConvTranspose``: one
+   stride-1 conv on the undilated map, then depth-to-space, instead of a conv
+   over a zero-dilated map).  Both are for speed: one robot's prediction is 80
+   dependent LSTM steps, and the last transposed conv was its largest kernel.
 
 Sizes of ``paper`` (64x64): 28.6 M parameters (``param_count``), most in the
 encoder's Dense(8192 -> 2048) and the LSTM.
