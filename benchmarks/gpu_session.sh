@@ -153,18 +153,10 @@ case "$part" in
     step 320 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     PROFILE_TARGETS="${PROFILE_TARGETS:-e2e_one_fast,decoder_select}" profile_decoder
     ;;
-  e2e3)   # #5: one robot's step, every variant; then the fastest candidates under other XLA flags (each its
-    # own process; a flag this XLA does not know ends that step only); then PREV_TREE's step (as in stream)
-    step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+  e2e3)   # #5: one robot's step, every variant; then PREV_TREE's step (as in stream); then the fastest
+    # candidates under other XLA flags (each its own process; a flag this XLA does not know ends that step only)
+    step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only ${E2E_VARIANTS:+--e2e-variants "$E2E_VARIANTS"} \
       --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
-    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_command_buffer_unroll_loops=true"
-    for flags in "pdl:--xla_gpu_enable_pdl=true" "never_update:--xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
-        "cb_while:$cb" "cb_while_never_update:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
-        "cb_while_never_update_pdl:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE --xla_gpu_enable_pdl=true"; do
-      XLA_FLAGS="${flags#*:}" step 70 "e2e_${flags%%:*}" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
-        --out "benchmarks/results/decoder_e2e_$(slug)_${flags%%:*}.json"
-    done
     if [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ]; then
       here="$PWD"
       (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
@@ -172,6 +164,14 @@ case "$part" in
         --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
       collect
     fi
+    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_command_buffer_unroll_loops=true"
+    for flags in "pdl:--xla_gpu_enable_pdl=true" "never_update:--xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
+        "cb_while_never_update:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
+        "cb_while_never_update_pdl:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE --xla_gpu_enable_pdl=true"; do
+      XLA_FLAGS="${flags#*:}" step 70 "e2e_${flags%%:*}" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
+        --out "benchmarks/results/decoder_e2e_$(slug)_${flags%%:*}.json"
+    done
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),
