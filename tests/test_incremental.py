@@ -10,6 +10,7 @@ suggestions.  A tiny network with random params on the CPU; float32 to 1e-5.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -210,6 +211,24 @@ def test_window_chosen_on_the_host_suggests_the_same(params):
                            ST.predict_and_decode(params, states["auto"], segs[-1], config=TINY))
   with pytest.raises(ValueError, match="window='slot'"):
     ST.step(params, states["auto"], frames[0], actions[0], segs[0], config=TINY, window="slot")
+
+
+def test_robot_stream_suggests_what_step_suggests(params):
+  """RobotStream (params cast once, the window chosen on the host) = step at every count, through a reset."""
+  frames, actions, segs = _episode(9, TINY.c + 2)
+  config = dataclasses.replace(TINY, dtype="bfloat16")
+  robot = ST.RobotStream(params, config, k=5, eps=0.1, min_context=1)
+  assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(robot.params))
+  for _ in range(2):
+    state = ST.init_stream(config)
+    for frame, action, seg in zip(frames, actions, segs):
+      state, want = ST.step(params, state, frame, action, seg, config=config, k=5, eps=0.1, min_context=1)
+      got = robot.step(frame, action, seg)
+      assert bool(want.valid.any())
+      _assert_same_suggestions(got, want)
+    assert robot.pushed == len(frames) and int(robot.state.count) == len(frames)
+    robot.reset()
+    assert robot.pushed == 0 and int(robot.state.count) == 0
 
 
 def test_no_suggestions_before_min_context(params):

@@ -28,7 +28,14 @@ to the model and ``assistant.py`` already imports both.
   flight at once: the transitions of 1024 robots at 64x64, L = 20 are 33 GB);
 * ``predict_window_and_decode(params, frames, actions, seg, ...)``: the same
   prediction from a whole window without reuse (all ``c`` frames encoded), in
-  one jit too: the baseline the benchmark compares with.
+  one jit too: the baseline the benchmark compares with;
+* ``RobotStream(params, config, ...)``: one robot's loop around ``step``, the
+  fastest way to call it: params cast once (``network.inference_params``) and
+  the pushes counted on the host, so each call runs a program without the
+  device-side cond (``window="buffer"`` before ``c`` pushes, ``"slots"``
+  after).  What it runs after ``c`` pushes is ``decoder_speed.py``'s
+  ``bfloat16/unroll_1_cast_slots`` variant: 2.52 ms p50 on one H100 (session
+  9), against 3.08 ms for ``step`` with float32 params and ``window="auto"``.
 
 ``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
 state the first transition starts from is ``acss(seg, last pushed action)``,
@@ -291,3 +298,39 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
   return _window_jit(params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                      jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
                      unroll=dec.check_unroll(unroll))
+
+
+class RobotStream:
+  """One robot's stream of predictions: ``step`` with params cast once and the window chosen on the host.
+
+  ``step(frame, action, seg) -> Suggestions`` is ``streaming.step`` on the
+  robot's state; the suggestions are the same (up to float rounding) as
+  ``step``'s with ``window="auto"``.  Two programs are compiled, one for the
+  first ``c - 1`` pushes (``window="buffer"``) and one for the rest
+  (``"slots"``); ``reset()`` starts a new task.
+
+  Args:
+    params: the network's params (float32; cast here once to the compute dtype).
+    config: the network's ``ModelConfig``.
+    k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``step``.
+  """
+
+  def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
+               min_context: int | None = None, unroll: int | bool = 1, decode_unroll: int | bool | None = None):
+    self.config = config
+    self.params = network.inference_params(params, config)
+    self._options = dict(config=config, k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+                         unroll=unroll, decode_unroll=decode_unroll)
+    self.reset()
+
+  def reset(self) -> None:
+    """A new task: nothing pushed."""
+    self.state = init_stream(self.config)
+    self.pushed = 0
+
+  def step(self, frame, action, seg) -> dec.Suggestions:
+    """Pushes (frame, action) and returns the suggestions; ``seg`` is ``frame``'s segmentation."""
+    window = "slots" if self.pushed + 1 >= self.config.c else "buffer"
+    self.state, suggestions = step(self.params, self.state, frame, action, seg, window=window, **self._options)
+    self.pushed += 1
+    return suggestions
