@@ -189,10 +189,17 @@ def test_inference_params_change_nothing_under_bfloat16(tiny_params, tiny_exampl
   cfg = dataclasses.replace(TINY, dtype="bfloat16")
   cast = N.inference_params(tiny_params, cfg)
   assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(cast))
-  assert N.inference_params(tiny_params, TINY) is tiny_params
+  assert all(N.PACKED_KERNEL in cast["recurrent"][f"cells_{i}"] for i in range(TINY.lstm_layers))
   frames, actions = tiny_example
   for a, b in zip(_forward(cfg)(cast, frames, actions), _forward(cfg)(tiny_params, frames, actions)):
     np.testing.assert_array_equal(np.asarray(a, np.float32), np.asarray(b, np.float32))
+  # float32: nothing cast, the kernels packed; the packed kernel is what the cell uses (zeroing it changes the output)
+  packed = N.inference_params(tiny_params, TINY)
+  for a, b in zip(_forward(TINY)(packed, frames, actions), _forward(TINY)(tiny_params, frames, actions)):
+    np.testing.assert_array_equal(a, b)
+  broken = jax.tree_util.tree_map_with_path(
+      lambda path, x: jnp.zeros_like(x) if N.PACKED_KERNEL in jax.tree_util.keystr(path) else x, packed)
+  assert not np.allclose(_forward(TINY)(broken, frames, actions)[0], _forward(TINY)(packed, frames, actions)[0])
 
 
 def test_config_validation_and_json_round_trip():

@@ -129,20 +129,46 @@ class FusedLSTMCell(nn.Module):
   @nn.compact
   def __call__(self, carry, inputs):
     c, h = carry
-    kernels, biases = [], []
-    for gate in "ifgo":  # OptimizedLSTMCell's creation order and names
-      kernel_i, _ = DenseParams(self.features, use_bias=False, param_dtype=self.param_dtype,
-                                kernel_init=nn.initializers.lecun_normal(), name=f"i{gate}")(inputs)
-      kernel_h, bias = DenseParams(self.features, use_bias=True, param_dtype=self.param_dtype,
-                                   kernel_init=nn.initializers.orthogonal(), name=f"h{gate}")(h)
-      kernels.append(jnp.concatenate([kernel_i, kernel_h], axis=0))
-      biases.append(bias)
+    if self.has_variable("params", PACKED_KERNEL):   # packed once by inference_params
+      kernel, bias = self.get_variable("params", PACKED_KERNEL), self.get_variable("params", PACKED_BIAS)
+    else:
+      kernel, bias = pack_lstm_kernels(self._gate_params(inputs, h))
     x = jnp.concatenate([inputs.astype(jnp.result_type(inputs, h)), h.astype(jnp.result_type(inputs, h))], axis=-1)
-    x, kernel, bias = promote_dtype(x, jnp.concatenate(kernels, axis=-1), jnp.concatenate(biases), dtype=self.dtype)
+    x, kernel, bias = promote_dtype(x, kernel, bias, dtype=self.dtype)
     i, f, g, o = jnp.split(jnp.dot(x, kernel) + bias, 4, axis=-1)
     new_c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
     new_h = jax.nn.sigmoid(o) * jnp.tanh(new_c)
     return (new_c, new_h), new_h
+
+  def _gate_params(self, inputs, h):
+    params = {}
+    for gate in "ifgo":  # OptimizedLSTMCell's creation order and names
+      params[f"i{gate}"] = DenseParams(self.features, use_bias=False, param_dtype=self.param_dtype,
+                                       kernel_init=nn.initializers.lecun_normal(), name=f"i{gate}")(inputs)
+      params[f"h{gate}"] = DenseParams(self.features, use_bias=True, param_dtype=self.param_dtype,
+                                       kernel_init=nn.initializers.orthogonal(), name=f"h{gate}")(h)
+    return params
+
+
+# FusedLSTMCell's kernel [in + hidden, 4 hidden] and bias [4 hidden], when inference_params packed them.
+PACKED_KERNEL, PACKED_BIAS = "packed_kernel", "packed_bias"
+
+
+def pack_lstm_kernels(cell) -> tuple[jax.Array, jax.Array]:
+  """One LSTM cell's gate params (``{"ii": (kernel, None) or {"kernel": ...}, ...}``) -> (kernel, bias).
+
+  The kernel stacks the input kernel over the hidden one for each gate, gates
+  in the order i, f, g, o along the last axis: ``[x, h] @ kernel + bias``.
+  """
+  def kernel_of(p):
+    return p["kernel"] if isinstance(p, dict) else p[0]
+
+  def bias_of(p):
+    return p["bias"] if isinstance(p, dict) else p[1]
+
+  kernel = jnp.concatenate([jnp.concatenate([kernel_of(cell[f"i{g}"]), kernel_of(cell[f"h{g}"])], axis=0)
+                            for g in "ifgo"], axis=-1)
+  return kernel, jnp.concatenate([bias_of(cell[f"h{g}"]) for g in "ifgo"])
 
 
 def subpixel_taps(kernel_size: int) -> tuple[np.ndarray, int]:
@@ -344,19 +370,28 @@ def init_params(config: ModelConfig, key) -> dict:
 
 
 def inference_params(params, config: ModelConfig):
-  """``params`` with every float leaf in the compute dtype: cast once, for inference.
+  """``params`` made ready for inference, once: float leaves in the compute dtype, LSTM kernels packed.
 
   Every layer casts its float32 params to ``compute_dtype(config)`` when it
   runs (flax's ``promote_dtype``), so under ``bfloat16`` the result of
   ``apply`` is the same with these params (tested bit for bit), but a step no
   longer reads float32 weights and converts them: one robot's prediction
-  reads the LSTM's weights ``L x lstm_layers`` times.  Not for training (the
-  optimizer keeps float32 params); float32 configs get ``params`` back.
+  reads the LSTM's weights ``L x lstm_layers`` times.  Each LSTM cell also
+  gets its gate kernels stacked into one (``packed_kernel``, ``packed_bias``,
+  beside the gate params, which stay), which ``FusedLSTMCell`` then reads:
+  on the H100 XLA otherwise rebuilt that [1024, 2048] kernel inside the
+  prediction's loop at every step (session 9's profile).  Not for training
+  (the optimizer keeps the float32 gate params).
   """
   dtype = compute_dtype(config)
-  if dtype == jnp.float32:
-    return params
-  return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, params)
+  if dtype != jnp.float32:
+    params = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, params)
+  cells = {}
+  for name, cell in params["recurrent"].items():
+    if name.startswith("cells_") and PACKED_KERNEL not in cell:
+      kernel, bias = pack_lstm_kernels(cell)
+      cells[name] = {**cell, PACKED_KERNEL: kernel, PACKED_BIAS: bias}
+  return {**params, "recurrent": {**params["recurrent"], **cells}}
 
 
 def param_count(params) -> int:
