@@ -49,11 +49,13 @@ steps over the buffer as before.  Both give the carry of ``observe_sequence``
 on the window, up to float rounding (the batch size of the matmuls; tested to
 1e-5 in float32).
 
-Measured on one H100 (session 8, README): no faster end to end than
-re-running the buffer (fp32 5.04 vs 5.07 ms, bf16 4.75 vs 4.55 ms).  The
-``lax.cond`` that picks slot or buffer probably waits for its predicate on
-the host, as a loop iteration does.  And a batch in which some robot is still
-within its first ``c`` pushes runs both paths for every robot (``all_full``).
+Measured on one H100 (session 8, README): with the ``lax.cond`` that picks
+slot or buffer on the device, no faster end to end than re-running the
+buffer (fp32 5.04 vs 5.07 ms, bf16 4.75 vs 4.55 ms).  With the choice made on
+the host (``window_carry(all_full=True)``, ``streaming.step(window="slots")``)
+and the params cast once, session 9's step took 2.52 ms against 3.08 ms.
+A batch in which some robot is still within its first ``c`` pushes runs both
+paths for every robot under the cond (``all_full``).
 
 Why a shift and not a ring index for the buffer: it is ``c x F`` numbers (960
 in ``paper``), so shifting it costs nothing next to one encoder pass, and it
