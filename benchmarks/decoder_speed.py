@@ -294,8 +294,9 @@ E2E_VARIANTS = {
 
 
 E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_all: "
-                     "the decoder's scan inlined, the LSTM's rolled; _cast: network.inference_params (params cast once "
-                     "to the compute dtype; since ce31d63 (after session 9's H100 run) also each LSTM cell's gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
+                     "the decoder's scan inlined, the LSTM's rolled; _cast: network.inference_params (params cast "
+                     "once to the compute dtype; since ce31d63, after session 9's H100 run, also each LSTM cell's "
+                     "gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
                      "call's suggestions, to compare one variant across XLA flags")
 

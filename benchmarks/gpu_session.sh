@@ -64,6 +64,15 @@ profile_decoder() {   # #5's kernel profiles (one robot and batched); PROFILE_TA
     --out "benchmarks/results/profile_kernels_$(slug).json"
 }
 
+prev_e2e() {   # one robot's e2e step from PREV_TREE (an export of PREV_COMMIT, carried), if it is there
+  [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ] || return 0
+  local here="$PWD"
+  (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
+    step 100 e2e_prev python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+    --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
+  collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
+}
+
 bundles() {   # one process per dataset on the one GPU (the small model leaves it mostly idle)
   local d
   for d in gm wb pb; do
@@ -140,13 +149,7 @@ case "$part" in
       --solvers "${SOLVERS:-i4l4p,i2l2p}" --repeats 3 --out "benchmarks/results/world_solvers_$(slug).json"
     step 100 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
       --out "benchmarks/results/decoder_e2e_$(slug)_stream.json"
-    if [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ]; then
-      here="$PWD"
-      (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
-        step 100 e2e_prev python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-        --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
-      collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
-    fi
+    prev_e2e
     profile_decoder
     ;;
   decoder3)   # #5: the official decoder part, then where the fastest one-robot step and the select gather spend time
@@ -157,13 +160,7 @@ case "$part" in
     # candidates under other XLA flags (each its own process; a flag this XLA does not know ends that step only)
     step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only ${E2E_VARIANTS:+--e2e-variants "$E2E_VARIANTS"} \
       --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
-    if [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ]; then
-      here="$PWD"
-      (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
-        step 100 e2e_prev python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-        --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
-      collect
-    fi
+    prev_e2e
     cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_command_buffer_unroll_loops=true"
     for flags in "pdl:--xla_gpu_enable_pdl=true" "never_update:--xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
         "cb_while_never_update:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \

@@ -59,6 +59,7 @@ def _e2e_target(quick: bool, dtype: str, fast: bool = False):
   import dataclasses  # pylint: disable=g-import-not-at-top
   from benchmarks import decoder_speed as D  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import streaming  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import network  # pylint: disable=g-import-not-at-top
   from sats_jax.model import configs  # pylint: disable=g-import-not-at-top
   sizes = D.QUICK if quick else D.FULL
   config = dataclasses.replace(configs.get_config(sizes["model"], **sizes["model_overrides"]).model, dtype=dtype)
@@ -71,7 +72,7 @@ def _e2e_target(quick: bool, dtype: str, fast: bool = False):
   step = jax.jit(lambda p, st, f, a, g: streaming._step(  # pylint: disable=protected-access
       p, st, f, a, g, jnp.float32(0.1), config=config, k=5, beam_per_state=None, min_context=None, window=window))
   if fast:
-    params = streaming.network.inference_params(params, config)
+    params = network.inference_params(params, config)
   args = (params, state, jnp.asarray(frames[0]), jnp.int32(actions[0]), jnp.asarray(segs[0]))
   return step, args, 1, {"robots": 1, "model": sizes["model"], "dtype": dtype, "c": config.c, "L": config.L,
                           "image": list(config.image_size), "rules": "streaming.step: fork_at=segment, stop_at=D, k=5",

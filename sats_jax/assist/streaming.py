@@ -147,7 +147,7 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
 
   # After this push every robot has a full window (the usual case): one predicate for the batch keeps
   # window_carry's cond a cond under the vmap, so the LSTM does not re-run the buffers too.
-  all_full = jnp.all(states.count + 1 >= config.c)
+  all_full = jnp.all(states.count + 1 >= config.c) if window == "auto" else None
 
   def one(inputs):
     state, frame, action, seg = inputs
@@ -319,7 +319,7 @@ class RobotStream:
                min_context: int | None = None, unroll: int | bool = 1, decode_unroll: int | bool | None = None):
     self.config = config
     self.params = network.inference_params(params, config)
-    self._options = dict(config=config, k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+    self._options = dict(config=config, k=k, eps=_eps(eps), beam_per_state=beam_per_state, min_context=min_context,
                          unroll=unroll, decode_unroll=decode_unroll)
     self.reset()
 

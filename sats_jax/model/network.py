@@ -141,12 +141,15 @@ class FusedLSTMCell(nn.Module):
     return (new_c, new_h), new_h
 
   def _gate_params(self, inputs, h):
+    """The gate params as the params tree holds them: {"ii": {"kernel": ...}, "hi": {"kernel", "bias"}, ...}."""
     params = {}
     for gate in "ifgo":  # OptimizedLSTMCell's creation order and names
-      params[f"i{gate}"] = DenseParams(self.features, use_bias=False, param_dtype=self.param_dtype,
-                                       kernel_init=nn.initializers.lecun_normal(), name=f"i{gate}")(inputs)
-      params[f"h{gate}"] = DenseParams(self.features, use_bias=True, param_dtype=self.param_dtype,
-                                       kernel_init=nn.initializers.orthogonal(), name=f"h{gate}")(h)
+      kernel, _ = DenseParams(self.features, use_bias=False, param_dtype=self.param_dtype,
+                              kernel_init=nn.initializers.lecun_normal(), name=f"i{gate}")(inputs)
+      params[f"i{gate}"] = {"kernel": kernel}
+      kernel, bias = DenseParams(self.features, use_bias=True, param_dtype=self.param_dtype,
+                                 kernel_init=nn.initializers.orthogonal(), name=f"h{gate}")(h)
+      params[f"h{gate}"] = {"kernel": kernel, "bias": bias}
     return params
 
 
@@ -155,20 +158,15 @@ PACKED_KERNEL, PACKED_BIAS = "packed_kernel", "packed_bias"
 
 
 def pack_lstm_kernels(cell) -> tuple[jax.Array, jax.Array]:
-  """One LSTM cell's gate params (``{"ii": (kernel, None) or {"kernel": ...}, ...}``) -> (kernel, bias).
+  """One LSTM cell's gate params (its params subtree: ``{"ii": {"kernel"}, "hi": {"kernel", "bias"}, ...}``).
 
-  The kernel stacks the input kernel over the hidden one for each gate, gates
-  in the order i, f, g, o along the last axis: ``[x, h] @ kernel + bias``.
+  Returns ``(kernel, bias)``: the kernel stacks the input kernel over the
+  hidden one for each gate, gates in the order i, f, g, o along the last
+  axis, so ``[x, h] @ kernel + bias`` is all four gates' pre-activations.
   """
-  def kernel_of(p):
-    return p["kernel"] if isinstance(p, dict) else p[0]
-
-  def bias_of(p):
-    return p["bias"] if isinstance(p, dict) else p[1]
-
-  kernel = jnp.concatenate([jnp.concatenate([kernel_of(cell[f"i{g}"]), kernel_of(cell[f"h{g}"])], axis=0)
+  kernel = jnp.concatenate([jnp.concatenate([cell[f"i{g}"]["kernel"], cell[f"h{g}"]["kernel"]], axis=0)
                             for g in "ifgo"], axis=-1)
-  return kernel, jnp.concatenate([bias_of(cell[f"h{g}"]) for g in "ifgo"])
+  return kernel, jnp.concatenate([cell[f"h{g}"]["bias"] for g in "ifgo"])
 
 
 def subpixel_taps(kernel_size: int) -> tuple[np.ndarray, int]:
