@@ -302,23 +302,27 @@ def test_unroll_gives_the_same_result():
     dec.decode(transitions, init, k=3, unroll=0)
 
 
+@pytest.mark.parametrize("plane_gather", ["select", "along"])
 @pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
-def test_plane_gather_by_selects_gives_the_same_result(fork_at, stop_at):
-  """``plane_gather="select"`` is a compile option: the same suggestions bit for bit, one robot and batched."""
+def test_plane_gather_gives_the_same_result(fork_at, stop_at, plane_gather):
+  """``plane_gather`` is a compile option: the same suggestions bit for bit as "take", one robot and batched."""
   pairs = [synthetic.moving_blob(np.random.default_rng(20 + i), length=6, height=10, width=12, fork_rate=0.5)
            for i in range(2)]
   t, s = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
   options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
-  chex.assert_trees_all_equal(dec.decode(t[0], s[0], **options, plane_gather="select"), dec.decode(t[0], s[0], **options))
-  chex.assert_trees_all_equal(dec.decode_batch(t, s, **options, plane_gather="select"), dec.decode_batch(t, s, **options))
+  chex.assert_trees_all_equal(dec.decode(t[0], s[0], **options, plane_gather=plane_gather),
+                              dec.decode(t[0], s[0], **options))
+  chex.assert_trees_all_equal(dec.decode_batch(t, s, **options, plane_gather=plane_gather),
+                              dec.decode_batch(t, s, **options))
   with pytest.raises(ValueError, match="plane_gather"):
     dec.decode(t[0], s[0], k=3, plane_gather="scatter")
 
 
-def test_select_beams_equals_take():
+@pytest.mark.parametrize("gather", [beam_lib.select_beams, beam_lib.along_beams])
+def test_plane_gathers_equal_take(gather):
   x = jnp.asarray(np.random.default_rng(0).normal(size=(3, 4, 7)), jnp.float32)
   index = jnp.asarray([6, 0, 0, 3, 5], jnp.int32)
-  np.testing.assert_array_equal(beam_lib.select_beams(x, index), np.take(np.asarray(x), np.asarray(index), axis=-1))
+  np.testing.assert_array_equal(gather(x, index), np.take(np.asarray(x), np.asarray(index), axis=-1))
 
 
 def test_select_per_state_equals_a_two_key_sort():

@@ -42,12 +42,12 @@ class Beam:
   valid: jax.Array     # [E] bool
   centroid: jax.Array  # [E, 2] float32 (row, col) latest waypoint
   lex_rank: jax.Array  # [E] int32 rank of the action sequence in lexicographic order, valid first
+  lineage: jax.Array   # [E, L] int32 entry at step i of each branch's ancestry (steps after the current: 0)
 
 
 @struct.dataclass
 class StepTrace:
   """What a step leaves behind for the backtrack (the scan's per-step output)."""
-  parent: jax.Array     # [E] int32 entry of the previous step each entry extends
   images: jax.Array     # [H, W, E] float32 FG likelihood image of each entry
   waypoints: jax.Array  # [E, 2] float32 centroid of each entry
 
@@ -102,7 +102,29 @@ def select_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   return out
 
 
-PLANE_GATHERS = ("take", "select")
+def along_beams(x: jax.Array, index: jax.Array) -> jax.Array:
+  """``gather_beams(x, index, axis=-1)`` as a per-element gather (``take_along_axis``).
+
+  The same numbers bit for bit.  The index is broadcast over the pixel axes,
+  so every output element reads one element of its own pixel's entries:
+  a gather of slice size 1 that XLA can emit as an elementwise loop and fuse
+  into the propagation that consumes it, where ``take`` gathers whole
+  ``[H, W]`` planes along the minor axis (on an H100, 1024 robots: transpose
+  fusions, 82 of 148 ms per batched call in session 9's profile).
+
+  Args:
+    x: [..., E] entries last.
+    index: [E'] int entries of ``x`` to take (in range).
+
+  Returns:
+    [..., E'].
+  """
+  return jnp.take_along_axis(x, jnp.broadcast_to(index, x.shape[:-1] + index.shape), axis=-1, mode="clip")
+
+
+PLANE_GATHERS = ("take", "select", "along")
+_PLANE_GATHER = {"take": lambda x, index: gather_beams(x, index, axis=-1), "select": select_beams,
+                 "along": along_beams}
 
 
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array:
@@ -248,8 +270,9 @@ def _child_lex_ranks(parent_lex, valid, state):
   return lex_ranks(key.astype(jnp.int32))
 
 
-def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_at: str = "centroid"):
-  """Step 0: forks the current frame into the first beam."""
+def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
+          length: int = 1):
+  """Step 0: forks the current frame into the first beam (``length``: the horizon L, the lineage's columns)."""
   height, width = init_states.shape[:2]
   num_entries = NUM_ACTIONS * beam_per_state
   fg_states = init_states[..., FG_OFFSET:]                                 # [H, W, A]
@@ -284,13 +307,20 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
       bg=spread(bg), ra=spread(ra),
       fg=spread(fg), probs=probs, valid=valid,
       centroid=spread(centroids.T).T,
-      lex_rank=_child_lex_ranks(jnp.zeros(num_entries, jnp.int32), valid, state))
-  return beam, StepTrace(parent=jnp.zeros(num_entries, jnp.int32), images=beam.fg, waypoints=beam.centroid)
+      lex_rank=_child_lex_ranks(jnp.zeros(num_entries, jnp.int32), valid, state),
+      lineage=_extend_lineage(jnp.zeros((num_entries, length), jnp.int32), 0))
+  return beam, StepTrace(images=beam.fg, waypoints=beam.centroid)
+
+
+def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
+  """The kept entries' lineages (already gathered by parent) with step ``j``'s column set to the entries."""
+  entries = jnp.arange(lineage.shape[0], dtype=jnp.int32)[:, None]
+  return jnp.where(jnp.arange(lineage.shape[1]) == j, entries, lineage)
 
 
 def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          stop_at: int | None = None, plane_gather: str = "take"):
-  """One future step: fork every branch at its centroid (or segment), keep the best per state, propagate."""
+          stop_at: int | None = None, plane_gather: str = "take", j=None):
+  """Step ``j`` of the future: fork every branch at its centroid (or segment), keep the best per state, propagate."""
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
   state = jnp.arange(num_entries) // beam_per_state
@@ -316,9 +346,8 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   # transitions_j[h, w, src, dst] instead, the H100 compile for 1024 robots
   # transposed all L transitions source-state-major before the loop (31 GB,
   # which did not fit beside them); slices and sums leave nothing to gather.
-  take = (lambda x: gather_beams(x, parent, axis=-1)) if plane_gather == "take" else (  # noqa: E731
-      lambda x: select_beams(x, parent))
-  p_bg, p_ra, p_fg = take(beam.bg), take(beam.ra), take(beam.fg)
+  take = _PLANE_GATHER[plane_gather]
+  p_bg, p_ra, p_fg = take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent)
   parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
 
   def per_entry(x):  # [..., A] (one per child state) -> [..., E]
@@ -340,8 +369,9 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   bg, ra, fg = condition_on_action(column(ACSS_BG), column(ACSS_RA), column("child"))
   centroid = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid,
-             lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state))
-  return new, StepTrace(parent=parent, images=fg, waypoints=centroid)
+             lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
+             lineage=_extend_lineage(gather_beams(beam.lineage, parent, axis=0), j))
+  return new, StepTrace(images=fg, waypoints=centroid)
 
 
 def _best(beam: Beam, k: int):
@@ -352,20 +382,26 @@ def _best(beam: Beam, k: int):
   return index[:k]
 
 
-def _backtrack(root: StepTrace, steps: StepTrace, index, beam_per_state: int):
-  """Follows parent pointers from the final entries back to step 0.
+def _backtrack(root: StepTrace, steps: StepTrace, lineage, beam_per_state: int):
+  """The chosen branches' actions, images and waypoints, from their lineages.
 
-  Only the [k] entry indices are chased through the steps (an unrolled scan
-  of tiny gathers, no loop: on a GPU every iteration of a loop waits for the
-  host); the images and waypoints are then gathered once, at every step.
+  Each branch carries its ancestry through the scan (``Beam.lineage``: the
+  entry it was at every step, gathered by parent with the other per-entry
+  fields), so there is no chase of parent pointers after the loop, only one
+  gather of images and waypoints at every step.  A chase (a chain of L - 1
+  dependent tiny gathers, unrolled) made XLA's GPU compile of the batched
+  decoder take minutes twice (sessions 6 and 9).
+
+  Args:
+    root, steps: the traces of step 0 and of steps 1..L-1 (``[L - 1, ...]``).
+    lineage: [k, L] the chosen branches' entries at every step.
   """
-  entry, entries = jax.lax.scan(lambda e, parent: (gather_beams(parent, e, axis=0), e), index, steps.parent,
-                                reverse=True, unroll=True)                    # [k], [L - 1, k]
-  actions = jnp.concatenate([entry[None], entries], 0).T // beam_per_state   # [k, L]
-  images = jnp.concatenate([gather_beams(root.images, entry, axis=-1)[None],
+  entries = lineage[:, 1:].T                                                 # [L - 1, k]
+  actions = lineage // beam_per_state                                        # [k, L]
+  images = jnp.concatenate([gather_beams(root.images, lineage[:, 0], axis=-1)[None],
                             jnp.take_along_axis(steps.images, entries[:, None, None, :], axis=-1, mode="clip")],
                            0).transpose(3, 0, 1, 2)                          # [k, L, H, W]
-  waypoints = jnp.concatenate([gather_beams(root.waypoints, entry, axis=0)[None],
+  waypoints = jnp.concatenate([gather_beams(root.waypoints, lineage[:, 0], axis=0)[None],
                                jnp.take_along_axis(steps.waypoints, entries[..., None], axis=1, mode="clip")],
                               0).transpose(1, 0, 2)                          # [k, L, 2]
   return actions, images, waypoints
@@ -375,17 +411,17 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
             fork_at: str = "centroid", unroll: int | bool = 1, stop_at: int | None = None,
             plane_gather: str = "take") -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
-  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at)
+  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, transitions.shape[0])
 
   def step(beam, j):
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather, j)
 
   beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
   index = _best(beam, k)
-  actions, images, waypoints = _backtrack(root, steps, index, beam_per_state)
+  actions, images, waypoints = _backtrack(root, steps, gather_beams(beam.lineage, index, axis=0), beam_per_state)
   valid = gather_beams(beam.valid, index, axis=0)
   return Suggestions(
       actions=jnp.where(valid[:, None], actions, INVALID_ACTION).astype(jnp.int32),
@@ -470,9 +506,10 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
       probability is that of its actions up to the drop, not diluted by
       forks of the next task it will not run.
     plane_gather: how a kept branch reads its parent's planes (static):
-      ``"take"`` (a gather) or ``"select"`` (``select_beams``: the same
-      numbers, no gather of the planes; the small per-entry gathers stay).
-      A compile option, like ``unroll``.
+      ``"take"`` (a gather of whole planes), ``"select"`` (``select_beams``:
+      no gather of the planes; the small per-entry gathers stay) or
+      ``"along"`` (``along_beams``: a per-element gather).  The same numbers
+      each; a compile option, like ``unroll``.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
