@@ -146,7 +146,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   # name suffix -> (decode_batch options, what the row is); "" is the default, the paper's rule
   rows = {"": ({}, "the paper's rule"),
           "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
-          "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select")}
+          "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select"),
+          "_along": (dict(plane_gather="along"), "the paper's rule, plane_gather=along")}
   for robots in sizes["robots"]:
     batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
@@ -228,7 +229,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
-                       "<robots>_select: the paper's rule with plane_gather=select"),
+                       "<robots>_select / _along: the paper's rule with plane_gather=select / along"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,
@@ -281,8 +282,12 @@ def _step_loop(step_fn, state, inputs):
 
 # name -> (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs,
 # params cast once to the compute dtype (network.inference_params), streaming.step's window)
+def _unroll_tag(unroll) -> str:
+  return "all" if unroll is True else str(unroll)
+
+
 E2E_VARIANTS = {
-    f"{dtype}/unroll_{'all' if unroll is True else unroll}{'_decode_all' if du else ''}{'_cast' if cast else ''}"
+    f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
     f"{'_slots' if window == 'slots' else ''}": (dtype, unroll, du, cast, window)
     for dtype, unroll, du, cast, window in [
         ("float32", 1, None, False, "auto"), ("float32", True, None, False, "auto"),
@@ -290,11 +295,15 @@ E2E_VARIANTS = {
         ("float32", 1, True, False, "auto"), ("bfloat16", 1, True, False, "auto"),
         ("float32", 1, None, False, "slots"), ("bfloat16", 1, None, True, "auto"),
         ("bfloat16", 1, None, True, "slots"), ("bfloat16", True, None, True, "slots"),
-        ("bfloat16", 1, True, True, "slots")]}
+        ("bfloat16", 1, True, True, "slots"),
+        # partial unrolls: a loop iteration runs several steps (fewer trips, a body XLA still fuses per step)
+        ("bfloat16", 2, None, True, "slots"), ("bfloat16", 4, None, True, "slots"),
+        ("bfloat16", 5, None, True, "slots"), ("bfloat16", 10, None, True, "slots"),
+        ("bfloat16", 4, True, True, "slots"), ("bfloat16", True, 4, True, "slots")]}
 
 
-E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_all: "
-                     "the decoder's scan inlined, the LSTM's rolled; _cast: network.inference_params (params cast "
+E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_<u>: "
+                     "the decoder's scan's own unroll (all: inlined); _cast: network.inference_params (params cast "
                      "once to the compute dtype; since ce31d63, after session 9's H100 run, also each LSTM cell's "
                      "gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
@@ -307,8 +316,32 @@ def _digest(suggestions) -> str:
                                  (host.actions, host.probs, host.images, host.waypoints, host.valid))).hexdigest()[:16]
 
 
+def _save_outputs(path: Path, outputs: dict) -> None:
+  """Each variant's last suggestions, ``<variant>/<field>`` arrays in one .npz (written atomically)."""
+  import io  # pylint: disable=g-import-not-at-top
+  buffer = io.BytesIO()
+  np.savez(buffer, **{f"{name}/{field}": np.asarray(getattr(out, field)) for name, out in outputs.items()
+                      for field in ("actions", "probs", "images", "waypoints", "valid")})
+  fileio.write_bytes(path, buffer.getvalue())
+
+
+def compare_outputs(a: dict, b: dict, atol: float = 1e-3) -> dict:
+  """Two ``--e2e-outputs`` files' shared variants: the actions and valid flags equal, probs/images/waypoints
+  within ``atol`` (the same step compiled by two processes, e.g. under other XLA flags, need not agree
+  bit for bit)."""
+  report = {}
+  for name in sorted({key.rsplit("/", 1)[0] for key in a} & {key.rsplit("/", 1)[0] for key in b}):
+    x = {f: a[f"{name}/{f}"] for f in ("actions", "probs", "images", "waypoints", "valid")}
+    y = {f: b[f"{name}/{f}"] for f in x}
+    diff = {f: float(np.max(np.abs(x[f] - y[f]))) for f in ("probs", "images", "waypoints")}
+    exact = bool(np.array_equal(x["actions"], y["actions"]) and np.array_equal(x["valid"], y["valid"]))
+    report[name] = dict(actions_and_valid_equal=exact, max_abs_diff=diff,
+                        within_tolerance=exact and all(v <= atol for v in diff.values()), atol=atol)
+  return report
+
+
 def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
-            variant_names: tuple[str, ...] = tuple(E2E_VARIANTS)) -> dict:
+            variant_names: tuple[str, ...] = tuple(E2E_VARIANTS), outputs_path: Path | None = None) -> dict:
   """Model forward + decode for one robot (with and without reuse, fp32 and bf16) and batched."""
   base = configs.get_config(sizes["model"], **sizes["model_overrides"]).model
   k, c, chunk = sizes["k"], base.c, sizes["chunk"]
@@ -321,7 +354,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
   jax.block_until_ready(one)
   warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
 
-  single, variants = {}, {}
+  single, variants, outputs = {}, {}, {}
   for name in variant_names:
     dtype, unroll, decode_unroll, cast, window = E2E_VARIANTS[name]
     cfg = dataclasses.replace(base, dtype=dtype)
@@ -332,7 +365,8 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     variants[name] = _latency(*_timed(call, repeats, warmup))
     # What the last timed call returned, hashed: the same variant under other XLA flags (a
     # command-buffer mode, say) must give these bits.
-    variants[name]["out_digest"] = _digest(call()[1])
+    outputs[name] = call()[1]
+    variants[name]["out_digest"] = _digest(outputs[name])
     _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
     if name == f"{dtype}/unroll_1":
       single[dtype] = variants[name]
@@ -340,6 +374,9 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
       last_state, last = call()   # for the check against the full window below
       pushed = int(last_state.count)
   best = min((v["p50_ms"], n) for n, v in variants.items())[1]
+  if outputs_path is not None:
+    _save_outputs(outputs_path, outputs)
+  del outputs
   if single_only:
     return {"e2e_variants": variants, "e2e_best_variant": best, "e2e_best_p50_ms": variants[best]["p50_ms"],
             "e2e_p50_ms": single.get(base.dtype, {}).get("p50_ms"), "e2e_p99_ms": single.get(base.dtype, {}).get("p99_ms"),
@@ -486,6 +523,9 @@ def main(argv=None) -> int:
   parser.add_argument("--e2e-variants", default=None,
                       help=f"e2e: comma-separated one-robot variants (default all: {', '.join(E2E_VARIANTS)}); "
                            "the rest of the part needs float32/unroll_1 and bfloat16/unroll_1")
+  parser.add_argument("--e2e-outputs", type=Path, default=None,
+                      help="e2e: also write each one-robot variant's last suggestions to this .npz (compare two "
+                           "runs with benchmarks/compare_outputs.py)")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
   parser.add_argument("--quick", action="store_true", help="tiny sizes, small config: a smoke run on the CPU")
   args = parser.parse_args(argv)
@@ -524,7 +564,8 @@ def main(argv=None) -> int:
   if "decoder" in parts:
     results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, batched_unroll=args.batched_unroll))
   if "e2e" in parts:
-    results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only, variant_names=variant_names))
+    results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only, variant_names=variant_names,
+                           outputs_path=args.e2e_outputs))
   provenance_of = dict(previous.get("part_provenance", {}))
   provenance_of.update({p: {key: header[key] for key in ("command", "git_commit", "date")} for p in parts})
   results = {**results, **header, "parts": sorted(provenance_of), "part_provenance": provenance_of}

@@ -15,6 +15,10 @@
 #                                               # XLA's command-buffer/PDL flags, and PREV_TREE's step beside them
 #   bash benchmarks/gpu_session.sh decoder3     # decoder_speed's decoder part (one robot, both rules batched, select);
 #                                               # kernel profiles (PROFILE_TARGETS, default e2e_one_fast,decoder_select)
+#   bash benchmarks/gpu_session.sh e2e4         # one robot's step: E2E_VARIANTS now, PREV_TREE's (PREV_VARIANTS), then
+#                                               # FLAG_VARIANTS under each of FLAG_SETS, outputs checked against the default's
+#   bash benchmarks/gpu_session.sh decoder4     # decoder_speed's decoder part, then the kernel profiles (PROFILE_TARGETS,
+#                                               # PROFILE_OUT)
 #   bash benchmarks/gpu_session.sh train        # paper network on gm against the clock, CAR + HMM; then bundles
 #   bash benchmarks/gpu_session.sh bundles      # the gm, wb and pb models to ship (sats_jax/assets/*_small)
 #   bash benchmarks/gpu_session.sh throughput   # builder-scene physics; train step throughput (both configs, fp32/bf16)
@@ -24,7 +28,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e3|decoder3|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e3|decoder3|e2e4|decoder4|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -61,7 +65,7 @@ slug() {   # the device as a file-name part (sats_jax.provenance.device_slug)
 profile_decoder() {   # #5's kernel profiles (one robot and batched); PROFILE_TARGETS picks them
   step 200 profile python benchmarks/profile_kernels.py \
     --targets "${PROFILE_TARGETS:-decoder_one,e2e_one,e2e_one_fast,decoder,decoder_select,decoder_segment}" \
-    --out "benchmarks/results/profile_kernels_$(slug).json"
+    --out "benchmarks/results/${PROFILE_OUT:-profile_kernels_$(slug)}.json"
 }
 
 prev_e2e() {   # one robot's e2e step from PREV_TREE (an export of PREV_COMMIT, carried), if it is there
@@ -69,7 +73,7 @@ prev_e2e() {   # one robot's e2e step from PREV_TREE (an export of PREV_COMMIT, 
   local here="$PWD"
   (cd "$PREV_TREE" && PYTHONPATH="${PYTHONPATH}:$PWD" SATS_GIT_COMMIT="${PREV_COMMIT:-unknown}" \
     step 100 e2e_prev python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-    --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
+    ${PREV_VARIANTS:+--e2e-variants "$PREV_VARIANTS"} --out "$here/benchmarks/results/decoder_e2e_$(slug)_prev.json")
   collect   # the subshell's archive listed PREV_TREE's files: list this tree's again
 }
 
@@ -169,6 +173,26 @@ case "$part" in
         --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
         --out "benchmarks/results/decoder_e2e_$(slug)_${flags%%:*}.json"
     done
+    ;;
+  e2e4)   # #5: one robot's step, the variants (partial unrolls too), PREV_TREE's, then FLAG_VARIANTS under other
+    # XLA flags, each run's outputs checked within tolerance against the default flags' (compare_outputs.py)
+    step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only ${E2E_VARIANTS:+--e2e-variants "$E2E_VARIANTS"} \
+      --e2e-outputs "$WORK/logs/e2e_now.npz" --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
+    prev_e2e
+    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"
+    for flags in ${FLAG_SETS:-"pdl:--xla_gpu_enable_pdl=true" "cb_while:$cb" "cb_while_pdl:$cb --xla_gpu_enable_pdl=true"}; do
+      name="${flags%%:*}"
+      XLA_FLAGS="${flags#*:}" step 80 "e2e_$name" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
+        --e2e-outputs "$WORK/logs/e2e_$name.npz" --out "benchmarks/results/decoder_e2e_$(slug)_$name.json"
+      [ -f "$WORK/logs/e2e_$name.npz" ] && step 30 "compare_$name" python benchmarks/compare_outputs.py \
+        "$WORK/logs/e2e_now.npz" "$WORK/logs/e2e_$name.npz" --out "benchmarks/results/e2e_outputs_$(slug)_${name}_vs_default.json"
+    done
+    ;;
+  decoder4)   # #5: the official decoder part (one robot, batched: take, the assistant's rules, select, along), then
+    # where the batched decoders and the fastest one-robot step spend their time
+    step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    PROFILE_TARGETS="${PROFILE_TARGETS:-decoder,decoder_along,e2e_one_fast}" profile_decoder
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

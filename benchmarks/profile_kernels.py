@@ -34,7 +34,8 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-TARGETS = ("decoder", "decoder_select", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast", "physics")
+TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast",
+           "physics")
 
 
 def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "take"):
@@ -161,8 +162,9 @@ def main(argv=None) -> int:
       unit = "robots"
     else:
       fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
-                                                 "centroid" if name in ("decoder", "decoder_select") else "segment",
-                                                 "select" if name == "decoder_select" else "take")
+                                                 "centroid" if name in ("decoder", "decoder_select", "decoder_along")
+                                                 else "segment",
+                                                 {"decoder_select": "select", "decoder_along": "along"}.get(name, "take"))
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()
