@@ -147,7 +147,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   rows = {"": ({}, "the paper's rule"),
           "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
           "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select"),
-          "_along": (dict(plane_gather="along"), "the paper's rule, plane_gather=along")}
+          "_along": (dict(plane_gather="along"), "the paper's rule, plane_gather=along"),
+          "_onehot": (dict(plane_gather="onehot"), "the paper's rule, plane_gather=onehot")}
   for robots in sizes["robots"]:
     batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
@@ -229,7 +230,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
-                       "<robots>_select / _along: the paper's rule with plane_gather=select / along"),
+                       "<robots>_select / _along / _onehot: the paper's rule with that plane_gather"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,
@@ -288,18 +289,21 @@ def _unroll_tag(unroll) -> str:
 
 E2E_VARIANTS = {
     f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
-    f"{'_slots' if window == 'slots' else ''}": (dtype, unroll, du, cast, window)
-    for dtype, unroll, du, cast, window in [
-        ("float32", 1, None, False, "auto"), ("float32", True, None, False, "auto"),
-        ("bfloat16", 1, None, False, "auto"), ("bfloat16", True, None, False, "auto"),
-        ("float32", 1, True, False, "auto"), ("bfloat16", 1, True, False, "auto"),
-        ("float32", 1, None, False, "slots"), ("bfloat16", 1, None, True, "auto"),
-        ("bfloat16", 1, None, True, "slots"), ("bfloat16", True, None, True, "slots"),
-        ("bfloat16", 1, True, True, "slots"),
+    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows > 1 else ''}": (dtype, unroll, du, cast, window, rows)
+    for dtype, unroll, du, cast, window, rows in [
+        ("float32", 1, None, False, "auto", 1), ("float32", True, None, False, "auto", 1),
+        ("bfloat16", 1, None, False, "auto", 1), ("bfloat16", True, None, False, "auto", 1),
+        ("float32", 1, True, False, "auto", 1), ("bfloat16", 1, True, False, "auto", 1),
+        ("float32", 1, None, False, "slots", 1), ("bfloat16", 1, None, True, "auto", 1),
+        ("bfloat16", 1, None, True, "slots", 1), ("bfloat16", True, None, True, "slots", 1),
+        ("bfloat16", 1, True, True, "slots", 1),
         # partial unrolls: a loop iteration runs several steps (fewer trips, a body XLA still fuses per step)
-        ("bfloat16", 2, None, True, "slots"), ("bfloat16", 4, None, True, "slots"),
-        ("bfloat16", 5, None, True, "slots"), ("bfloat16", 10, None, True, "slots"),
-        ("bfloat16", 4, True, True, "slots"), ("bfloat16", True, 4, True, "slots")]}
+        ("bfloat16", 2, None, True, "slots", 1), ("bfloat16", 4, None, True, "slots", 1),
+        ("bfloat16", 5, None, True, "slots", 1), ("bfloat16", 10, None, True, "slots", 1),
+        ("bfloat16", 4, True, True, "slots", 1), ("bfloat16", True, 4, True, "slots", 1),
+        # network.VECTOR_MATMUL_ROWS = 2: each LSTM cell's matvec kept a GEMM
+        ("bfloat16", 1, None, True, "slots", 2), ("bfloat16", 5, None, True, "slots", 2),
+        ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2)]}
 
 
 E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_<u>: "
@@ -307,7 +311,8 @@ E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decod
                      "once to the compute dtype; since ce31d63, after session 9's H100 run, also each LSTM cell's "
                      "gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
-                     "call's suggestions, to compare one variant across XLA flags")
+                     "call's suggestions, to compare one variant across XLA flags; _rows<n>: network.VECTOR_MATMUL_ROWS = n "
+                     "(each LSTM cell's matvec as a GEMM of n equal rows)")
 
 
 def _digest(suggestions) -> str:
@@ -356,7 +361,10 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
 
   single, variants, outputs = {}, {}, {}
   for name in variant_names:
-    dtype, unroll, decode_unroll, cast, window = E2E_VARIANTS[name]
+    dtype, unroll, decode_unroll, cast, window, rows = E2E_VARIANTS[name]
+    if rows != network.VECTOR_MATMUL_ROWS:   # read at trace time: the jitted step must be traced again
+      network.VECTOR_MATMUL_ROWS = rows
+      jax.clear_caches()
     cfg = dataclasses.replace(base, dtype=dtype)
     step_params = network.inference_params(params, cfg) if cast else params
     call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window: streaming.step(
@@ -368,6 +376,9 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     outputs[name] = call()[1]
     variants[name]["out_digest"] = _digest(outputs[name])
     _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
+    if network.VECTOR_MATMUL_ROWS != 1:
+      network.VECTOR_MATMUL_ROWS = 1
+      jax.clear_caches()
     if name == f"{dtype}/unroll_1":
       single[dtype] = variants[name]
     if name == f"{base.dtype}/unroll_1":

@@ -48,7 +48,7 @@ step() {   # step SECONDS NAME COMMAND...
 # $OUT/results.tgz (the results this session wrote, logs/ and bundle/ from $WORK), rebuilt after
 # every step so that a later step that runs past the command's limit loses nothing.
 WORK="$(mktemp -d)"
-mkdir -p "$WORK/logs"
+mkdir -p "$WORK/logs" "$WORK/npz"   # npz: outputs compared on the machine, too big to bring back
 touch "$WORK/.start"
 collect() {
   { find benchmarks/results experiments/results -type f -newer "$WORK/.start" 2>/dev/null
@@ -177,16 +177,17 @@ case "$part" in
   e2e4)   # #5: one robot's step, the variants (partial unrolls too), PREV_TREE's, then FLAG_VARIANTS under other
     # XLA flags, each run's outputs checked within tolerance against the default flags' (compare_outputs.py)
     step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only ${E2E_VARIANTS:+--e2e-variants "$E2E_VARIANTS"} \
-      --e2e-outputs "$WORK/logs/e2e_now.npz" --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
+      --e2e-outputs "$WORK/npz/e2e_now.npz" --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
     prev_e2e
     cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"
-    for flags in ${FLAG_SETS:-"pdl:--xla_gpu_enable_pdl=true" "cb_while:$cb" "cb_while_pdl:$cb --xla_gpu_enable_pdl=true"}; do
+    for flags in ${FLAG_SETS:-"pdl:--xla_gpu_enable_pdl=true" "cb_while:$cb" "cb_while_pdl:$cb --xla_gpu_enable_pdl=true" \
+        "nodsr:--xla_gpu_enable_dot_strength_reduction=false"}; do
       name="${flags%%:*}"
       XLA_FLAGS="${flags#*:}" step 80 "e2e_$name" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
         --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
-        --e2e-outputs "$WORK/logs/e2e_$name.npz" --out "benchmarks/results/decoder_e2e_$(slug)_$name.json"
-      [ -f "$WORK/logs/e2e_$name.npz" ] && step 30 "compare_$name" python benchmarks/compare_outputs.py \
-        "$WORK/logs/e2e_now.npz" "$WORK/logs/e2e_$name.npz" --out "benchmarks/results/e2e_outputs_$(slug)_${name}_vs_default.json"
+        --e2e-outputs "$WORK/npz/e2e_$name.npz" --out "benchmarks/results/decoder_e2e_$(slug)_$name.json"
+      [ -f "$WORK/npz/e2e_$name.npz" ] && step 30 "compare_$name" python benchmarks/compare_outputs.py \
+        "$WORK/npz/e2e_now.npz" "$WORK/npz/e2e_$name.npz" --out "benchmarks/results/e2e_outputs_$(slug)_${name}_vs_default.json"
     done
     ;;
   decoder4)   # #5: the official decoder part (one robot, batched: take, the assistant's rules, select, along), then

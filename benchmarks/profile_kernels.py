@@ -34,7 +34,7 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast",
+TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_onehot", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast",
            "physics")
 
 
@@ -162,9 +162,10 @@ def main(argv=None) -> int:
       unit = "robots"
     else:
       fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
-                                                 "centroid" if name in ("decoder", "decoder_select", "decoder_along")
+                                                 "centroid" if name in ("decoder", "decoder_select", "decoder_along", "decoder_onehot")
                                                  else "segment",
-                                                 {"decoder_select": "select", "decoder_along": "along"}.get(name, "take"))
+                                                 {"decoder_select": "select", "decoder_along": "along",
+                                                  "decoder_onehot": "onehot"}.get(name, "take"))
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

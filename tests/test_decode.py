@@ -302,7 +302,7 @@ def test_unroll_gives_the_same_result():
     dec.decode(transitions, init, k=3, unroll=0)
 
 
-@pytest.mark.parametrize("plane_gather", ["select", "along"])
+@pytest.mark.parametrize("plane_gather", ["select", "along", "onehot"])
 @pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
 def test_plane_gather_gives_the_same_result(fork_at, stop_at, plane_gather):
   """``plane_gather`` is a compile option: the same suggestions bit for bit as "take", one robot and batched."""
@@ -318,7 +318,7 @@ def test_plane_gather_gives_the_same_result(fork_at, stop_at, plane_gather):
     dec.decode(t[0], s[0], k=3, plane_gather="scatter")
 
 
-@pytest.mark.parametrize("gather", [beam_lib.select_beams, beam_lib.along_beams])
+@pytest.mark.parametrize("gather", [beam_lib.select_beams, beam_lib.along_beams, beam_lib.onehot_beams])
 def test_plane_gathers_equal_take(gather):
   x = jnp.asarray(np.random.default_rng(0).normal(size=(3, 4, 7)), jnp.float32)
   index = jnp.asarray([6, 0, 0, 3, 5], jnp.int32)

@@ -122,9 +122,29 @@ def along_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   return jnp.take_along_axis(x, jnp.broadcast_to(index, x.shape[:-1] + index.shape), axis=-1, mode="clip")
 
 
-PLANE_GATHERS = ("take", "select", "along")
+def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
+  """``gather_beams(x, index, axis=-1)`` as a product with a one-hot matrix, in full float32.
+
+  The same numbers bit for bit for finite ``x`` (each output is one product by
+  1 and ``E - 1`` by 0, summed exactly; ``precision=HIGHEST``: no TF32 or
+  bfloat16 passes on a GPU).  For a batch a GEMM per robot, ``[H * W, E] x [E,
+  E']``: no index arrays (``along`` materialised one, ``[B, H, W, E, 4]`` int32,
+  on the H100) and no transposes (``take``).
+
+  Args:
+    x: [..., E] entries last (finite).
+    index: [E'] int entries of ``x`` to take (in range).
+
+  Returns:
+    [..., E'].
+  """
+  onehot = (jnp.arange(x.shape[-1], dtype=index.dtype)[:, None] == index[None, :]).astype(x.dtype)
+  return jnp.einsum("...e,ef->...f", x, onehot, precision=jax.lax.Precision.HIGHEST)
+
+
+PLANE_GATHERS = ("take", "select", "along", "onehot")
 _PLANE_GATHER = {"take": lambda x, index: gather_beams(x, index, axis=-1), "select": select_beams,
-                 "along": along_beams}
+                 "along": along_beams, "onehot": onehot_beams}
 
 
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array:
@@ -507,9 +527,10 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
       forks of the next task it will not run.
     plane_gather: how a kept branch reads its parent's planes (static):
       ``"take"`` (a gather of whole planes), ``"select"`` (``select_beams``:
-      no gather of the planes; the small per-entry gathers stay) or
-      ``"along"`` (``along_beams``: a per-element gather).  The same numbers
-      each; a compile option, like ``unroll``.
+      no gather of the planes; the small per-entry gathers stay),
+      ``"along"`` (``along_beams``: a per-element gather) or ``"onehot"``
+      (``onehot_beams``: a float32 product with a one-hot matrix).  The same
+      numbers each; a compile option, like ``unroll``.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,

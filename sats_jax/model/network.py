@@ -109,6 +109,21 @@ class Encoder(nn.Module):
     return jnp.tanh(nn.Dense(cfg.visual_features, dtype=dtype, name="mlp_out")(x))
 
 
+# Rows a single vector's matmul in FusedLSTMCell is computed with (the vector repeated; row 0 kept).
+# XLA's GPU compiler rewrites a vector x matrix product under 10M multiplies (each LSTM cell's
+# [1024] x [1024, 2048] at one robot) into a broadcast multiply and a reduce, which it emitted as
+# two kernels with the [1024, 2048] product written out between them (session 10's H100 profile:
+# 6 us per cell step, 80 per prediction).  Two rows keep it a GEMM.  1 leaves the vector alone.
+VECTOR_MATMUL_ROWS = 1
+
+
+def vector_matmul(x: jax.Array, kernel: jax.Array) -> jax.Array:
+  """``x @ kernel``; a 1-D ``x`` goes through as ``VECTOR_MATMUL_ROWS`` equal rows (read at trace time)."""
+  if x.ndim != 1 or VECTOR_MATMUL_ROWS <= 1:
+    return jnp.dot(x, kernel)
+  return jnp.dot(jnp.broadcast_to(x, (VECTOR_MATMUL_ROWS,) + x.shape), kernel)[0]
+
+
 class FusedLSTMCell(nn.Module):
   """``nn.OptimizedLSTMCell`` with ONE matmul per step: [inputs, h] @ [input kernels; hidden kernels].
 
@@ -135,7 +150,7 @@ class FusedLSTMCell(nn.Module):
       kernel, bias = pack_lstm_kernels(self._gate_params(inputs, h))
     x = jnp.concatenate([inputs.astype(jnp.result_type(inputs, h)), h.astype(jnp.result_type(inputs, h))], axis=-1)
     x, kernel, bias = promote_dtype(x, kernel, bias, dtype=self.dtype)
-    i, f, g, o = jnp.split(jnp.dot(x, kernel) + bias, 4, axis=-1)
+    i, f, g, o = jnp.split(vector_matmul(x, kernel) + bias, 4, axis=-1)
     new_c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
     new_h = jax.nn.sigmoid(o) * jnp.tanh(new_c)
     return (new_c, new_h), new_h
