@@ -43,6 +43,7 @@ class Beam:
   centroid: jax.Array  # [E, 2] float32 (row, col) latest waypoint
   lex_rank: jax.Array  # [E] int32 rank of the action sequence in lexicographic order, valid first
   lineage: jax.Array   # [E, L] int32 entry at step i of each branch's ancestry (steps after the current: 0)
+  mass: jax.Array      # [E] float32 P(FG) mass of each branch's thresholded FG segment (segment_centroid's)
 
 
 @struct.dataclass
@@ -147,16 +148,18 @@ _PLANE_GATHER = {"take": lambda x, index: gather_beams(x, index, axis=-1), "sele
                  "along": along_beams, "onehot": onehot_beams}
 
 
-def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array:
+def segment_centroid(fg: jax.Array, previous: jax.Array, threshold, with_mass: bool = False):
   """P(FG)-weighted centroid of the thresholded FG mask, all blobs together.
 
   Args:
     fg: [H, W, E] FG likelihood images.
     previous: [E, 2] centroid to keep where a mask is empty.
     threshold: a pixel is in the mask when ``fg > threshold``.
+    with_mass: also return the mask's P(FG) mass (``segment_rows`` at the
+      next step needs it: carried, it is not summed again).
 
   Returns:
-    [E, 2] float32 (row, col) centroids.
+    [E, 2] float32 (row, col) centroids; with ``with_mass``, ``(centroids, mass [E])``.
   """
   height, width = fg.shape[:2]
   weight = jnp.where(fg > threshold, fg, 0.0)
@@ -167,8 +170,8 @@ def segment_centroid(fg: jax.Array, previous: jax.Array, threshold) -> jax.Array
   mass = row_mass.sum(0)
   moments = jnp.stack([(row_mass * rows).sum(0), row_cols.sum(0)], axis=-1)
   found = mass > 0
-  centroid = moments / jnp.where(found, mass, 1.0)[:, None]
-  return jnp.where(found[:, None], centroid, previous)
+  centroid = jnp.where(found[:, None], moments / jnp.where(found, mass, 1.0)[:, None], previous)
+  return (centroid, mass) if with_mass else centroid
 
 
 def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Array, jax.Array]:
@@ -180,7 +183,7 @@ def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Ar
 FORK_AT = ("centroid", "segment")
 
 
-def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum) -> jax.Array:
+def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum, mass=None) -> jax.Array:
   """The P(FG)-weighted mean fork row over each branch's FG segment (``fork_at="segment"``).
 
   Args:
@@ -192,12 +195,14 @@ def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum) ->
       Written as products and ``sum_pixels``, not an einsum: XLA makes an
       einsum a dot, which runs at TF32 on a GPU by default and, contracting
       the 4096 pixels for a handful of outputs, took 20 us per step.
+    mass: [E] the segments' P(FG) mass when known (``segment_centroid(...,
+      with_mass=True)`` of the same ``fg``); None: summed here.
 
   Returns:
     [E, S].
   """
   weight = jnp.where(fg > threshold, fg, 0.0)
-  mass = sum_pixels(weight)
+  mass = sum_pixels(weight) if mass is None else mass
   mean = weighted_sum(weight) / jnp.where(mass > 0, mass, 1.0)[:, None]
   return jnp.where((mass > 0)[:, None], mean, fallback)
 
@@ -313,7 +318,7 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   # Per-pixel Chapman-Kolmogorov step, then one child per action.
   q = (init_states[..., :, None] * transitions0).sum(-2)                   # [H, W, S]
   bg, ra, fg = condition_on_action(q[..., ACSS_BG, None], q[..., ACSS_RA, None], q[..., FG_OFFSET:])
-  centroids = segment_centroid(fg, centroid, threshold)                    # [A, 2]
+  centroids, mass = segment_centroid(fg, centroid, threshold, with_mass=True)   # [A, 2], [A]
 
   def spread(x, fill=0):
     """[..., A] (one child per action) -> [..., E], child a at entry a * beam_per_state."""
@@ -328,7 +333,8 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
       fg=spread(fg), probs=probs, valid=valid,
       centroid=spread(centroids.T).T,
       lex_rank=_child_lex_ranks(jnp.zeros(num_entries, jnp.int32), valid, state),
-      lineage=_extend_lineage(jnp.zeros((num_entries, length), jnp.int32), 0))
+      lineage=_extend_lineage(jnp.zeros((num_entries, length), jnp.int32), 0),
+      mass=spread(mass))
   return beam, StepTrace(images=beam.fg, waypoints=beam.centroid)
 
 
@@ -351,7 +357,7 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     by_state = lambda weight: sum_pixels(                                   # noqa: E731
         weight.reshape(height, width, NUM_ACTIONS, beam_per_state, 1)
         * transitions_j[:, :, FG_OFFSET:, None, FG_OFFSET:]).reshape(num_entries, -1)
-    row = segment_rows(beam.fg, threshold, row, by_state)
+    row = segment_rows(beam.fg, threshold, row, by_state, mass=beam.mass)
   fork = fork_distribution(row)
   if stop_at is not None:   # a branch that took stop_at has ended: it stays there with probability 1
     fork = jnp.where((state == stop_at)[:, None], jax.nn.one_hot(stop_at, NUM_ACTIONS, dtype=fork.dtype), fork)
@@ -387,8 +393,8 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
             + p_fg * from_parent(transitions_j[:, :, FG_OFFSET:, to, None]))
 
   bg, ra, fg = condition_on_action(column(ACSS_BG), column(ACSS_RA), column("child"))
-  centroid = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold)
-  new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid,
+  centroid, mass = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold, with_mass=True)
+  new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
              lineage=_extend_lineage(gather_beams(beam.lineage, parent, axis=0), j))
   return new, StepTrace(images=fg, waypoints=centroid)
