@@ -148,7 +148,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
           "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select"),
           "_along": (dict(plane_gather="along"), "the paper's rule, plane_gather=along"),
-          "_onehot": (dict(plane_gather="onehot"), "the paper's rule, plane_gather=onehot")}
+          "_take": (dict(plane_gather="take"), "the paper's rule, plane_gather=take"),
+          "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2")}
   for robots in sizes["robots"]:
     batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
@@ -160,8 +161,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
         row = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
                    robots_per_s=robots / float(np.median(times)),
                    **({"options": {o: str(v) for o, v in options.items()}} if options else {}))
-        if "plane_gather" in options:   # a compile option: the same numbers as the default's, on this device too
-          row["equals_take"] = all(bool(jnp.array_equal(a, b)) for a, b in zip(
+        if options.keys() & {"plane_gather", "unroll"}:   # compile options: the default's numbers, on this device too
+          row["equals_default"] = all(bool(jnp.array_equal(a, b)) for a, b in zip(
               jax.tree.leaves(run()), jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps))))
       except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
         if not suffix:
@@ -171,7 +172,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       batches[name] = row
       _progress(f"decode_batch, {robots} robots, {what}: " + (
           f"{row['robots_per_s']:,.0f} robots/s" if row["robots_per_s"] else "failed")
-          + (f" (equal to take: {row['equals_take']})" if "equals_take" in row else ""))
+          + (f" (equal to the default's: {row['equals_default']})" if "equals_default" in row else ""))
     del batch_t, batch_s
 
   # The decoder's static options side by side on the same inputs (the result does not
@@ -230,7 +231,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
-                       "<robots>_select / _along / _onehot: the paper's rule with that plane_gather"),
+                       "<robots>_select / _along / _take: the paper's rule with that plane_gather (the default is onehot since "
+                       "session 10, take before); <robots>_unroll2: the paper's rule with unroll=2"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,
@@ -289,21 +291,24 @@ def _unroll_tag(unroll) -> str:
 
 E2E_VARIANTS = {
     f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
-    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows > 1 else ''}": (dtype, unroll, du, cast, window, rows)
+    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}": (dtype, unroll, du, cast, window, rows)
     for dtype, unroll, du, cast, window, rows in [
-        ("float32", 1, None, False, "auto", 1), ("float32", True, None, False, "auto", 1),
-        ("bfloat16", 1, None, False, "auto", 1), ("bfloat16", True, None, False, "auto", 1),
-        ("float32", 1, True, False, "auto", 1), ("bfloat16", 1, True, False, "auto", 1),
-        ("float32", 1, None, False, "slots", 1), ("bfloat16", 1, None, True, "auto", 1),
-        ("bfloat16", 1, None, True, "slots", 1), ("bfloat16", True, None, True, "slots", 1),
-        ("bfloat16", 1, True, True, "slots", 1),
+        ("float32", 1, None, False, "auto", None), ("float32", True, None, False, "auto", None),
+        ("bfloat16", 1, None, False, "auto", None), ("bfloat16", True, None, False, "auto", None),
+        ("float32", 1, True, False, "auto", None), ("bfloat16", 1, True, False, "auto", None),
+        ("float32", 1, None, False, "slots", None), ("bfloat16", 1, None, True, "auto", None),
+        ("bfloat16", 1, None, True, "slots", None), ("bfloat16", True, None, True, "slots", None),
+        ("bfloat16", 1, True, True, "slots", None),
         # partial unrolls: a loop iteration runs several steps (fewer trips, a body XLA still fuses per step)
-        ("bfloat16", 2, None, True, "slots", 1), ("bfloat16", 4, None, True, "slots", 1),
-        ("bfloat16", 5, None, True, "slots", 1), ("bfloat16", 10, None, True, "slots", 1),
-        ("bfloat16", 4, True, True, "slots", 1), ("bfloat16", True, 4, True, "slots", 1),
-        # network.VECTOR_MATMUL_ROWS = 2: each LSTM cell's matvec kept a GEMM
+        ("bfloat16", 2, None, True, "slots", None), ("bfloat16", 4, None, True, "slots", None),
+        ("bfloat16", 5, None, True, "slots", None), ("bfloat16", 10, None, True, "slots", None),
+        ("bfloat16", 4, True, True, "slots", None), ("bfloat16", True, 4, True, "slots", None),
+        # network.VECTOR_MATMUL_ROWS forced: 2 (each LSTM cell's matvec kept a GEMM; the default for
+        # 16-bit compute since session 10) or 1 (the vector alone: the bfloat16 default before)
         ("bfloat16", 1, None, True, "slots", 2), ("bfloat16", 5, None, True, "slots", 2),
-        ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2)]}
+        ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2),
+        ("bfloat16", 1, None, True, "slots", 1), ("bfloat16", 5, None, True, "slots", 1),
+        ("bfloat16", 1, None, False, "auto", 1)]}
 
 
 E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_<u>: "
@@ -312,7 +317,8 @@ E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decod
                      "gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
                      "call's suggestions, to compare one variant across XLA flags; _rows<n>: network.VECTOR_MATMUL_ROWS = n "
-                     "(each LSTM cell's matvec as a GEMM of n equal rows)")
+                     "(each LSTM cell's matvec as a GEMM of n equal rows; 1: the vector alone); without it the "
+                     "network's default (since session 10: 2 rows in bfloat16, 1 in float32)")
 
 
 def _digest(suggestions) -> str:
@@ -376,8 +382,8 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     outputs[name] = call()[1]
     variants[name]["out_digest"] = _digest(outputs[name])
     _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if network.VECTOR_MATMUL_ROWS != 1:
-      network.VECTOR_MATMUL_ROWS = 1
+    if network.VECTOR_MATMUL_ROWS is not None:
+      network.VECTOR_MATMUL_ROWS = None
       jax.clear_caches()
     if name == f"{dtype}/unroll_1":
       single[dtype] = variants[name]

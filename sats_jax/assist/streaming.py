@@ -312,11 +312,13 @@ class RobotStream:
   Args:
     params: the network's params (float32; cast here once to the compute dtype).
     config: the network's ``ModelConfig``.
-    k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``step``.
+    k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``step``; ``unroll``
+      defaults to 5 here (the fastest of 1, 2, 4, 5, 10 and all for one robot on one H100 in
+      session 10: 2.33 ms in bfloat16 against 2.47 for 1, same lease).
   """
 
   def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-               min_context: int | None = None, unroll: int | bool = 1, decode_unroll: int | bool | None = None):
+               min_context: int | None = None, unroll: int | bool = 5, decode_unroll: int | bool | None = None):
     self.config = config
     self.params = network.inference_params(params, config)
     self._options = dict(config=config, k=k, eps=_eps(eps), beam_per_state=beam_per_state, min_context=min_context,

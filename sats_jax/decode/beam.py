@@ -551,14 +551,16 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
 
 def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
                  fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
-                 stop_at: int | None = None, plane_gather: str = "take") -> Suggestions:
+                 stop_at: int | None = None, plane_gather: str = "onehot") -> Suggestions:
   """``decode`` for a batch of robots in one jitted call.
 
   Args:
     transitions: [B, L, H, W, S, S].
     init_states: [B, H, W, S].
     k, eps, beam_per_state, fg_threshold, fork_at, unroll, stop_at, plane_gather: as for ``decode``,
-      shared by the batch.
+      shared by the batch.  ``plane_gather`` defaults to ``"onehot"`` here: on one H100, 1024 robots,
+      8,092 robots/s against 6,778 for ``"take"`` (same lease, equal results; session 10), and about
+      the same as ``"take"`` on a CPU.
 
   Returns:
     ``Suggestions`` whose fields have a leading batch axis ``B``.

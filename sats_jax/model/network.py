@@ -113,15 +113,20 @@ class Encoder(nn.Module):
 # XLA's GPU compiler rewrites a vector x matrix product under 10M multiplies (each LSTM cell's
 # [1024] x [1024, 2048] at one robot) into a broadcast multiply and a reduce, which it emitted as
 # two kernels with the [1024, 2048] product written out between them (session 10's H100 profile:
-# 6 us per cell step, 80 per prediction).  Two rows keep it a GEMM.  1 leaves the vector alone.
-VECTOR_MATMUL_ROWS = 1
+# 6 us per cell step, 80 per prediction).  Two rows keep it a GEMM: one robot's step in bfloat16
+# 2.66 -> 2.47 ms on one H100, but float32 3.51 -> 4.19 ms (same lease).  None (the default): 2 for
+# 16-bit compute dtypes, 1 otherwise; an int forces that many rows (1: the vector alone).
+VECTOR_MATMUL_ROWS: int | None = None
 
 
 def vector_matmul(x: jax.Array, kernel: jax.Array) -> jax.Array:
   """``x @ kernel``; a 1-D ``x`` goes through as ``VECTOR_MATMUL_ROWS`` equal rows (read at trace time)."""
-  if x.ndim != 1 or VECTOR_MATMUL_ROWS <= 1:
+  rows = VECTOR_MATMUL_ROWS
+  if rows is None:
+    rows = 2 if jnp.dtype(jnp.result_type(x, kernel)).itemsize == 2 else 1
+  if x.ndim != 1 or rows <= 1:
     return jnp.dot(x, kernel)
-  return jnp.dot(jnp.broadcast_to(x, (VECTOR_MATMUL_ROWS,) + x.shape), kernel)[0]
+  return jnp.dot(jnp.broadcast_to(x, (rows,) + x.shape), kernel)[0]
 
 
 class FusedLSTMCell(nn.Module):
