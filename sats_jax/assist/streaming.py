@@ -33,9 +33,11 @@ to the model and ``assistant.py`` already imports both.
   fastest way to call it: params cast once (``network.inference_params``) and
   the pushes counted on the host, so each call runs a program without the
   device-side cond (``window="buffer"`` before ``c`` pushes, ``"slots"``
-  after).  What it runs after ``c`` pushes is ``decoder_speed.py``'s
-  ``bfloat16/unroll_1_cast_slots`` variant: 2.52 ms p50 on one H100 (session
-  9), against 3.08 ms for ``step`` with float32 params and ``window="auto"``.
+  after), with the scans unrolled by 5.  What it runs after ``c`` pushes in
+  bfloat16 is ``decoder_speed.py``'s ``bfloat16/unroll_5_cast_slots``
+  variant: 2.33 ms p50 on one H100 (session 10, with 2-row LSTM matmuls),
+  against 3.45 ms for ``step`` with float32 params and ``window="auto"``
+  on the same lease.
 
 ``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
 state the first transition starts from is ``acss(seg, last pushed action)``,
