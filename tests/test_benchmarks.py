@@ -22,3 +22,26 @@ def test_compare_outputs_checks_actions_exactly_and_the_rest_within_tolerance():
   report = decoder_speed.compare_outputs(base, other_actions)[name]
   assert not report["actions_and_valid_equal"] and not report["within_tolerance"]
   assert decoder_speed.compare_outputs(base, _outputs("float32/unroll_1", [[0, 0, 0]] * 2, [0, 0])) == {}
+
+
+def test_plane_layout_probe_arms_compute_the_same_planes():
+  """The probe's entry-major arms are beam.propagate's arithmetic with the axes moved: equal planes."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from benchmarks import plane_layout_probe as P  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(1)
+  entries = 8 * P.BEAM_PER_STATE
+  raw = rng.random((5, 6, 3, entries), np.float32)
+  planes = tuple(jnp.asarray(raw[:, :, i] / raw.sum(2)) for i in range(3))
+  t = rng.random((5, 6, 10, 10), np.float32)
+  t = jnp.asarray(t / t.sum(-1, keepdims=True))
+  parent = jnp.asarray(rng.integers(0, entries, entries), jnp.int32)
+  arms = P.arms()
+  want = arms["pixel_take"](planes, parent, t)
+  for name in ("pixel_onehot", "entry_t", "entry"):
+    given = planes if name.startswith("pixel") else tuple(jnp.moveaxis(x, -1, 0) for x in planes)
+    got = jax.jit(arms[name])(given, parent, t)
+    if not name.startswith("pixel"):
+      got = tuple(jnp.moveaxis(x, 0, -1) for x in got)
+    for a, b in zip(got, want):
+      np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)

@@ -338,6 +338,48 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   return beam, StepTrace(images=beam.fg, waypoints=beam.centroid)
 
 
+def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int):
+  """The kept children's planes one step on: their parents' planes through ``transitions_j``, conditioned.
+
+  Rows BG, RA, FG-<parent state> to columns BG, RA, FG-<child state>.  Entry
+  e's child state is static (``e // beam_per_state``), so those columns are
+  slices repeated per entry; its parent's state is not, and is picked by a
+  one-hot sum over the 8 FG rows (exact: one product by 1, seven by 0).  With
+  a per-entry gather of ``transitions_j[h, w, src, dst]`` instead, the H100
+  compile for 1024 robots transposed all L transitions source-state-major
+  before the loop (31 GB, which did not fit beside them); slices and sums
+  leave nothing to gather.
+
+  Args:
+    p_bg, p_ra, p_fg: [H, W, E] the parents' planes, already read for each kept entry.
+    parent: [E] int the entry each kept child extends.
+    transitions_j: [H, W, S, S] this step's transitions.
+    beam_per_state: entries per FG state.
+
+  Returns:
+    The children's ``(bg, ra, fg)`` planes, each [H, W, E].
+  """
+  parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
+
+  def per_entry(x):  # [..., A] (one per child state) -> [..., E]
+    return jnp.repeat(x, beam_per_state, axis=-1)
+
+  def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
+    # Exact for finite transitions (softmax outputs); a NaN or inf in any FG row of a pixel would now
+    # reach every entry there, not only the entries whose parent is in that row's state.
+    return (x * parent_state).sum(2)
+
+  def column(to):  # propagated P(state ``to``) of each kept child, [H, W, E]
+    if to == "child":
+      return (p_bg * per_entry(transitions_j[:, :, ACSS_BG, FG_OFFSET:])
+              + p_ra * per_entry(transitions_j[:, :, ACSS_RA, FG_OFFSET:])
+              + p_fg * from_parent(per_entry(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:])))
+    return (p_bg * transitions_j[:, :, ACSS_BG, to, None] + p_ra * transitions_j[:, :, ACSS_RA, to, None]
+            + p_fg * from_parent(transitions_j[:, :, FG_OFFSET:, to, None]))
+
+  return condition_on_action(column(ACSS_BG), column(ACSS_RA), column("child"))
+
+
 def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
   """The kept entries' lineages (already gathered by parent) with step ``j``'s column set to the entries."""
   entries = jnp.arange(lineage.shape[0], dtype=jnp.int32)[:, None]
@@ -364,35 +406,10 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   cand = beam.probs[:, None] * fork
   ok = beam.valid[:, None] & (fork > eps)
   parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
-  # Propagate only the kept children: rows BG, RA, FG-<parent state> to
-  # columns BG, RA, FG-<child state>.  Entry e's child state is static (e //
-  # beam_per_state), so those columns are slices repeated per entry; its
-  # parent's state is not, and is picked by a one-hot sum over the 8 FG rows
-  # (exact: one product by 1, seven by 0).  With a per-entry gather of
-  # transitions_j[h, w, src, dst] instead, the H100 compile for 1024 robots
-  # transposed all L transitions source-state-major before the loop (31 GB,
-  # which did not fit beside them); slices and sums leave nothing to gather.
+  # Propagate only the kept children (``propagate``).
   take = _PLANE_GATHER[plane_gather]
-  p_bg, p_ra, p_fg = take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent)
-  parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
-
-  def per_entry(x):  # [..., A] (one per child state) -> [..., E]
-    return jnp.repeat(x, beam_per_state, axis=-1)
-
-  def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
-    # Exact for finite transitions (softmax outputs); a NaN or inf in any FG row of a pixel would now
-    # reach every entry there, not only the entries whose parent is in that row's state.
-    return (x * parent_state).sum(2)
-
-  def column(to):  # propagated P(state ``to``) of each kept child, [H, W, E]
-    if to == "child":
-      return (p_bg * per_entry(transitions_j[:, :, ACSS_BG, FG_OFFSET:])
-              + p_ra * per_entry(transitions_j[:, :, ACSS_RA, FG_OFFSET:])
-              + p_fg * from_parent(per_entry(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:])))
-    return (p_bg * transitions_j[:, :, ACSS_BG, to, None] + p_ra * transitions_j[:, :, ACSS_RA, to, None]
-            + p_fg * from_parent(transitions_j[:, :, FG_OFFSET:, to, None]))
-
-  bg, ra, fg = condition_on_action(column(ACSS_BG), column(ACSS_RA), column("child"))
+  bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
+                         transitions_j, beam_per_state)
   centroid, mass = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold, with_mass=True)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
