@@ -35,9 +35,9 @@ to the model and ``assistant.py`` already imports both.
   device-side cond (``window="buffer"`` before ``c`` pushes, ``"slots"``
   after), with the scans unrolled by 5.  What it runs after ``c`` pushes in
   bfloat16 is ``decoder_speed.py``'s ``bfloat16/unroll_5_cast_slots``
-  variant: 2.33 ms p50 on one H100 (session 10, with 2-row LSTM matmuls),
-  against 3.45 ms for ``step`` with float32 params and ``window="auto"``
-  on the same lease.
+  variant: 2.06 ms p50 on one H100 (session 10's last run, with 2-row LSTM
+  matmuls), against 3.30 ms for ``step`` with float32 params and
+  ``window="auto"`` on the same lease (2.33 vs 3.45 ms on another lease).
 
 ``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
 state the first transition starts from is ``acss(seg, last pushed action)``,
