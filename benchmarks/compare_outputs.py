@@ -3,7 +3,8 @@
 The same variant run in two processes (under other XLA flags, say) is compiled
 twice, so its outputs need not be equal bit for bit; this checks the actions
 and valid flags for equality and the probabilities, images and waypoints
-within ``--atol``, for every variant both files hold.
+within ``--atol``, for every variant both files hold.  Exits 1 when any
+variant is not within it (the JSON is written either way).
 
   python benchmarks/compare_outputs.py default.npz pdl.npz --out benchmarks/results/e2e_pdl_vs_default.json
 """
@@ -41,10 +42,10 @@ def main(argv=None) -> int:
                                "variants": report, "all_within_tolerance": all(
                                    r["within_tolerance"] for r in report.values())})
   for name, row in report.items():
-    print(f"{name}: actions/valid equal {row['actions_and_valid_equal']}, max |diff| "
-          + ", ".join(f"{f} {v:.2e}" for f, v in row["max_abs_diff"].items()))
+    print(f"{name}: {'within' if row['within_tolerance'] else 'NOT within'} atol {args.atol}; actions/valid equal "
+          f"{row['actions_and_valid_equal']}, max |diff| " + ", ".join(f"{f} {v:.2e}" for f, v in row["max_abs_diff"].items()))
   print(f"wrote {args.out}")
-  return 0
+  return 0 if all(r["within_tolerance"] for r in report.values()) else 1   # the JSON is written either way
 
 
 if __name__ == "__main__":

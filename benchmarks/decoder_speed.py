@@ -283,12 +283,13 @@ def _step_loop(step_fn, state, inputs):
   return call
 
 
-# name -> (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs,
-# params cast once to the compute dtype (network.inference_params), streaming.step's window)
 def _unroll_tag(unroll) -> str:
   return "all" if unroll is True else str(unroll)
 
 
+# name -> (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs,
+# params cast once to the compute dtype (network.inference_params), streaming.step's window,
+# network.VECTOR_MATMUL_ROWS (None: the network's default))
 E2E_VARIANTS = {
     f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
     f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}": (dtype, unroll, du, cast, window, rows)
@@ -371,20 +372,22 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     if rows != network.VECTOR_MATMUL_ROWS:   # read at trace time: the jitted step must be traced again
       network.VECTOR_MATMUL_ROWS = rows
       jax.clear_caches()
-    cfg = dataclasses.replace(base, dtype=dtype)
-    step_params = network.inference_params(params, cfg) if cast else params
-    call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window: streaming.step(
-        p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w),
-        streaming.init_stream(cfg), one)
-    variants[name] = _latency(*_timed(call, repeats, warmup))
-    # What the last timed call returned, hashed: the same variant under other XLA flags (a
-    # command-buffer mode, say) must give these bits.
-    outputs[name] = call()[1]
-    variants[name]["out_digest"] = _digest(outputs[name])
-    _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if network.VECTOR_MATMUL_ROWS is not None:
-      network.VECTOR_MATMUL_ROWS = None
-      jax.clear_caches()
+    try:
+      cfg = dataclasses.replace(base, dtype=dtype)
+      step_params = network.inference_params(params, cfg) if cast else params
+      call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window: streaming.step(
+          p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w),
+          streaming.init_stream(cfg), one)
+      variants[name] = _latency(*_timed(call, repeats, warmup))
+      # What the last timed call returned, hashed (the same bits give the same digest; the same variant
+      # compiled in another process may differ in the last bits: compare --e2e-outputs files instead).
+      outputs[name] = call()[1]
+      variants[name]["out_digest"] = _digest(outputs[name])
+      _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
+    finally:   # the later variants and parts run with the network's default
+      if network.VECTOR_MATMUL_ROWS is not None:
+        network.VECTOR_MATMUL_ROWS = None
+        jax.clear_caches()
     if name == f"{dtype}/unroll_1":
       single[dtype] = variants[name]
     if name == f"{base.dtype}/unroll_1":

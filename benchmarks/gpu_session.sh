@@ -175,25 +175,27 @@ case "$part" in
     done
     ;;
   e2e4)   # #5: one robot's step, the variants (partial unrolls too), PREV_TREE's, then FLAG_VARIANTS under other
-    # XLA flags, each run's outputs checked within tolerance against the default flags' (compare_outputs.py)
-    step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only ${E2E_VARIANTS:+--e2e-variants "$E2E_VARIANTS"} \
+    # XLA flags, each run's outputs checked within tolerance against the default flags' (compare_outputs.py,
+    # exit 1 when not within it). FLAG_SETS: "name:flags" entries separated by ';' (flags may hold spaces).
+    step 300 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+      --e2e-variants "${E2E_VARIANTS:-bfloat16/unroll_1,float32/unroll_1,bfloat16/unroll_1_cast_slots,bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_rows1}" \
       --e2e-outputs "$WORK/npz/e2e_now.npz" --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
     prev_e2e
     cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"
-    for flags in ${FLAG_SETS:-"pdl:--xla_gpu_enable_pdl=true" "cb_while:$cb" "cb_while_pdl:$cb --xla_gpu_enable_pdl=true" \
-        "nodsr:--xla_gpu_enable_dot_strength_reduction=false"}; do
+    IFS=';' read -ra flag_sets <<< "${FLAG_SETS:-pdl:--xla_gpu_enable_pdl=true;cb_while:$cb;cb_while_pdl:$cb --xla_gpu_enable_pdl=true}"
+    for flags in "${flag_sets[@]}"; do
       name="${flags%%:*}"
       XLA_FLAGS="${flags#*:}" step 80 "e2e_$name" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
+        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_5_cast_slots}" \
         --e2e-outputs "$WORK/npz/e2e_$name.npz" --out "benchmarks/results/decoder_e2e_$(slug)_$name.json"
       [ -f "$WORK/npz/e2e_$name.npz" ] && step 30 "compare_$name" python benchmarks/compare_outputs.py \
         "$WORK/npz/e2e_now.npz" "$WORK/npz/e2e_$name.npz" --out "benchmarks/results/e2e_outputs_$(slug)_${name}_vs_default.json"
     done
     ;;
-  decoder4)   # #5: the official decoder part (one robot, batched: take, the assistant's rules, select, along), then
-    # where the batched decoders and the fastest one-robot step spend their time
+  decoder4)   # #5: the official decoder part (one robot; batched: the default onehot, the assistant's rules, take,
+    # select, along, unroll=2), then where the batched decoders and the one-robot step spend their time
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    PROFILE_TARGETS="${PROFILE_TARGETS:-decoder,decoder_along,e2e_one_fast}" profile_decoder
+    PROFILE_TARGETS="${PROFILE_TARGETS:-decoder_onehot,decoder,e2e_one_fast}" profile_decoder
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

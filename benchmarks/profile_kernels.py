@@ -34,6 +34,9 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
+# decoder*: 1024 robots, decoder_one: one; "decoder" gathers with take (the profiles of sessions 8-10 compare
+# with it), decoder_onehot is decode_batch's default since session 10.  e2e_one_fast: params cast, slots,
+# unroll 1 (RobotStream unrolls by 5 since session 10); e2e_one: streaming.step's defaults.
 TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_onehot", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast",
            "physics")
 

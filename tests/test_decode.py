@@ -185,6 +185,17 @@ def test_equals_reference_with_the_same_beam(seed):
   assert_same(got, want)
 
 
+@pytest.mark.parametrize("length,unroll", [(1, 1), (2, 2), (3, True)])
+@pytest.mark.parametrize("fork_at", ["centroid", "segment"])
+def test_short_horizons_equal_reference(length, unroll, fork_at):
+  """L = 1 (no step after the root: an empty scan, a one-column lineage) up to 3, rolled and unrolled."""
+  transitions, init = synthetic.moving_blob(np.random.default_rng(11), length=length, height=10, width=10,
+                                            fork_rate=0.5)
+  got = jax.tree.map(np.asarray, dec.decode(transitions, init, k=5, eps=0.1, fork_at=fork_at, unroll=unroll))
+  assert got.actions.shape == (5, length)
+  assert_same(got, dec.decode_reference(transitions, init, k=5, eps=0.1, fork_at=fork_at))
+
+
 @pytest.mark.parametrize("seed", [2, 3])
 def test_fork_at_segment_equals_reference(seed):
   transitions, init = synthetic.moving_blob(np.random.default_rng(seed), length=5, height=12, width=10)
@@ -302,7 +313,7 @@ def test_unroll_gives_the_same_result():
     dec.decode(transitions, init, k=3, unroll=0)
 
 
-@pytest.mark.parametrize("plane_gather", ["select", "along", "onehot"])
+@pytest.mark.parametrize("plane_gather", ["select", "along", "onehot"])   # decode_batch's default: onehot
 @pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
 def test_plane_gather_gives_the_same_result(fork_at, stop_at, plane_gather):
   """``plane_gather`` is a compile option: the same suggestions bit for bit as "take", one robot and batched."""
@@ -313,7 +324,7 @@ def test_plane_gather_gives_the_same_result(fork_at, stop_at, plane_gather):
   chex.assert_trees_all_equal(dec.decode(t[0], s[0], **options, plane_gather=plane_gather),
                               dec.decode(t[0], s[0], **options))
   chex.assert_trees_all_equal(dec.decode_batch(t, s, **options, plane_gather=plane_gather),
-                              dec.decode_batch(t, s, **options))
+                              dec.decode_batch(t, s, **options, plane_gather="take"))
   with pytest.raises(ValueError, match="plane_gather"):
     dec.decode(t[0], s[0], k=3, plane_gather="scatter")
 

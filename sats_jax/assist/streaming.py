@@ -315,8 +315,10 @@ class RobotStream:
     params: the network's params (float32; cast here once to the compute dtype).
     config: the network's ``ModelConfig``.
     k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``step``; ``unroll``
-      defaults to 5 here (the fastest of 1, 2, 4, 5, 10 and all for one robot on one H100 in
-      session 10: 2.33 ms in bfloat16 against 2.47 for 1, same lease).
+      defaults to 5 here.  On one H100 in session 10, bfloat16: with the 2-row LSTM matmuls
+      5 gave 2.33 ms against 2.47 for 1 and 3.94 for all (one lease; 2, 4 and 10 not timed so);
+      with 1-row matmuls 2 / 4 / 5 / 10 gave 2.52 / 2.45 / 2.61 / 4.07 ms on that lease and
+      2.56 / 2.54 / 2.48 / 2.69 on another, against 2.66 and 2.69 for 1.
   """
 
   def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,

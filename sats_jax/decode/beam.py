@@ -126,9 +126,11 @@ def along_beams(x: jax.Array, index: jax.Array) -> jax.Array:
 def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   """``gather_beams(x, index, axis=-1)`` as a product with a one-hot matrix, in full float32.
 
-  The same numbers bit for bit for finite ``x`` (each output is one product by
+  The same numbers as ``take`` for finite ``x`` (each output is one product by
   1 and ``E - 1`` by 0, summed exactly; ``precision=HIGHEST``: no TF32 or
-  bfloat16 passes on a GPU).  For a batch a GEMM per robot, ``[H * W, E] x [E,
+  bfloat16 passes on a GPU), up to the sign of a zero (-0.0 comes out 0.0)
+  and subnormals (a CPU flushes them to 0); a NaN or inf entry of a pixel
+  reaches all its outputs.  Probability planes have none of these.  For a batch a GEMM per robot, ``[H * W, E] x [E,
   E']``: no index arrays (``along`` materialised one, ``[B, H, W, E, 4]`` int32,
   on the H100) and no transposes (``take``).
 
@@ -295,8 +297,8 @@ def _child_lex_ranks(parent_lex, valid, state):
   return lex_ranks(key.astype(jnp.int32))
 
 
-def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          length: int = 1):
+def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_at: str = "centroid", *,
+          length: int):
   """Step 0: forks the current frame into the first beam (``length``: the horizon L, the lineage's columns)."""
   height, width = init_states.shape[:2]
   num_entries = NUM_ACTIONS * beam_per_state
@@ -387,7 +389,7 @@ def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
 
 
 def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          stop_at: int | None = None, plane_gather: str = "take", j=None):
+          stop_at: int | None = None, plane_gather: str = "take", *, j):
   """Step ``j`` of the future: fork every branch at its centroid (or segment), keep the best per state, propagate."""
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
@@ -454,13 +456,14 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
             fork_at: str = "centroid", unroll: int | bool = 1, stop_at: int | None = None,
             plane_gather: str = "take") -> Suggestions:
   """Decodes one robot (traced; see ``decode``)."""
-  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, transitions.shape[0])
+  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at,
+                     length=transitions.shape[0])
 
   def step(beam, j):
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather, j)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather, j=j)
 
   beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
   index = _best(beam, k)
@@ -553,7 +556,8 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
       no gather of the planes; the small per-entry gathers stay),
       ``"along"`` (``along_beams``: a per-element gather) or ``"onehot"``
       (``onehot_beams``: a float32 product with a one-hot matrix).  The same
-      numbers each; a compile option, like ``unroll``.
+      numbers each for probability planes (``onehot_beams`` says where it
+      can differ); a compile option, like ``unroll``.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,

@@ -116,6 +116,9 @@ class Encoder(nn.Module):
 # 6 us per cell step, 80 per prediction).  Two rows keep it a GEMM: one robot's step in bfloat16
 # 2.66 -> 2.47 ms on one H100, but float32 3.51 -> 4.19 ms (same lease).  None (the default): 2 for
 # 16-bit compute dtypes, 1 otherwise; an int forces that many rows (1: the vector alone).
+# The network is written for one example, so a vmapped call (training, evaluation, step_batch)
+# sees 1-D rows too and computes [B, 2, D] x [D, N]: twice the LSTM matmuls' FLOPs, about 0.1 %
+# of the paper network's, and where B rows make a GEMM already the second row buys nothing.
 VECTOR_MATMUL_ROWS: int | None = None
 
 
