@@ -11,10 +11,7 @@
 #   bash benchmarks/gpu_session.sh decoder2     # #5 after the reduction/gather rewrite: decoder, e2e, kernel profiles
 #   bash benchmarks/gpu_session.sh stream       # 4/4 vs 2/2 at 65536 worlds, one robot's step now and at PREV_TREE's
 #                                               # commit side by side, #5's kernel profiles
-#   bash benchmarks/gpu_session.sh e2e3         # one robot's step: the variants (params cast, slots), the same under
-#                                               # XLA's command-buffer/PDL flags, and PREV_TREE's step beside them
-#   bash benchmarks/gpu_session.sh decoder3     # decoder_speed's decoder part (one robot, both rules batched, select);
-#                                               # kernel profiles (PROFILE_TARGETS, default e2e_one_fast,decoder_select)
+#   (session 9's e2e3 and decoder3 became e2e4 and decoder4: the same steps, outputs checked across flags)
 #   bash benchmarks/gpu_session.sh e2e4         # one robot's step: E2E_VARIANTS now, PREV_TREE's (PREV_VARIANTS), then
 #                                               # FLAG_VARIANTS under each of FLAG_SETS, outputs checked against the default's
 #   bash benchmarks/gpu_session.sh decoder4     # decoder_speed's decoder part, then the kernel profiles (PROFILE_TARGETS,
@@ -28,7 +25,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e3|decoder3|e2e4|decoder4|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e4|decoder4|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -155,24 +152,6 @@ case "$part" in
       --out "benchmarks/results/decoder_e2e_$(slug)_stream.json"
     prev_e2e
     profile_decoder
-    ;;
-  decoder3)   # #5: the official decoder part, then where the fastest one-robot step and the select gather spend time
-    step 320 decoder_speed python benchmarks/decoder_speed.py --parts decoder
-    PROFILE_TARGETS="${PROFILE_TARGETS:-e2e_one_fast,decoder_select}" profile_decoder
-    ;;
-  e2e3)   # #5: one robot's step, every variant; then PREV_TREE's step (as in stream); then the fastest
-    # candidates under other XLA flags (each its own process; a flag this XLA does not know ends that step only)
-    step 240 e2e_now python benchmarks/decoder_speed.py --parts e2e --e2e-single-only ${E2E_VARIANTS:+--e2e-variants "$E2E_VARIANTS"} \
-      --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
-    prev_e2e
-    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_command_buffer_unroll_loops=true"
-    for flags in "pdl:--xla_gpu_enable_pdl=true" "never_update:--xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
-        "cb_while_never_update:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE" \
-        "cb_while_never_update_pdl:$cb --xla_gpu_command_buffer_update_mode=NEVER_UPDATE --xla_gpu_enable_pdl=true"; do
-      XLA_FLAGS="${flags#*:}" step 70 "e2e_${flags%%:*}" python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
-        --e2e-variants "${FLAG_VARIANTS:-bfloat16/unroll_1_cast_slots,bfloat16/unroll_all_cast_slots}" \
-        --out "benchmarks/results/decoder_e2e_$(slug)_${flags%%:*}.json"
-    done
     ;;
   e2e4)   # #5: one robot's step, the variants (partial unrolls too), PREV_TREE's, then FLAG_VARIANTS under other
     # XLA flags, each run's outputs checked within tolerance against the default flags' (compare_outputs.py,

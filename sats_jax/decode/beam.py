@@ -107,11 +107,13 @@ def along_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   """``gather_beams(x, index, axis=-1)`` as a per-element gather (``take_along_axis``).
 
   The same numbers bit for bit.  The index is broadcast over the pixel axes,
-  so every output element reads one element of its own pixel's entries:
-  a gather of slice size 1 that XLA can emit as an elementwise loop and fuse
-  into the propagation that consumes it, where ``take`` gathers whole
-  ``[H, W]`` planes along the minor axis (on an H100, 1024 robots: transpose
-  fusions, 82 of 148 ms per batched call in session 9's profile).
+  so every output element reads one element of its own pixel's entries (a
+  gather of slice size 1), where ``take`` gathers whole ``[H, W]`` planes
+  along the minor axis (on an H100, 1024 robots: transpose fusions, 82 of
+  148 ms per batched call in session 9's profile).  It did not fuse into the
+  propagation there either: XLA built a ``[B, H, W, E, 4]`` int32 index
+  array at every step first (session 10's profile; 7.2k robots/s against
+  take's 6.8k and onehot's 8.1k).
 
   Args:
     x: [..., E] entries last.
@@ -130,9 +132,9 @@ def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   1 and ``E - 1`` by 0, summed exactly; ``precision=HIGHEST``: no TF32 or
   bfloat16 passes on a GPU), up to the sign of a zero (-0.0 comes out 0.0)
   and subnormals (a CPU flushes them to 0); a NaN or inf entry of a pixel
-  reaches all its outputs.  Probability planes have none of these.  For a batch a GEMM per robot, ``[H * W, E] x [E,
-  E']``: no index arrays (``along`` materialised one, ``[B, H, W, E, 4]`` int32,
-  on the H100) and no transposes (``take``).
+  reaches all its outputs.  Probability planes have none of these.  For a
+  batch it is a GEMM per robot, ``[H * W, E] x [E, E']``: no index arrays
+  (``along`` materialised one on the H100) and no transposes (``take``).
 
   Args:
     x: [..., E] entries last (finite).
@@ -304,7 +306,8 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   num_entries = NUM_ACTIONS * beam_per_state
   fg_states = init_states[..., FG_OFFSET:]                                 # [H, W, A]
   centre = jnp.array([[(height - 1) / 2, (width - 1) / 2]], jnp.float32)
-  centroid = segment_centroid(fg_states.sum(-1)[..., None], centre, threshold)  # [1, 2]
+  p_fg = fg_states.sum(-1, keepdims=True)                                  # [H, W, 1]
+  centroid, p_fg_mass = segment_centroid(p_fg, centre, threshold, with_mass=True)   # [1, 2], [1]
   # The object's FG state: the image's FG mass per state (uniform if none).
   mass = fg_states.sum((0, 1))
   total = mass.sum()
@@ -312,10 +315,9 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   r, c = centroid_pixel(centroid[0], height, width)
   row = (weight[:, None] * transitions0[r, c, FG_OFFSET:, :]).sum(0)      # [S]
   if fork_at == "segment":   # each pixel's FG rows mixed by its own FG states, over the segment
-    p_fg = fg_states.sum(-1, keepdims=True)                                # [H, W, 1]
     in_segment = lambda weight: sum_pixels(                                 # noqa: E731
         ((fg_states * (weight > 0))[..., None] * transitions0[:, :, FG_OFFSET:, :]).sum(2))[None]
-    row = segment_rows(p_fg, threshold, row[None], in_segment)[0]
+    row = segment_rows(p_fg, threshold, row[None], in_segment, mass=p_fg_mass)[0]
   fork = fork_distribution(row)                                             # [A]
   # Per-pixel Chapman-Kolmogorov step, then one child per action.
   q = (init_states[..., :, None] * transitions0).sum(-2)                   # [H, W, S]
