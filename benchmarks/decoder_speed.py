@@ -118,6 +118,17 @@ def _latency(first: float, times: np.ndarray) -> dict:
   return dict(p50_ms=_ms(times, 50), p99_ms=_ms(times, 99), compile_s=first - float(np.median(times)))
 
 
+def _against(got, want) -> dict:
+  """A compile option's suggestions against the default's on the same inputs (the same rule): bit-equal, or
+  the actions and valid flags equal and how far the rest is (the Pallas step sums in another order)."""
+  got, want = jax.tree.map(np.asarray, got), jax.tree.map(np.asarray, want)
+  return dict(equals_default=all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want))),
+              actions_and_valid_equal_default=bool(np.array_equal(got.actions, want.actions)
+                                                   and np.array_equal(got.valid, want.valid)),
+              max_abs_diff_to_default={f: float(np.max(np.abs(getattr(got, f) - getattr(want, f))))
+                                       for f in ("probs", "images", "waypoints")})
+
+
 def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, batched_unroll: bool = False) -> dict:
   """The decoder alone: jitted vs reference on one robot, and batched."""
   rng = np.random.default_rng(0)
@@ -149,7 +160,10 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select"),
           "_along": (dict(plane_gather="along"), "the paper's rule, plane_gather=along"),
           "_take": (dict(plane_gather="take"), "the paper's rule, plane_gather=take"),
-          "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2")}
+          "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2"),
+          "_pallas": (dict(plane_gather="pallas"), "the paper's rule, plane_gather=pallas"),
+          "_assistant_pallas": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"], plane_gather="pallas"),
+                                "the assistant's rules, plane_gather=pallas")}
   for robots in sizes["robots"]:
     batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
@@ -162,8 +176,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
                    robots_per_s=robots / float(np.median(times)),
                    **({"options": {o: str(v) for o, v in options.items()}} if options else {}))
         if options.keys() & {"plane_gather", "unroll"}:   # compile options: the default's numbers, on this device too
-          row["equals_default"] = all(bool(jnp.array_equal(a, b)) for a, b in zip(
-              jax.tree.leaves(run()), jax.tree.leaves(decode_batch(batch_t, batch_s, k=k, eps=eps))))
+          rule = {o: v for o, v in options.items() if o in ("fork_at", "stop_at")}
+          row.update(_against(run(), decode_batch(batch_t, batch_s, k=k, eps=eps, **rule)))
       except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
         if not suffix:
           raise
@@ -178,15 +192,26 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   # The decoder's static options side by side on the same inputs (the result does not
   # depend on ``unroll``; ``fork_at`` changes the rule, the assistant's is "segment").
   variants = {}
-  for fork_at, unroll in itertools.product(("centroid", "segment"), (1, True)):
-    name = f"{fork_at}/unroll_{'all' if unroll is True else unroll}"
-    first, times = _timed(lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll), repeats)
+  for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, True), ("take",)),
+                                  *itertools.product(("centroid", "segment"), (1, 5, True), ("pallas",))]:
+    name = f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'_pallas' if gather == 'pallas' else ''}"
+    run = lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll, plane_gather=gather)  # noqa: E731
+    try:
+      first, times = _timed(run, repeats)
+    except Exception as e:  # pylint: disable=broad-except   # a kernel this device's Pallas cannot build
+      if gather == "take":
+        raise
+      variants[name] = dict(error=str(e)[:400])
+      _progress(f"decoder variant {name} failed: {str(e)[:200]}")
+      continue
     variants[name] = _latency(first, times)
+    if gather != "take":
+      variants[name].update(_against(run(), decode(transitions, init, k=k, eps=eps, fork_at=fork_at)))
     _progress(f"decoder variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if unroll is True:   # every step inlined: the compiled module's cost analysis counts them all
+    if unroll is True and gather == "take":   # every step inlined: the compiled module's cost analysis counts them all
       variants[name].update(_cost(common.unrolled_decoder(k, fork_at), transitions, init, jnp.float32(eps),
                                   jnp.float32(FG_THRESHOLD)))
-  best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/"))[1]
+  best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/") and "p50_ms" in v)[1]
   best_batch = None
   # The unrolled decoder batched too: opt-in.  Session 5 saw "Very slow compile" of jit__decode_many
   # here on an H100 and blamed unroll; session 6's bisect on the H100 put it on the backtrack of
@@ -207,7 +232,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
 
   return {
       "variants": variants,
-      "variants_note": "decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop)",
+      "variants_note": ("decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop); "
+                        "_pallas: plane_gather='pallas' (equals_default etc.: against plane_gather='take', the same rule)"),
       "best_variant": best,
       "best_jax_p50_ms": variants[best]["p50_ms"],
       "best_robots_per_s_1024": (max(best_batch, batches[1024]["robots_per_s"])
@@ -232,7 +258,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
                        "<robots>_select / _along / _take: the paper's rule with that plane_gather (the default is onehot since "
-                       "session 10, take before); <robots>_unroll2: the paper's rule with unroll=2"),
+                       "session 10, take before); <robots>_unroll2: the paper's rule with unroll=2; _pallas / "
+                       "_assistant_pallas: plane_gather=pallas (sats_jax/decode/fused.py) with either rule; "
+                       "equals_default etc. compare a row with the default plane_gather on the same rule"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,
@@ -292,8 +320,9 @@ def _unroll_tag(unroll) -> str:
 # network.VECTOR_MATMUL_ROWS (None: the network's default))
 E2E_VARIANTS = {
     f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
-    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}": (dtype, unroll, du, cast, window, rows)
-    for dtype, unroll, du, cast, window, rows in [
+    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}{'_' + gather if gather != 'take' else ''}":
+        (dtype, unroll, du, cast, window, rows, gather)
+    for dtype, unroll, du, cast, window, rows, gather in [(*v, "take")[:7] for v in [
         ("float32", 1, None, False, "auto", None), ("float32", True, None, False, "auto", None),
         ("bfloat16", 1, None, False, "auto", None), ("bfloat16", True, None, False, "auto", None),
         ("float32", 1, True, False, "auto", None), ("bfloat16", 1, True, False, "auto", None),
@@ -309,7 +338,10 @@ E2E_VARIANTS = {
         ("bfloat16", 1, None, True, "slots", 2), ("bfloat16", 5, None, True, "slots", 2),
         ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2),
         ("bfloat16", 1, None, True, "slots", 1), ("bfloat16", 5, None, True, "slots", 1),
-        ("bfloat16", 1, None, False, "auto", 1)]}
+        ("bfloat16", 1, None, False, "auto", 1),
+        # the decoder's plane work as one Pallas kernel per step (plane_gather="pallas", sats_jax/decode/fused.py)
+        ("bfloat16", 5, None, True, "slots", None, "pallas"), ("bfloat16", 1, None, True, "slots", None, "pallas"),
+        ("bfloat16", 5, True, True, "slots", None, "pallas"), ("float32", 1, None, False, "auto", None, "pallas")]]}
 
 
 E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_<u>: "
@@ -319,7 +351,8 @@ E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decod
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
                      "call's suggestions, to compare one variant across XLA flags; _rows<n>: network.VECTOR_MATMUL_ROWS = n "
                      "(each LSTM cell's matvec as a GEMM of n equal rows; 1: the vector alone); without it the "
-                     "network's default (since session 10: 2 rows in bfloat16, 1 in float32)")
+                     "network's default (since session 10: 2 rows in bfloat16, 1 in float32); _pallas: the decoder's "
+                     "plane_gather='pallas' (one Pallas kernel per step for the planes)")
 
 
 def _digest(suggestions) -> str:
@@ -368,17 +401,25 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
 
   single, variants, outputs = {}, {}, {}
   for name in variant_names:
-    dtype, unroll, decode_unroll, cast, window, rows = E2E_VARIANTS[name]
+    dtype, unroll, decode_unroll, cast, window, rows, gather = E2E_VARIANTS[name]
     if rows != network.VECTOR_MATMUL_ROWS:   # read at trace time: the jitted step must be traced again
       network.VECTOR_MATMUL_ROWS = rows
       jax.clear_caches()
     try:
       cfg = dataclasses.replace(base, dtype=dtype)
       step_params = network.inference_params(params, cfg) if cast else params
-      call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window: streaming.step(
-          p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w),
+      call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window, pg=gather:
+          streaming.step(p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w,
+                         plane_gather=pg),
           streaming.init_stream(cfg), one)
-      variants[name] = _latency(*_timed(call, repeats, warmup))
+      try:
+        variants[name] = _latency(*_timed(call, repeats, warmup))
+      except Exception as e:  # pylint: disable=broad-except   # a kernel this device's Pallas cannot build
+        if gather == "take":
+          raise
+        variants[name] = dict(error=str(e)[:400])
+        _progress(f"e2e variant {name} failed: {str(e)[:200]}")
+        continue
       # What the last timed call returned, hashed (the same bits give the same digest; the same variant
       # compiled in another process may differ in the last bits: compare --e2e-outputs files instead).
       outputs[name] = call()[1]
@@ -393,7 +434,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     if name == f"{base.dtype}/unroll_1":
       last_state, last = call()   # for the check against the full window below
       pushed = int(last_state.count)
-  best = min((v["p50_ms"], n) for n, v in variants.items())[1]
+  best = min((v["p50_ms"], n) for n, v in variants.items() if "p50_ms" in v)[1]
   if outputs_path is not None:
     _save_outputs(outputs_path, outputs)
   del outputs

@@ -25,7 +25,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e4|decoder4|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e4|decoder4|pallas5|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -175,6 +175,15 @@ case "$part" in
     # select, along, unroll=2), then where the batched decoders and the one-robot step spend their time
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     PROFILE_TARGETS="${PROFILE_TARGETS:-decoder_onehot,decoder,e2e_one_fast}" profile_decoder
+    ;;
+  pallas5)   # #5, session 11: the decoder's step planes as one Pallas kernel (plane_gather=pallas). The decoder part
+    # (its one-robot variants and batched rows include the pallas ones, each checked against take / the default),
+    # then one robot's step with and without it (RobotStream's program first), then the kernel profiles
+    step 330 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    step 200 e2e_pallas python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
+      --e2e-variants "${E2E_VARIANTS:-bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas,bfloat16/unroll_1_cast_slots_pallas,bfloat16/unroll_5_decode_all_cast_slots_pallas,bfloat16/unroll_1_cast_slots}" \
+      --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
+    PROFILE_TARGETS="${PROFILE_TARGETS:-decoder_pallas,decoder_one_pallas}" profile_decoder
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

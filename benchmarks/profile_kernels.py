@@ -36,9 +36,10 @@ from sats_jax.world import scene as S  # noqa: E402
 
 # decoder*: 1024 robots, decoder_one: one; "decoder" gathers with take (the profiles of sessions 8-10 compare
 # with it), decoder_onehot is decode_batch's default since session 10.  e2e_one_fast: params cast, slots,
-# unroll 1 (RobotStream unrolls by 5 since session 10); e2e_one: streaming.step's defaults.
-TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_onehot", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast",
-           "physics")
+# unroll 1 (RobotStream unrolls by 5 since session 10); e2e_one: streaming.step's defaults.  *_pallas:
+# plane_gather="pallas" (session 11: the step's planes in one kernel, sats_jax/decode/fused.py).
+TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_onehot", "decoder_pallas", "decoder_segment",
+           "decoder_segment_pallas", "decoder_one", "decoder_one_pallas", "e2e_one", "e2e_one_fast", "physics")
 
 
 def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "take"):
@@ -164,11 +165,12 @@ def main(argv=None) -> int:
       fn, fargs, units, config = _e2e_target(args.quick, args.dtype, fast=name == "e2e_one_fast")
       unit = "robots"
     else:
-      fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
-                                                 "centroid" if name in ("decoder", "decoder_select", "decoder_along", "decoder_onehot")
-                                                 else "segment",
+      fn, fargs, units, config = _decoder_target(1 if name.startswith("decoder_one") else robots, size, 20,
+                                                 "segment" if name.startswith(("decoder_segment", "decoder_one"))
+                                                 else "centroid",
                                                  {"decoder_select": "select", "decoder_along": "along",
-                                                  "decoder_onehot": "onehot"}.get(name, "take"))
+                                                  "decoder_onehot": "onehot"}.get(
+                                                      name, "pallas" if name.endswith("_pallas") else "take"))
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

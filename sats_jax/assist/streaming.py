@@ -72,7 +72,7 @@ from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
 _TRACES: collections.Counter = collections.Counter()
-_STATIC = ("config", "k", "beam_per_state", "min_context", "unroll", "decode_unroll", "window")
+_STATIC = ("config", "k", "beam_per_state", "min_context", "unroll", "decode_unroll", "window", "plane_gather")
 WINDOWS = ("auto", "slots", "buffer")
 _WINDOW_STATIC = ("config", "k", "beam_per_state", "unroll")
 
@@ -94,7 +94,7 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
 
 
 def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state, fork_at: str = "segment",
-                   unroll: int | bool = 1):
+                   unroll: int | bool = 1, plane_gather: str = "take"):
   """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do).
 
   Decoded with the assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``).
@@ -102,16 +102,16 @@ def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per
   transitions = network.transition_probs(transition_logits)
   init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
   return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state, fork_at=fork_at,
-                    stop_at=ACTION_INDEX["D"], unroll=unroll)
+                    stop_at=ACTION_INDEX["D"], unroll=unroll, plane_gather=plane_gather)
 
 
 def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll=1, all_full=None,
-             decode_unroll=None, window="auto"):
+             decode_unroll=None, window="auto", plane_gather="take"):
   if window != "auto":
     all_full = window == "slots"   # chosen on the host: no cond in the program
   _, transition_logits = incremental.window_logits(params, state, config=config, unroll=unroll, all_full=all_full)
   suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state,
-                               unroll=unroll if decode_unroll is None else decode_unroll)
+                               unroll=unroll if decode_unroll is None else decode_unroll, plane_gather=plane_gather)
   # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
   # comes from ModelPredictor's padded window; the stream starts suggesting after its first push.
   # window="slots" reads a slot, which holds the window's carry only once c pairs were pushed.
@@ -120,31 +120,34 @@ def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context,
 
 
 def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll=1,
-          all_full=None, decode_unroll=None, window="auto"):
+          all_full=None, decode_unroll=None, window="auto", plane_gather="take"):
   state = incremental.push(params, state, frame, action, config=config)
   return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
                          min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll,
-                         window=window)
+                         window=window, plane_gather=plane_gather)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll, decode_unroll, window):
+def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll, decode_unroll, window,
+                 plane_gather):
   _TRACES["predict_and_decode"] += 1  # a Python side effect: runs once per trace
   return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                  min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window)
+                  min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window,
+                  plane_gather=plane_gather)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll,
-              decode_unroll, window):
+              decode_unroll, window, plane_gather):
   _TRACES["step"] += 1
   return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-               min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window)
+               min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window,
+               plane_gather=plane_gather)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("chunk",))
 def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, min_context, chunk,
-                    unroll, decode_unroll, window):
+                    unroll, decode_unroll, window, plane_gather):
   _TRACES["step_batch"] += 1
 
   # After this push every robot has a full window (the usual case): one predicate for the batch keeps
@@ -155,7 +158,7 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
     state, frame, action, seg = inputs
     return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
                  min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll,
-                 window=window)
+                 window=window, plane_gather=plane_gather)
 
   inputs = (states, frames, actions, segs)
   if chunk is None or chunk >= frames.shape[0]:
@@ -180,6 +183,11 @@ def _window(window):
   return window
 
 
+def _plane_gather(plane_gather):
+  dec.check_plane_gather(plane_gather)
+  return plane_gather
+
+
 def _eps(eps):
   # One dtype whatever the caller passes (a Python float, a NumPy scalar), so a
   # new value never starts a new trace.
@@ -189,7 +197,7 @@ def _eps(eps):
 def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
                        beam_per_state: int | None = None, min_context: int | None = None,
                        unroll: int | bool = 1, decode_unroll: int | bool | None = None,
-                       window: str = "auto") -> dec.Suggestions:
+                       window: str = "auto", plane_gather: str = "take") -> dec.Suggestions:
   """Suggestions from the buffered window (jitted; no push).
 
   Args:
@@ -213,6 +221,9 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
       caller that counts its pushes: switch to it after the c-th); ``"buffer"``
       re-runs the LSTM over the buffer on every call.  The suggestions are
       the same (up to float rounding) wherever they are valid.
+    plane_gather: the decoder's ``plane_gather`` (static; ``decode`` says
+      what each does): a compile option, the same suggestions up to float
+      rounding.
 
   Returns:
     ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
@@ -221,13 +232,14 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
   """
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
                       beam_per_state=beam_per_state, min_context=min_context, unroll=dec.check_unroll(unroll),
-                      decode_unroll=_decode_unroll(decode_unroll), window=_window(window))
+                      decode_unroll=_decode_unroll(decode_unroll), window=_window(window),
+                      plane_gather=_plane_gather(plane_gather))
 
 
 def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
          beam_per_state: int | None = None, min_context: int | None = None,
          unroll: int | bool = 1, decode_unroll: int | bool | None = None,
-         window: str = "auto") -> tuple[StreamState, dec.Suggestions]:
+         window: str = "auto", plane_gather: str = "take") -> tuple[StreamState, dec.Suggestions]:
   """The call per new frame: push (encode one frame) + predict + decode, one jit.
 
   Args:
@@ -236,7 +248,7 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
     frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
     action: [] int, that action.
     seg: [H, W] uint8 segmentation of ``frame``.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window: as for
+    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather: as for
       ``predict_and_decode`` (``window="slots"`` once this push makes ``c``).
 
   Returns:
@@ -246,13 +258,14 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
                    jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
                    min_context=min_context, unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
-                   window=_window(window))
+                   window=_window(window), plane_gather=_plane_gather(plane_gather))
 
 
 def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
                beam_per_state: int | None = None, min_context: int | None = None,
                chunk: int | None = None, unroll: int | bool = 1,
-               decode_unroll: int | bool | None = None, window: str = "auto") -> tuple[StreamState, dec.Suggestions]:
+               decode_unroll: int | bool | None = None, window: str = "auto",
+               plane_gather: str = "take") -> tuple[StreamState, dec.Suggestions]:
   """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
 
   Args:
@@ -262,7 +275,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
     frames: [B, H, W, 3] uint8.
     actions: [B] int.
     segs: [B, H, W] uint8.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window: as for ``step``, shared by
+    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather: as for ``step``, shared by
       the batch (``"auto"`` decides for the whole batch at once: the slots when every robot has ``c`` pushes).
     chunk: at most this many robots in flight at once (static; None: all B).
       The chunks run one after the other inside the same call, which bounds
@@ -275,7 +288,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
                          jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
                          beam_per_state=beam_per_state, min_context=min_context, chunk=chunk,
                          unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
-                         window=_window(window))
+                         window=_window(window), plane_gather=_plane_gather(plane_gather))
 
 
 def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
@@ -314,7 +327,7 @@ class RobotStream:
   Args:
     params: the network's params (float32; cast here once to the compute dtype).
     config: the network's ``ModelConfig``.
-    k, eps, beam_per_state, min_context, unroll, decode_unroll: as for ``step``; ``unroll``
+    k, eps, beam_per_state, min_context, unroll, decode_unroll, plane_gather: as for ``step``; ``unroll``
       defaults to 5 here.  On one H100 in session 10, bfloat16: with the 2-row LSTM matmuls
       5 gave 2.33 ms against 2.47 for 1 and 3.94 for all (one lease; 2, 4 and 10 not timed so);
       with 1-row matmuls 2 / 4 / 5 / 10 gave 2.52 / 2.45 / 2.61 / 4.07 ms on that lease and
@@ -322,11 +335,12 @@ class RobotStream:
   """
 
   def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-               min_context: int | None = None, unroll: int | bool = 5, decode_unroll: int | bool | None = None):
+               min_context: int | None = None, unroll: int | bool = 5, decode_unroll: int | bool | None = None,
+               plane_gather: str = "take"):
     self.config = config
     self.params = network.inference_params(params, config)
     self._options = dict(config=config, k=k, eps=_eps(eps), beam_per_state=beam_per_state, min_context=min_context,
-                         unroll=unroll, decode_unroll=decode_unroll)
+                         unroll=unroll, decode_unroll=decode_unroll, plane_gather=plane_gather)
     self.reset()
 
   def reset(self) -> None:

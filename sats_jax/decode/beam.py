@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sats_jax.decode import fused
 from sats_jax.decode.suggestions import (
     ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, INVALID_ACTION, NUM_ACTIONS, Suggestions,
     check_inputs)
@@ -147,7 +148,7 @@ def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   return jnp.einsum("...e,ef->...f", x, onehot, precision=jax.lax.Precision.HIGHEST)
 
 
-PLANE_GATHERS = ("take", "select", "along", "onehot")
+PLANE_GATHERS = ("take", "select", "along", "onehot", "pallas")   # "pallas": fused.step_planes
 _PLANE_GATHER = {"take": lambda x, index: gather_beams(x, index, axis=-1), "select": select_beams,
                  "along": along_beams, "onehot": onehot_beams}
 
@@ -173,9 +174,14 @@ def segment_centroid(fg: jax.Array, previous: jax.Array, threshold, with_mass: b
   rows = jnp.arange(height, dtype=jnp.float32)[:, None]
   mass = row_mass.sum(0)
   moments = jnp.stack([(row_mass * rows).sum(0), row_cols.sum(0)], axis=-1)
-  found = mass > 0
-  centroid = jnp.where(found[:, None], moments / jnp.where(found, mass, 1.0)[:, None], previous)
+  centroid = centroid_from_moments(mass, moments, previous)
   return (centroid, mass) if with_mass else centroid
+
+
+def centroid_from_moments(mass: jax.Array, moments: jax.Array, previous: jax.Array) -> jax.Array:
+  """``moments / mass`` ([E, 2] / [E]) where a segment has mass, else ``previous``."""
+  found = mass > 0
+  return jnp.where(found[:, None], moments / jnp.where(found, mass, 1.0)[:, None], previous)
 
 
 def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Array, jax.Array]:
@@ -391,7 +397,7 @@ def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
 
 
 def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          stop_at: int | None = None, plane_gather: str = "take", *, j):
+          stop_at: int | None = None, plane_gather: str = "take", *, j, transitions=None):
   """Step ``j`` of the future: fork every branch at its centroid (or segment), keep the best per state, propagate."""
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
@@ -411,10 +417,16 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   ok = beam.valid[:, None] & (fork > eps)
   parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
   # Propagate only the kept children (``propagate``).
-  take = _PLANE_GATHER[plane_gather]
-  bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
-                         transitions_j, beam_per_state)
-  centroid, mass = segment_centroid(fg, gather_beams(beam.centroid, parent, axis=0), threshold, with_mass=True)
+  previous = gather_beams(beam.centroid, parent, axis=0)
+  if plane_gather == "pallas":   # the same in one kernel, the centroid's sums with it (``transitions``: all L)
+    bg, ra, fg, mass, moments = fused.step_planes(beam.bg, beam.ra, beam.fg, parent, transitions, j, threshold,
+                                                  beam_per_state)
+    centroid = centroid_from_moments(mass, moments, previous)
+  else:
+    take = _PLANE_GATHER[plane_gather]
+    bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
+                           transitions_j, beam_per_state)
+    centroid, mass = segment_centroid(fg, previous, threshold, with_mass=True)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
              lineage=_extend_lineage(gather_beams(beam.lineage, parent, axis=0), j))
@@ -465,7 +477,8 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather, j=j)
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather, j=j,
+                 transitions=transitions)
 
   beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
   index = _best(beam, k)
@@ -512,11 +525,15 @@ def check_fork_at(fork_at) -> None:
     raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
 
 
+def check_plane_gather(plane_gather) -> None:
+  if plane_gather not in PLANE_GATHERS:
+    raise ValueError(f"plane_gather must be one of {', '.join(PLANE_GATHERS)}, got {plane_gather!r}")
+
+
 def _static_options(fork_at, unroll, stop_at, plane_gather="take") -> dict:
   """The checked static options shared by ``decode`` and ``decode_batch``."""
   check_fork_at(fork_at)
-  if plane_gather not in PLANE_GATHERS:
-    raise ValueError(f"plane_gather must be one of {', '.join(PLANE_GATHERS)}, got {plane_gather!r}")
+  check_plane_gather(plane_gather)
   return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at), plane_gather=plane_gather)
 
 

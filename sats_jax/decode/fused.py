@@ -1,0 +1,126 @@
+"""A decoder step's plane work as one Pallas kernel (``plane_gather="pallas"``).
+
+What ``beam._step`` does to the planes with XLA ops, fused: each kept child
+reads its parent's ``P(BG), P(RA), P(FG)`` planes, propagates them through
+this step's transitions, conditions them on its action (``beam.propagate``)
+and writes them, and the same pass sums each child's thresholded FG mass and
+its row and column moments (``beam.segment_centroid``'s sums) per tile of
+pixels.  XLA runs this as a gather (or a one-hot product) that writes the
+gathered planes, a propagation fusion that reads them again, and the
+centroid's two passes: for 1,024 robots on an H100 the one-hot GEMMs, the
+propagation and the sums were 96 of 125 ms per call (session 10's profile),
+and for one robot a handful of launches per step.  The kernel reads each
+parent plane and the step's transitions once and writes the three planes
+once.
+
+On a GPU it is lowered by Pallas' Triton backend; elsewhere it runs in
+Pallas' interpreter (the tests' path: the same program, slowly), so
+``decode``'s CPU defaults do not use it.  The numbers are those of the XLA
+path up to the order of float additions (the moments are summed per tile,
+then over tiles; products may be fused into FMAs): the tests compare it with
+the reference at the reference's tolerances and with ``"take"`` at a few
+ulps.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET
+
+TILE = 32        # pixels per program: [TILE, lanes] float32 tensors, a dozen live at once, stay in registers
+NUM_WARPS = 4
+
+
+def _lanes(n: int) -> int:
+  """The power of 2 >= n (Triton's tensors have power-of-2 sizes: the entries are padded to it)."""
+  return 1 << max(n - 1, 0).bit_length()
+
+
+def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, ora_ref, ofg_ref, sums_ref, *,
+            num_pixels: int, width: int, beam_per_state: int, tile: int):
+  num_entries = bg_ref.shape[-1]
+  lane = jnp.arange(sums_ref.shape[-1], dtype=jnp.int32)
+  # Padded lanes repeat the last entry and the last tile's extra rows the last pixel: they compute the same
+  # numbers as the element they repeat and store them to the same place, so no store needs a mask.
+  entry = jnp.minimum(lane, num_entries - 1)
+  parent = parent_ref[entry]                            # [lanes]
+  src = parent[None, :]
+  parent_fg = (FG_OFFSET + parent // beam_per_state)[None, :]   # the parent's FG row
+  child_fg = (FG_OFFSET + entry // beam_per_state)[None, :]     # the child's FG column (static per entry)
+  pixel = pl.program_id(0) * tile + jnp.arange(tile, dtype=jnp.int32)
+  pix = jnp.minimum(pixel, num_pixels - 1)[:, None]    # [tile, 1]
+  j = j_ref[0]
+
+  def t(row, col):   # transitions[j, pixel, row, col]: [tile, 1] or [tile, lanes]
+    return t_ref[j, pix, row, col]
+
+  p_bg, p_ra, p_fg = bg_ref[pix, src], ra_ref[pix, src], fg_ref[pix, src]   # [tile, lanes]
+  # beam.propagate's three columns (BG, RA, the child's FG state) from rows BG, RA and the parent's FG state.
+  q_bg = p_bg * t(ACSS_BG, ACSS_BG) + p_ra * t(ACSS_RA, ACSS_BG) + p_fg * t(parent_fg, ACSS_BG)
+  q_ra = p_bg * t(ACSS_BG, ACSS_RA) + p_ra * t(ACSS_RA, ACSS_RA) + p_fg * t(parent_fg, ACSS_RA)
+  q_fg = p_bg * t(ACSS_BG, child_fg) + p_ra * t(ACSS_RA, child_fg) + p_fg * t(parent_fg, child_fg)
+  total = q_bg + q_ra + q_fg                             # beam.condition_on_action
+  ok = total > 0
+  inv = 1.0 / jnp.where(ok, total, 1.0)
+  bg, ra, fg = jnp.where(ok, q_bg * inv, 0.0), jnp.where(ok, q_ra * inv, 0.0), jnp.where(ok, q_fg * inv, 1.0)
+  dst = entry[None, :]
+  obg_ref[pix, dst] = bg
+  ora_ref[pix, dst] = ra
+  ofg_ref[pix, dst] = fg
+  # beam.segment_centroid's sums over this tile: the mask's P(FG) mass and its row and column moments
+  # (padded lanes too, to lanes of their own that the caller drops).
+  weight = jnp.where((pixel < num_pixels)[:, None] & (fg > thr_ref[0]), fg, 0.0)
+  rows = (pix // width).astype(jnp.float32)
+  cols = (pix % width).astype(jnp.float32)
+  tile_index = pl.program_id(0)
+  sums_ref[tile_index, 0, lane] = weight.sum(0)
+  sums_ref[tile_index, 1, lane] = (weight * rows).sum(0)
+  sums_ref[tile_index, 2, lane] = (weight * cols).sum(0)
+
+
+def on_gpu() -> bool:
+  """Whether ``step_planes`` compiles the kernel (a GPU backend) rather than interpreting it."""
+  return jax.default_backend() == "gpu"
+
+
+def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: int, *, interpret: bool | None = None):
+  """The kept children's planes and their FG segments' sums, in one kernel.
+
+  Args:
+    bg, ra, fg: [H, W, E] the parents' planes (the beam before the step).
+    parent: [E] int the entry each kept child extends.
+    transitions: [L, H, W, S, S] all the steps' transitions (indexed at ``j`` in the kernel: no copy).
+    j: int32 scalar, this step.
+    threshold: float32 scalar, the FG segment is ``fg > threshold``.
+    beam_per_state: entries per FG state.
+    interpret: run Pallas' interpreter (default: unless on a GPU).
+
+  Returns:
+    ``(bg, ra, fg, mass, moments)``: the children's planes [H, W, E] as ``beam.propagate`` gives them, the P(FG)
+    mass [E] of each child's thresholded segment and its (row, col) moments [E, 2] (``segment_centroid``'s sums).
+  """
+  height, width, num_entries = bg.shape
+  num_pixels = height * width
+  length, num_states = transitions.shape[0], transitions.shape[-1]
+  tiles = pl.cdiv(num_pixels, TILE)
+  interpret = (not on_gpu()) if interpret is None else interpret
+  kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=TILE)
+  plane = jax.ShapeDtypeStruct((num_pixels, num_entries), jnp.float32)
+  params = {}
+  if not interpret:
+    from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
+    params = dict(compiler_params=plt.CompilerParams(num_warps=NUM_WARPS, num_stages=1))
+  out_bg, out_ra, out_fg, sums = pl.pallas_call(
+      kernel, grid=(tiles,), out_shape=(plane, plane, plane, jax.ShapeDtypeStruct((tiles, 3, _lanes(num_entries)), jnp.float32)),
+      interpret=interpret, name="sats_decoder_step", **params)(
+          jnp.reshape(j, (1,)).astype(jnp.int32), jnp.reshape(threshold, (1,)).astype(jnp.float32),
+          parent.astype(jnp.int32), *(x.reshape(num_pixels, num_entries) for x in (bg, ra, fg)),
+          transitions.reshape(length, num_pixels, num_states, num_states))
+  sums = sums[:, :, :num_entries].sum(0)                                    # [3, E]
+  shape = (height, width, num_entries)
+  return out_bg.reshape(shape), out_ra.reshape(shape), out_fg.reshape(shape), sums[0], sums[1:].T

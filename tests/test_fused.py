@@ -1,0 +1,93 @@
+"""The decoder step's Pallas kernel (``plane_gather="pallas"``): interpreted here, lowered for Triton too."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sats_jax import decode as dec
+from sats_jax.actions import ACTION_INDEX
+from sats_jax.decode import beam as beam_lib
+from sats_jax.decode import fused, synthetic
+
+D = ACTION_INDEX["D"]
+
+
+def _inputs(height=7, width=9, beam_per_state=3, length=4, seed=0):
+  """Random planes (summing to 1 per pixel), transitions and parents: 63 pixels (not a multiple of
+  fused.TILE) and 24 entries (padded to 32 lanes)."""
+  rng = np.random.default_rng(seed)
+  entries = 8 * beam_per_state
+  t = rng.random((length, height, width, 10, 10)).astype(np.float32)
+  t /= t.sum(-1, keepdims=True)
+  planes = rng.random((3, height, width, entries)).astype(np.float32)
+  planes[2] *= rng.random((height, width, entries)) < 0.5   # zero FG in places: conditioning's Z = 0 branch too
+  planes /= planes.sum(0)
+  parent = rng.integers(0, entries, entries).astype(np.int32)
+  return planes, parent, t
+
+
+def _xla(planes, parent, t, j, threshold, beam_per_state):
+  take = lambda x: jnp.take(x, parent, axis=-1)   # noqa: E731
+  bg, ra, fg = beam_lib.propagate(*(take(x) for x in planes), parent, t[j], beam_per_state)
+  centroid, mass = beam_lib.segment_centroid(fg, jnp.full((parent.shape[0], 2), -1.0), threshold, with_mass=True)
+  return bg, ra, fg, mass, centroid
+
+
+def _fused(planes, parent, t, j, threshold, beam_per_state):
+  bg, ra, fg, mass, moments = fused.step_planes(*planes, parent, t, j, threshold, beam_per_state)
+  return bg, ra, fg, mass, beam_lib.centroid_from_moments(mass, moments, jnp.full((parent.shape[0], 2), -1.0))
+
+
+@pytest.mark.parametrize("j", [0, 3])
+def test_step_planes_equal_propagate_and_centroid(j):
+  planes, parent, t = _inputs()
+  want = jax.jit(_xla, static_argnums=5)(planes, parent, t, j, jnp.float32(0.3), 3)
+  got = jax.jit(_fused, static_argnums=5)(planes, parent, t, jnp.int32(j), jnp.float32(0.3), 3)
+  for name, a, b in zip(("bg", "ra", "fg", "mass", "centroid"), got, want):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6, err_msg=name)
+  assert float(jnp.max(want[3])) > 0   # some segments are not empty
+
+
+def test_step_planes_under_vmap():
+  pairs = [_inputs(seed=s) for s in (1, 2)]
+  planes = np.stack([p[0] for p in pairs], 1)
+  parent, t = np.stack([p[1] for p in pairs]), np.stack([p[2] for p in pairs])
+  got = jax.vmap(_fused, (1, 0, 0, None, None, None))(planes, parent, t, jnp.int32(2), jnp.float32(0.3), 3)
+  for i in range(2):
+    want = _xla(planes[:, i], parent[i], t[i], 2, jnp.float32(0.3), 3)
+    for a, b in zip(got, want):
+      np.testing.assert_allclose(a[i], b, rtol=1e-6, atol=1e-6)
+
+
+def test_step_planes_lower_for_triton():
+  """The kernel as the GPU builds it: Pallas' Triton lowering (no GPU needed to lower), vmapped as decode_batch."""
+  planes, parent, t = _inputs(height=8, width=8, beam_per_state=5)
+  fn = lambda *a: fused.step_planes(*a, jnp.int32(1), jnp.float32(0.3), 5, interpret=False)   # noqa: E731
+  lowered = jax.jit(jax.vmap(fn)).trace(*(np.stack([x, x]) for x in (*planes, parent, t))).lower(
+      lowering_platforms=("cuda",))
+  assert "triton" in lowered.as_text()
+
+
+@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
+def test_pallas_decode_equals_take_and_reference(fork_at, stop_at):
+  pairs = [synthetic.moving_blob(np.random.default_rng(40 + i), length=6, height=10, width=12, fork_rate=0.5)
+           for i in range(2)]
+  t, s = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
+  for got, want in [(dec.decode(t[0], s[0], **options, plane_gather="pallas"), dec.decode(t[0], s[0], **options)),
+                    (dec.decode_batch(t, s, **options, plane_gather="pallas"),
+                     dec.decode_batch(t, s, **options, plane_gather="take"))]:
+    np.testing.assert_array_equal(got.actions, want.actions)
+    np.testing.assert_array_equal(got.valid, want.valid)
+    np.testing.assert_allclose(got.probs, want.probs, rtol=1e-6)
+    np.testing.assert_allclose(got.images, want.images, atol=1e-6)
+    np.testing.assert_allclose(got.waypoints, want.waypoints, atol=1e-5)
+  ref = dec.decode_reference(t[1], s[1], **options)
+  got = dec.decode(t[1], s[1], **options, plane_gather="pallas")
+  np.testing.assert_array_equal(got.actions, ref.actions)
+  np.testing.assert_allclose(got.probs, ref.probs, rtol=1e-5, atol=1e-7)
+  np.testing.assert_allclose(got.images, ref.images, atol=1e-5)
+  np.testing.assert_allclose(got.waypoints, ref.waypoints, atol=1e-4)
