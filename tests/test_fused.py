@@ -37,7 +37,8 @@ def _xla(planes, parent, t, j, threshold, beam_per_state):
 
 
 def _fused(planes, parent, t, j, threshold, beam_per_state):
-  bg, ra, fg, mass, moments = fused.step_planes(*planes, parent, t, j, threshold, beam_per_state)
+  bg, ra, fg, mass, moments, seg = fused.step_planes(*planes, parent, t, j, threshold, beam_per_state)
+  assert seg is None
   return bg, ra, fg, mass, beam_lib.centroid_from_moments(mass, moments, jnp.full((parent.shape[0], 2), -1.0))
 
 
@@ -49,6 +50,17 @@ def test_step_planes_equal_propagate_and_centroid(j):
   for name, a, b in zip(("bg", "ra", "fg", "mass", "centroid"), got, want):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6, err_msg=name)
   assert float(jnp.max(want[3])) > 0   # some segments are not empty
+
+
+@pytest.mark.parametrize("j", [1, 3])   # 3: the last step (its next sums read the last transitions)
+def test_step_planes_next_segment_sums(j):
+  planes, parent, t = _inputs()
+  threshold = jnp.float32(0.3)
+  *_, seg = fused.step_planes(*planes, parent, t, jnp.int32(j), threshold, 3, next_segment_sums=True)
+  fg = _xla(planes, parent, t, j, threshold, 3)[2]
+  want = beam_lib.segment_sums(jnp.where(fg > threshold, fg, 0.0), t[min(j + 1, 3)], 3)
+  np.testing.assert_allclose(seg, want, rtol=1e-5, atol=1e-6)
+  assert float(jnp.max(want)) > 0
 
 
 def test_step_planes_under_vmap():
@@ -65,7 +77,8 @@ def test_step_planes_under_vmap():
 def test_step_planes_lower_for_triton():
   """The kernel as the GPU builds it: Pallas' Triton lowering (no GPU needed to lower), vmapped as decode_batch."""
   planes, parent, t = _inputs(height=8, width=8, beam_per_state=5)
-  fn = lambda *a: fused.step_planes(*a, jnp.int32(1), jnp.float32(0.3), 5, interpret=False)   # noqa: E731
+  fn = lambda *a: fused.step_planes(*a, jnp.int32(1), jnp.float32(0.3), 5, next_segment_sums=True,  # noqa: E731
+                                    interpret=False)
   lowered = jax.jit(jax.vmap(fn)).trace(*(np.stack([x, x]) for x in (*planes, parent, t))).lower(
       lowering_platforms=("cuda",))
   assert "triton" in lowered.as_text()

@@ -45,6 +45,9 @@ class Beam:
   lex_rank: jax.Array  # [E] int32 rank of the action sequence in lexicographic order, valid first
   lineage: jax.Array   # [E, L] int32 entry at step i of each branch's ancestry (steps after the current: 0)
   mass: jax.Array      # [E] float32 P(FG) mass of each branch's thresholded FG segment (segment_centroid's)
+  # [E, A] float32 the next step's segment sums (``segment_sums`` of ``fg`` with the next transitions), where the
+  # step before summed them (plane_gather="pallas" with fork_at="segment"); None: the next step sums them
+  seg_sums: jax.Array | None = None
 
 
 @struct.dataclass
@@ -213,8 +216,22 @@ def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum, ma
   """
   weight = jnp.where(fg > threshold, fg, 0.0)
   mass = sum_pixels(weight) if mass is None else mass
-  mean = weighted_sum(weight) / jnp.where(mass > 0, mass, 1.0)[:, None]
-  return jnp.where((mass > 0)[:, None], mean, fallback)
+  return rows_from_sums(weighted_sum(weight), mass, fallback)
+
+
+def rows_from_sums(sums: jax.Array, mass: jax.Array, fallback: jax.Array) -> jax.Array:
+  """``segment_rows``' mean rows from its sums ([E, S]) and masses ([E]): ``fallback`` where a segment is empty."""
+  return jnp.where((mass > 0)[:, None], sums / jnp.where(mass > 0, mass, 1.0)[:, None], fallback)
+
+
+def segment_sums(weight: jax.Array, transitions_j, beam_per_state: int) -> jax.Array:
+  """Each entry's FG row of ``transitions_j`` (its state's) summed over pixels weighted by ``weight``: [E, A].
+
+  Entry e is in state e // beam_per_state: grouped by state, no [H, W, E, A] gather.
+  """
+  height, width, num_entries = weight.shape
+  return sum_pixels(weight.reshape(height, width, NUM_ACTIONS, beam_per_state, 1)
+                    * transitions_j[:, :, FG_OFFSET:, None, FG_OFFSET:]).reshape(num_entries, -1)
 
 
 def fork_distribution(row: jax.Array) -> jax.Array:
@@ -405,11 +422,11 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   # Rank the children from their fork rows alone (the centroid's, or the segment's mean).
   r, c = centroid_pixel(beam.centroid, height, width)
   row = transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:]                 # [E, A]
-  if fork_at == "segment":   # entry e is in state e // beam_per_state: group by state, no [H, W, E, A] gather
-    by_state = lambda weight: sum_pixels(                                   # noqa: E731
-        weight.reshape(height, width, NUM_ACTIONS, beam_per_state, 1)
-        * transitions_j[:, :, FG_OFFSET:, None, FG_OFFSET:]).reshape(num_entries, -1)
-    row = segment_rows(beam.fg, threshold, row, by_state, mass=beam.mass)
+  if fork_at == "segment" and beam.seg_sums is not None:   # summed by the step before (the Pallas kernel)
+    row = rows_from_sums(beam.seg_sums, beam.mass, row)
+  elif fork_at == "segment":
+    row = segment_rows(beam.fg, threshold, row, lambda w: segment_sums(w, transitions_j, beam_per_state),
+                       mass=beam.mass)
   fork = fork_distribution(row)
   if stop_at is not None:   # a branch that took stop_at has ended: it stays there with probability 1
     fork = jnp.where((state == stop_at)[:, None], jax.nn.one_hot(stop_at, NUM_ACTIONS, dtype=fork.dtype), fork)
@@ -418,16 +435,19 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
   # Propagate only the kept children (``propagate``).
   previous = gather_beams(beam.centroid, parent, axis=0)
-  if plane_gather == "pallas":   # the same in one kernel, the centroid's sums with it (``transitions``: all L)
-    bg, ra, fg, mass, moments = fused.step_planes(beam.bg, beam.ra, beam.fg, parent, transitions, j, threshold,
-                                                  beam_per_state)
+  seg_sums = None
+  if plane_gather == "pallas":   # the same in one kernel, the centroid's sums with it (``transitions``: all L),
+    # and with the segment rule the next step's segment sums too
+    bg, ra, fg, mass, moments, seg_sums = fused.step_planes(
+        beam.bg, beam.ra, beam.fg, parent, transitions, j, threshold, beam_per_state,
+        next_segment_sums=fork_at == "segment")
     centroid = centroid_from_moments(mass, moments, previous)
   else:
     take = _PLANE_GATHER[plane_gather]
     bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
                            transitions_j, beam_per_state)
     centroid, mass = segment_centroid(fg, previous, threshold, with_mass=True)
-  new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass,
+  new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass, seg_sums=seg_sums,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
              lineage=_extend_lineage(gather_beams(beam.lineage, parent, axis=0), j))
   return new, StepTrace(images=fg, waypoints=centroid)
@@ -472,6 +492,10 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
   """Decodes one robot (traced; see ``decode``)."""
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at,
                      length=transitions.shape[0])
+  if plane_gather == "pallas" and fork_at == "segment" and transitions.shape[0] > 1:
+    # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows).
+    beam = beam.replace(seg_sums=segment_sums(jnp.where(beam.fg > threshold, beam.fg, 0.0), transitions[1],
+                                              beam_per_state))
 
   def step(beam, j):
     # Index the transitions inside the loop: scanning over ``transitions[1:]``

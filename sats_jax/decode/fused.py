@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
-from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET
+from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET, NUM_ACTIONS
 
 TILE = 32        # pixels per program: [TILE, lanes] float32 tensors, a dozen live at once, stay in registers
 NUM_WARPS = 4
@@ -41,7 +41,7 @@ def _lanes(n: int) -> int:
   return 1 << max(n - 1, 0).bit_length()
 
 
-def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, ora_ref, ofg_ref, sums_ref, *,
+def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, ora_ref, ofg_ref, sums_ref, *seg_ref,
             num_pixels: int, width: int, beam_per_state: int, tile: int):
   num_entries = bg_ref.shape[-1]
   lane = jnp.arange(sums_ref.shape[-1], dtype=jnp.int32)
@@ -81,6 +81,10 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, 
   sums_ref[tile_index, 0, lane] = weight.sum(0)
   sums_ref[tile_index, 1, lane] = (weight * rows).sum(0)
   sums_ref[tile_index, 2, lane] = (weight * cols).sum(0)
+  if seg_ref:   # beam.segment_sums of these planes with the next step's transitions (the last step's: unused)
+    j_next = jnp.minimum(j + 1, t_ref.shape[0] - 1)
+    for a in range(NUM_ACTIONS):
+      seg_ref[0][tile_index, a, lane] = (weight * t_ref[j_next, pix, child_fg, FG_OFFSET + a]).sum(0)
 
 
 def on_gpu() -> bool:
@@ -88,7 +92,8 @@ def on_gpu() -> bool:
   return jax.default_backend() == "gpu"
 
 
-def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: int, *, interpret: bool | None = None):
+def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: int, *,
+                next_segment_sums: bool = False, interpret: bool | None = None):
   """The kept children's planes and their FG segments' sums, in one kernel.
 
   Args:
@@ -98,11 +103,15 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     j: int32 scalar, this step.
     threshold: float32 scalar, the FG segment is ``fg > threshold``.
     beam_per_state: entries per FG state.
+    next_segment_sums: also sum ``beam.segment_sums`` of the children's segments with step ``j + 1``'s
+      transitions (what the segment rule reads at the next step), in the same pass.
     interpret: run Pallas' interpreter (default: unless on a GPU).
 
   Returns:
-    ``(bg, ra, fg, mass, moments)``: the children's planes [H, W, E] as ``beam.propagate`` gives them, the P(FG)
-    mass [E] of each child's thresholded segment and its (row, col) moments [E, 2] (``segment_centroid``'s sums).
+    ``(bg, ra, fg, mass, moments, seg_sums)``: the children's planes [H, W, E] as ``beam.propagate`` gives them,
+    the P(FG) mass [E] of each child's thresholded segment and its (row, col) moments [E, 2]
+    (``segment_centroid``'s sums), and with ``next_segment_sums`` the next step's segment sums [E, A] (else
+    None; at the last step they read the last transitions and mean nothing).
   """
   height, width, num_entries = bg.shape
   num_pixels = height * width
@@ -111,16 +120,21 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
   interpret = (not on_gpu()) if interpret is None else interpret
   kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=TILE)
   plane = jax.ShapeDtypeStruct((num_pixels, num_entries), jnp.float32)
+  lanes = _lanes(num_entries)
+  partial = [jax.ShapeDtypeStruct((tiles, 3, lanes), jnp.float32)]
+  if next_segment_sums:
+    partial.append(jax.ShapeDtypeStruct((tiles, NUM_ACTIONS, lanes), jnp.float32))
   params = {}
   if not interpret:
     from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
     params = dict(compiler_params=plt.CompilerParams(num_warps=NUM_WARPS, num_stages=1))
-  out_bg, out_ra, out_fg, sums = pl.pallas_call(
-      kernel, grid=(tiles,), out_shape=(plane, plane, plane, jax.ShapeDtypeStruct((tiles, 3, _lanes(num_entries)), jnp.float32)),
+  out_bg, out_ra, out_fg, sums, *seg = pl.pallas_call(
+      kernel, grid=(tiles,), out_shape=(plane, plane, plane, *partial),
       interpret=interpret, name="sats_decoder_step", **params)(
           jnp.reshape(j, (1,)).astype(jnp.int32), jnp.reshape(threshold, (1,)).astype(jnp.float32),
           parent.astype(jnp.int32), *(x.reshape(num_pixels, num_entries) for x in (bg, ra, fg)),
           transitions.reshape(length, num_pixels, num_states, num_states))
   sums = sums[:, :, :num_entries].sum(0)                                    # [3, E]
+  seg_sums = seg[0][:, :, :num_entries].sum(0).T if seg else None           # [E, A]
   shape = (height, width, num_entries)
-  return out_bg.reshape(shape), out_ra.reshape(shape), out_fg.reshape(shape), sums[0], sums[1:].T
+  return out_bg.reshape(shape), out_ra.reshape(shape), out_fg.reshape(shape), sums[0], sums[1:].T, seg_sums
