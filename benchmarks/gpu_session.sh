@@ -178,12 +178,13 @@ case "$part" in
     ;;
   pallas5)   # #5, session 11: the decoder's step planes as one Pallas kernel (plane_gather=pallas). The decoder part
     # (its one-robot variants and batched rows include the pallas ones, each checked against take / the default),
-    # then one robot's step with and without it (RobotStream's program first), then the kernel profiles
-    step 330 decoder_speed python benchmarks/decoder_speed.py --parts decoder
+    # then one robot's step with and without it (RobotStream's program first), then the kernel profiles if
+    # PROFILE_TARGETS names any (e.g. decoder_pallas,decoder_one_pallas)
+    step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 200 e2e_pallas python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
       --e2e-variants "${E2E_VARIANTS:-bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas,bfloat16/unroll_1_cast_slots_pallas,bfloat16/unroll_5_decode_all_cast_slots_pallas,bfloat16/unroll_1_cast_slots}" \
       --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
-    PROFILE_TARGETS="${PROFILE_TARGETS:-decoder_pallas,decoder_one_pallas}" profile_decoder
+    [ -n "${PROFILE_TARGETS:-}" ] && profile_decoder
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),

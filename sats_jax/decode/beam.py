@@ -597,10 +597,15 @@ def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int
     plane_gather: how a kept branch reads its parent's planes (static):
       ``"take"`` (a gather of whole planes), ``"select"`` (``select_beams``:
       no gather of the planes; the small per-entry gathers stay),
-      ``"along"`` (``along_beams``: a per-element gather) or ``"onehot"``
-      (``onehot_beams``: a float32 product with a one-hot matrix).  The same
-      numbers each for probability planes (``onehot_beams`` says where it
-      can differ); a compile option, like ``unroll``.
+      ``"along"`` (``along_beams``: a per-element gather), ``"onehot"``
+      (``onehot_beams``: a float32 product with a one-hot matrix) or
+      ``"pallas"`` (``fused.step_planes``: the parent read, the propagation,
+      the centroid's sums and, with ``fork_at="segment"``, the next step's
+      segment sums in one Pallas kernel per step; Triton on a GPU, Pallas'
+      interpreter elsewhere, which is slow).  The first four give the same
+      numbers for probability planes (``onehot_beams`` says where it can
+      differ); "pallas" the same up to the order of float additions (the
+      same actions in the tests).  A compile option, like ``unroll``.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
