@@ -328,6 +328,8 @@ def test_stopping_the_server_halts_autonomous_execution(server):
         await _receive(ws, "state", lambda m: m["robots"][0]["progress"] is not None and m["robots"][0]["progress"]["done"] == 1)
         srv.stop()
         closed = await asyncio.wait_for(ws.receive(), 10)
+        while closed.type == aiohttp.WSMsgType.TEXT:        # states broadcast before the stop may still be queued
+          closed = await asyncio.wait_for(ws.receive(), 10)
         assert closed.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
   asyncio.run(main())
   assert session.closed and all(r.closed for r in robots)
