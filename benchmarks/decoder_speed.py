@@ -73,6 +73,14 @@ QUICK = dict(height=16, width=16, length=5, k=5, robots=(4, 16), model="small", 
                                   lstm_layers=2, lstm_features=32))   # fewer layers: fewer ops to compile
 POOL = 8    # distinct robots (or frames), tiled to the batch sizes on the device
 WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the 3rd call
+# run_decoder's batched rows ("default": decode_batch's defaults) and one-robot variants (name -> fork_at,
+# unroll, plane_gather)
+BATCHED_ROWS = ("default", "_assistant", "_select", "_along", "_take", "_unroll2", "_pallas", "_assistant_pallas")
+DECODER_VARIANTS = {
+    f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'_pallas' if gather == 'pallas' else ''}":
+        (fork_at, unroll, gather)
+    for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, True), ("take",)),
+                                    *itertools.product(("centroid", "segment"), (1, 5, True), ("pallas",))]}
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
                 "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
                 "reference_repeats", "variants", "variants_note", "best_variant", "best_jax_p50_ms",
@@ -129,7 +137,8 @@ def _against(got, want) -> dict:
                                        for f in ("probs", "images", "waypoints")})
 
 
-def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, batched_unroll: bool = False) -> dict:
+def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, batched_unroll: bool = False,
+                row_names: tuple[str, ...] | None = None, variant_names: tuple[str, ...] | None = None) -> dict:
   """The decoder alone: jitted vs reference on one robot, and batched."""
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=sizes["length"], height=sizes["height"],
@@ -164,6 +173,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           "_pallas": (dict(plane_gather="pallas"), "the paper's rule, plane_gather=pallas"),
           "_assistant_pallas": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"], plane_gather="pallas"),
                                 "the assistant's rules, plane_gather=pallas")}
+  assert tuple(suffix or "default" for suffix in rows) == BATCHED_ROWS
+  if row_names is not None:   # --batched-rows: "default" is the "" row
+    rows = {suffix: row for suffix, row in rows.items() if (suffix or "default") in row_names}
   for robots in sizes["robots"]:
     batch_t, batch_s = common.tile_batch(pool_t, robots), common.tile_batch(pool_s, robots)
     jax.block_until_ready((batch_t, batch_s))
@@ -192,9 +204,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   # The decoder's static options side by side on the same inputs (the result does not
   # depend on ``unroll``; ``fork_at`` changes the rule, the assistant's is "segment").
   variants = {}
-  for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, True), ("take",)),
-                                  *itertools.product(("centroid", "segment"), (1, 5, True), ("pallas",))]:
-    name = f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'_pallas' if gather == 'pallas' else ''}"
+  for name, (fork_at, unroll, gather) in DECODER_VARIANTS.items():
+    if variant_names is not None and name not in variant_names:
+      continue
     run = lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll, plane_gather=gather)  # noqa: E731
     try:
       first, times = _timed(run, repeats)
@@ -579,6 +591,11 @@ def main(argv=None) -> int:
   parser.add_argument("--robots", default=None, help="batch sizes, comma-separated (default 64,1024)")
   parser.add_argument("--batched-unroll", action="store_true",
                       help="decoder: also decode_batch(unroll=True) for 1024 robots (its compile takes minutes on a GPU)")
+  parser.add_argument("--batched-rows", default=None,
+                      help=f"decoder: comma-separated batched rows (default all: {', '.join(BATCHED_ROWS)})")
+  parser.add_argument("--decoder-variants", default=None,
+                      help=f"decoder: comma-separated one-robot variants (default all: {', '.join(DECODER_VARIANTS)}); "
+                           "best_variant needs a centroid one")
   parser.add_argument("--e2e-single-only", action="store_true",
                       help="e2e: only the one-robot step variants (a quick run, e.g. under other XLA_FLAGS)")
   parser.add_argument("--e2e-variants", default=None,
@@ -622,8 +639,22 @@ def main(argv=None) -> int:
   if previous.get("device_kind") not in (None, header["device_kind"]):
     previous = {}   # another device's numbers are not merged
   results = {**_null_decoder(), **_null_e2e(), **previous}
+  row_names = decoder_variants = None
+  for flag, known in (("batched_rows", BATCHED_ROWS), ("decoder_variants", DECODER_VARIANTS)):
+    if getattr(args, flag) is not None:
+      names = tuple(v.strip() for v in getattr(args, flag).split(",") if v.strip())
+      bad = sorted(set(names) - set(known))
+      if bad or not names:
+        parser.error(f"--{flag.replace('_', '-')}: unknown {', '.join(bad) or 'empty list'}; known: {', '.join(known)}")
+      if flag == "batched_rows":
+        row_names = names
+      else:
+        decoder_variants = names
+  if decoder_variants is not None and not any(v.startswith("centroid/") for v in decoder_variants):
+    parser.error("--decoder-variants must include a centroid/ variant (best_variant)")
   if "decoder" in parts:
-    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, batched_unroll=args.batched_unroll))
+    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, batched_unroll=args.batched_unroll,
+                               row_names=row_names, variant_names=decoder_variants))
   if "e2e" in parts:
     results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only, variant_names=variant_names,
                            outputs_path=args.e2e_outputs))
