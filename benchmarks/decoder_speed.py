@@ -190,8 +190,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
         if options.keys() & {"plane_gather", "unroll"}:   # compile options: the default's numbers, on this device too
           rule = {o: v for o, v in options.items() if o in ("fork_at", "stop_at")}
           row.update(_against(run(), decode_batch(batch_t, batch_s, k=k, eps=eps, **rule)))
-      except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
-        if not suffix:
+      except Exception as e:  # pylint: disable=broad-except   # out of device memory, or a kernel this device's
+        if not suffix or not isinstance(e, jax.errors.JaxRuntimeError) and "pallas" not in suffix:  # Pallas cannot build
           raise
         print(f"decode_batch for {robots} robots, {what}, failed: {str(e)[:200]}", file=sys.stderr)
         row = dict(error=str(e)[:400], robots_per_s=None)

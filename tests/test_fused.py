@@ -11,6 +11,7 @@ from sats_jax import decode as dec
 from sats_jax.actions import ACTION_INDEX
 from sats_jax.decode import beam as beam_lib
 from sats_jax.decode import fused, synthetic
+from unittest import mock
 
 D = ACTION_INDEX["D"]
 
@@ -74,6 +75,29 @@ def test_step_planes_under_vmap():
       np.testing.assert_allclose(a[i], b, rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.parametrize("height,width,beam_per_state", [(7, 9, 3), (8, 8, 5), (3, 5, 1), (1, 1, 2)])
+def test_kernel_indices_stay_in_range(height, width, beam_per_state):
+  """The kernel run program by program on NumPy arrays as its refs: NumPy raises IndexError on an index out of
+  range, where the interpreter clamps loads and drops stores (and a GPU would read or write past a buffer).
+  Every plane element is written, with the XLA step's numbers; 63, 64, 15 and 1 pixels; 24, 40, 8, 16 entries."""
+  planes, parent, t = _inputs(height=height, width=width, beam_per_state=beam_per_state, length=3)
+  pixels, entries = height * width, 8 * beam_per_state
+  lanes, tiles = fused._lanes(entries), -(-pixels // fused.TILE)   # pylint: disable=protected-access
+  outs = [np.full((pixels, entries), np.nan, np.float32) for _ in range(3)]
+  sums, seg = np.full((tiles, 3, lanes), np.nan, np.float32), np.full((tiles, 8, lanes), np.nan, np.float32)
+  refs = [np.array([1], np.int32), np.array([0.3], np.float32), parent,
+          *(p.reshape(pixels, entries) for p in planes), t.reshape(3, pixels, 10, 10), *outs, sums, seg]
+  for i in range(tiles):
+    with mock.patch.object(fused.pl, "program_id", lambda axis, i=i: jnp.int32(i)):
+      fused._kernel(*refs, num_pixels=pixels, width=width, beam_per_state=beam_per_state,  # pylint: disable=protected-access
+                    tile=fused.TILE)
+  want = _xla(planes, parent, t, 1, jnp.float32(0.3), beam_per_state)
+  for got, x in zip(outs, want[:3]):
+    np.testing.assert_allclose(got, np.asarray(x).reshape(pixels, entries), rtol=1e-6, atol=1e-7)   # no NaN left
+  np.testing.assert_allclose(sums[:, 0, :entries].sum(0), want[3], rtol=1e-5, atol=1e-7)
+  assert not np.isnan(seg).any()
+
+
 def test_step_planes_lower_for_triton():
   """The kernel as the GPU builds it: Pallas' Triton lowering (no GPU needed to lower), vmapped as decode_batch."""
   planes, parent, t = _inputs(height=8, width=8, beam_per_state=5)
@@ -84,7 +108,7 @@ def test_step_planes_lower_for_triton():
   assert "triton" in lowered.as_text()
 
 
-@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
+@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D), ("centroid", D), ("segment", None)])
 def test_pallas_decode_equals_take_and_reference(fork_at, stop_at):
   pairs = [synthetic.moving_blob(np.random.default_rng(40 + i), length=6, height=10, width=12, fork_rate=0.5)
            for i in range(2)]
@@ -104,3 +128,15 @@ def test_pallas_decode_equals_take_and_reference(fork_at, stop_at):
   np.testing.assert_allclose(got.probs, ref.probs, rtol=1e-5, atol=1e-7)
   np.testing.assert_allclose(got.images, ref.images, atol=1e-5)
   np.testing.assert_allclose(got.waypoints, ref.waypoints, atol=1e-4)
+
+
+@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
+def test_pallas_short_horizons(fork_at, stop_at):
+  """L = 1 (no step: the scan's body is still traced and carries the segment sums) and L = 2 (one step)."""
+  t, s = synthetic.moving_blob(np.random.default_rng(7), length=2, height=6, width=6, fork_rate=0.5)
+  options = dict(k=3, eps=0.1, fork_at=fork_at, stop_at=stop_at)
+  for length in (1, 2):
+    got, want = dec.decode(t[:length], s, **options, plane_gather="pallas"), dec.decode(t[:length], s, **options)
+    np.testing.assert_array_equal(got.actions, want.actions)
+    np.testing.assert_allclose(got.probs, want.probs, rtol=1e-6)
+    np.testing.assert_allclose(got.waypoints, want.waypoints, atol=1e-5)

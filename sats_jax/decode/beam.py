@@ -492,10 +492,11 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
   """Decodes one robot (traced; see ``decode``)."""
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at,
                      length=transitions.shape[0])
-  if plane_gather == "pallas" and fork_at == "segment" and transitions.shape[0] > 1:
-    # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows).
-    beam = beam.replace(seg_sums=segment_sums(jnp.where(beam.fg > threshold, beam.fg, 0.0), transitions[1],
-                                              beam_per_state))
+  if plane_gather == "pallas" and fork_at == "segment":
+    # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with
+    # L = 1 there is no step 1, but the scan's body is traced all the same and carries them).
+    beam = beam.replace(seg_sums=segment_sums(jnp.where(beam.fg > threshold, beam.fg, 0.0),
+                                              transitions[min(1, transitions.shape[0] - 1)], beam_per_state))
 
   def step(beam, j):
     # Index the transitions inside the loop: scanning over ``transitions[1:]``

@@ -15,11 +15,13 @@ once.
 
 On a GPU it is lowered by Pallas' Triton backend; elsewhere it runs in
 Pallas' interpreter (the tests' path: the same program, slowly), so
-``decode``'s CPU defaults do not use it.  The numbers are those of the XLA
-path up to the order of float additions (the moments are summed per tile,
-then over tiles; products may be fused into FMAs): the tests compare it with
-the reference at the reference's tolerances and with ``"take"`` at a few
-ulps.
+``decode``'s CPU defaults do not use it.  Which one is picked from
+``jax.default_backend()`` at trace time: a decode placed on the CPU of a GPU
+host is not supported.  The numbers are those of the XLA path up to the
+order of float additions (the moments are summed per tile, then over tiles),
+products fused into FMAs, and Triton's float32 division (``div.full.f32``,
+within 2 ulp): the tests compare it with the reference at the reference's
+tolerances and with ``"take"`` at a few ulps.
 """
 
 from __future__ import annotations
