@@ -179,15 +179,19 @@ case "$part" in
   pallas5)   # #5, session 11: the decoder's step planes as one Pallas kernel (plane_gather=pallas). The decoder part
     # (its one-robot variants and batched rows include the pallas ones, each checked against take / the default),
     # then one robot's step with and without it (RobotStream's program first), then the kernel profiles if
-    # PROFILE_TARGETS names any (e.g. decoder_pallas,decoder_one_pallas)
+    # PROFILE_TARGETS names any (e.g. decoder_pallas,decoder_one_pallas); first the kernel alone against the XLA
+    # step at several tiles (plane_layout_probe)
+    step 90 pallas_probe python benchmarks/plane_layout_probe.py --out "benchmarks/results/plane_layout_probe_$(slug)_pallas.json"
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 200 e2e_pallas python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
       --e2e-variants "${E2E_VARIANTS:-bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas,bfloat16/unroll_1_cast_slots_pallas,bfloat16/unroll_5_decode_all_cast_slots_pallas,bfloat16/unroll_1_cast_slots}" \
       --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
     [ -n "${PROFILE_TARGETS:-}" ] && profile_decoder
     ;;
-  pallas5_lean)   # pallas5 in about 4 minutes (a short device budget): 1,024 robots only, the rows and variants
-    # that compare the kernel with what it replaces, RobotStream's program with and without it
+  pallas5_lean)   # pallas5 in about 5 minutes (a short device budget): the kernel alone against the XLA step at
+    # several tiles (plane_layout_probe), 1,024 robots only, the rows and variants that compare the kernel with
+    # what it replaces, RobotStream's program with and without it
+    step 90 pallas_probe python benchmarks/plane_layout_probe.py --out "benchmarks/results/plane_layout_probe_$(slug)_pallas.json"
     step 240 decoder_speed python benchmarks/decoder_speed.py --parts decoder --robots 1024 --repeats 30 \
       --batched-rows "${ROWS:-default,_assistant,_pallas,_assistant_pallas}" \
       --decoder-variants "${DECODER_VARIANTS:-centroid/unroll_1,segment/unroll_1,centroid/unroll_1_pallas,segment/unroll_1_pallas,segment/unroll_5_pallas}" \

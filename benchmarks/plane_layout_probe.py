@@ -18,6 +18,12 @@ pixel-major ones (moved back).  Nothing else of the step is in it (fork rows,
 selection, centroid sums): it answers whether the layout change is worth
 making in ``beam.py``.
 
+Session 11 added the Pallas step (``plane_gather="pallas"``,
+``sats_jax/decode/fused.py``): ``pallas_t<tile>_w<warps>`` is that kernel with
+those pixels per program and warps (it also sums each child's centroid
+moments), ``pixel_onehot_centroid`` the XLA arm that does the same work
+(``onehot`` + ``segment_centroid``).
+
   python benchmarks/plane_layout_probe.py                  # GPU: 1024 robots, 64x64
   python benchmarks/plane_layout_probe.py --quick          # CPU smoke run
 """
@@ -35,10 +41,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import common  # noqa: E402
-from sats_jax.decode import beam  # noqa: E402
-from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET, NUM_ACTIONS  # noqa: E402
+from sats_jax.decode import beam, fused  # noqa: E402
+from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, NUM_ACTIONS  # noqa: E402
 
 BEAM_PER_STATE = 5
+PALLAS_CONFIGS = ((32, 4), (16, 2), (16, 4), (64, 4), (64, 8))   # (pixels per program, warps): fused.TILE first
 
 
 def propagate_entry_major(p_bg, p_ra, p_fg, parent, tt, beam_per_state: int):
@@ -67,8 +74,22 @@ def arms():
       return propagate_entry_major(*(jnp.take(x, parent, axis=0) for x in planes), parent, tt, BEAM_PER_STATE)
     return step
 
+  def with_centroid(planes, parent, t):
+    out = pixel(beam.onehot_beams)(planes, parent, t)
+    centroid = beam.segment_centroid(out[2], jnp.zeros((parent.shape[0], 2)), jnp.float32(FG_THRESHOLD))
+    return (*out, centroid)
+
+  def pallas(tile, warps):
+    def step(planes, parent, t):
+      bg, ra, fg, mass, moments, _ = fused.step_planes(*planes, parent, t[None], jnp.int32(0),
+                                                       jnp.float32(FG_THRESHOLD), BEAM_PER_STATE, tile=tile,
+                                                       num_warps=warps)
+      return bg, ra, fg, beam.centroid_from_moments(mass, moments, jnp.zeros((parent.shape[0], 2)))
+    return step
+
   return {"pixel_take": pixel(lambda x, i: beam.gather_beams(x, i, axis=-1)), "pixel_onehot": pixel(beam.onehot_beams),
-          "entry_t": entry(True), "entry": entry(False)}
+          "entry_t": entry(True), "entry": entry(False), "pixel_onehot_centroid": with_centroid,
+          **{f"pallas_t{tile}_w{warps}": pallas(tile, warps) for tile, warps in PALLAS_CONFIGS}}
 
 
 def main(argv=None) -> int:
@@ -98,16 +119,27 @@ def main(argv=None) -> int:
 
   results = {**common.header(), "robots": robots, "size": size, "entries": entries, "repeats": args.repeats,
              "arms": {}, "note": __doc__.split("\n\n")[1].replace("\n", " ")}
-  reference = None
+  reference = centroid_reference = None
   for name, one in arms().items():
     fn = jax.jit(jax.vmap(one))
-    planes = pixel_planes if name.startswith("pixel") else entry_planes
-    first, median, out = common.timed(fn, planes, parent, t, repeats=args.repeats)
+    pixel_major = name.startswith(("pixel", "pallas"))
+    planes = pixel_planes if pixel_major else entry_planes
+    try:
+      first, median, out = common.timed(fn, planes, parent, t, repeats=args.repeats)
+    except Exception as e:  # pylint: disable=broad-except   # a kernel this device's Pallas cannot build
+      if not name.startswith("pallas"):
+        raise
+      results["arms"][name] = {"error": str(e)[:400]}
+      print(f"{name}: failed: {str(e)[:200]}", flush=True)
+      continue
     row = {"ms": median * 1e3, "compile_s": first - median, "robots_per_s_per_step": robots / median}
-    got = out if name.startswith("pixel") else tuple(jnp.moveaxis(x, 1, -1) for x in out)
+    got = out if pixel_major else tuple(jnp.moveaxis(x, 1, -1) for x in out)
     if reference is None:
       reference = got
-    row["max_abs_diff_vs_pixel_take"] = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(got, reference))
+    row["max_abs_diff_vs_pixel_take"] = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(got[:3], reference))
+    if len(got) > 3:   # the centroid arms: against the first of them
+      centroid_reference = got[3] if centroid_reference is None else centroid_reference
+      row["max_abs_centroid_diff_vs_pixel_onehot_centroid"] = float(jnp.max(jnp.abs(got[3] - centroid_reference)))
     results["arms"][name] = row
     print(f"{name}: {row['ms']:.2f} ms per step for {robots} robots (max |diff| vs pixel_take "
           f"{row['max_abs_diff_vs_pixel_take']:.1e})", flush=True)

@@ -45,3 +45,10 @@ def test_plane_layout_probe_arms_compute_the_same_planes():
       got = tuple(jnp.moveaxis(x, 0, -1) for x in got)
     for a, b in zip(got, want):
       np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  # The centroid arms (the Pallas kernel at two tile sizes, interpreted here, and its XLA counterpart).
+  with_centroid = jax.jit(arms["pixel_onehot_centroid"])(planes, parent, t)
+  for name in ("pallas_t32_w4", "pallas_t16_w2"):
+    got = jax.jit(arms[name])(planes, parent, t)
+    for a, b in zip(got, with_centroid):
+      np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+  assert float(jnp.max(with_centroid[3])) > 0

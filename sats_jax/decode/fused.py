@@ -95,7 +95,8 @@ def on_gpu() -> bool:
 
 
 def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: int, *,
-                next_segment_sums: bool = False, interpret: bool | None = None):
+                next_segment_sums: bool = False, interpret: bool | None = None, tile: int | None = None,
+                num_warps: int | None = None):
   """The kept children's planes and their FG segments' sums, in one kernel.
 
   Args:
@@ -108,6 +109,8 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     next_segment_sums: also sum ``beam.segment_sums`` of the children's segments with step ``j + 1``'s
       transitions (what the segment rule reads at the next step), in the same pass.
     interpret: run Pallas' interpreter (default: unless on a GPU).
+    tile, num_warps: pixels per program (a power of 2) and warps per program on a GPU (defaults ``TILE``,
+      ``NUM_WARPS``; ``benchmarks/plane_layout_probe.py`` times others).
 
   Returns:
     ``(bg, ra, fg, mass, moments, seg_sums)``: the children's planes [H, W, E] as ``beam.propagate`` gives them,
@@ -118,9 +121,12 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
   height, width, num_entries = bg.shape
   num_pixels = height * width
   length, num_states = transitions.shape[0], transitions.shape[-1]
-  tiles = pl.cdiv(num_pixels, TILE)
+  tile = TILE if tile is None else tile
+  if tile < 1 or tile & (tile - 1):
+    raise ValueError(f"tile must be a power of 2, got {tile}")
+  tiles = pl.cdiv(num_pixels, tile)
   interpret = (not on_gpu()) if interpret is None else interpret
-  kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=TILE)
+  kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=tile)
   plane = jax.ShapeDtypeStruct((num_pixels, num_entries), jnp.float32)
   lanes = _lanes(num_entries)
   partial = [jax.ShapeDtypeStruct((tiles, 3, lanes), jnp.float32)]
@@ -129,7 +135,7 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
   params = {}
   if not interpret:
     from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
-    params = dict(compiler_params=plt.CompilerParams(num_warps=NUM_WARPS, num_stages=1))
+    params = dict(compiler_params=plt.CompilerParams(num_warps=num_warps or NUM_WARPS, num_stages=1))
   out_bg, out_ra, out_fg, sums, *seg = pl.pallas_call(
       kernel, grid=(tiles,), out_shape=(plane, plane, plane, *partial),
       interpret=interpret, name="sats_decoder_step", **params)(
