@@ -192,6 +192,29 @@ def test_unrolled_step_suggests_the_same(params):
     ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, decode_unroll=0)
 
 
+def test_pallas_planes_suggest_the_same(params):
+  """plane_gather="pallas" through step, step_batch and RobotStream: the suggestions of the default (take)."""
+  frames, actions, segs = _episode(12, TINY.c + 1)
+  state, pallas = ST.init_stream(TINY), ST.init_stream(TINY)
+  robot = ST.RobotStream(params, TINY, k=5, eps=0.1, min_context=1, plane_gather="pallas")
+  for frame, action, seg in zip(frames, actions, segs):
+    state, want = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1, min_context=1)
+    pallas, got = ST.step(params, pallas, frame, action, seg, config=TINY, k=5, eps=0.1, min_context=1,
+                          plane_gather="pallas")
+    _assert_same_suggestions(got, want)
+    _assert_same_suggestions(robot.step(frame, action, seg), want)
+  assert bool(want.valid.any())
+  states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
+  pair = lambda x: np.stack([x, x])   # noqa: E731
+  batch = dict(config=TINY, k=5, eps=0.1)
+  _, want = ST.step_batch(params, states, pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch)
+  _, got = ST.step_batch(params, states, pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch,
+                         plane_gather="pallas")
+  _assert_same_suggestions(got, want)
+  with pytest.raises(ValueError, match="plane_gather"):
+    ST.step(params, state, frames[0], actions[0], segs[0], config=TINY, plane_gather="gather")
+
+
 def test_window_chosen_on_the_host_suggests_the_same(params):
   """window='slots' (no cond) equals 'auto' once c pairs were pushed and is all invalid before; 'buffer' always equals it."""
   frames, actions, segs = _episode(8, TINY.c + 3)
