@@ -126,6 +126,18 @@ def _latency(first: float, times: np.ndarray) -> dict:
   return dict(p50_ms=_ms(times, 50), p99_ms=_ms(times, 99), compile_s=first - float(np.median(times)))
 
 
+def _timed_unless_kernel_fails(gather: str, label: str, *timed_args):
+  """``(_timed(*timed_args), None)``; where a plane_gather other than take fails (a kernel this device's Pallas
+  cannot build), ``(None, {"error": ...})`` with the error printed, so the part goes on (take's re-raise)."""
+  try:
+    return _timed(*timed_args), None
+  except Exception as e:  # pylint: disable=broad-except
+    if gather == "take":
+      raise
+    _progress(f"{label} failed: {str(e)[:200]}")
+    return None, dict(error=str(e)[:400])
+
+
 def _against(got, want) -> dict:
   """A compile option's suggestions against the default's on the same inputs (the same rule): bit-equal, or
   the actions and valid flags equal and how far the rest is (the Pallas step sums in another order)."""
@@ -208,15 +220,11 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
     if variant_names is not None and name not in variant_names:
       continue
     run = lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll, plane_gather=gather)  # noqa: E731
-    try:
-      first, times = _timed(run, repeats)
-    except Exception as e:  # pylint: disable=broad-except   # a kernel this device's Pallas cannot build
-      if gather == "take":
-        raise
-      variants[name] = dict(error=str(e)[:400])
-      _progress(f"decoder variant {name} failed: {str(e)[:200]}")
+    timed, error = _timed_unless_kernel_fails(gather, f"decoder variant {name}", run, repeats)
+    if error:
+      variants[name] = error
       continue
-    variants[name] = _latency(first, times)
+    variants[name] = _latency(*timed)
     if gather != "take":
       variants[name].update(_against(run(), decode(transitions, init, k=k, eps=eps, fork_at=fork_at)))
     _progress(f"decoder variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
@@ -424,14 +432,11 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
           streaming.step(p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w,
                          plane_gather=pg),
           streaming.init_stream(cfg), one)
-      try:
-        variants[name] = _latency(*_timed(call, repeats, warmup))
-      except Exception as e:  # pylint: disable=broad-except   # a kernel this device's Pallas cannot build
-        if gather == "take":
-          raise
-        variants[name] = dict(error=str(e)[:400])
-        _progress(f"e2e variant {name} failed: {str(e)[:200]}")
+      timed, error = _timed_unless_kernel_fails(gather, f"e2e variant {name}", call, repeats, warmup)
+      if error:
+        variants[name] = error
         continue
+      variants[name] = _latency(*timed)
       # What the last timed call returned, hashed (the same bits give the same digest; the same variant
       # compiled in another process may differ in the last bits: compare --e2e-outputs files instead).
       outputs[name] = call()[1]
