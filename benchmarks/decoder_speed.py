@@ -203,7 +203,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           rule = {o: v for o, v in options.items() if o in ("fork_at", "stop_at")}
           row.update(_against(run(), decode_batch(batch_t, batch_s, k=k, eps=eps, **rule)))
       except Exception as e:  # pylint: disable=broad-except   # out of device memory, or a kernel this device's
-        if not suffix or not isinstance(e, jax.errors.JaxRuntimeError) and "pallas" not in suffix:  # Pallas cannot build
+        if not suffix or (not isinstance(e, jax.errors.JaxRuntimeError) and "pallas" not in suffix):  # Pallas cannot build
           raise
         print(f"decode_batch for {robots} robots, {what}, failed: {str(e)[:200]}", file=sys.stderr)
         row = dict(error=str(e)[:400], robots_per_s=None)
@@ -616,12 +616,18 @@ def main(argv=None) -> int:
   unknown = sorted(set(parts) - set(PARTS))
   if unknown or not parts:
     parser.error(f"--parts takes a comma-separated subset of {', '.join(PARTS)}, got {args.parts!r}")
-  variant_names = tuple(E2E_VARIANTS)
+  def names(flag: str, value: str | None, known) -> tuple[str, ...] | None:
+    """A comma-separated list of known names (None: the flag was not given)."""
+    if value is None:
+      return None
+    chosen = tuple(v.strip() for v in value.split(",") if v.strip())
+    bad = sorted(set(chosen) - set(known))
+    if bad or not chosen:
+      parser.error(f"{flag}: unknown {', '.join(bad) or 'empty list'}; known: {', '.join(known)}")
+    return chosen
+
+  variant_names = names("--e2e-variants", args.e2e_variants or None, E2E_VARIANTS) or tuple(E2E_VARIANTS)
   if args.e2e_variants:
-    variant_names = tuple(v.strip() for v in args.e2e_variants.split(",") if v.strip())
-    bad = sorted(set(variant_names) - set(E2E_VARIANTS))
-    if bad or not variant_names:
-      parser.error(f"--e2e-variants: unknown {', '.join(bad) or 'empty list'}; known: {', '.join(E2E_VARIANTS)}")
     if not args.e2e_single_only and not {"float32/unroll_1", "bfloat16/unroll_1"} <= set(variant_names):
       parser.error("--e2e-variants without --e2e-single-only must include float32/unroll_1 and bfloat16/unroll_1")
   sizes = dict(QUICK if args.quick else FULL)
@@ -644,17 +650,8 @@ def main(argv=None) -> int:
   if previous.get("device_kind") not in (None, header["device_kind"]):
     previous = {}   # another device's numbers are not merged
   results = {**_null_decoder(), **_null_e2e(), **previous}
-  row_names = decoder_variants = None
-  for flag, known in (("batched_rows", BATCHED_ROWS), ("decoder_variants", DECODER_VARIANTS)):
-    if getattr(args, flag) is not None:
-      names = tuple(v.strip() for v in getattr(args, flag).split(",") if v.strip())
-      bad = sorted(set(names) - set(known))
-      if bad or not names:
-        parser.error(f"--{flag.replace('_', '-')}: unknown {', '.join(bad) or 'empty list'}; known: {', '.join(known)}")
-      if flag == "batched_rows":
-        row_names = names
-      else:
-        decoder_variants = names
+  row_names = names("--batched-rows", args.batched_rows, BATCHED_ROWS)
+  decoder_variants = names("--decoder-variants", args.decoder_variants, DECODER_VARIANTS)
   if decoder_variants is not None and not any(v.startswith("centroid/") for v in decoder_variants):
     parser.error("--decoder-variants must include a centroid/ variant (best_variant)")
   if "decoder" in parts:

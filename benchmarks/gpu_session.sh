@@ -65,6 +65,10 @@ profile_decoder() {   # #5's kernel profiles (one robot and batched); PROFILE_TA
     --out "benchmarks/results/${PROFILE_OUT:-profile_kernels_$(slug)}.json"
 }
 
+pallas_probe() {   # #5: the Pallas step alone against the XLA step at several tiles (plane_layout_probe)
+  step 90 pallas_probe python benchmarks/plane_layout_probe.py --out "benchmarks/results/plane_layout_probe_$(slug)_pallas.json"
+}
+
 prev_e2e() {   # one robot's e2e step from PREV_TREE (an export of PREV_COMMIT, carried), if it is there
   [ -n "${PREV_TREE:-}" ] && [ -d "$PREV_TREE" ] || return 0
   local here="$PWD"
@@ -181,7 +185,7 @@ case "$part" in
     # then one robot's step with and without it (RobotStream's program first), then the kernel profiles if
     # PROFILE_TARGETS names any (e.g. decoder_pallas,decoder_one_pallas); first the kernel alone against the XLA
     # step at several tiles (plane_layout_probe)
-    step 90 pallas_probe python benchmarks/plane_layout_probe.py --out "benchmarks/results/plane_layout_probe_$(slug)_pallas.json"
+    pallas_probe
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder
     step 200 e2e_pallas python benchmarks/decoder_speed.py --parts e2e --e2e-single-only \
       --e2e-variants "${E2E_VARIANTS:-bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas,bfloat16/unroll_1_cast_slots_pallas,bfloat16/unroll_5_decode_all_cast_slots_pallas,bfloat16/unroll_1_cast_slots}" \
@@ -191,7 +195,7 @@ case "$part" in
   pallas5_lean)   # pallas5 in about 5 minutes (a short device budget): the kernel alone against the XLA step at
     # several tiles (plane_layout_probe), 1,024 robots only, the rows and variants that compare the kernel with
     # what it replaces, RobotStream's program with and without it
-    step 90 pallas_probe python benchmarks/plane_layout_probe.py --out "benchmarks/results/plane_layout_probe_$(slug)_pallas.json"
+    pallas_probe
     step 240 decoder_speed python benchmarks/decoder_speed.py --parts decoder --robots 1024 --repeats 30 \
       --batched-rows "${ROWS:-default,_assistant,_pallas,_assistant_pallas}" \
       --decoder-variants "${DECODER_VARIANTS:-centroid/unroll_1,segment/unroll_1,centroid/unroll_1_pallas,segment/unroll_1_pallas,segment/unroll_5_pallas}" \

@@ -84,7 +84,7 @@ def arms():
       bg, ra, fg, mass, moments, _ = fused.step_planes(*planes, parent, t[None], jnp.int32(0),
                                                        jnp.float32(FG_THRESHOLD), BEAM_PER_STATE, tile=tile,
                                                        num_warps=warps)
-      return bg, ra, fg, beam.centroid_from_moments(mass, moments, jnp.zeros((parent.shape[0], 2)))
+      return bg, ra, fg, beam.mean_over_mass(moments, mass, jnp.zeros((parent.shape[0], 2)))
     return step
 
   return {"pixel_take": pixel(lambda x, i: beam.gather_beams(x, i, axis=-1)), "pixel_onehot": pixel(beam.onehot_beams),

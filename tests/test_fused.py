@@ -40,7 +40,7 @@ def _xla(planes, parent, t, j, threshold, beam_per_state):
 def _fused(planes, parent, t, j, threshold, beam_per_state):
   bg, ra, fg, mass, moments, seg = fused.step_planes(*planes, parent, t, j, threshold, beam_per_state)
   assert seg is None
-  return bg, ra, fg, mass, beam_lib.centroid_from_moments(mass, moments, jnp.full((parent.shape[0], 2), -1.0))
+  return bg, ra, fg, mass, beam_lib.mean_over_mass(moments, mass, jnp.full((parent.shape[0], 2), -1.0))
 
 
 @pytest.mark.parametrize("j", [0, 3])
@@ -59,7 +59,7 @@ def test_step_planes_next_segment_sums(j):
   threshold = jnp.float32(0.3)
   *_, seg = fused.step_planes(*planes, parent, t, jnp.int32(j), threshold, 3, next_segment_sums=True)
   fg = _xla(planes, parent, t, j, threshold, 3)[2]
-  want = beam_lib.segment_sums(jnp.where(fg > threshold, fg, 0.0), t[min(j + 1, 3)], 3)
+  want = beam_lib.segment_sums(beam_lib.segment_weight(fg, threshold), t[min(j + 1, 3)], 3)
   np.testing.assert_allclose(seg, want, rtol=1e-5, atol=1e-6)
   assert float(jnp.max(want)) > 0
 

@@ -183,11 +183,6 @@ def _window(window):
   return window
 
 
-def _plane_gather(plane_gather):
-  dec.check_plane_gather(plane_gather)
-  return plane_gather
-
-
 def _eps(eps):
   # One dtype whatever the caller passes (a Python float, a NumPy scalar), so a
   # new value never starts a new trace.
@@ -233,7 +228,7 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
                       beam_per_state=beam_per_state, min_context=min_context, unroll=dec.check_unroll(unroll),
                       decode_unroll=_decode_unroll(decode_unroll), window=_window(window),
-                      plane_gather=_plane_gather(plane_gather))
+                      plane_gather=dec.check_plane_gather(plane_gather))
 
 
 def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
@@ -258,7 +253,7 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
                    jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
                    min_context=min_context, unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
-                   window=_window(window), plane_gather=_plane_gather(plane_gather))
+                   window=_window(window), plane_gather=dec.check_plane_gather(plane_gather))
 
 
 def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
@@ -288,7 +283,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
                          jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
                          beam_per_state=beam_per_state, min_context=min_context, chunk=chunk,
                          unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
-                         window=_window(window), plane_gather=_plane_gather(plane_gather))
+                         window=_window(window), plane_gather=dec.check_plane_gather(plane_gather))
 
 
 def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:

@@ -170,21 +170,27 @@ def segment_centroid(fg: jax.Array, previous: jax.Array, threshold, with_mass: b
     [E, 2] float32 (row, col) centroids; with ``with_mass``, ``(centroids, mass [E])``.
   """
   height, width = fg.shape[:2]
-  weight = jnp.where(fg > threshold, fg, 0.0)
+  weight = segment_weight(fg, threshold)
   cols = jnp.arange(width, dtype=jnp.float32)[None, :, None]
   # Per row first (mass and column moment), then the row moment from the row masses.
   row_mass, row_cols = sum_rows(weight, weight * cols)                     # [H, E]
   rows = jnp.arange(height, dtype=jnp.float32)[:, None]
   mass = row_mass.sum(0)
   moments = jnp.stack([(row_mass * rows).sum(0), row_cols.sum(0)], axis=-1)
-  centroid = centroid_from_moments(mass, moments, previous)
+  centroid = mean_over_mass(moments, mass, previous)
   return (centroid, mass) if with_mass else centroid
 
 
-def centroid_from_moments(mass: jax.Array, moments: jax.Array, previous: jax.Array) -> jax.Array:
-  """``moments / mass`` ([E, 2] / [E]) where a segment has mass, else ``previous``."""
+def segment_weight(fg: jax.Array, threshold) -> jax.Array:
+  """P(FG) on the thresholded FG segment (``fg > threshold``), 0 elsewhere: the weight of its sums."""
+  return jnp.where(fg > threshold, fg, 0.0)
+
+
+def mean_over_mass(sums: jax.Array, mass: jax.Array, fallback: jax.Array) -> jax.Array:
+  """Segment means from their P(FG)-weighted sums ([E, n]) and masses ([E]): ``fallback`` where a segment is
+  empty (the centroid from its moments, ``segment_rows``' mean row from its sums)."""
   found = mass > 0
-  return jnp.where(found[:, None], moments / jnp.where(found, mass, 1.0)[:, None], previous)
+  return jnp.where(found[:, None], sums / jnp.where(found, mass, 1.0)[:, None], fallback)
 
 
 def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Array, jax.Array]:
@@ -214,14 +220,9 @@ def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum, ma
   Returns:
     [E, S].
   """
-  weight = jnp.where(fg > threshold, fg, 0.0)
+  weight = segment_weight(fg, threshold)
   mass = sum_pixels(weight) if mass is None else mass
-  return rows_from_sums(weighted_sum(weight), mass, fallback)
-
-
-def rows_from_sums(sums: jax.Array, mass: jax.Array, fallback: jax.Array) -> jax.Array:
-  """``segment_rows``' mean rows from its sums ([E, S]) and masses ([E]): ``fallback`` where a segment is empty."""
-  return jnp.where((mass > 0)[:, None], sums / jnp.where(mass > 0, mass, 1.0)[:, None], fallback)
+  return mean_over_mass(weighted_sum(weight), mass, fallback)
 
 
 def segment_sums(weight: jax.Array, transitions_j, beam_per_state: int) -> jax.Array:
@@ -423,7 +424,7 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   r, c = centroid_pixel(beam.centroid, height, width)
   row = transitions_j[r, c, FG_OFFSET + state, FG_OFFSET:]                 # [E, A]
   if fork_at == "segment" and beam.seg_sums is not None:   # summed by the step before (the Pallas kernel)
-    row = rows_from_sums(beam.seg_sums, beam.mass, row)
+    row = mean_over_mass(beam.seg_sums, beam.mass, row)
   elif fork_at == "segment":
     row = segment_rows(beam.fg, threshold, row, lambda w: segment_sums(w, transitions_j, beam_per_state),
                        mass=beam.mass)
@@ -441,7 +442,7 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     bg, ra, fg, mass, moments, seg_sums = fused.step_planes(
         beam.bg, beam.ra, beam.fg, parent, transitions, j, threshold, beam_per_state,
         next_segment_sums=fork_at == "segment")
-    centroid = centroid_from_moments(mass, moments, previous)
+    centroid = mean_over_mass(moments, mass, previous)
   else:
     take = _PLANE_GATHER[plane_gather]
     bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
@@ -495,7 +496,7 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
   if plane_gather == "pallas" and fork_at == "segment":
     # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with
     # L = 1 there is no step 1, but the scan's body is traced all the same and carries them).
-    beam = beam.replace(seg_sums=segment_sums(jnp.where(beam.fg > threshold, beam.fg, 0.0),
+    beam = beam.replace(seg_sums=segment_sums(segment_weight(beam.fg, threshold),
                                               transitions[min(1, transitions.shape[0] - 1)], beam_per_state))
 
   def step(beam, j):
@@ -550,16 +551,18 @@ def check_fork_at(fork_at) -> None:
     raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
 
 
-def check_plane_gather(plane_gather) -> None:
+def check_plane_gather(plane_gather) -> str:
+  """``plane_gather`` if it is one of ``PLANE_GATHERS``, else a ValueError."""
   if plane_gather not in PLANE_GATHERS:
     raise ValueError(f"plane_gather must be one of {', '.join(PLANE_GATHERS)}, got {plane_gather!r}")
+  return plane_gather
 
 
 def _static_options(fork_at, unroll, stop_at, plane_gather="take") -> dict:
   """The checked static options shared by ``decode`` and ``decode_batch``."""
   check_fork_at(fork_at)
-  check_plane_gather(plane_gather)
-  return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at), plane_gather=plane_gather)
+  return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at),
+              plane_gather=check_plane_gather(plane_gather))
 
 
 def _scalars(eps, fg_threshold):

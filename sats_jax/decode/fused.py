@@ -54,7 +54,8 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, 
   src = parent[None, :]
   parent_fg = (FG_OFFSET + parent // beam_per_state)[None, :]   # the parent's FG row
   child_fg = (FG_OFFSET + entry // beam_per_state)[None, :]     # the child's FG column (static per entry)
-  pixel = pl.program_id(0) * tile + jnp.arange(tile, dtype=jnp.int32)
+  tile_index = pl.program_id(0)
+  pixel = tile_index * tile + jnp.arange(tile, dtype=jnp.int32)
   pix = jnp.minimum(pixel, num_pixels - 1)[:, None]    # [tile, 1]
   j = j_ref[0]
 
@@ -79,7 +80,6 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, 
   weight = jnp.where((pixel < num_pixels)[:, None] & (fg > thr_ref[0]), fg, 0.0)
   rows = (pix // width).astype(jnp.float32)
   cols = (pix % width).astype(jnp.float32)
-  tile_index = pl.program_id(0)
   sums_ref[tile_index, 0, lane] = weight.sum(0)
   sums_ref[tile_index, 1, lane] = (weight * rows).sum(0)
   sums_ref[tile_index, 2, lane] = (weight * cols).sum(0)
