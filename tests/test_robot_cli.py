@@ -44,9 +44,16 @@ def test_an_unreachable_crane_exits_1(capsys):
   assert "cannot connect" in capsys.readouterr().err
 
 
+_WITH_CTRL_C = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                "sys.argv[0] = 'sats'; runpy.run_module('sats_jax.cli', run_name='__main__')")
+
+
 def test_emulate_send_status_end_to_end(capsys):
+  # Ctrl-C is how the emulator is stopped. A child inherits an ignored SIGINT (a run started in
+  # the background of a shell without job control ignores it), and Python then installs no
+  # KeyboardInterrupt handler, so the child gets SIGINT's default disposition back first.
   emulator = subprocess.Popen(
-      [sys.executable, "-m", "sats_jax.cli", "robot", "emulate", "--port", "0", "--time-scale", "0.01"],
+      [sys.executable, "-c", _WITH_CTRL_C, "robot", "emulate", "--port", "0", "--time-scale", "0.01"],
       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
   try:
     banner = emulator.stdout.readline()
