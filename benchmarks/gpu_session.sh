@@ -25,7 +25,7 @@
 # one that hangs cannot eat the others' time; a failed step is reported and the part goes on.
 # On the device machine there is no .git: pass SATS_GIT_COMMIT=<hash> (sats_jax.provenance).
 set -u
-part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e4|decoder4|pallas5|pallas5_lean|solvers|train|bundles|throughput}"
+part="${1:?usage: gpu_session.sh bench|bench_min|generation|latency|confirm|recheck|decoder2|stream|e2e4|decoder4|pallas5|pallas5_lean|pallas5_min|solvers|train|bundles|throughput}"
 OUT="${OUT:-out/gpu_session}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -192,17 +192,26 @@ case "$part" in
       --out "benchmarks/results/decoder_e2e_$(slug)_single.json"
     [ -n "${PROFILE_TARGETS:-}" ] && profile_decoder
     ;;
-  pallas5_lean)   # pallas5 in about 5 minutes (a short device budget): the kernel alone against the XLA step at
-    # several tiles (plane_layout_probe), 1,024 robots only, the rows and variants that compare the kernel with
-    # what it replaces, RobotStream's program with and without it
-    pallas_probe
+  pallas5_lean|pallas5_min)   # pallas5 for a short device budget (steps capped at 90 + 240 + 150 s; not timed
+    # yet): the kernel alone against the XLA step at several tiles (plane_layout_probe), 1,024 robots only, the rows
+    # and variants that compare the kernel with what it replaces, RobotStream's program with and without it.
+    # pallas5_min (240 + 150 s) for a budget too short for that: no probe; the default against pallas in each of the
+    # three (batched, one robot, RobotStream's program)
+    if [ "$part" = pallas5_lean ]; then
+      pallas_probe
+      rows=default,_assistant,_pallas,_assistant_pallas
+      variants=centroid/unroll_1,segment/unroll_1,centroid/unroll_1_pallas,segment/unroll_1_pallas,segment/unroll_5_pallas
+      e2e=bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas,bfloat16/unroll_1_cast_slots_pallas
+    else
+      rows=default,_pallas
+      variants=centroid/unroll_1,centroid/unroll_1_pallas
+      e2e=bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas
+    fi
     step 240 decoder_speed python benchmarks/decoder_speed.py --parts decoder --robots 1024 --repeats 30 \
-      --batched-rows "${ROWS:-default,_assistant,_pallas,_assistant_pallas}" \
-      --decoder-variants "${DECODER_VARIANTS:-centroid/unroll_1,segment/unroll_1,centroid/unroll_1_pallas,segment/unroll_1_pallas,segment/unroll_5_pallas}" \
+      --batched-rows "${ROWS:-$rows}" --decoder-variants "${DECODER_VARIANTS:-$variants}" \
       --out "benchmarks/results/decoder_speed_$(slug)_pallas.json"
     step 150 e2e_pallas python benchmarks/decoder_speed.py --parts e2e --e2e-single-only --repeats 30 \
-      --e2e-variants "${E2E_VARIANTS:-bfloat16/unroll_5_cast_slots,bfloat16/unroll_5_cast_slots_pallas,bfloat16/unroll_1_cast_slots_pallas}" \
-      --out "benchmarks/results/decoder_e2e_$(slug)_pallas.json"
+      --e2e-variants "${E2E_VARIANTS:-$e2e}" --out "benchmarks/results/decoder_e2e_$(slug)_pallas.json"
     ;;
   solvers)   # #2: gm physics under cheaper solver settings side by side (what they change in physics:
     # benchmarks/solver_accuracy.py on the CPU), where the device time goes (#5's batched decoder, #2's step),
