@@ -86,10 +86,11 @@ def main(argv=None) -> int:
   repeats = 5 if args.quick else args.repeats
   frames, segs, actions = rendered_task(size, c + 2)
 
+  rules = dec.DecodeConfig(k=5, eps=0.1, fork_at="segment", stop_at=AS.DROP)   # the assistant's
+
   def assistant_call():
     prediction = predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=5, eps=0.1, fork_at="segment",
-                               stop_at=AS.DROP)
+    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, rules)
     return jax.block_until_ready(decoded), prediction
 
   def timed_calls(fn):
@@ -107,7 +108,10 @@ def main(argv=None) -> int:
   compile_s = time.perf_counter() - t0
   assistant_times = timed_calls(assistant_call)
   decode_times = timed_calls(lambda: jax.block_until_ready(dec.decode_batch(
-      prediction.transitions, prediction.init_states, k=5, eps=0.1, fork_at="segment", stop_at=AS.DROP)))
+      prediction.transitions, prediction.init_states, rules)))
+  # The formulations side by side on the same prediction (the default is the backend's, default_plane_gather).
+  by_gather = {g: percentiles(timed_calls(lambda g=g: jax.block_until_ready(dec.decode_batch(
+      prediction.transitions, prediction.init_states, rules, plane_gather=g))))[0] for g in ("take", "onehot")}
 
   stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1)
   for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
@@ -126,15 +130,20 @@ def main(argv=None) -> int:
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(),
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
+      "plane_gather": dec.default_plane_gather(),
+      **{f"decode_{g}_p50_ms": v for g, v in by_gather.items()},
       "first_call_s_incl_compile": compile_s, "target_p50_ms": TARGET_P50_MS,
       "meets_target": min(p50, s50) <= TARGET_P50_MS,
       "paths": {"p50_ms": "the assistant's call: predictor.predict on the c-frame window + decode_batch "
                           "(k 5, fork at the segment, stop at D)",
                 "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded",
-                "decode_p50_ms": "decode_batch alone on the assistant call's prediction"},
+                "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
+                                 "default on this backend)",
+                "decode_take_p50_ms": "the same with plane_gather='take' (decode_onehot_p50_ms: 'onehot')"},
   }
   print(f"{size}x{size} on {os.cpu_count()} CPUs: assistant p50 {p50:.1f} ms (p99 {p99:.1f}), "
-        f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), decode alone {d50:.1f} ms; target {TARGET_P50_MS:.0f} ms")
+        f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), decode alone {d50:.1f} ms ("
+        f"{', '.join(f'{g} {v:.1f}' for g, v in by_gather.items())}); target {TARGET_P50_MS:.0f} ms")
   if args.out or not args.quick:
     common.write_results(args.out or "benchmarks/results/cpu_latency.json", record)
   return 0

@@ -74,12 +74,13 @@ QUICK = dict(height=16, width=16, length=5, k=5, robots=(4, 16), model="small", 
 POOL = 8    # distinct robots (or frames), tiled to the batch sizes on the device
 WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the 3rd call
 # run_decoder's batched rows ("default": decode_batch's defaults) and one-robot variants (name -> fork_at,
-# unroll, plane_gather)
-BATCHED_ROWS = ("default", "_assistant", "_select", "_along", "_take", "_unroll2", "_pallas", "_assistant_pallas")
+# unroll, plane_gather; "auto": the library's default on this backend, decode.default_plane_gather)
+BATCHED_ROWS = ("default", "_assistant", "_take", "_onehot", "_unroll2", "_pallas", "_assistant_pallas")
 DECODER_VARIANTS = {
-    f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'_pallas' if gather == 'pallas' else ''}":
+    f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'' if gather == 'auto' else '_' + gather}":
         (fork_at, unroll, gather)
-    for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, True), ("take",)),
+    for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, True), ("auto",)),
+                                    *itertools.product(("centroid", "segment"), (1,), ("take", "onehot")),
                                     *itertools.product(("centroid", "segment"), (1, 5, True), ("pallas",))]}
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
                 "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
@@ -127,12 +128,12 @@ def _latency(first: float, times: np.ndarray) -> dict:
 
 
 def _timed_unless_kernel_fails(gather: str, label: str, *timed_args):
-  """``(_timed(*timed_args), None)``; where a plane_gather other than take fails (a kernel this device's Pallas
-  cannot build), ``(None, {"error": ...})`` with the error printed, so the part goes on (take's re-raise)."""
+  """``(_timed(*timed_args), None)``; where plane_gather="pallas" fails (a kernel this device's Pallas cannot
+  build), ``(None, {"error": ...})`` with the error printed, so the part goes on (the others re-raise)."""
   try:
     return _timed(*timed_args), None
   except Exception as e:  # pylint: disable=broad-except
-    if gather == "take":
+    if gather != "pallas":
       raise
     _progress(f"{label} failed: {str(e)[:200]}")
     return None, dict(error=str(e)[:400])
@@ -178,9 +179,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   # name suffix -> (decode_batch options, what the row is); "" is the default, the paper's rule
   rows = {"": ({}, "the paper's rule"),
           "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
-          "_select": (dict(plane_gather="select"), "the paper's rule, plane_gather=select"),
-          "_along": (dict(plane_gather="along"), "the paper's rule, plane_gather=along"),
           "_take": (dict(plane_gather="take"), "the paper's rule, plane_gather=take"),
+          "_onehot": (dict(plane_gather="onehot"), "the paper's rule, plane_gather=onehot"),
           "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2"),
           "_pallas": (dict(plane_gather="pallas"), "the paper's rule, plane_gather=pallas"),
           "_assistant_pallas": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"], plane_gather="pallas"),
@@ -225,10 +225,10 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       variants[name] = error
       continue
     variants[name] = _latency(*timed)
-    if gather != "take":
+    if gather != "auto":
       variants[name].update(_against(run(), decode(transitions, init, k=k, eps=eps, fork_at=fork_at)))
     _progress(f"decoder variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if unroll is True and gather == "take":   # every step inlined: the compiled module's cost analysis counts them all
+    if unroll is True and gather == "auto":   # every step inlined: the compiled module's cost analysis counts them all
       variants[name].update(_cost(common.unrolled_decoder(k, fork_at), transitions, init, jnp.float32(eps),
                                   jnp.float32(FG_THRESHOLD)))
   best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/") and "p50_ms" in v)[1]
@@ -251,7 +251,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   return {
       "variants": variants,
       "variants_note": ("decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop); "
-                        "_pallas: plane_gather='pallas' (equals_default etc.: against plane_gather='take', the same rule)"),
+                        "_take / _onehot / _pallas: that plane_gather (without: the library's default on this "
+                        "backend, decode.default_plane_gather; equals_default etc.: against the default, the same rule)"),
       "best_variant": best,
       "best_jax_p50_ms": variants[best]["p50_ms"],
       "best_robots_per_s_1024": (max(best_batch, batches[1024]["robots_per_s"])
@@ -275,7 +276,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
-                       "<robots>_select / _along / _take: the paper's rule with that plane_gather (the default is onehot); <robots>_unroll2: the paper's rule with unroll=2; _pallas / "
+                       "<robots>_take / _onehot: the paper's rule with that plane_gather (the default: "
+                       "decode.default_plane_gather on this backend); <robots>_unroll2: the paper's rule with unroll=2; _pallas / "
                        "_assistant_pallas: plane_gather=pallas (sats_jax/decode/fused.py) with either rule; "
                        "equals_default etc. compare a row with the default plane_gather on the same rule"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
@@ -334,12 +336,12 @@ def _unroll_tag(unroll) -> str:
 
 # name -> (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs,
 # params cast once to the compute dtype (network.inference_params), streaming.step's window,
-# network.VECTOR_MATMUL_ROWS (None: the network's default))
+# ModelConfig.vector_matmul_rows (None: the network's default), the decoder's plane_gather)
 E2E_VARIANTS = {
     f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
-    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}{'_' + gather if gather != 'take' else ''}":
+    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}{'_' + gather if gather != 'auto' else ''}":
         (dtype, unroll, du, cast, window, rows, gather)
-    for dtype, unroll, du, cast, window, rows, gather in [(*v, "take")[:7] for v in [
+    for dtype, unroll, du, cast, window, rows, gather in [(*v, "auto")[:7] for v in [
         ("float32", 1, None, False, "auto", None), ("float32", True, None, False, "auto", None),
         ("bfloat16", 1, None, False, "auto", None), ("bfloat16", True, None, False, "auto", None),
         ("float32", 1, True, False, "auto", None), ("bfloat16", 1, True, False, "auto", None),
@@ -350,7 +352,7 @@ E2E_VARIANTS = {
         ("bfloat16", 2, None, True, "slots", None), ("bfloat16", 4, None, True, "slots", None),
         ("bfloat16", 5, None, True, "slots", None), ("bfloat16", 10, None, True, "slots", None),
         ("bfloat16", 4, True, True, "slots", None), ("bfloat16", True, 4, True, "slots", None),
-        # network.VECTOR_MATMUL_ROWS forced: 2 (each LSTM cell's matvec kept a GEMM; the default for
+        # ModelConfig.vector_matmul_rows forced: 2 (each LSTM cell's matvec kept a GEMM; the default for
         # 16-bit compute) or 1 (the vector alone)
         ("bfloat16", 1, None, True, "slots", 2), ("bfloat16", 5, None, True, "slots", 2),
         ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2),
@@ -366,10 +368,11 @@ E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decod
                      "once to the compute dtype, and each LSTM cell's "
                      "gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
-                     "call's suggestions, to compare one variant across XLA flags; _rows<n>: network.VECTOR_MATMUL_ROWS = n "
+                     "call's suggestions, to compare one variant across XLA flags; _rows<n>: ModelConfig.vector_matmul_rows = n "
                      "(each LSTM cell's matvec as a GEMM of n equal rows; 1: the vector alone); without it the "
                      "network's default (2 rows in bfloat16, 1 in float32); _pallas: the decoder's "
-                     "plane_gather='pallas' (one Pallas kernel per step for the planes)")
+                     "plane_gather='pallas' (one Pallas kernel per step for the planes); without _pallas the "
+                     "library's default on this backend (decode.default_plane_gather)")
 
 
 def _digest(suggestions) -> str:
@@ -395,30 +398,22 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
   single, variants, outputs = {}, {}, {}
   for name in variant_names:
     dtype, unroll, decode_unroll, cast, window, rows, gather = E2E_VARIANTS[name]
-    if rows != network.VECTOR_MATMUL_ROWS:   # read at trace time: the jitted step must be traced again
-      network.VECTOR_MATMUL_ROWS = rows
-      jax.clear_caches()
-    try:
-      cfg = dataclasses.replace(base, dtype=dtype)
-      step_params = network.inference_params(params, cfg) if cast else params
-      call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window, pg=gather:
-          streaming.step(p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w,
-                         plane_gather=pg),
-          streaming.init_stream(cfg), one)
-      timed, error = _timed_unless_kernel_fails(gather, f"e2e variant {name}", call, repeats, warmup)
-      if error:
-        variants[name] = error
-        continue
-      variants[name] = _latency(*timed)
-      # What the last timed call returned, hashed (the same bits give the same digest; the same variant
-      # compiled in another process may differ in the last bits, so digests tell compiles apart).
-      outputs[name] = call()[1]
-      variants[name]["out_digest"] = _digest(outputs[name])
-      _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    finally:   # the later variants and parts run with the network's default
-      if network.VECTOR_MATMUL_ROWS is not None:
-        network.VECTOR_MATMUL_ROWS = None
-        jax.clear_caches()
+    cfg = dataclasses.replace(base, dtype=dtype, vector_matmul_rows=rows)
+    step_params = network.inference_params(params, cfg) if cast else params
+    call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window, pg=gather:
+        streaming.step(p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w,
+                       plane_gather=pg),
+        streaming.init_stream(cfg), one)
+    timed, error = _timed_unless_kernel_fails(gather, f"e2e variant {name}", call, repeats, warmup)
+    if error:
+      variants[name] = error
+      continue
+    variants[name] = _latency(*timed)
+    # What the last timed call returned, hashed (the same bits give the same digest; the same variant
+    # compiled in another process may differ in the last bits, so digests tell compiles apart).
+    outputs[name] = call()[1]
+    variants[name]["out_digest"] = _digest(outputs[name])
+    _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
     if name == f"{dtype}/unroll_1":
       single[dtype] = variants[name]
     if name == f"{base.dtype}/unroll_1":

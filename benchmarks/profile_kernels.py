@@ -34,11 +34,11 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-# decoder*: 1024 robots, decoder_one: one; "decoder" gathers with take, decoder_onehot is decode_batch's
-# default.  e2e_one_fast: params cast, slots, unroll 1 (RobotStream unrolls by 5); e2e_one:
+# decoder*: 1024 robots, decoder_one: one; "decoder" gathers with take, decoder_onehot with one-hot
+# products (decode.default_plane_gather picks per backend).  e2e_one_fast: params cast, slots, unroll 1 (RobotStream unrolls by 5); e2e_one:
 # streaming.step's defaults.  *_pallas: plane_gather="pallas" (the step's planes in one kernel,
 # sats_jax/decode/fused.py).
-TARGETS = ("decoder", "decoder_select", "decoder_along", "decoder_onehot", "decoder_pallas", "decoder_segment",
+TARGETS = ("decoder", "decoder_onehot", "decoder_pallas", "decoder_segment",
            "decoder_segment_pallas", "decoder_one", "decoder_one_pallas", "e2e_one", "e2e_one_fast", "physics")
 
 
@@ -51,8 +51,9 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gat
   s = common.tile_batch(jnp.stack([p[1] for p in pool]), robots)
   options = dict(k=5, beam_per_state=5, fork_at=fork_at, unroll=1,
                  stop_at=ACTION_INDEX["D"] if fork_at == "segment" else None, plane_gather=plane_gather)
+  config = beam.static_config(beam.DecodeConfig(**options), t.shape[1:], s.shape[1:])
   fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
-                                                    **options))  # pylint: disable=protected-access
+                                              config=config))  # pylint: disable=protected-access
   return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options}
 
 
@@ -168,9 +169,8 @@ def main(argv=None) -> int:
       fn, fargs, units, config = _decoder_target(1 if name.startswith("decoder_one") else robots, size, 20,
                                                  "segment" if name.startswith(("decoder_segment", "decoder_one"))
                                                  else "centroid",
-                                                 {"decoder_select": "select", "decoder_along": "along",
-                                                  "decoder_onehot": "onehot"}.get(
-                                                      name, "pallas" if name.endswith("_pallas") else "take"))
+                                                 "onehot" if name == "decoder_onehot"
+                                                 else "pallas" if name.endswith("_pallas") else "take")
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

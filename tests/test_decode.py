@@ -6,6 +6,7 @@ brute-force enumerator are the oracles.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import chex
@@ -265,7 +266,7 @@ def test_decode_inside_an_outer_jit():
 
 
 def test_one_trace_for_repeated_calls(monkeypatch):
-  counted = jax.jit(chex.assert_max_traces(beam_lib._decode, n=1), static_argnames=beam_lib.STATIC_ARGNAMES)
+  counted = jax.jit(chex.assert_max_traces(beam_lib._decode, n=1), static_argnames=("config",))
   monkeypatch.setattr(beam_lib, "_decode_one", counted)
   rng = np.random.default_rng(7)
   for eps in (0.1, np.float32(0.2), jnp.float32(0.05), np.float64(0.1)):
@@ -319,27 +320,63 @@ def test_unroll_gives_the_same_result():
     dec.decode(transitions, init, k=3, unroll=0)
 
 
-@pytest.mark.parametrize("plane_gather", ["select", "along", "onehot"])   # decode_batch's default: onehot
 @pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
-def test_plane_gather_gives_the_same_result(fork_at, stop_at, plane_gather):
-  """``plane_gather`` is a compile option: the same suggestions bit for bit as "take", one robot and batched."""
+def test_formulations_give_the_same_result(fork_at, stop_at):
+  """``plane_gather`` is a compile option: "onehot" gives "take"'s suggestions (the same actions, the
+  numbers up to the rounding of fused products), one robot and batched; "auto" is the backend's."""
   pairs = [synthetic.moving_blob(np.random.default_rng(20 + i), length=6, height=10, width=12, fork_rate=0.5)
            for i in range(2)]
   t, s = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
   options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
-  chex.assert_trees_all_equal(dec.decode(t[0], s[0], **options, plane_gather=plane_gather),
-                              dec.decode(t[0], s[0], **options))
-  chex.assert_trees_all_equal(dec.decode_batch(t, s, **options, plane_gather=plane_gather),
-                              dec.decode_batch(t, s, **options, plane_gather="take"))
+  for got, want in [(dec.decode(t[0], s[0], **options, plane_gather="onehot"),
+                     dec.decode(t[0], s[0], **options, plane_gather="take")),
+                    (dec.decode_batch(t, s, **options, plane_gather="onehot"),
+                     dec.decode_batch(t, s, **options, plane_gather="take"))]:
+    np.testing.assert_array_equal(got.actions, want.actions)
+    chex.assert_trees_all_close(got, want, rtol=1e-6, atol=1e-6)
+  chex.assert_trees_all_equal(dec.decode(t[0], s[0], **options),
+                              dec.decode(t[0], s[0], **options, plane_gather=dec.default_plane_gather()))
+  assert dec.default_plane_gather("cpu") == "take" and dec.default_plane_gather("gpu") == "onehot"
   with pytest.raises(ValueError, match="plane_gather"):
     dec.decode(t[0], s[0], k=3, plane_gather="scatter")
 
 
-@pytest.mark.parametrize("gather", [beam_lib.select_beams, beam_lib.along_beams, beam_lib.onehot_beams])
-def test_plane_gathers_equal_take(gather):
+def test_onehot_beams_equal_take():
   x = jnp.asarray(np.random.default_rng(0).normal(size=(3, 4, 7)), jnp.float32)
   index = jnp.asarray([6, 0, 0, 3, 5], jnp.int32)
-  np.testing.assert_array_equal(gather(x, index), np.take(np.asarray(x), np.asarray(index), axis=-1))
+  np.testing.assert_array_equal(beam_lib.onehot_beams(x, index), np.take(np.asarray(x), np.asarray(index), axis=-1))
+
+
+@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
+@pytest.mark.parametrize("plane_gather", ["take", "onehot"])
+def test_propagate_formulations_equal_their_numpy_oracle(fork_at, stop_at, plane_gather):
+  """Each formulation's propagation against ``reference.py`` at its tolerances (the whole decoder)."""
+  transitions, init = synthetic.moving_blob(np.random.default_rng(40), length=5, height=9, width=11, fork_rate=0.5)
+  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
+  assert_same(dec.decode(transitions, init, **options, plane_gather=plane_gather),
+              dec.decode_reference(transitions, init, **options))
+
+
+def test_decode_config():
+  """One frozen, hashable value: checked when made, the same as the keyword options, an unknown one refused."""
+  transitions, init = synthetic.moving_blob(np.random.default_rng(41), length=4, height=6, width=6)
+  config = dec.DecodeConfig(k=3, eps=0.05, fork_at="segment", stop_at=D)
+  assert config == dec.DecodeConfig(k=np.int64(3), eps=np.float64(0.05), fork_at="segment", stop_at=D)
+  assert hash(config) == hash(dec.DecodeConfig(k=3, eps=0.05, fork_at="segment", stop_at=D))
+  chex.assert_trees_all_equal(dec.decode(transitions, init, config),
+                              dec.decode(transitions, init, k=3, eps=0.05, fork_at="segment", stop_at=D))
+  chex.assert_trees_all_equal(dec.decode(transitions, init, config, k=2),
+                              dec.decode(transitions, init, k=2, eps=0.05, fork_at="segment", stop_at=D))
+  for bad, match in [(dict(k=0), "k must be"), (dict(eps=float("nan")), "eps must be"),
+                     (dict(fork_at="edge"), "fork_at must be"), (dict(stop_at=8), "stop_at must be"),
+                     (dict(unroll=0), "unroll must be"), (dict(prefix_steps=0), "prefix_steps must be"),
+                     (dict(beam_per_state=0), "beam_per_state must be"), (dict(plane_gather="x"), "plane_gather")]:
+    with pytest.raises(ValueError, match=match):
+      dec.DecodeConfig(**bad)
+  with pytest.raises(TypeError, match="unknown decoder option"):
+    dec.decode(transitions, init, beam=3)
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    config.k = 4
 
 
 def test_select_per_state_equals_a_two_key_sort():

@@ -10,9 +10,11 @@ suggestions.  A tiny network with random params on the CPU; float32 to 1e-5.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -207,8 +209,9 @@ def test_pallas_planes_suggest_the_same(params):
   states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
   pair = lambda x: np.stack([x, x])   # noqa: E731
   batch = dict(config=TINY, k=5, eps=0.1)
-  _, want = ST.step_batch(params, states, pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch)
-  _, got = ST.step_batch(params, states, pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch,
+  copy = lambda tree: jax.tree.map(jnp.copy, tree)   # noqa: E731 (step_batch donates its states)
+  _, want = ST.step_batch(params, copy(states), pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch)
+  _, got = ST.step_batch(params, copy(states), pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch,
                          plane_gather="pallas")
   _assert_same_suggestions(got, want)
   with pytest.raises(ValueError, match="plane_gather"):
@@ -270,23 +273,36 @@ def test_no_suggestions_before_min_context(params):
   _assert_same_suggestions(warm, want)
 
 
-def test_step_traces_once(params):
+def test_step_traces_once(params, monkeypatch):
+  """A new eps (any type) does not retrace; the step donates its state."""
+  counted = jax.jit(chex.assert_max_traces(ST._step, n=1), static_argnames=("config", "options", "all_full"),
+                    donate_argnums=(1,))
+  monkeypatch.setattr(ST, "_step_jit", counted)
   frames, actions, segs = _episode(5, 5)
-  before = ST.trace_counts().get("step", 0)
   state = ST.init_stream(TINY)
-  for i, eps in enumerate([0.1, 0.05, np.float64(0.2), np.float32(0.0), 0.1]):   # k=3: this test's own cache entry
+  for i, eps in enumerate([0.1, 0.05, np.float64(0.2), np.float32(0.0), 0.1]):
+    old = state
     state, out = ST.step(params, state, frames[i], int(actions[i]), segs[i], config=TINY, k=3, eps=eps)
   jax.block_until_ready(out)
-  assert ST.trace_counts()["step"] - before == 1
+  assert old.features.is_deleted()   # donated: its buffers went to the new state
+  with pytest.raises(AssertionError, match="traced > 1"):
+    ST.step(params, state, frames[0], int(actions[0]), segs[0], config=TINY, k=2)   # a new k: a second trace
 
 
-def test_vmap_over_robots_is_step_per_robot(params):
+def test_vmap_over_robots_is_step_per_robot(params, monkeypatch):
   robots = 3
   episodes = [_episode(10 + r, 4) for r in range(robots)]
   frames, actions, segs = (np.stack([e[i] for e in episodes], axis=1) for i in range(3))   # [T, B, ...]
   singles = [ST.init_stream(TINY) for _ in range(robots)]
   batched = {chunk: ST.init_stream_batch(TINY, robots) for chunk in (None, 2)}   # 2: chunks of 2 and 1
-  before = ST.trace_counts().get("step_batch", 0)
+  traces = collections.Counter()
+
+  def counted_step_batch(*args, chunk, **kwargs):
+    traces[chunk] += 1   # a Python side effect: once per trace
+    return ST._step_batch(*args, chunk=chunk, **kwargs)
+
+  monkeypatch.setattr(ST, "_step_batch_jit", jax.jit(counted_step_batch, static_argnames=("config", "options", "chunk"),
+                                                     donate_argnums=(1,)))
   for t in range(frames.shape[0]):
     outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, k=5, eps=0.1)
             for r in range(robots)]
@@ -297,7 +313,7 @@ def test_vmap_over_robots_is_step_per_robot(params):
       for r in range(robots):
         _assert_same_suggestions(jax.tree.map(lambda x: x[r], got), outs[r][1])
         np.testing.assert_allclose(batched[chunk].features[r], singles[r].features, rtol=1e-6, atol=1e-6)
-  assert ST.trace_counts()["step_batch"] - before == 2   # one per chunk setting, none per call
+  assert traces == {None: 1, 2: 1}   # one trace per chunk setting, none per call
   assert bool(got.valid.any())
 
 
@@ -307,7 +323,7 @@ def test_robots_at_different_counts_batch_as_they_step_alone(params):
   episodes = [_episode(50 + r, steps) for r in range(robots)]
   frames, actions, segs = (np.stack([e[i] for e in episodes], axis=1) for i in range(3))   # [T, B, ...]
   singles = [ST.init_stream(TINY) for _ in range(robots)]
-  batched = slotted = ST.init_stream_batch(TINY, robots)
+  batched, slotted = ST.init_stream_batch(TINY, robots), ST.init_stream_batch(TINY, robots)   # each donated
   for t in range(steps):
     if t == TINY.c + 1:   # robot 1 starts a new task: its buffer and slots start over
       singles[1] = ST.init_stream(TINY)

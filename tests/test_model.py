@@ -185,23 +185,36 @@ def test_fused_lstm_cell_is_flax_optimized_lstm_cell(dtype):
 
 
 @pytest.mark.parametrize("dtype,rows", [("bfloat16", 2), ("float32", 1)])
-def test_vector_matmul_rows(dtype, rows, monkeypatch):
+def test_vector_matmul_rows(dtype, rows):
   """A 1-D matmul: 2 equal rows for 16-bit compute by default (a GEMM on a GPU), the vector in float32;
   any row count gives the vector's product (to the dtype's rounding), and 2-D inputs are left alone."""
   x = jax.random.normal(jax.random.key(0), (24,)).astype(dtype)
   kernel = jax.random.normal(jax.random.key(1), (24, 40)).astype(dtype)
-  lhs = [eqn.invars[0].aval.shape for eqn in jax.make_jaxpr(N.vector_matmul)(x, kernel).jaxpr.eqns
-         if eqn.primitive.name == "dot_general"]
-  assert lhs == [(rows, 24) if rows > 1 else (24,)]
+
+  def lhs_shapes(x, rows=None):
+    return [eqn.invars[0].aval.shape for eqn in jax.make_jaxpr(lambda a, b: N.vector_matmul(a, b, rows))(
+        x, kernel).jaxpr.eqns if eqn.primitive.name == "dot_general"]
+
+  assert lhs_shapes(x) == [(rows, 24) if rows > 1 else (24,)]
+  assert lhs_shapes(x, 3) == [(3, 24)]
   want = np.asarray(jnp.dot(x.astype(jnp.float32), kernel.astype(jnp.float32)))
   tol = dict(rtol=1e-5, atol=1e-5) if dtype == "float32" else dict(rtol=0, atol=0.25)
   for forced in (None, 1, 2, 3):
-    monkeypatch.setattr(N, "VECTOR_MATMUL_ROWS", forced)
-    np.testing.assert_allclose(np.asarray(N.vector_matmul(x, kernel), np.float32), want, **tol)
-  monkeypatch.setattr(N, "VECTOR_MATMUL_ROWS", 2)
-  lhs = [eqn.invars[0].aval.shape for eqn in jax.make_jaxpr(N.vector_matmul)(x[None].repeat(3, 0), kernel).jaxpr.eqns
-         if eqn.primitive.name == "dot_general"]
-  assert lhs == [(3, 24)]
+    np.testing.assert_allclose(np.asarray(N.vector_matmul(x, kernel, forced), np.float32), want, **tol)
+  assert lhs_shapes(x[None].repeat(3, 0), 2) == [(3, 24)]
+
+
+def test_vector_matmul_rows_is_a_config_option(tiny_params, tiny_example):
+  """``ModelConfig.vector_matmul_rows`` reaches the LSTM cells: another program, the same outputs."""
+  frames, actions = tiny_example
+  forced = dataclasses.replace(TINY, vector_matmul_rows=3)
+  assert C.incompatible_fields(TINY, forced) == []
+  apply = lambda cfg: N.SatsNetwork(cfg).apply({"params": tiny_params}, frames, actions)  # noqa: E731
+  assert str(jax.make_jaxpr(lambda: apply(forced))()) != str(jax.make_jaxpr(lambda: apply(TINY))())
+  for got, want in zip(apply(forced), apply(TINY)):
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+  with pytest.raises(ValueError, match="vector_matmul_rows"):
+    dataclasses.replace(TINY, vector_matmul_rows=0).validate()
 
 
 def test_inference_params_change_nothing_under_bfloat16(tiny_params, tiny_example):

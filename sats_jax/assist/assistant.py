@@ -195,9 +195,11 @@ class Assistant:
     self.min_context = int(getattr(predictor, "min_context", self.context))
     self.horizon = int(predictor.horizon)
     self.k, self.eps, self.beam_per_state = int(k), float(eps), beam_per_state
-    dec.beam.check_fork_at(fork_at)
     self.fork_at = fork_at
     self.stop_at_drop = bool(stop_at_drop)
+    # The decoder's options, checked here rather than at the first list.
+    self.decode_config = dec.DecodeConfig(k=self.k, eps=self.eps, beam_per_state=beam_per_state, fork_at=fork_at,
+                                          stop_at=DROP if self.stop_at_drop else None)
     self.eager = eager
     self.autonomous_tau = float(autonomous_tau)
     self.segment_fn = segment_fn
@@ -364,9 +366,7 @@ class Assistant:
     actions = np.stack([w[1] for w in windows])
     segs = np.stack([w[2] for w in windows]).astype(np.uint8)
     prediction = self.predictor.predict(frames, actions, segs)
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=self.k, eps=self.eps,
-                               beam_per_state=self.beam_per_state, fork_at=self.fork_at,
-                               stop_at=DROP if self.stop_at_drop else None)
+    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, self.decode_config)
     self.predict_calls += 1
     decoded, action_probs = jax.device_get((decoded, prediction.action_probs))
     for n, i in enumerate(todo):

@@ -50,15 +50,17 @@ suggestion row is invalid (the contract's fill: ``valid`` False, ``probs``
 0, ``actions`` -1, zero images and waypoints).  Decoding uses the
 assistant's rules, ``fork_at="segment"`` and ``stop_at=D``.
 
-Each jitted entry point traces once per (config, k, beam_per_state, shapes):
-``eps`` is always passed as a float32 array, so a new value does not
-retrace; ``trace_counts()`` tells how often each was traced.
+Each jitted entry point compiles once per (network config, ``StreamOptions``,
+shapes): what it compiles in is one frozen ``StreamOptions`` (the decoder's
+``DecodeConfig``, ``min_context``, the LSTM's ``unroll`` and the ``window``),
+and ``eps`` travels as a float32 array, so a new value does not retrace.
+``step`` and ``step_batch`` donate the state they are given: use the state
+they return (the old one's buffers are reused for it).
 """
 
 from __future__ import annotations
 
-import collections
-import functools
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -66,19 +68,51 @@ import jax.numpy as jnp
 from sats_jax import decode as dec
 from sats_jax.actions import ACTION_INDEX
 from sats_jax.assist.predictor import init_states_from
+from sats_jax.decode import beam as beam_lib
 from sats_jax.model import incremental, network
 from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
-_TRACES: collections.Counter = collections.Counter()
-_STATIC = ("config", "k", "beam_per_state", "min_context", "unroll", "decode_unroll", "window", "plane_gather")
 WINDOWS = ("auto", "slots", "buffer")
-_WINDOW_STATIC = ("config", "k", "beam_per_state", "unroll")
+# The assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``).
+ASSISTANT_DECODE = dec.DecodeConfig(fork_at="segment", stop_at=ACTION_INDEX["D"])
 
 
-def trace_counts() -> dict[str, int]:
-  """How many times each jitted entry point was traced in this process (name -> count)."""
-  return dict(_TRACES)
+@dataclasses.dataclass(frozen=True)
+class StreamOptions:
+  """What a streaming call compiles in besides the network's config: one static argument.
+
+  Attributes:
+    decode: the decoder's options (``eps`` not among them: it is traced).
+    min_context: suggest once this many pairs were pushed (None: ``c``).
+    unroll: the LSTM scans' unroll factor.
+    window: where the window's LSTM carry comes from (``predict_and_decode`` says).
+  """
+  decode: dec.DecodeConfig
+  min_context: int | None = None
+  unroll: int | bool = 1
+  window: str = "auto"
+
+  def __post_init__(self):
+    dec.check_unroll(self.unroll)
+    if self.window not in WINDOWS:
+      raise ValueError(f"window={self.window!r}: expected one of {', '.join(WINDOWS)}")
+
+  @classmethod
+  def of(cls, *, k=5, eps=0.1, beam_per_state=None, min_context=None, unroll=1, decode_unroll=None,
+         window="auto", plane_gather="auto", decode_config: dec.DecodeConfig | None = None):
+    """The options of a call and its ``eps`` as an array, from the public functions' arguments.
+
+    ``decode_config`` (default ``ASSISTANT_DECODE``) with ``k``, ``beam_per_state``, ``plane_gather`` and
+    the decoder's unroll (``decode_unroll``, else ``unroll``) replaced.  Returns ``(options, eps)``.
+    """
+    decode_unroll = dec.check_unroll(unroll if decode_unroll is None else decode_unroll)
+    decode = dec.DecodeConfig.of(ASSISTANT_DECODE if decode_config is None else decode_config, k=k, eps=eps,
+                                 beam_per_state=beam_per_state, unroll=decode_unroll, plane_gather=plane_gather)
+    # eps travels as an array (one dtype, whatever the caller passed): a new value never retraces.
+    eps = jnp.asarray(decode.eps, jnp.float32)
+    return cls(decode=dataclasses.replace(decode, eps=0.0), min_context=min_context, unroll=unroll,
+               window=window), eps
 
 
 def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
@@ -93,72 +127,39 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       prefix_probs=None if suggestions.prefix_probs is None else jnp.where(valid, suggestions.prefix_probs, 0.0))
 
 
-def _decode_logits(transition_logits, seg, last_action, eps, *, k: int, beam_per_state, fork_at: str = "segment",
-                   unroll: int | bool = 1, plane_gather: str = "take"):
-  """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do).
-
-  Decoded with the assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``).
-  """
+def _decode_logits(transition_logits, seg, last_action, eps, decode: dec.DecodeConfig):
+  """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do)."""
   transitions = network.transition_probs(transition_logits)
   init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
-  return dec.decode(transitions, init_states, k=k, eps=eps, beam_per_state=beam_per_state, fork_at=fork_at,
-                    stop_at=ACTION_INDEX["D"], unroll=unroll, plane_gather=plane_gather)
+  return beam_lib.decode_traced(transitions, init_states, decode, eps)
 
 
-def _predict(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll=1, all_full=None,
-             decode_unroll=None, window="auto", plane_gather="take"):
-  if window != "auto":
-    all_full = window == "slots"   # chosen on the host: no cond in the program
-  _, transition_logits = incremental.window_logits(params, state, config=config, unroll=unroll, all_full=all_full)
-  suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, k=k, beam_per_state=beam_per_state,
-                               unroll=unroll if decode_unroll is None else decode_unroll, plane_gather=plane_gather)
+def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_full=None):
+  if options.window != "auto":
+    all_full = options.window == "slots"   # chosen on the host: no cond in the program
+  _, transition_logits = incremental.window_logits(params, state, config=config, unroll=options.unroll,
+                                                   all_full=all_full)
+  suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, options.decode)
   # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
   # comes from ModelPredictor's padded window; the stream starts suggesting after its first push.
   # window="slots" reads a slot, which holds the window's carry only once c pairs were pushed.
-  ready = config.c if min_context is None else max(min_context, 1)
-  return mask_unready(suggestions, is_ready(state, max(ready, config.c) if window == "slots" else ready))
+  ready = config.c if options.min_context is None else max(options.min_context, 1)
+  return mask_unready(suggestions, is_ready(state, max(ready, config.c) if options.window == "slots" else ready))
 
 
-def _step(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll=1,
-          all_full=None, decode_unroll=None, window="auto", plane_gather="take"):
+def _step(params, state, frame, action, seg, eps, *, config, options: StreamOptions, all_full=None):
   state = incremental.push(params, state, frame, action, config=config)
-  return state, _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                         min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll,
-                         window=window, plane_gather=plane_gather)
+  return state, _predict(params, state, seg, eps, config=config, options=options, all_full=all_full)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
-def _predict_jit(params, state, seg, eps, *, config, k, beam_per_state, min_context, unroll, decode_unroll, window,
-                 plane_gather):
-  _TRACES["predict_and_decode"] += 1  # a Python side effect: runs once per trace
-  return _predict(params, state, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                  min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window,
-                  plane_gather=plane_gather)
-
-
-@functools.partial(jax.jit, static_argnames=_STATIC)
-def _step_jit(params, state, frame, action, seg, eps, *, config, k, beam_per_state, min_context, unroll,
-              decode_unroll, window, plane_gather):
-  _TRACES["step"] += 1
-  return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-               min_context=min_context, unroll=unroll, decode_unroll=decode_unroll, window=window,
-               plane_gather=plane_gather)
-
-
-@functools.partial(jax.jit, static_argnames=_STATIC + ("chunk",))
-def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, beam_per_state, min_context, chunk,
-                    unroll, decode_unroll, window, plane_gather):
-  _TRACES["step_batch"] += 1
-
+def _step_batch(params, states, frames, actions, segs, eps, *, config, options: StreamOptions, chunk):
   # After this push every robot has a full window (the usual case): one predicate for the batch keeps
   # window_carry's cond a cond under the vmap, so the LSTM does not re-run the buffers too.
-  all_full = jnp.all(states.count + 1 >= config.c) if window == "auto" else None
+  all_full = jnp.all(states.count + 1 >= config.c) if options.window == "auto" else None
 
   def one(inputs):
     state, frame, action, seg = inputs
-    return _step(params, state, frame, action, seg, eps, config=config, k=k, beam_per_state=beam_per_state,
-                 min_context=min_context, unroll=unroll, all_full=all_full, decode_unroll=decode_unroll,
-                 window=window, plane_gather=plane_gather)
+    return _step(params, state, frame, action, seg, eps, config=config, options=options, all_full=all_full)
 
   inputs = (states, frames, actions, segs)
   if chunk is None or chunk >= frames.shape[0]:
@@ -166,33 +167,23 @@ def _step_batch_jit(params, states, frames, actions, segs, eps, *, config, k, be
   return jax.lax.map(one, inputs, batch_size=chunk)  # vmap over chunks of robots, the chunks in sequence
 
 
-@functools.partial(jax.jit, static_argnames=_WINDOW_STATIC)
-def _window_jit(params, frames, actions, seg, eps, *, config, k, beam_per_state, unroll):
-  _TRACES["predict_window_and_decode"] += 1
-  _, transition_logits = network.SatsNetwork(config, unroll=unroll).apply({"params": params}, frames, actions)
-  return _decode_logits(transition_logits, seg, actions[-1], eps, k=k, beam_per_state=beam_per_state, unroll=unroll)
+def _window(params, frames, actions, seg, eps, *, config, options: StreamOptions):
+  _, transition_logits = network.SatsNetwork(config, unroll=options.unroll).apply({"params": params}, frames, actions)
+  return _decode_logits(transition_logits, seg, actions[-1], eps, options.decode)
 
 
-def _decode_unroll(decode_unroll):
-  return None if decode_unroll is None else dec.check_unroll(decode_unroll)
-
-
-def _window(window):
-  if window not in WINDOWS:
-    raise ValueError(f"window={window!r}: expected one of {', '.join(WINDOWS)}")
-  return window
-
-
-def _eps(eps):
-  # One dtype whatever the caller passes (a Python float, a NumPy scalar), so a
-  # new value never starts a new trace.
-  return jnp.asarray(eps, jnp.float32)
+# The jitted entry points; ``step`` and ``step_batch`` donate the state (argument 1).
+_predict_jit = jax.jit(_predict, static_argnames=("config", "options", "all_full"))
+_step_jit = jax.jit(_step, static_argnames=("config", "options", "all_full"), donate_argnums=(1,))
+_step_batch_jit = jax.jit(_step_batch, static_argnames=("config", "options", "chunk"), donate_argnums=(1,))
+_window_jit = jax.jit(_window, static_argnames=("config", "options"))
 
 
 def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
                        beam_per_state: int | None = None, min_context: int | None = None,
                        unroll: int | bool = 1, decode_unroll: int | bool | None = None,
-                       window: str = "auto", plane_gather: str = "take") -> dec.Suggestions:
+                       window: str = "auto", plane_gather: str = "auto",
+                       decode_config: dec.DecodeConfig | None = None) -> dec.Suggestions:
   """Suggestions from the buffered window (jitted; no push).
 
   Args:
@@ -216,62 +207,69 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
       caller that counts its pushes: switch to it after the c-th); ``"buffer"``
       re-runs the LSTM over the buffer on every call.  The suggestions are
       the same (up to float rounding) wherever they are valid.
-    plane_gather: the decoder's ``plane_gather`` (static; ``decode`` says
-      what each does): a compile option, the same suggestions up to float
-      rounding.
+    plane_gather: the decoder's ``plane_gather`` (static; ``DecodeConfig``
+      says what each does): a compile option, the same suggestions up to
+      float rounding.
+    decode_config: the decoder's other options (default ``ASSISTANT_DECODE``,
+      the assistant's rules); ``k``, ``eps``, ``beam_per_state``,
+      ``plane_gather`` and the unroll above replace its own.
 
   Returns:
     ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
     ``waypoints [k, L, 2]``, ``valid [k]``); all invalid until
     ``is_ready(state, min_context)``.
   """
-  return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k,
-                      beam_per_state=beam_per_state, min_context=min_context, unroll=dec.check_unroll(unroll),
-                      decode_unroll=_decode_unroll(decode_unroll), window=_window(window),
-                      plane_gather=dec.check_plane_gather(plane_gather))
+  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+                                  unroll=unroll, decode_unroll=decode_unroll, window=window,
+                                  plane_gather=plane_gather, decode_config=decode_config)
+  return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
 def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
          beam_per_state: int | None = None, min_context: int | None = None,
          unroll: int | bool = 1, decode_unroll: int | bool | None = None,
-         window: str = "auto", plane_gather: str = "take") -> tuple[StreamState, dec.Suggestions]:
+         window: str = "auto", plane_gather: str = "auto",
+         decode_config: dec.DecodeConfig | None = None) -> tuple[StreamState, dec.Suggestions]:
   """The call per new frame: push (encode one frame) + predict + decode, one jit.
 
   Args:
     params: the network's params.
-    state: the robot's ``StreamState``.
+    state: the robot's ``StreamState`` (donated: use the one returned).
     frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
     action: [] int, that action.
     seg: [H, W] uint8 segmentation of ``frame``.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather: as for
-      ``predict_and_decode`` (``window="slots"`` once this push makes ``c``).
+    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather, decode_config: as
+      for ``predict_and_decode`` (``window="slots"`` once this push makes ``c``).
 
   Returns:
     ``(new state, Suggestions)``; the suggestions are those of
     ``predict_and_decode`` on the new state.
   """
+  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+                                  unroll=unroll, decode_unroll=decode_unroll, window=window,
+                                  plane_gather=plane_gather, decode_config=decode_config)
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
-                   jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
-                   min_context=min_context, unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
-                   window=_window(window), plane_gather=dec.check_plane_gather(plane_gather))
+                   jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
 def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
                beam_per_state: int | None = None, min_context: int | None = None,
                chunk: int | None = None, unroll: int | bool = 1,
                decode_unroll: int | bool | None = None, window: str = "auto",
-               plane_gather: str = "take") -> tuple[StreamState, dec.Suggestions]:
+               plane_gather: str = "auto",
+               decode_config: dec.DecodeConfig | None = None) -> tuple[StreamState, dec.Suggestions]:
   """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
 
   Args:
     params: the network's params, shared by the robots.
     states: ``StreamState`` with a leading [B] (``jax.vmap(lambda _: init_stream(config))``
-      or a stack of single states).
+      or a stack of single states); donated: use the ones returned.
     frames: [B, H, W, 3] uint8.
     actions: [B] int.
     segs: [B, H, W] uint8.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather: as for ``step``, shared by
-      the batch (``"auto"`` decides for the whole batch at once: the slots when every robot has ``c`` pushes).
+    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather, decode_config: as
+      for ``step``, shared by the batch (``"auto"`` decides for the whole batch at once: the slots when every
+      robot has ``c`` pushes).
     chunk: at most this many robots in flight at once (static; None: all B).
       The chunks run one after the other inside the same call, which bounds
       the memory of the [chunk, L, H, W, S, S] transitions.
@@ -279,11 +277,11 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
   Returns:
     ``(new states, Suggestions)``, each with a leading [B].
   """
+  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+                                  unroll=unroll, decode_unroll=decode_unroll, window=window,
+                                  plane_gather=plane_gather, decode_config=decode_config)
   return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
-                         jnp.asarray(segs, jnp.uint8), _eps(eps), config=config, k=k,
-                         beam_per_state=beam_per_state, min_context=min_context, chunk=chunk,
-                         unroll=dec.check_unroll(unroll), decode_unroll=_decode_unroll(decode_unroll),
-                         window=_window(window), plane_gather=dec.check_plane_gather(plane_gather))
+                         jnp.asarray(segs, jnp.uint8), eps, config=config, options=options, chunk=chunk)
 
 
 def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
@@ -305,9 +303,9 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
   Returns:
     ``Suggestions``.
   """
+  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, unroll=unroll)
   return _window_jit(params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
-                     jnp.asarray(seg, jnp.uint8), _eps(eps), config=config, k=k, beam_per_state=beam_per_state,
-                     unroll=dec.check_unroll(unroll))
+                     jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
 class RobotStream:
@@ -322,18 +320,20 @@ class RobotStream:
   Args:
     params: the network's params (float32; cast here once to the compute dtype).
     config: the network's ``ModelConfig``.
-    k, eps, beam_per_state, min_context, unroll, decode_unroll, plane_gather: as for ``step``; ``unroll``
-      defaults to 5 here: of the unrolls timed on an H100 in bfloat16 (1, 2, 4, 5, 10, all), 4 and
-      5 were the fastest, and all the slowest.
+    k, eps, beam_per_state, min_context, unroll, decode_unroll, plane_gather, decode_config: as for ``step``;
+      ``unroll`` defaults to 5 here: of the unrolls timed on an H100 in bfloat16 (1, 2, 4, 5, 10, all), 4
+      and 5 were the fastest, and all the slowest.
   """
 
   def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
                min_context: int | None = None, unroll: int | bool = 5, decode_unroll: int | bool | None = None,
-               plane_gather: str = "take"):
+               plane_gather: str = "auto", decode_config: dec.DecodeConfig | None = None):
     self.config = config
     self.params = network.inference_params(params, config)
-    self._options = dict(config=config, k=k, eps=_eps(eps), beam_per_state=beam_per_state, min_context=min_context,
-                         unroll=unroll, decode_unroll=decode_unroll, plane_gather=plane_gather)
+    options, self._eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+                                          unroll=unroll, decode_unroll=decode_unroll, plane_gather=plane_gather,
+                                          decode_config=decode_config)
+    self._options = {w: dataclasses.replace(options, window=w) for w in ("buffer", "slots")}
     self.reset()
 
   def reset(self) -> None:
@@ -343,7 +343,9 @@ class RobotStream:
 
   def step(self, frame, action, seg) -> dec.Suggestions:
     """Pushes (frame, action) and returns the suggestions; ``seg`` is ``frame``'s segmentation."""
-    window = "slots" if self.pushed + 1 >= self.config.c else "buffer"
-    self.state, suggestions = step(self.params, self.state, frame, action, seg, window=window, **self._options)
+    options = self._options["slots" if self.pushed + 1 >= self.config.c else "buffer"]
+    self.state, suggestions = _step_jit(self.params, self.state, jnp.asarray(frame, jnp.uint8),
+                                        jnp.asarray(action, jnp.int32), jnp.asarray(seg, jnp.uint8), self._eps,
+                                        config=self.config, options=options)
     self.pushed += 1
     return suggestions

@@ -147,8 +147,7 @@ class Session:
     n, c, (h, w) = a.num_robots, a.context, a.predictor.image_size
     prediction = a.predictor.predict(np.zeros((n, c, h, w, 3), np.uint8), np.zeros((n, c), np.int32),
                                      np.zeros((n, h, w), np.uint8))
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, k=a.k, eps=a.eps,
-                               beam_per_state=a.beam_per_state, fork_at=a.fork_at)
+    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, a.decode_config)
     jax.block_until_ready(decoded)
     return time.perf_counter() - t0
 

@@ -58,7 +58,8 @@ same ``Suggestions``.  ``render_suggestions`` draws them as the paper's Fig. 9.
 """
 
 from sats_jax.decode.suggestions import FG_THRESHOLD, INVALID_ACTION, Suggestions  # noqa: F401
-from sats_jax.decode.beam import Beam, check_plane_gather, check_unroll, decode, decode_batch  # noqa: F401
+from sats_jax.decode.suggestions import DecodeConfig  # noqa: F401
+from sats_jax.decode.beam import Beam, check_unroll, decode, decode_batch, default_plane_gather  # noqa: F401
 from sats_jax.decode.reference import brute_force_topk, decode_reference  # noqa: F401
 from sats_jax.decode.render import (  # noqa: F401
     render_suggestions, save_suggestions_png, suggestions_to_json)

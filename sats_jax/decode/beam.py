@@ -20,6 +20,7 @@ FG rows) and propagates only the ``E`` it keeps.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 from flax import struct
@@ -28,9 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from sats_jax.decode import fused
-from sats_jax.decode.suggestions import (
-    ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, INVALID_ACTION, NUM_ACTIONS, PREFIX_STEPS, Suggestions,
-    check_inputs)
+from sats_jax.decode.suggestions import (  # noqa: F401 (FORK_AT, PLANE_GATHERS: re-exported)
+    ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, FORK_AT, INVALID_ACTION, NUM_ACTIONS, PLANE_GATHERS, PREFIX_STEPS,
+    DecodeConfig, Suggestions, check_inputs)
 
 
 @struct.dataclass
@@ -85,51 +86,6 @@ def sum_pixels(*xs: jax.Array):
   return out if len(xs) > 1 else out[0]
 
 
-def select_beams(x: jax.Array, index: jax.Array) -> jax.Array:
-  """``gather_beams(x, index, axis=-1)`` as a chain of selects, one per source entry.
-
-  The same numbers bit for bit, with no gather in the program: on an H100
-  the take along the 40-entry minor axis of 1024 robots' [H, W, E] planes
-  compiles to transpose fusions that are most of a batched step and keep the
-  propagation that consumes them in a fusion of its own (a kernel
-  profile); elementwise selects can fuse into it, but on the H100 they were
-  slower (``decoder_speed.py``'s ``_select`` rows).  Costs ``E - 1`` selects
-  per output element instead of one load.
-
-  Args:
-    x: [..., E] entries last.
-    index: [E'] int entries of ``x`` to take (in range).
-
-  Returns:
-    [..., E'].
-  """
-  out = jnp.broadcast_to(x[..., :1], x.shape[:-1] + index.shape)
-  for source in range(1, x.shape[-1]):
-    out = jnp.where(index == source, x[..., source:source + 1], out)
-  return out
-
-
-def along_beams(x: jax.Array, index: jax.Array) -> jax.Array:
-  """``gather_beams(x, index, axis=-1)`` as a per-element gather (``take_along_axis``).
-
-  The same numbers bit for bit.  The index is broadcast over the pixel axes,
-  so every output element reads one element of its own pixel's entries (a
-  gather of slice size 1), where ``take`` gathers whole ``[H, W]`` planes
-  along the minor axis (on an H100, 1024 robots: transpose fusions, most of
-  a batched call in a kernel profile).  It did not fuse into the propagation
-  there either: XLA built a ``[B, H, W, E, 4]`` int32 index array at every
-  step first (``decoder_speed.py``'s ``_along`` rows against take and onehot).
-
-  Args:
-    x: [..., E] entries last.
-    index: [E'] int entries of ``x`` to take (in range).
-
-  Returns:
-    [..., E'].
-  """
-  return jnp.take_along_axis(x, jnp.broadcast_to(index, x.shape[:-1] + index.shape), axis=-1, mode="clip")
-
-
 def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   """``gather_beams(x, index, axis=-1)`` as a product with a one-hot matrix, in full float32.
 
@@ -139,7 +95,7 @@ def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   and subnormals (a CPU flushes them to 0); a NaN or inf entry of a pixel
   reaches all its outputs.  Probability planes have none of these.  For a
   batch it is a GEMM per robot, ``[H * W, E] x [E, E']``: no index arrays
-  (``along`` materialised one on the H100) and no transposes (``take``).
+  and no transposes (``take`` of the minor axis compiled to transposes on an H100).
 
   Args:
     x: [..., E] entries last (finite).
@@ -152,9 +108,14 @@ def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   return jnp.einsum("...e,ef->...f", x, onehot, precision=jax.lax.Precision.HIGHEST)
 
 
-PLANE_GATHERS = ("take", "select", "along", "onehot", "pallas")   # "pallas": fused.step_planes
-_PLANE_GATHER = {"take": lambda x, index: gather_beams(x, index, axis=-1), "select": select_beams,
-                 "along": along_beams, "onehot": onehot_beams}
+def default_plane_gather(backend: str | None = None) -> str:
+  """The fastest measured formulation on ``backend`` (default: JAX's default backend).
+
+  On a 2-core CPU, one robot at 64x64 (``benchmarks/cpu_latency.py``'s ``decode_*`` rows): "take".  On
+  an H100, 1,024 robots (``benchmarks/results/decoder_speed_<device>.json``, ``robots_per_s_1024*``):
+  "onehot"; there the gathers compiled to transpose fusions around the propagation.
+  """
+  return "take" if (backend or jax.default_backend()) == "cpu" else "onehot"
 
 
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold, with_mass: bool = False):
@@ -198,9 +159,6 @@ def centroid_pixel(centroid: jax.Array, height: int, width: int) -> tuple[jax.Ar
   """The pixel a centroid reads its transition row from: rounded half up, clipped."""
   pixel = jnp.floor(centroid + 0.5).astype(jnp.int32)
   return jnp.clip(pixel[..., 0], 0, height - 1), jnp.clip(pixel[..., 1], 0, width - 1)
-
-
-FORK_AT = ("centroid", "segment")
 
 
 def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum, mass=None) -> jax.Array:
@@ -367,46 +325,69 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   return beam, StepTrace(images=beam.fg, waypoints=beam.centroid, probs=beam.probs)
 
 
-def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int):
+def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int, plane_gather: str = "take"):
   """The kept children's planes one step on: their parents' planes through ``transitions_j``, conditioned.
 
   Rows BG, RA, FG-<parent state> to columns BG, RA, FG-<child state>.  Entry
-  e's child state is static (``e // beam_per_state``), so those columns are
-  slices repeated per entry; its parent's state is not, and is picked by a
-  one-hot sum over the 8 FG rows (exact: one product by 1, seven by 0).  With
-  a per-entry gather of ``transitions_j[h, w, src, dst]`` instead, the H100
-  compile for 1024 robots transposed all L transitions source-state-major
-  before the loop (31 GB, which did not fit beside them); slices and sums
-  leave nothing to gather.
+  e's child state is static (``e // beam_per_state``), so its columns are
+  slices repeated per entry; its parent's state is not.  ``plane_gather``
+  says how its FG row is read:
+
+  * ``"take"``: the 8 FG rows gathered by parent state, ``[H, W, E, S]``,
+    and each entry's child column taken from them.  On a CPU, 64x64, this
+    step was 4.5 times faster than the one-hot sum.
+  * ``"onehot"``: a one-hot sum over the 8 FG rows (exact: one product by 1,
+    seven by 0).  With a per-entry gather instead, the H100 compile for 1024
+    robots transposed all L transitions source-state-major before the loop
+    (31 GB, which did not fit beside them); slices and sums leave nothing to
+    gather.
+
+  The two give the same numbers up to the rounding of the fused products.
 
   Args:
     p_bg, p_ra, p_fg: [H, W, E] the parents' planes, already read for each kept entry.
     parent: [E] int the entry each kept child extends.
     transitions_j: [H, W, S, S] this step's transitions.
     beam_per_state: entries per FG state.
+    plane_gather: ``"take"`` or ``"onehot"``.
 
   Returns:
     The children's ``(bg, ra, fg)`` planes, each [H, W, E].
   """
-  parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
+  num_entries = parent.shape[0]
 
   def per_entry(x):  # [..., A] (one per child state) -> [..., E]
     return jnp.repeat(x, beam_per_state, axis=-1)
 
-  def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
-    # Exact for finite transitions (softmax outputs); a NaN or inf in any FG row of a pixel would now
-    # reach every entry there, not only the entries whose parent is in that row's state.
-    return (x * parent_state).sum(2)
+  if plane_gather == "take":
+    # Three [H, W, E] gathers along the minor axis: the FG rows' BG and RA columns by parent state, and
+    # the FG-to-FG block flattened, by (parent state, child state).
+    height, width = transitions_j.shape[:2]
+    parent_state = parent // beam_per_state
+    fg_rows = transitions_j[:, :, FG_OFFSET:, :]
+    take = lambda x, index: jnp.take(x, index, axis=-1, mode="clip")   # noqa: E731
+    from_bg, from_ra = take(fg_rows[..., ACSS_BG], parent_state), take(fg_rows[..., ACSS_RA], parent_state)
+    from_child = take(fg_rows[..., FG_OFFSET:].reshape(height, width, NUM_ACTIONS * NUM_ACTIONS),
+                      parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state)
+  else:
+    parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
 
-  def column(to):  # propagated P(state ``to``) of each kept child, [H, W, E]
+    def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
+      # Exact for finite transitions (softmax outputs); a NaN or inf in any FG row of a pixel would
+      # reach every entry there, not only the entries whose parent is in that row's state.
+      return (x * parent_state).sum(2)
+
+    from_bg = from_parent(transitions_j[:, :, FG_OFFSET:, ACSS_BG, None])
+    from_ra = from_parent(transitions_j[:, :, FG_OFFSET:, ACSS_RA, None])
+    from_child = from_parent(per_entry(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]))
+
+  def column(to, from_fg):  # propagated P(state ``to``) of each kept child, [H, W, E]
     if to == "child":
       return (p_bg * per_entry(transitions_j[:, :, ACSS_BG, FG_OFFSET:])
-              + p_ra * per_entry(transitions_j[:, :, ACSS_RA, FG_OFFSET:])
-              + p_fg * from_parent(per_entry(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:])))
-    return (p_bg * transitions_j[:, :, ACSS_BG, to, None] + p_ra * transitions_j[:, :, ACSS_RA, to, None]
-            + p_fg * from_parent(transitions_j[:, :, FG_OFFSET:, to, None]))
+              + p_ra * per_entry(transitions_j[:, :, ACSS_RA, FG_OFFSET:]) + p_fg * from_fg)
+    return p_bg * transitions_j[:, :, ACSS_BG, to, None] + p_ra * transitions_j[:, :, ACSS_RA, to, None] + p_fg * from_fg
 
-  return condition_on_action(column(ACSS_BG), column(ACSS_RA), column("child"))
+  return condition_on_action(column(ACSS_BG, from_bg), column(ACSS_RA, from_ra), column("child", from_child))
 
 
 def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
@@ -445,9 +426,9 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
         next_segment_sums=fork_at == "segment")
     centroid = mean_over_mass(moments, mass, previous)
   else:
-    take = _PLANE_GATHER[plane_gather]
+    take = (lambda x, index: gather_beams(x, index, axis=-1)) if plane_gather == "take" else onehot_beams
     bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
-                           transitions_j, beam_per_state)
+                           transitions_j, beam_per_state, plane_gather)
     centroid, mass = segment_centroid(fg, previous, threshold, with_mass=True)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass, seg_sums=seg_sums,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
@@ -501,10 +482,9 @@ def _prefix_probs(root: StepTrace, steps: StepTrace, lineage, prefix_steps: int)
   return gather_beams(steps.probs[m - 2], lineage[:, m - 1], axis=0)
 
 
-def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int,
-            fork_at: str = "centroid", unroll: int | bool = 1, stop_at: int | None = None,
-            plane_gather: str = "take", prefix_steps: int = PREFIX_STEPS) -> Suggestions:
-  """Decodes one robot (traced; see ``decode``)."""
+def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -> Suggestions:
+  """Decodes one robot (traced; see ``decode``): ``config`` is ``static_config``'s, ``eps`` and ``threshold`` arrays."""
+  beam_per_state, fork_at, plane_gather = config.beam_per_state, config.fork_at, config.plane_gather
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at,
                      length=transitions.shape[0])
   if plane_gather == "pallas" and fork_at == "segment":
@@ -517,11 +497,11 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
     # Index the transitions inside the loop: scanning over ``transitions[1:]``
     # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
     transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, stop_at, plane_gather, j=j,
+    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, config.stop_at, plane_gather, j=j,
                  transitions=transitions)
 
-  beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=unroll)
-  index = _best(beam, k)
+  beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=config.unroll)
+  index = _best(beam, config.k)
   lineage = gather_beams(beam.lineage, index, axis=0)
   actions, images, waypoints = _backtrack(root, steps, lineage, beam_per_state)
   valid = gather_beams(beam.valid, index, axis=0)
@@ -531,19 +511,15 @@ def _decode(transitions, init_states, eps, threshold, *, k: int, beam_per_state:
       images=jnp.where(valid[:, None, None, None], images, 0.0),
       waypoints=jnp.where(valid[:, None, None], waypoints, 0.0),
       valid=valid,
-      prefix_probs=jnp.where(valid, _prefix_probs(root, steps, lineage, prefix_steps), 0.0))
+      prefix_probs=jnp.where(valid, _prefix_probs(root, steps, lineage, config.prefix_steps), 0.0))
 
 
-STATIC_ARGNAMES = ("k", "beam_per_state", "fork_at", "unroll", "stop_at", "plane_gather", "prefix_steps")
-_decode_one = jax.jit(_decode, static_argnames=STATIC_ARGNAMES)
+_decode_one = jax.jit(_decode, static_argnames=("config",))
 
 
-@functools.partial(jax.jit, static_argnames=STATIC_ARGNAMES)
-def _decode_many(transitions, init_states, eps, threshold, *, k: int, beam_per_state: int, fork_at: str = "centroid",
-                 unroll: int | bool = 1, stop_at: int | None = None, plane_gather: str = "take",
-                 prefix_steps: int = PREFIX_STEPS):
-  one = functools.partial(_decode, k=k, beam_per_state=beam_per_state, fork_at=fork_at, unroll=unroll,
-                          stop_at=stop_at, plane_gather=plane_gather, prefix_steps=prefix_steps)
+@functools.partial(jax.jit, static_argnames=("config",))
+def _decode_many(transitions, init_states, eps, threshold, *, config: DecodeConfig) -> Suggestions:
+  one = functools.partial(_decode, config=config)
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
 
 
@@ -554,116 +530,70 @@ def check_unroll(unroll) -> int | bool:
   return unroll
 
 
-def check_stop_at(stop_at) -> int | None:
-  """None, or an action index 0..7 (a Python int: it is static)."""
-  if stop_at is None:
-    return None
-  if isinstance(stop_at, bool) or not isinstance(stop_at, (int, np.integer)) or not 0 <= int(stop_at) < NUM_ACTIONS:
-    raise ValueError(f"stop_at must be None or an action index 0..{NUM_ACTIONS - 1}, got {stop_at!r}")
-  return int(stop_at)
+def default_plane_gather(backend: str | None = None) -> str:
+  """The fastest measured formulation on ``backend`` (default: JAX's default backend).
+
+  On a 2-core CPU, one robot at 64x64, L = 20, the assistant's rules: "take" (``benchmarks/cpu_latency.py``'s
+  ``decode_take`` against ``decode_onehot``).  On an H100, 1,024 robots: "onehot"
+  (``benchmarks/results/decoder_speed_<device>.json``, ``robots_per_s_1024*``), where the gathers
+  compiled to transpose fusions around the propagation.
+  """
+  return "take" if (backend or jax.default_backend()) == "cpu" else "onehot"
 
 
-def check_fork_at(fork_at) -> None:
-  if fork_at not in FORK_AT:
-    raise ValueError(f"fork_at must be one of {', '.join(FORK_AT)}, got {fork_at!r}")
+def static_config(config: DecodeConfig, transitions_shape, init_states_shape) -> DecodeConfig:
+  """``config`` as the jitted decoder compiles it, checked against the shapes.
+
+  ``beam_per_state`` and ``plane_gather`` resolved (``k``'s and the backend's), and ``eps`` and
+  ``fg_threshold`` zeroed: they travel as arrays, so that a new value does not retrace.
+  """
+  beam = check_inputs(transitions_shape, init_states_shape, config.k, config.beam_per_state)
+  gather = default_plane_gather() if config.plane_gather == "auto" else config.plane_gather
+  return dataclasses.replace(config, beam_per_state=beam, plane_gather=gather, eps=0.0, fg_threshold=0.0)
 
 
-def check_plane_gather(plane_gather) -> str:
-  """``plane_gather`` if it is one of ``PLANE_GATHERS``, else a ValueError."""
-  if plane_gather not in PLANE_GATHERS:
-    raise ValueError(f"plane_gather must be one of {', '.join(PLANE_GATHERS)}, got {plane_gather!r}")
-  return plane_gather
+def decode_traced(transitions, init_states, config: DecodeConfig, eps) -> Suggestions:
+  """``decode`` inside a caller's trace, with ``eps`` an array (``config``'s own is ignored; its
+  ``fg_threshold`` is compiled in)."""
+  static = static_config(config, jnp.shape(transitions), jnp.shape(init_states))
+  return _decode(transitions, init_states, eps, jnp.float32(config.fg_threshold), config=static)
 
 
-def check_prefix_steps(prefix_steps) -> int:
-  """``prefix_steps`` as a Python int >= 1 (it is static)."""
-  if isinstance(prefix_steps, bool) or not isinstance(prefix_steps, (int, np.integer)) or prefix_steps < 1:
-    raise ValueError(f"prefix_steps must be an int >= 1, got {prefix_steps!r}")
-  return int(prefix_steps)
+def _scalars(config: DecodeConfig):
+  # Arrays of one dtype, so that a new value never starts a new trace.
+  return jnp.asarray(config.eps, jnp.float32), jnp.asarray(config.fg_threshold, jnp.float32)
 
 
-def _static_options(fork_at, unroll, stop_at, plane_gather="take", prefix_steps=PREFIX_STEPS) -> dict:
-  """The checked static options shared by ``decode`` and ``decode_batch``."""
-  check_fork_at(fork_at)
-  return dict(fork_at=fork_at, unroll=check_unroll(unroll), stop_at=check_stop_at(stop_at),
-              plane_gather=check_plane_gather(plane_gather), prefix_steps=check_prefix_steps(prefix_steps))
-
-
-def _scalars(eps, fg_threshold):
-  # Arrays of one dtype, so that a Python float, a NumPy scalar or a new value
-  # never starts a new trace.
-  return jnp.asarray(eps, jnp.float32), jnp.asarray(fg_threshold, jnp.float32)
-
-
-def decode(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-           fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
-           stop_at: int | None = None, plane_gather: str = "take", prefix_steps: int = PREFIX_STEPS) -> Suggestions:
+def decode(transitions, init_states, config: DecodeConfig | None = None, **options) -> Suggestions:
   """The ``k`` most probable futures of one robot (jitted; vmap it or use ``decode_batch``).
 
   Args:
     transitions: [L, H, W, S, S] per-pixel ACSS transition rows (rows sum to 1):
       ``transitions[0]`` takes ``init_states`` to the first predicted step.
     init_states: [H, W, S] per-pixel distribution of the current ACSS state.
-    k: number of suggestions (static).
-    eps: a branch forks to a next FG state whose fork probability exceeds eps.
-    beam_per_state: branches kept per FG state (static; default ``k``).  With
-      ``beam_per_state >= k`` and FG rows shared by all pixels the result is
-      the exact top-k (``brute_force_topk``).
-    fg_threshold: a pixel is in the FG segment when P(FG) > fg_threshold.
-    fork_at: where a branch reads its fork row (static): ``"centroid"`` (the
-      paper: the row at the segment centroid's pixel) or ``"segment"`` (the
-      P(FG)-weighted mean row over the segment; rule 2 of the module doc).
-    unroll: the step scan's unroll factor (static; ``True``: all L - 1 steps
-      inlined, no loop: fewer launches per step on a GPU, a longer compile).
-      The result does not depend on it.
-    stop_at: an action that ends a branch (static; None: the paper, every
-      branch forks at every step).  The assistant passes D: a suggestion is
-      run up to its first drop, so a branch that took D stays in FG-D with
-      probability 1 from then on (its later actions read D) and its
-      probability is that of its actions up to the drop, not diluted by
-      forks of the next task it will not run.
-    plane_gather: how a kept branch reads its parent's planes (static):
-      ``"take"`` (a gather of whole planes), ``"select"`` (``select_beams``:
-      no gather of the planes; the small per-entry gathers stay),
-      ``"along"`` (``along_beams``: a per-element gather), ``"onehot"``
-      (``onehot_beams``: a float32 product with a one-hot matrix) or
-      ``"pallas"`` (``fused.step_planes``: the parent read, the propagation,
-      the centroid's sums and, with ``fork_at="segment"``, the next step's
-      segment sums in one Pallas kernel per step; Triton on a GPU, Pallas'
-      interpreter elsewhere, which is slow).  The first four give the same
-      numbers for probability planes (``onehot_beams`` says where it can
-      differ); "pallas" the same up to the order of float additions (the
-      same actions in the tests).  A compile option, like ``unroll``.
-    prefix_steps: m of ``prefix_probs`` (static; clipped to L): each kept
-      suggestion's product of its first m fork probabilities, the
-      probability that its first m actions come true.  With ``stop_at=D``
-      the forks after a drop are 1, so a suggestion that drops within m
-      steps has its whole probability there (its first min(m, len) actions).
+    config: the decoder's options (``DecodeConfig``; default: its defaults).
+    **options: ``DecodeConfig`` fields replaced for this call (``k=3``,
+      ``fork_at="segment"``, ...).  Everything but ``eps`` and
+      ``fg_threshold`` is compiled in: each distinct value compiles once.
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
     ``waypoints [k, L, 2]``, ``valid [k]`` and ``prefix_probs [k]``.
   """
-  beam = check_inputs(jnp.shape(transitions), jnp.shape(init_states), k, beam_per_state)
-  options = _static_options(fork_at, unroll, stop_at, plane_gather, prefix_steps)
-  eps, fg_threshold = _scalars(eps, fg_threshold)
+  config = DecodeConfig.of(config, **options)
+  static = static_config(config, jnp.shape(transitions), jnp.shape(init_states))
+  eps, fg_threshold = _scalars(config)
   return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                     eps, fg_threshold, k=k, beam_per_state=beam, **options)
+                     eps, fg_threshold, config=static)
 
 
-def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-                 fg_threshold=FG_THRESHOLD, fork_at: str = "centroid", unroll: int | bool = 1,
-                 stop_at: int | None = None, plane_gather: str = "onehot",
-                 prefix_steps: int = PREFIX_STEPS) -> Suggestions:
+def decode_batch(transitions, init_states, config: DecodeConfig | None = None, **options) -> Suggestions:
   """``decode`` for a batch of robots in one jitted call.
 
   Args:
     transitions: [B, L, H, W, S, S].
     init_states: [B, H, W, S].
-    k, eps, beam_per_state, fg_threshold, fork_at, unroll, stop_at, plane_gather, prefix_steps: as for ``decode``,
-      shared by the batch.  ``plane_gather`` defaults to ``"onehot"`` here: on one H100, 1024 robots,
-      the fastest with equal results (``benchmarks/results/decoder_speed_nvidia_h100_80gb_hbm3.json``,
-      ``robots_per_s_1024*``), and about the same as ``"take"`` on a CPU.
+    config, **options: as for ``decode``, shared by the batch.
 
   Returns:
     ``Suggestions`` whose fields have a leading batch axis ``B``.
@@ -672,8 +602,8 @@ def decode_batch(transitions, init_states, *, k: int = 5, eps=0.1, beam_per_stat
       jnp.shape(transitions)[0] != jnp.shape(init_states)[0]):
     raise ValueError(f"decode_batch wants [B, L, H, W, S, S] and [B, H, W, S], got "
                      f"{jnp.shape(transitions)} and {jnp.shape(init_states)}")
-  beam = check_inputs(jnp.shape(transitions)[1:], jnp.shape(init_states)[1:], k, beam_per_state)
-  options = _static_options(fork_at, unroll, stop_at, plane_gather, prefix_steps)
-  eps, fg_threshold = _scalars(eps, fg_threshold)
+  config = DecodeConfig.of(config, **options)
+  static = static_config(config, jnp.shape(transitions)[1:], jnp.shape(init_states)[1:])
+  eps, fg_threshold = _scalars(config)
   return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
-                      eps, fg_threshold, k=k, beam_per_state=beam, **options)
+                      eps, fg_threshold, config=static)

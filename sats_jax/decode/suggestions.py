@@ -10,6 +10,9 @@ place where the two agree on them.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 from flax import struct
 import numpy as np
 
@@ -27,8 +30,103 @@ IMAGE_DIRECTION = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1], [0, 0], [0
 
 __all__ = [
     "ACSS_BG", "ACSS_RA", "FG_OFFSET", "FG_THRESHOLD", "IMAGE_DIRECTION", "INVALID_ACTION", "NUM_ACSS",
-    "NUM_ACTIONS", "PREFIX_STEPS", "Suggestions", "check_inputs",
+    "NUM_ACTIONS", "PREFIX_STEPS", "DecodeConfig", "Suggestions", "check_inputs",
 ]
+
+FORK_AT = ("centroid", "segment")
+PLANE_GATHERS = ("take", "onehot", "pallas")   # beam.propagate and fused.py say what each does
+
+
+def _is_int(x) -> bool:
+  return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+
+@dataclasses.dataclass(frozen=True)
+class DecodeConfig:
+  """The decoder's options, one frozen (hashable) value: a jitted decoder takes it as one static argument.
+
+  Attributes:
+    k: number of suggestions.
+    eps: a branch forks to a next FG state whose fork probability exceeds eps.
+      Traced, not compiled in: a new value does not retrace.
+    beam_per_state: branches kept per FG state (None: ``k``).  With
+      ``beam_per_state >= k`` and FG rows shared by all pixels the result is
+      the exact top-k (``brute_force_topk``).
+    fg_threshold: a pixel is in the FG segment when P(FG) > fg_threshold (traced, like eps).
+    fork_at: where a branch reads its fork row: ``"centroid"`` (the paper: the
+      row at the segment centroid's pixel) or ``"segment"`` (the
+      P(FG)-weighted mean row over the segment; rule 2b of the package doc).
+    stop_at: an action that ends a branch (None: the paper, every branch
+      forks at every step).  The assistant passes D: a suggestion is run up
+      to its first drop, so a branch that took D stays in FG-D with
+      probability 1 from then on (its later actions read D) and its
+      probability is that of its actions up to the drop.
+    unroll: the step scan's unroll factor (an int >= 1; True: all L - 1 steps
+      inlined: fewer launches per step on a GPU, a longer compile).  The
+      result does not depend on it.
+    prefix_steps: m of ``Suggestions.prefix_probs`` (clipped to L): the
+      probability that a suggestion's first m actions come true.
+    plane_gather: how a kept branch reads its parent's planes and transition
+      rows: ``"auto"`` (the fastest measured on the backend that runs it,
+      ``beam.default_plane_gather``: "take" on a CPU, "onehot" elsewhere),
+      ``"take"``, ``"onehot"`` or ``"pallas"`` (``fused.step_planes``: a
+      step's plane work in one Pallas kernel; Triton on a GPU, Pallas'
+      interpreter elsewhere, which is slow).  A compile option, like
+      ``unroll``: the same suggestions up to float rounding.
+  """
+  k: int = 5
+  eps: float = 0.1
+  beam_per_state: int | None = None
+  fg_threshold: float = FG_THRESHOLD
+  fork_at: str = "centroid"
+  stop_at: int | None = None
+  unroll: int | bool = 1
+  prefix_steps: int = PREFIX_STEPS
+  plane_gather: str = "auto"
+
+  def __post_init__(self):
+    def bad(name, want):
+      raise ValueError(f"DecodeConfig.{name} must be {want}, got {getattr(self, name)!r}")
+    if not _is_int(self.k) or self.k < 1:
+      bad("k", "an int >= 1")
+    if self.beam_per_state is not None and (not _is_int(self.beam_per_state) or self.beam_per_state < 1):
+      bad("beam_per_state", "None or an int >= 1")
+    for name in ("eps", "fg_threshold"):
+      value = getattr(self, name)
+      try:   # a number or a concrete 0-d array; not a tracer (a jitted caller passes eps apart)
+        finite = not isinstance(value, bool) and math.isfinite(float(value))
+      except Exception:  # noqa: BLE001 (a tracer raises JAX's own error type)
+        finite = False
+      if not finite:
+        bad(name, "a finite number")
+    if self.fork_at not in FORK_AT:
+      bad("fork_at", "one of " + ", ".join(FORK_AT))
+    if self.stop_at is not None and (not _is_int(self.stop_at) or not 0 <= self.stop_at < NUM_ACTIONS):
+      bad("stop_at", f"None or an action index 0..{NUM_ACTIONS - 1}")
+    if not isinstance(self.unroll, (int, bool)) or (not isinstance(self.unroll, bool) and self.unroll < 1):
+      bad("unroll", "an int >= 1 or a bool")
+    if not _is_int(self.prefix_steps) or self.prefix_steps < 1:
+      bad("prefix_steps", "an int >= 1")
+    if self.plane_gather not in ("auto",) + PLANE_GATHERS:
+      bad("plane_gather", "one of auto, " + ", ".join(PLANE_GATHERS))
+    # Python ints and floats: equal configs hash equal whatever types the caller passed.
+    for name in ("k", "beam_per_state", "stop_at", "prefix_steps"):
+      if getattr(self, name) is not None:
+        object.__setattr__(self, name, int(getattr(self, name)))
+    for name in ("eps", "fg_threshold"):
+      object.__setattr__(self, name, float(getattr(self, name)))
+
+  @classmethod
+  def of(cls, config: "DecodeConfig | None" = None, **options) -> "DecodeConfig":
+    """``config`` (default: the defaults) with ``options`` replaced; an unknown option is a TypeError."""
+    config = cls() if config is None else config
+    if not isinstance(config, cls):
+      raise TypeError(f"config must be a DecodeConfig, got {type(config).__name__}")
+    unknown = sorted(set(options) - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+      raise TypeError(f"unknown decoder option(s) {', '.join(unknown)}; DecodeConfig has "
+                      + ", ".join(f.name for f in dataclasses.fields(cls)))
+    return dataclasses.replace(config, **options) if options else config
 
 
 @struct.dataclass

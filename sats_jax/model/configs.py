@@ -30,7 +30,7 @@ result)::
 overrides name fields of either (``image_size=(64, 64)``, ``batch_size=8``).
 ``Config.to_dict`` / ``config_from_dict`` are the JSON saved beside checkpoints;
 ``incompatible_fields`` says which architecture fields two model configs differ in
-(the compute ``dtype`` is not one: params are float32 either way).
+(the compute options ``dtype`` and ``vector_matmul_rows`` are not: params are float32 either way).
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ from typing import Any
 from sats_jax.actions import NUM_ACSS, NUM_ACTIONS
 
 DTYPES = ("float32", "bfloat16")
+COMPUTE_OPTIONS = ("dtype", "vector_matmul_rows")   # ModelConfig fields that change how, not what, it computes
 POOLINGS = 3  # conv + 2x2/2 max-pool layers: H and W must be multiples of 2**3
 
 
@@ -60,6 +61,10 @@ class ModelConfig:
     lstm_layers: stacked LSTM cells.
     lstm_features: units of each cell.
     dtype: compute dtype, ``float32`` or ``bfloat16``; params are float32.
+    vector_matmul_rows: how an LSTM cell multiplies a single vector by its
+      kernel (``network.vector_matmul``): None, 2 rows in a 16-bit dtype and
+      the vector alone otherwise; n >= 1, as n equal rows.  Like ``dtype``, a
+      compute option, not part of the architecture.
   """
   image_size: tuple[int, int] = (64, 64)
   c: int = 10
@@ -71,6 +76,7 @@ class ModelConfig:
   lstm_layers: int = 4
   lstm_features: int = 512
   dtype: str = "float32"
+  vector_matmul_rows: int | None = None
 
   @property
   def num_actions(self) -> int:
@@ -93,6 +99,9 @@ class ModelConfig:
         raise ValueError(f"model config {name} must be a positive int, got {value!r}")
     if self.dtype not in DTYPES:
       raise ValueError(f"model config dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+    rows = self.vector_matmul_rows
+    if rows is not None and (not isinstance(rows, int) or isinstance(rows, bool) or rows < 1):
+      raise ValueError(f"model config vector_matmul_rows must be None or a positive int, got {rows!r}")
     return self
 
 
@@ -255,10 +264,10 @@ def config_from_dict(d: dict[str, Any]) -> Config:
 
 
 def incompatible_fields(a: ModelConfig, b: ModelConfig) -> list[str]:
-  """Architecture fields in which ``a`` and ``b`` differ, as ``name: a vs b`` (dtype excluded)."""
+  """Architecture fields in which ``a`` and ``b`` differ, as ``name: a vs b`` (compute options excluded)."""
   out = []
   for f in dataclasses.fields(ModelConfig):
-    if f.name == "dtype":
+    if f.name in COMPUTE_OPTIONS:
       continue
     va, vb = _plain(getattr(a, f.name)), _plain(getattr(b, f.name))
     if va != vb:

@@ -109,23 +109,23 @@ class Encoder(nn.Module):
     return jnp.tanh(nn.Dense(cfg.visual_features, dtype=dtype, name="mlp_out")(x))
 
 
-# Rows a single vector's matmul in FusedLSTMCell is computed with (the vector repeated; row 0 kept).
-# XLA's GPU compiler rewrites a vector x matrix product under 10M multiplies (each LSTM cell's
-# [1024] x [1024, 2048] at one robot) into a broadcast multiply and a reduce, which it emitted as
-# two kernels with the [1024, 2048] product written out between them (an H100 profile: 6 us per
-# cell step, 80 per prediction).  Two rows keep it a GEMM, which made one robot's step faster in
-# bfloat16 on an H100 and slower in float32 (benchmarks/results/decoder_e2e_nvidia_h100_80gb_hbm3.json:
-# ``bfloat16/unroll_5_cast_slots`` against ``..._rows1``).  None (the default): 2 for
-# 16-bit compute dtypes, 1 otherwise; an int forces that many rows (1: the vector alone).
-# The network is written for one example, so a vmapped call (training, evaluation, step_batch)
-# sees 1-D rows too and computes [B, 2, D] x [D, N]: twice the LSTM matmuls' FLOPs, about 0.1 %
-# of the paper network's, and where B rows make a GEMM already the second row buys nothing.
-VECTOR_MATMUL_ROWS: int | None = None
+def vector_matmul(x: jax.Array, kernel: jax.Array, rows: int | None = None) -> jax.Array:
+  """``x @ kernel``; a 1-D ``x`` goes through as ``rows`` equal rows (row 0 kept).
 
-
-def vector_matmul(x: jax.Array, kernel: jax.Array) -> jax.Array:
-  """``x @ kernel``; a 1-D ``x`` goes through as ``VECTOR_MATMUL_ROWS`` equal rows (read at trace time)."""
-  rows = VECTOR_MATMUL_ROWS
+  XLA's GPU compiler rewrites a vector x matrix product under 10M multiplies
+  (each LSTM cell's [1024] x [1024, 2048] at one robot) into a broadcast
+  multiply and a reduce, which it emitted as two kernels with the [1024, 2048]
+  product written out between them (an H100 profile: 6 us per cell step, 80
+  per prediction).  Two rows keep it a GEMM, which made one robot's step
+  faster in bfloat16 on an H100 and slower in float32
+  (``benchmarks/results/decoder_e2e_nvidia_h100_80gb_hbm3.json``:
+  ``bfloat16/unroll_5_cast_slots`` against ``..._rows1``).  ``rows=None``
+  (``ModelConfig.vector_matmul_rows``' default): 2 for 16-bit compute dtypes,
+  1 otherwise; an int forces that many rows (1: the vector alone).  The
+  network is written for one example, so a vmapped call (training,
+  evaluation, step_batch) sees 1-D rows too and computes [B, 2, D] x [D, N]:
+  twice the LSTM matmuls' FLOPs, about 0.1 % of the paper network's.
+  """
   if rows is None:
     rows = 2 if jnp.dtype(jnp.result_type(x, kernel)).itemsize == 2 else 1
   if x.ndim != 1 or rows <= 1:
@@ -149,6 +149,7 @@ class FusedLSTMCell(nn.Module):
   features: int
   dtype: Any = None
   param_dtype: Any = jnp.float32
+  matmul_rows: int | None = None   # vector_matmul's rows (ModelConfig.vector_matmul_rows)
 
   @nn.compact
   def __call__(self, carry, inputs):
@@ -159,7 +160,7 @@ class FusedLSTMCell(nn.Module):
       kernel, bias = pack_lstm_kernels(self._gate_params(inputs, h))
     x = jnp.concatenate([inputs.astype(jnp.result_type(inputs, h)), h.astype(jnp.result_type(inputs, h))], axis=-1)
     x, kernel, bias = promote_dtype(x, kernel, bias, dtype=self.dtype)
-    i, f, g, o = jnp.split(vector_matmul(x, kernel) + bias, 4, axis=-1)
+    i, f, g, o = jnp.split(vector_matmul(x, kernel, self.matmul_rows) + bias, 4, axis=-1)
     new_c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
     new_h = jax.nn.sigmoid(o) * jnp.tanh(new_c)
     return (new_c, new_h), new_h
@@ -262,7 +263,8 @@ class Recurrent(nn.Module):
 
   def setup(self):
     cfg, dtype = self.config, compute_dtype(self.config)
-    self.cells = [FusedLSTMCell(cfg.lstm_features, dtype=dtype, param_dtype=jnp.float32)
+    self.cells = [FusedLSTMCell(cfg.lstm_features, dtype=dtype, param_dtype=jnp.float32,
+                                matmul_rows=cfg.vector_matmul_rows)
                   for _ in range(cfg.lstm_layers)]
     self.action_head = nn.Dense(cfg.num_actions, dtype=dtype)
 
