@@ -1,7 +1,7 @@
 """Where the device time of a jitted call goes: a JAX profiler trace, summed per kernel / XLA op.
 
-For the targets still open, what bounds them: the batched decoder (issue #5's
-10,000 robots/s) and the gm physics step (issue #2's 5M steps/s).  Each target
+For the targets still open, what bounds them: the batched decoder (its target:
+10,000 robots/s) and the gm physics step (its target: 5M steps/s).  Each target
 is compiled and warmed up, then ``--calls`` calls run under
 ``jax.profiler.trace``; the trace's device planes (``/device:GPU:0``, or the
 host's XLA thread pool on a CPU) are read back with ``jax.profiler.ProfileData``
@@ -58,7 +58,7 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gat
 
 
 def _e2e_target(quick: bool, dtype: str, fast: bool = False):
-  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode): issue #5's 2 ms.
+  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode); its target: 2 ms on one H100.
 
   ``fast``: params cast once to the compute dtype and ``window="slots"`` (no cond).
   """

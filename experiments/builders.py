@@ -1,4 +1,4 @@
-"""Wall Builder and Pyramid Builder (paper IV-F, IV-G, Figs. 16-17; issue #7): whole structures, assisted.
+"""Wall Builder and Pyramid Builder (paper IV-F, IV-G, Figs. 16-17): whole structures, assisted.
 
   python experiments/builders.py              # the bundled wb and pb models (sats_jax/assets/{wb,pb}_small)
   python experiments/builders.py --quick                              # untrained tiny models: plumbing only

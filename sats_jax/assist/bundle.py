@@ -95,10 +95,9 @@ def load_bundle(path=BUNDLED):
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
   from sats_jax.model import checkpoints as ckpt  # pylint: disable=g-import-not-at-top
   try:
-    config, params, info = ckpt.load_bundle_params(path)
+    return P.predictor_from_bundle(path)
   except ckpt.CheckpointError as e:
     raise BundleError(str(e)) from e
-  return P.ModelPredictor(params, config.model, min_context=int(info.get("min_context", config.train.min_context)))
 
 
 def bundled_for(dataset: str) -> Path | None:

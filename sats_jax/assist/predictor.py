@@ -184,6 +184,18 @@ def _jitted_forward(model_config) -> _Forward:
   return _Forward(model_config)
 
 
+def predictor_from_bundle(path) -> ModelPredictor:
+  """A ``ModelPredictor`` from a model bundle folder (``sats_jax.assist.bundle`` writes them).
+
+  Raises:
+    sats_jax.model.checkpoints.CheckpointError: a missing file, a checksum mismatch, or params that do
+      not fit the config (``bundle.load_bundle`` raises it as a ``BundleError``).
+  """
+  from sats_jax.model import checkpoints as ckpt  # pylint: disable=g-import-not-at-top
+  config, params, info = ckpt.load_bundle_params(path)
+  return ModelPredictor(params, config.model, min_context=int(info.get("min_context", config.train.min_context)))
+
+
 def load_predictor(checkpoint_dir, step: int | None = None) -> ModelPredictor:
   """Restores a ``ModelPredictor`` from what ``sats train`` left in its workdir.
 
@@ -200,11 +212,10 @@ def load_predictor(checkpoint_dir, step: int | None = None) -> ModelPredictor:
     FileNotFoundError: no config or no checkpoint there (the message says what to pass).
     ValueError: a config or checkpoint this version cannot read.
   """
-  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.model import checkpoints as ckpt  # pylint: disable=g-import-not-at-top
   from sats_jax.model import train  # pylint: disable=g-import-not-at-top
-  if bundle.is_bundle(checkpoint_dir) and step is None:
-    return bundle.load_bundle(checkpoint_dir)
+  if ckpt.is_bundle(checkpoint_dir) and step is None:
+    return predictor_from_bundle(checkpoint_dir)
   config, state = ckpt.load_workdir_state(checkpoint_dir, step,
                                           lambda config: train.abstract_state(config, train.make_mesh()))
   return ModelPredictor(state.params, config.model, min_context=config.train.min_context)
