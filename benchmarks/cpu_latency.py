@@ -60,6 +60,27 @@ def rendered_task(image_size: int, steps: int):
   return np.stack(frames), np.stack(segs), np.asarray(script[:steps], np.int32)
 
 
+def copy_bandwidth_gb_s(megabytes: int = 256, repeats: int = 5) -> float:
+  """This host's memory bandwidth as one large NumPy copy sees it (read + write), best of ``repeats``."""
+  src = np.ones(megabytes * 2**20 // 8)
+  dst = np.empty_like(src)
+  best = min(_seconds(lambda: np.copyto(dst, src)) for _ in range(repeats))
+  return 2 * src.nbytes / best / 1e9
+
+
+def _seconds(fn) -> float:
+  t0 = time.perf_counter()
+  fn()
+  return time.perf_counter() - t0
+
+
+def decode_traffic_bytes(height: int, width: int, length: int, entries: int, states: int = 10) -> int:
+  """The least a decode must move: each of the L - 1 steps reads its transitions and the three parent
+  planes and writes the three child planes and the trace's image (float32)."""
+  plane = height * width * entries * 4
+  return (length - 1) * (height * width * states * states * 4 + 3 * plane + 4 * plane)
+
+
 def percentiles(times_s) -> tuple[float, float]:
   ms = np.asarray(times_s) * 1e3
   return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
@@ -113,6 +134,11 @@ def main(argv=None) -> int:
   by_gather = {g: percentiles(timed_calls(lambda g=g: jax.block_until_ready(dec.decode_batch(
       prediction.transitions, prediction.init_states, rules, plane_gather=g))))[0] for g in ("take", "onehot")}
 
+  model_times = timed_calls(lambda: jax.block_until_ready(
+      predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])))
+  bandwidth = copy_bandwidth_gb_s()
+  traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
+
   stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1)
   for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
     stream.step(frames[t], int(actions[t]), segs[t])
@@ -130,7 +156,10 @@ def main(argv=None) -> int:
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(),
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
+      "model_p50_ms": percentiles(model_times)[0],
       "plane_gather": dec.default_plane_gather(),
+      "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
+      "decode_bandwidth_bound_ms": traffic / (bandwidth * 1e9) * 1e3,
       **{f"decode_{g}_p50_ms": v for g, v in by_gather.items()},
       "first_call_s_incl_compile": compile_s, "target_p50_ms": TARGET_P50_MS,
       "meets_target": min(p50, s50) <= TARGET_P50_MS,
@@ -139,10 +168,15 @@ def main(argv=None) -> int:
                 "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded",
                 "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
                                  "default on this backend)",
-                "decode_take_p50_ms": "the same with plane_gather='take' (decode_onehot_p50_ms: 'onehot')"},
+                "decode_take_p50_ms": "the same with plane_gather='take' (decode_onehot_p50_ms: 'onehot')",
+                "model_p50_ms": "predictor.predict alone (the network on the window and transition_probs)",
+                "decode_bandwidth_bound_ms": "decode_traffic_mb (decode_traffic_bytes: the transitions and "
+                                             "planes each step must read and write) at host_copy_gb_s (one "
+                                             "large NumPy copy): the decode's memory bound on this host"},
   }
   print(f"{size}x{size} on {os.cpu_count()} CPUs: assistant p50 {p50:.1f} ms (p99 {p99:.1f}), "
-        f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), decode alone {d50:.1f} ms ("
+        f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), model alone {record['model_p50_ms']:.1f} ms, "
+        f"decode alone {d50:.1f} ms (bound {record['decode_bandwidth_bound_ms']:.1f} ms at {bandwidth:.1f} GB/s; "
         f"{', '.join(f'{g} {v:.1f}' for g, v in by_gather.items())}); target {TARGET_P50_MS:.0f} ms")
   if args.out or not args.quick:
     common.write_results(args.out or "benchmarks/results/cpu_latency.json", record)

@@ -160,8 +160,7 @@ BENCHMARKS = tuple(
             lambda d: f"{d['jax_p50_ms']:.2f} ms vs {d['reference_p50_ms']:,.0f} ms ({d['speedup_p50']:.0f}×)",
             "bash benchmarks/gpu_suite.sh decoder"),
         Row("decoder batched, 1,024 robots, robots/s (target ≥ 10,000)", B + f"decoder_speed_{device}.json",
-            lambda d: ", ".join(f"`{g}` {_k(d.get(f'robots_per_s_1024{s}'))}" for g, s in
-                                (("take", ""), ("onehot", "_onehot"), ("along", "_along"), ("select", "_select"))
+            lambda d: ", ".join(f"`{g}` {_k(d.get(f'robots_per_s_1024{s}'))}" for g, s in _gathers(d)
                                 if d.get(f"robots_per_s_1024{s}") is not None),
             "bash benchmarks/gpu_suite.sh decoder"),
         Row("end to end, paper network + decode, one robot, p50 (target ≤ 2 ms)", B + f"decoder_e2e_{device}.json",
@@ -191,6 +190,14 @@ BENCHMARKS = tuple(
         "python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 --solvers i4l4p,i2l2p"),
 )
 
+def _gathers(d: dict) -> tuple:
+  """(label, key suffix) of a decoder_speed file's batched rows by plane_gather: the unsuffixed row is the
+  library's default where the file has a ``_take`` row, else (files made when it had none) ``take``."""
+  if "robots_per_s_1024_take" in d:
+    return (("default", ""), ("take", "_take"), ("onehot", "_onehot"), ("pallas", "_pallas"))
+  return (("take", ""), ("onehot", "_onehot"), ("along", "_along"), ("select", "_select"))
+
+
 BOUNDS = """\
 ## What bounds each figure
 
@@ -214,6 +221,15 @@ BOUNDS = """\
   (target `decoder_onehot`) spends {gemm:.1f} of {onehot:.1f} ms per call in its parent-read GEMMs.
   The CPU compiler's counts ([`decoder_cost_cpu.json`](../benchmarks/results/decoder_cost_cpu.json)) take a
   gather's whole operand and overstate the traffic.
+{cpu}"""
+
+CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/results/cpu_latency.json), {size}×{size},
+  {cpus} cores): the network alone takes {model:.0f} ms (its last transposed conv writes L × H × W × 100
+  logits, and `transition_probs` exponentiates each) and the decode {decode:.0f} ms. The decode must move
+  {traffic:.0f} MB ({bound:.1f} ms at the {bandwidth:.0f} GB/s of one large copy), so it runs at
+  {ratio:.0f}× its memory bound: 19 dependent steps of small fused loops each. Its `take` formulation
+  gathers each kept child's three transition columns ({take:.0f} ms); the `onehot` one, the GPU's, sums
+  one-hot products over [H, W, 8, E] ({onehot:.0f} ms).
 """
 
 FINDINGS = """\
@@ -227,6 +243,11 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   propagation for 1,024 robots on an H100, outputs equal: pixel-major `take` 7.77 ms, `onehot` 5.65 ms,
   entry-major 5.70 ms (transitions transposed per step) and 5.74 ms
   (`benchmarks/results/plane_layout_probe_nvidia_h100_80gb_hbm3.json`). `beam.py` keeps its layout.
+- *How should a kept branch read its parent's planes?* Of the four exact ways timed for 1,024 robots on
+  an H100 (the decoder batched row above), `onehot` was the fastest and `take` the fastest on the CPU;
+  `along` (a per-element gather) and `select` (a chain of selects) were removed. `decode.default_plane_gather`
+  picks `take` on a CPU and `onehot` elsewhere; the Pallas kernel (`plane_gather="pallas"`) is timed
+  against them by `bash benchmarks/gpu_suite.sh decoder`.
 - *What made the batched decoder's compile take minutes?* `benchmarks/decoder_compile_probe.py`
   compiled `decode_batch` at each commit of a range: a backtrack that chased parent pointers through an
   unrolled chain of 19 dependent gathers after the loop. Each branch now carries its lineage through the
@@ -349,7 +370,13 @@ def _bounds(root: Path) -> str:
   onehot_line = next(iter(onehot["lines"].values()))
   gemm = sum(k["ms_per_call"] for k in onehot_line["top"] if k["name"].startswith("gemm_fusion"))
   unrolled = speed["variants"]["centroid/unroll_all"]
-  return BOUNDS.format(h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
+  cpu = _load(root / B / "cpu_latency.json") or {}
+  cpu_text = CPU_BOUND.format(
+      size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
+      traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
+      ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"], take=cpu["decode_take_p50_ms"],
+      onehot=cpu["decode_onehot_p50_ms"]) if "decode_bandwidth_bound_ms" in cpu else ""
+  return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
                        e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=unrolled["bytes_accessed"] / 1e6,
                        dec_bound=unrolled["memory_bound_robots_per_s"], gemm=gemm, onehot=onehot_line["ms_per_call"])
