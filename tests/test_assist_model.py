@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import stat
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -72,14 +73,14 @@ def test_sim_robot_is_a_robot(robot):
     real.observe()
 
 
-def test_loop_with_a_restored_model_counts_every_command_once(checkpoint, robot):
+def test_loop_with_a_restored_model_counts_every_command_once(checkpoint, robot, monkeypatch):
   predictor = PR.load_predictor(checkpoint)
   assert (predictor.context, predictor.horizon, predictor.image_size) == (3, 4, (16, 16))
   assistant = AS.Assistant([robot], predictor, eager=True)
   tasks = O.mission_tasks("gm", 2, seed=3)
-  traces = predictor.traces
-  result = M.run_mission(assistant, O.SimulatedOperator(O.operator_config("visual", match_steps=1)), [tasks])
-  assert predictor.traces - traces <= 1                 # at most one trace (the first) for the whole mission
+  with monkeypatch.context() as patch:   # one trace (the first) for the whole mission: a second one fails
+    patch.setattr(predictor._forward, "_jitted", jax.jit(chex.assert_max_traces(predictor._forward.fn, n=1)))
+    result = M.run_mission(assistant, O.SimulatedOperator(O.operator_config("visual", match_steps=1)), [tasks])
   executed = len(assistant.events)
   assert result.manual.sum() + result.autonomous.sum() == executed
   assert executed == sum(len(t.actions) for t in tasks) + result.wrong_autonomous + result.undo_commands

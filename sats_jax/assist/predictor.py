@@ -145,11 +145,6 @@ class ModelPredictor:
     self.params = params
     self._forward = _jitted_forward(model_config)
 
-  @property
-  def traces(self) -> int:
-    """How many times the forward pass of this architecture was traced in this process."""
-    return self._forward.traces
-
   def predict(self, frames, actions, segs) -> Prediction:
     """See ``Predictor.predict``; inputs may be NumPy (copied to the device once)."""
     check_window_shapes(self, frames, actions, segs)
@@ -162,17 +157,16 @@ class _Forward:
 
   def __init__(self, model_config):
     from sats_jax.model import network  # pylint: disable=g-import-not-at-top
-    self.traces = 0
     model = network.SatsNetwork(model_config)
 
     def forward(params, frames, actions, segs):
-      self.traces += 1   # a Python side effect: runs once per trace, not per call
       action_logits, transition_logits = jax.vmap(model.apply, in_axes=(None, 0, 0))(
           {"params": params}, frames, actions)
       return Prediction(action_probs=jax.nn.softmax(action_logits.astype(jnp.float32), axis=-1),
                         transitions=network.transition_probs(transition_logits),
                         init_states=init_states_from(segs, actions[:, -1]))
 
+    self.fn = forward   # unjitted: tests count its traces (chex.assert_max_traces)
     self._jitted = jax.jit(forward)
 
   def __call__(self, *args):
