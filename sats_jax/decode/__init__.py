@@ -52,9 +52,10 @@ H, W, S, S]`` and the current per-pixel state ``init_states [H, W, S]`` into the
    are invalid: ``valid`` False, ``probs`` 0, ``actions`` -1, zero images and
    waypoints.
 
-``decode`` (jitted, one robot; vmap it or call ``decode_batch``) and
-``decode_reference`` (NumPy + OpenCV) take the same arguments and return the
-same ``Suggestions``.  ``render_suggestions`` draws them as the paper's Fig. 9.
+``decode`` (jitted, one robot; vmap it or call ``decode_batch``) takes the
+options as one frozen ``DecodeConfig`` (or its fields as keywords), and
+``decode_reference`` (NumPy + OpenCV) the same fields as keywords; both return
+the same ``Suggestions``.  ``render_suggestions`` draws them as the paper's Fig. 9.
 """
 
 from sats_jax.decode.suggestions import FG_THRESHOLD, INVALID_ACTION, Suggestions  # noqa: F401
