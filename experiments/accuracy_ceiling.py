@@ -1,4 +1,4 @@
-"""The Bayes ceiling of the future-action accuracy on a dataset's generator (issue #4's 95 % target).
+"""The Bayes ceiling of the future-action accuracy on a dataset's generator, and the target set against it.
 
   python experiments/accuracy_ceiling.py --dataset gm                 # paper size: 100 instances per type
   python experiments/accuracy_ceiling.py --dataset real --instances 50
@@ -36,7 +36,9 @@ from sats_jax.data import ceiling as CL  # noqa: E402
 from sats_jax.data import sequences as Q  # noqa: E402
 from sats_jax.data import windows as W  # noqa: E402
 
-TARGET = 0.95  # issue #4
+# The trained networks' target: this fraction of the upper bound (on gm, 0.81 for experiments/train_gm_paper.py).
+# The paper's "~95 %" is its command automation rate, not this accuracy, which no predictor reaches on gm.
+TARGET_FRACTION = 0.97
 PAPER_INSTANCES = {"real": 50, "gm": 100, "wb": 15, "pb": 15}   # = generate.PAPER_INSTANCES
 INFO = {
     "type_past": ("type + whole past (current subsequence, its elapsed steps, earlier lengths)", "upper bound"),
@@ -66,11 +68,12 @@ def markdown(r: dict) -> str:
       f"c={r['context']}, L={r['future']}, {len(r['types'])} types, run lengths max(1, round(N(mu, sigma))) "
       f"(sequences.sample_instance, rails rejection included). Exact expectation over the generator: "
       f"{ex['windows_per_episode']:.2f} windows and {ex['valid_steps_per_episode']:.1f} valid future steps per "
-      f"episode, weighted as `sats_jax.model.evaluate` does. Target (issue #4): {TARGET:.2f}.", "",
+      f"episode, weighted as `sats_jax.model.evaluate` does. Target: {r['target']:.3f}, "
+      f"{TARGET_FRACTION:.0%} of the upper bound.", "",
       f"**Upper bound (type + whole past): {r['oracle_upper_bound_accuracy']:.4f}; achievable (background + "
       f"last c actions): {r['achievable_lower_bound_accuracy']:.4f}.** "
-      + ("The 95 % target is above the upper bound: no predictor can reach it on this metric."
-         if r["oracle_upper_bound_accuracy"] < TARGET else "The 95 % target is below the upper bound.")
+      + ("A 95 % accuracy (the paper's figure is its CAR) is above the upper bound: no predictor reaches it "
+         "on this metric." if r["oracle_upper_bound_accuracy"] < 0.95 else "A 95 % accuracy is below the upper bound.")
       + (" Run lengths are exact here (builders): only the slot and the path order are unknown, so a model that "
          "reads the built state and the carriage position from the frames can be perfect (`perception`); "
          "from the actions alone it cannot (`background_last_c`)." if r["fixed_lengths"] else ""), "",
@@ -138,7 +141,8 @@ def main(argv=None) -> int:
       "samples": args.samples,
       "types": list(ceiling.type_names),
       "fixed_lengths": all(t.lengths is not None for t in types),
-      "target": TARGET,
+      "target": TARGET_FRACTION * ceiling.accuracy("type_past"),
+      "target_rule": f"{TARGET_FRACTION:.0%} of oracle_upper_bound_accuracy",
       "oracle_upper_bound_accuracy": ceiling.accuracy("type_past"),
       "per_step": ceiling.per_step("type_past"),
       "achievable_lower_bound_accuracy": ceiling.accuracy("background_last_c"),
