@@ -139,10 +139,14 @@ def main(argv=None) -> int:
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
-  stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1)
-  for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
-    stream.step(frames[t], int(actions[t]), segs[t])
-  stream_times = timed_calls(lambda: jax.block_until_ready(stream.step(frames[c], int(actions[c]), segs[c])))
+  def stream_times_of(unroll=None):
+    stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1, unroll=unroll)
+    for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
+      stream.step(frames[t], int(actions[t]), segs[t])
+    return timed_calls(lambda: jax.block_until_ready(stream.step(frames[c], int(actions[c]), segs[c])))
+
+  stream_times = stream_times_of()   # the default, streaming.default_stream_unroll()
+  by_unroll = {u: percentiles(stream_times_of(u))[0] for u in (1, 5)}
 
   p50, p99 = percentiles(assistant_times)
   s50, s99 = percentiles(stream_times)
@@ -157,6 +161,8 @@ def main(argv=None) -> int:
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
       "model_p50_ms": percentiles(model_times)[0],
+      "stream_unroll": streaming.default_stream_unroll(),
+      "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},
       "plane_gather": dec.default_plane_gather(),
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
       "decode_bandwidth_bound_ms": traffic / (bandwidth * 1e9) * 1e3,
@@ -165,7 +171,8 @@ def main(argv=None) -> int:
       "meets_target": min(p50, s50) <= TARGET_P50_MS,
       "paths": {"p50_ms": "the assistant's call: predictor.predict on the c-frame window + decode_batch "
                           "(k 5, fork at the segment, stop at D)",
-                "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded",
+                "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded (its "
+                                 "default unroll, stream_unroll; stream_unroll_p50_ms: with unroll 1 and 5)",
                 "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
                                  "default on this backend)",
                 "decode_take_p50_ms": "the same with plane_gather='take' (decode_onehot_p50_ms: 'onehot')",

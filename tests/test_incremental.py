@@ -255,6 +255,9 @@ def test_robot_stream_suggests_what_step_suggests(params):
     assert robot.pushed == len(frames) and int(robot.state.count) == len(frames)
     robot.reset()
     assert robot.pushed == 0 and int(robot.state.count) == 0
+  # The default unroll is the backend's (a compile option: the same suggestions).
+  assert ST.default_stream_unroll("cpu") == 1 and ST.default_stream_unroll("gpu") == 5
+  assert robot._options["slots"].unroll == ST.default_stream_unroll()
 
 
 def test_no_suggestions_before_min_context(params):

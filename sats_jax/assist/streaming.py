@@ -33,8 +33,9 @@ to the model and ``assistant.py`` already imports both.
   fastest way to call it: params cast once (``network.inference_params``) and
   the pushes counted on the host, so each call runs a program without the
   device-side cond (``window="buffer"`` before ``c`` pushes, ``"slots"``
-  after), with the scans unrolled by 5.  What it runs after ``c`` pushes in
-  bfloat16 is ``decoder_speed.py``'s ``bfloat16/unroll_5_cast_slots``
+  after), with the scans unrolled as fast as measured on the backend
+  (``default_stream_unroll``: 5 on a GPU).  What it runs on a GPU after ``c``
+  pushes in bfloat16 is ``decoder_speed.py``'s ``bfloat16/unroll_5_cast_slots``
   variant, against ``bfloat16/unroll_1`` for ``step`` with float32 params and
   ``window="auto"`` (``benchmarks/results/decoder_e2e_<device>.json``).
 
@@ -308,6 +309,16 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
                      jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
+def default_stream_unroll(backend: str | None = None) -> int:
+  """``RobotStream``'s scan unroll on ``backend`` (default: JAX's): the fastest measured there.
+
+  On an H100 in bfloat16, of the unrolls 1, 2, 4, 5, 10 and all, 4 and 5 were the fastest and all the
+  slowest (``benchmarks/results/decoder_e2e_<device>.json``); on a 2-core CPU, 64x64, 1 against 5
+  (``benchmarks/cpu_latency.py``'s ``stream_unroll_p50_ms``).
+  """
+  return 1 if (backend or jax.default_backend()) == "cpu" else 5
+
+
 class RobotStream:
   """One robot's stream of predictions: ``step`` with params cast once and the window chosen on the host.
 
@@ -321,13 +332,14 @@ class RobotStream:
     params: the network's params (float32; cast here once to the compute dtype).
     config: the network's ``ModelConfig``.
     k, eps, beam_per_state, min_context, unroll, decode_unroll, plane_gather, decode_config: as for ``step``;
-      ``unroll`` defaults to 5 here: of the unrolls timed on an H100 in bfloat16 (1, 2, 4, 5, 10, all), 4
-      and 5 were the fastest, and all the slowest.
+      ``unroll`` defaults to ``default_stream_unroll()``, the fastest measured on the backend.
   """
 
   def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-               min_context: int | None = None, unroll: int | bool = 5, decode_unroll: int | bool | None = None,
-               plane_gather: str = "auto", decode_config: dec.DecodeConfig | None = None):
+               min_context: int | None = None, unroll: int | bool | None = None,
+               decode_unroll: int | bool | None = None, plane_gather: str = "auto",
+               decode_config: dec.DecodeConfig | None = None):
+    unroll = default_stream_unroll() if unroll is None else unroll
     self.config = config
     self.params = network.inference_params(params, config)
     options, self._eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
