@@ -180,6 +180,14 @@ BENCHMARKS = tuple(
         lambda d: (f"{d['p50_ms']:.0f} / {d['stream_p50_ms']:.0f} ms at {d['image_size']}×{d['image_size']} "
                    f"({d['checkpoint']}; decode alone {d['decode_p50_ms']:.0f} ms)"),
         "python benchmarks/cpu_latency.py"),
+    Row("`sats demo`, 3 tasks, first run (empty compilation cache), 2 cores: wall time (target ≤ 5 min)",
+        B + "demo_time.json",
+        lambda d: f"{d['wall_s']:.0f} s at {d['image_size'][0]}×{d['image_size'][1]} ({d['model']})",
+        "python benchmarks/demo_time.py"),
+    Row("the same on a model of the 64×64 `operator` architecture", B + "demo_time_operator64.json",
+        lambda d: f"{d['wall_s']:.0f} s at {d['image_size'][0]}×{d['image_size'][1]}",
+        "python benchmarks/demo_time.py --checkpoint out/bundle_operator64_untrained "
+        "--out benchmarks/results/demo_time_operator64.json"),
     Row("cheaper solver settings on the CPU: MJX `i2l2p` vs `i4l4p` steps/s", B + "world_solvers_cpu.json",
         lambda d: " vs ".join(_k(next(r["physics_steps_per_s"] for r in d["physics"] if r["solver"] == s))
                               for s in ("i2l2p", "i4l4p")),
