@@ -81,7 +81,7 @@ def run_dataset(name: str, checkpoint: str, args) -> dict:
   timings = {}
   if args.fit:
     t0 = time.perf_counter()
-    calibration = CAL.fit_calibration(predictor, name, args.fit_episodes, seed=args.fit_seed, k=args.k,
+    calibration = E.fit_calibration(predictor, name, args.fit_episodes, seed=args.fit_seed, k=args.k,
                                       params_sha256=CAL.params_sha256(checkpoint))
     CAL.save_calibration(checkpoint, calibration, common.header(args.quick))
     timings["fit_s"] = time.perf_counter() - t0
@@ -91,7 +91,7 @@ def run_dataset(name: str, checkpoint: str, args) -> dict:
   if calibration is None:
     raise SystemExit(f"calibration.py: error: {checkpoint} has no {name} calibration: run with --fit")
   t0 = time.perf_counter()
-  record = CAL.evaluate_calibration(predictor, calibration, name, args.episodes, args.seed, k=args.k,
+  record = E.evaluate_calibration(predictor, calibration, name, args.episodes, args.seed, k=args.k,
                                     levels=args.levels)
   timings["evaluate_s"] = time.perf_counter() - t0
   for event in CAL.EVENTS:

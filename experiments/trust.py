@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     if args.quick:
       datasets, thetas, args.episodes = ["gm"], [0.0, 0.5, 1.0], 2
       copy = CR.quick_copy(scratch.name)
-      CAL.save_calibration(copy, CAL.fit_calibration(P.load_predictor(copy), "gm", 3,
+      CAL.save_calibration(copy, E.fit_calibration(P.load_predictor(copy), "gm", 3,
                                                      params_sha256=CAL.params_sha256(copy)))
       checkpoints = {"gm": copy}
     else:

@@ -18,6 +18,7 @@ from sats_jax.actions import ACTION_INDEX, NUM_ACTIONS
 from sats_jax.assist import assistant as AS
 from sats_jax.assist import bundle as BU
 from sats_jax.assist import calibration as CAL
+from sats_jax.assist import evaluate as E
 from sats_jax.assist import operators as O
 from test_assist import FakeRobot, RowsPredictor
 
@@ -107,15 +108,15 @@ def test_fitted_on_training_seeds_only(monkeypatch):
     return synthetic_looks(np.random.default_rng(seed), 200), {"fork_at": "segment", "stop_at_drop": True,
                                                                "operator": {"name": "visual"}}
 
-  monkeypatch.setattr(CAL, "collect_looks", fake_collect)
+  monkeypatch.setattr(E, "collect_looks", fake_collect)
   with pytest.raises(ValueError, match="training seeds only"):
-    CAL.fit_calibration(None, "gm", 3, seed=0)
-  calibration = CAL.fit_calibration(None, "gm", 3, seed=CAL.TRAINING_SEED_BASE + 4)
+    E.fit_calibration(None, "gm", 3, seed=0)
+  calibration = E.fit_calibration(None, "gm", 3, seed=CAL.TRAINING_SEED_BASE + 4)
   assert seen == [CAL.TRAINING_SEED_BASE + 4] and calibration.seeds == (CAL.TRAINING_SEED_BASE + 4,)
   for seed in (CAL.TRAINING_SEED_BASE + 4, CAL.TRAINING_SEED_BASE + 99):
     with pytest.raises(ValueError, match="training seed"):
-      CAL.evaluate_calibration(None, calibration, "gm", 3, seed)
-  record = CAL.evaluate_calibration(None, calibration, "gm", 3, 7)
+      E.evaluate_calibration(None, calibration, "gm", 3, seed)
+  record = E.evaluate_calibration(None, calibration, "gm", 3, 7)
   assert seen[-1] == 7 and set(record["events"]) == set(CAL.EVENTS)
   for event in CAL.EVENTS:
     assert {"ece_raw", "ece", "brier_raw", "brier", "sharpness", "n"} <= set(record["events"][event])

@@ -6,10 +6,6 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "sats_jax"
-# The one cycle left: the assistant shows calibrated probabilities (calibration), and calibration's
-# fitting runs simulated missions (evaluate -> assistant, mission), imported inside the functions.
-KNOWN = [{"sats_jax.assist.assistant", "sats_jax.assist.calibration", "sats_jax.assist.evaluate",
-          "sats_jax.assist.mission"}]
 
 
 def import_graph(root: Path = PACKAGE) -> dict[str, set[str]]:
@@ -71,4 +67,5 @@ def test_no_import_cycles():
   graph = import_graph()
   assert "sats_jax.assist.predictor" in graph["sats_jax.assist.bundle"]   # bundle -> predictor, one way
   assert "sats_jax.assist.bundle" not in graph["sats_jax.assist.predictor"]
-  assert [c for c in cycles(graph) if c not in KNOWN] == []
+  assert "sats_jax.assist.evaluate" not in graph["sats_jax.assist.calibration"]   # missions -> calibration
+  assert cycles(graph) == []

@@ -19,8 +19,8 @@ the score (scikit-learn's ``IsotonicRegression``), kept as knots and read
 back by linear interpolation.  The map is nondecreasing in p, so it keeps
 the decoder's ranking.
 
-The data are looks of simulated missions (``collect_looks``: the ``visual``
-operator's missions, ``evaluate.evaluate_car`` with a hook): every row of
+The data are looks of simulated missions (``evaluate.collect_looks``: the ``visual``
+operator's missions, ``evaluate_car`` with a hook): every row of
 every list it looked at, with the plan it had then.  The map is fitted on
 missions of training seeds only (``TRAINING_SEED_BASE`` and up, never
 those of ``sats evaluate car`` or of a held-out evaluation, which refuses a
@@ -37,7 +37,7 @@ probability >= ``1 - alpha`` on a fresh look.  Where the capped list (k rows)
 misses the truth more often than ``alpha``, no threshold reaches the level:
 ``threshold`` is -inf and the whole capped list is shown.
 
-``evaluate_calibration`` scores a stored calibration on held-out missions:
+``evaluate.evaluate_calibration`` scores a stored calibration on held-out missions:
 ECE (10 bins), Brier score, sharpness, reliability bins, and the coverage and
 list lengths of the conformal lists.
 """
@@ -142,24 +142,8 @@ def looks_from(records: list[tuple]) -> Looks:
   return Looks(**{k: np.asarray(v, np.float64 if k.endswith("raw") else bool) for k, v in rows.items()})
 
 
-def collect_looks(predictor, dataset: str, episodes: int, seed: int, k: int = 5, **car_kwargs) -> tuple[Looks, dict]:
-  """The looks of one simulated mission (``evaluate.evaluate_car``'s, the ``visual`` operator's).
-
-  Returns:
-    ``(Looks, the mission's CAR record)``.
-  """
-  from sats_jax.assist import evaluate as E  # pylint: disable=g-import-not-at-top
-  records = []
-
-  def on_event(event):
-    if event["kind"] == "look":
-      records.append((event["suggestions"], np.asarray(event["plan"])))
-
-  record = E.evaluate_car(predictor, dataset, episodes, seed=seed, on_event=on_event, k=k, **car_kwargs)
-  return looks_from(records), record
-
-
 # --- the map ------------------------------------------------------------------------------------
+
 
 def _features(p, mass) -> np.ndarray:
   return np.stack([np.log(np.maximum(np.asarray(p, np.float64), FLOOR)),
@@ -353,16 +337,6 @@ def check_training_seed(seed: int) -> int:
   return int(seed)
 
 
-def fit_calibration(predictor, dataset: str, episodes: int, seed: int = TRAINING_SEED_BASE, k: int = 5,
-                    params_sha256: str | None = None) -> Calibration:
-  """Runs a training-seed mission and fits its calibration (see the module docstring)."""
-  looks, record = collect_looks(predictor, dataset, episodes, check_training_seed(seed), k=k)
-  info = {"dataset": dataset, "seeds": [int(seed)], "episodes": int(episodes), "k": int(k),
-          "prefix_steps": PREFIX_STEPS, "fork_at": record["fork_at"], "stop_at_drop": record["stop_at_drop"],
-          "operator": record["operator"]["name"], "params_sha256": params_sha256}
-  return fit(looks, dataset, info)
-
-
 # --- stored with the model -----------------------------------------------------------------------
 
 def calibration_path(checkpoint) -> Path:
@@ -451,33 +425,3 @@ def event_report(calibration: Calibration, looks: Looks, event: str, levels=LEVE
       "coverage": {f"{level:g}": coverage_report(calibrated, valid, truth, calibration.threshold(level, event))
                    for level in levels},
   }
-
-
-def evaluate_calibration(predictor, calibration: Calibration, dataset: str, episodes: int, seed: int, k: int = 5,
-                         levels=LEVELS) -> dict:
-  """Scores ``calibration`` on a held-out mission (``seed`` must not be one it was fitted on).
-
-  Returns:
-    A JSON-ready dict: ``events.whole`` and ``events.prefix`` (``event_report``),
-    ``coverage`` (per level: the whole event's list, and the prefix event's
-    where the cap makes the whole one unreachable), and the mission's record.
-  """
-  if seed in calibration.seeds or seed >= TRAINING_SEED_BASE:
-    raise ValueError(f"seed {seed} is a training seed of the calibration (fitted on {list(calibration.seeds)}; "
-                     f"training seeds are >= {TRAINING_SEED_BASE}): a held-out evaluation needs a fresh one")
-  looks, record = collect_looks(predictor, dataset, episodes, seed, k=k)
-  events = {e: event_report(calibration, looks, e, levels) for e in EVENTS}
-  coverage = {}
-  for level in levels:
-    key = f"{level:g}"
-    whole = events["whole"]["coverage"][key]
-    entry = {"level": level, "whole": whole, "event": "whole"}
-    if not whole["reachable"]:
-      entry.update(event="prefix", prefix=events["prefix"]["coverage"][key],
-                   whole_coverage_cap=events["whole"]["coverage_cap"])
-    coverage[key] = entry
-  return {"dataset": dataset, "seed": seed, "episodes": episodes, "k": k, "bins": BINS,
-          "fitted_on": {k_: calibration.info.get(k_) for k_ in ("seeds", "episodes", "looks", "rows")},
-          "events": events, "coverage": coverage,
-          "mission": {k_: record.get(k_)
-                      for k_ in ("car", "looks", "accepted", "manual_commands", "autonomous_commands")}}

@@ -111,13 +111,14 @@ def _cmd_evaluate_calibration(args) -> int:
   from sats_jax import provenance  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import calibration as CAL  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import evaluate as E  # pylint: disable=g-import-not-at-top
   seed = args.seed if args.seed is not None else (CAL.TRAINING_SEED_BASE if args.fit else 0)
   levels = tuple(sorted(set(CAL.LEVELS) | ({args.coverage} if args.coverage is not None else set())))
   try:
     checkpoint, predictor = model_for(args.dataset, args.checkpoint)
     if args.fit:
       CAL.check_training_seed(seed)
-      calibration = CAL.fit_calibration(predictor, args.dataset, args.episodes, seed=seed, k=args.k,
+      calibration = E.fit_calibration(predictor, args.dataset, args.episodes, seed=seed, k=args.k,
                                         params_sha256=CAL.params_sha256(checkpoint))
       path = CAL.save_calibration(checkpoint, calibration, provenance.header())
       print(f"fitted the {args.dataset} calibration on seed {seed} ({calibration.info['looks']} looks, "
@@ -127,7 +128,7 @@ def _cmd_evaluate_calibration(args) -> int:
                 **{k: v for k, v in calibration.to_dict().items() if k != "events"}}
     else:
       calibration = calibration_for(checkpoint, args.dataset, needed="sats evaluate calibration")
-      record = CAL.evaluate_calibration(predictor, calibration, args.dataset, args.episodes, seed, k=args.k,
+      record = E.evaluate_calibration(predictor, calibration, args.dataset, args.episodes, seed, k=args.k,
                                         levels=levels)
       record = {**provenance.header(), "checkpoint": bundle.display_path(checkpoint), **record}
       for event in CAL.EVENTS:

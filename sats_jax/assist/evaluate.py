@@ -14,7 +14,10 @@ score is the future-action accuracy over valid steps.  With a predictor, SATS
 is scored on the same windows: the top suggestion's actions (the decoder's
 most probable future) and the network's per-step argmax.
 
-Both say ``"operators": "simulated"`` where operators are involved: the
+``collect_looks``, ``fit_calibration`` and ``evaluate_calibration`` run the
+missions whose looks ``calibration`` fits its maps on and scores them with.
+
+All say ``"operators": "simulated"`` where operators are involved: the
 numbers depend on ``operators.OperatorConfig``, which is recorded.
 """
 
@@ -24,6 +27,7 @@ import dataclasses
 
 import numpy as np
 
+from sats_jax.assist import calibration as CAL
 from sats_jax.assist import hmm as H
 from sats_jax.assist import metrics
 from sats_jax.assist import mission as M
@@ -218,3 +222,65 @@ def evaluate_hmm(data_dir, context: int = 10, horizon: int = 20, predictor=None,
   out["sats_argmax_accuracy"], per = metrics.future_action_accuracy(np.concatenate(argmax), future, valid)
   out["sats_argmax_accuracy_per_step"] = per.tolist()
   return out
+
+
+# --- calibration (sats_jax.assist.calibration): its data come from simulated missions ------------
+
+def collect_looks(predictor, dataset: str, episodes: int, seed: int, k: int = 5, **car_kwargs) -> tuple[CAL.Looks, dict]:
+  """The looks of one simulated mission (``evaluate_car``'s, the ``visual`` operator's): ``calibration``'s data.
+
+  Returns:
+    ``(Looks, the mission's CAR record)``.
+  """
+  records = []
+
+  def on_event(event):
+    if event["kind"] == "look":
+      records.append((event["suggestions"], np.asarray(event["plan"])))
+
+  record = evaluate_car(predictor, dataset, episodes, seed=seed, on_event=on_event, k=k, **car_kwargs)
+  return CAL.looks_from(records), record
+
+
+
+
+def fit_calibration(predictor, dataset: str, episodes: int, seed: int = CAL.TRAINING_SEED_BASE, k: int = 5,
+                    params_sha256: str | None = None) -> CAL.Calibration:
+  """Runs a training-seed mission and fits its calibration (``sats_jax.assist.calibration``'s docstring)."""
+  looks, record = collect_looks(predictor, dataset, episodes, CAL.check_training_seed(seed), k=k)
+  info = {"dataset": dataset, "seeds": [int(seed)], "episodes": int(episodes), "k": int(k),
+          "prefix_steps": CAL.PREFIX_STEPS, "fork_at": record["fork_at"], "stop_at_drop": record["stop_at_drop"],
+          "operator": record["operator"]["name"], "params_sha256": params_sha256}
+  return CAL.fit(looks, dataset, info)
+
+
+
+
+def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, episodes: int, seed: int, k: int = 5,
+                         levels=CAL.LEVELS) -> dict:
+  """Scores ``calibration`` on a held-out mission (``seed`` must not be one it was fitted on).
+
+  Returns:
+    A JSON-ready dict: ``events.whole`` and ``events.prefix`` (``event_report``),
+    ``coverage`` (per level: the whole event's list, and the prefix event's
+    where the cap makes the whole one unreachable), and the mission's record.
+  """
+  if seed in calibration.seeds or seed >= CAL.TRAINING_SEED_BASE:
+    raise ValueError(f"seed {seed} is a training seed of the calibration (fitted on {list(calibration.seeds)}; "
+                     f"training seeds are >= {CAL.TRAINING_SEED_BASE}): a held-out evaluation needs a fresh one")
+  looks, record = collect_looks(predictor, dataset, episodes, seed, k=k)
+  events = {e: CAL.event_report(calibration, looks, e, levels) for e in CAL.EVENTS}
+  coverage = {}
+  for level in levels:
+    key = f"{level:g}"
+    whole = events["whole"]["coverage"][key]
+    entry = {"level": level, "whole": whole, "event": "whole"}
+    if not whole["reachable"]:
+      entry.update(event="prefix", prefix=events["prefix"]["coverage"][key],
+                   whole_coverage_cap=events["whole"]["coverage_cap"])
+    coverage[key] = entry
+  return {"dataset": dataset, "seed": seed, "episodes": episodes, "k": k, "bins": CAL.BINS,
+          "fitted_on": {k_: calibration.info.get(k_) for k_ in ("seeds", "episodes", "looks", "rows")},
+          "events": events, "coverage": coverage,
+          "mission": {k_: record.get(k_)
+                      for k_ in ("car", "looks", "accepted", "manual_commands", "autonomous_commands")}}
