@@ -71,7 +71,8 @@ def main(argv=None) -> int:
       "cpu_count": os.cpu_count(), "wall_s": wall, "demo_wall_s": mission.get("wall_s"),
       "car": mission.get("car"), "target_s": TARGET_S, "meets_target": wall <= TARGET_S,
       "note": "wall_s: the whole command in a fresh process with an empty compilation cache (interpreter "
-              "start, imports, compiles, mission, video); demo_wall_s: the demo's own clock, from its start to its last file",
+              "start, imports, compiles, mission, video); demo_wall_s: the demo's own clock, from its start "
+              "to its last file",
   }
   print(f"sats demo, {tasks} task(s), {image_size} images, {os.cpu_count()} CPUs: {wall:.1f} s "
         f"(the demo's own clock {record['demo_wall_s']:.1f} s); target {TARGET_S:.0f} s")
