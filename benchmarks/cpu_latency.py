@@ -136,6 +136,9 @@ def main(argv=None) -> int:
 
   model_times = timed_calls(lambda: jax.block_until_ready(
       predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])))
+  window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
+            jax.numpy.asarray(segs[None, c - 1]))
+  model_cost = common.cost_analysis(jax.jit(predictor._forward.fn).lower(predictor.params, *window).compile())
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
@@ -161,6 +164,8 @@ def main(argv=None) -> int:
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
       "model_p50_ms": percentiles(model_times)[0],
+      "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
+      "model_gflop_per_s": model_cost["flops"] / 1e9 / (percentiles(model_times)[0] / 1e3),
       "stream_unroll": streaming.default_stream_unroll(),
       "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},
       "plane_gather": dec.default_plane_gather(),
@@ -177,6 +182,8 @@ def main(argv=None) -> int:
                                  "default on this backend)",
                 "decode_take_p50_ms": "the same with plane_gather='take' (decode_onehot_p50_ms: 'onehot')",
                 "model_p50_ms": "predictor.predict alone (the network on the window and transition_probs)",
+                "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
+                               "model_gflop_per_s: model_gflop over model_p50_ms",
                 "decode_bandwidth_bound_ms": "decode_traffic_mb (decode_traffic_bytes: the transitions and "
                                              "planes each step must read and write) at host_copy_gb_s (one "
                                              "large NumPy copy): the decode's memory bound on this host"},

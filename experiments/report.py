@@ -232,8 +232,9 @@ BOUNDS = """\
 {cpu}"""
 
 CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/results/cpu_latency.json), {size}×{size},
-  {cpus} cores): the network alone takes {model:.0f} ms (its last transposed conv writes L × H × W × 100
-  logits, and `transition_probs` exponentiates each) and the decode {decode:.0f} ms. The decode must move
+  {cpus} cores): the network alone takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s),
+  most of it the last transposed conv, which writes L × H × W × 100 logits (`transition_probs` then
+  exponentiates each); the decode takes {decode:.0f} ms. The decode must move
   {traffic:.0f} MB ({bound:.1f} ms at the {bandwidth:.0f} GB/s of one large copy), so it runs at
   {ratio:.0f}× its memory bound: 19 dependent steps of small fused loops each. Its `take` formulation
   gathers each kept child's three transition columns ({take:.0f} ms); the `onehot` one, the GPU's, sums
@@ -381,6 +382,7 @@ def _bounds(root: Path) -> str:
   cpu = _load(root / B / "cpu_latency.json") or {}
   cpu_text = CPU_BOUND.format(
       size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
+      gflop=cpu.get("model_gflop", float("nan")), rate=cpu.get("model_gflop_per_s", float("nan")),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"], take=cpu["decode_take_p50_ms"],
       onehot=cpu["decode_onehot_p50_ms"]) if "decode_bandwidth_bound_ms" in cpu else ""
