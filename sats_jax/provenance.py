@@ -26,14 +26,22 @@ def device_slug() -> str:
   return "".join(c if c.isalnum() else "_" for c in device_kind().lower()).strip("_")
 
 
+# What runs write, not what they run: a tree whose only changes are here still runs HEAD's code, so that
+# the tables can be regenerated one after another in one checkout.  Everything else counts (the models
+# in sats_jax/assets and their calibration.json too).
+OUTPUTS = ("experiments/results", "benchmarks/results", "docs", "README.md")
+
+
 def git_commit() -> str:
-  """HEAD (with -dirty for modified tracked files), or $SATS_GIT_COMMIT where the tree has no .git."""
+  """HEAD, with -dirty where a tracked file outside ``OUTPUTS`` differs from it; $SATS_GIT_COMMIT where the
+  tree has no .git."""
   if os.environ.get("SATS_GIT_COMMIT"):
     return os.environ["SATS_GIT_COMMIT"]
   try:
     head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=ROOT)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                           text=True, cwd=ROOT).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."]
+                           + [f":(exclude){path}" for path in OUTPUTS],
+                           capture_output=True, text=True, cwd=ROOT).stdout.strip()
     return head.stdout.strip() + ("-dirty" if dirty else "")
   except (OSError, subprocess.CalledProcessError):
     return "unknown"
