@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import statistics
 import sys
 import time
@@ -128,44 +127,42 @@ def main(argv=None) -> int:
   _, prediction = assistant_call()
   compile_s = time.perf_counter() - t0
   assistant_times = timed_calls(assistant_call)
-  decode_times = timed_calls(lambda: jax.block_until_ready(dec.decode_batch(
-      prediction.transitions, prediction.init_states, rules)))
-  # The formulations side by side on the same prediction (the default is the backend's, default_plane_gather).
-  by_gather = {g: percentiles(timed_calls(lambda g=g: jax.block_until_ready(dec.decode_batch(
-      prediction.transitions, prediction.init_states, rules, plane_gather=g))))[0] for g in ("take", "onehot")}
+  # The formulations side by side on the same prediction; the default (default_plane_gather) is one of them.
+  decode_times = {g: timed_calls(lambda g=g: jax.block_until_ready(dec.decode_batch(
+      prediction.transitions, prediction.init_states, rules, plane_gather=g))) for g in ("take", "onehot")}
+  by_gather = {g: percentiles(t)[0] for g, t in decode_times.items()}
 
-  model_times = timed_calls(lambda: jax.block_until_ready(
-      predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])))
   window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
             jax.numpy.asarray(segs[None, c - 1]))
+  model_p50 = percentiles(timed_calls(lambda: jax.block_until_ready(predictor.predict(*window))))[0]
   model_cost = common.cost_analysis(jax.jit(predictor._forward.fn).lower(predictor.params, *window).compile())
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
-  def stream_times_of(unroll=None):
+  def stream_times_of(unroll):
     stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1, unroll=unroll)
     for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
       stream.step(frames[t], int(actions[t]), segs[t])
     return timed_calls(lambda: jax.block_until_ready(stream.step(frames[c], int(actions[c]), segs[c])))
 
-  stream_times = stream_times_of()   # the default, streaming.default_stream_unroll()
-  by_unroll = {u: percentiles(stream_times_of(u))[0] for u in (1, 5)}
+  # The unrolls side by side; the default (streaming.default_stream_unroll) is one of them.
+  stream_by_unroll = {u: stream_times_of(u) for u in (1, 5)}
+  by_unroll = {u: percentiles(t)[0] for u, t in stream_by_unroll.items()}
 
   p50, p99 = percentiles(assistant_times)
-  s50, s99 = percentiles(stream_times)
-  d50, _ = percentiles(decode_times)
+  s50, s99 = percentiles(stream_by_unroll[streaming.default_stream_unroll()])
+  d50 = by_gather[dec.default_plane_gather()]
   record = {
       **common.header(),
-      "command": "python benchmarks/cpu_latency.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
       "checkpoint": "shipped gm bundle" if not args.checkpoint else args.checkpoint,
       "config": bundle.bundled_info(path).get("config") if bundle.is_bundle(path) else None,
       "trained_steps": bundle.bundled_info(path).get("step") if bundle.is_bundle(path) else None,
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(),
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
-      "model_p50_ms": percentiles(model_times)[0],
+      "model_p50_ms": model_p50,
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
-      "model_gflop_per_s": model_cost["flops"] / 1e9 / (percentiles(model_times)[0] / 1e3),
+      "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
       "stream_unroll": streaming.default_stream_unroll(),
       "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},
       "plane_gather": dec.default_plane_gather(),

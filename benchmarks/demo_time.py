@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import subprocess
 import sys
 import tempfile
@@ -65,7 +64,6 @@ def main(argv=None) -> int:
   image_size = ((model.get("config") or {}).get("model") or {}).get("image_size")
   record = {
       **common.header(),
-      "command": " ".join(["python benchmarks/demo_time.py"] + [shlex.quote(a) for a in (argv or sys.argv[1:])]),
       "demo_command": "sats demo --tasks %d" % tasks + (f" --checkpoint {args.checkpoint}" if args.checkpoint else ""),
       "model": model.get("id") or model.get("source"), "image_size": image_size, "tasks": tasks,
       "cpu_count": os.cpu_count(), "wall_s": wall, "demo_wall_s": mission.get("wall_s"),

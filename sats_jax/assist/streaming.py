@@ -69,7 +69,6 @@ import jax.numpy as jnp
 from sats_jax import decode as dec
 from sats_jax.actions import ACTION_INDEX
 from sats_jax.assist.predictor import init_states_from
-from sats_jax.decode import beam as beam_lib
 from sats_jax.model import incremental, network
 from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
@@ -99,21 +98,21 @@ class StreamOptions:
     if self.window not in WINDOWS:
       raise ValueError(f"window={self.window!r}: expected one of {', '.join(WINDOWS)}")
 
-  @classmethod
-  def of(cls, *, k=5, eps=0.1, beam_per_state=None, min_context=None, unroll=1, decode_unroll=None,
-         window="auto", plane_gather="auto", decode_config: dec.DecodeConfig | None = None):
-    """The options of a call and its ``eps`` as an array, from the public functions' arguments.
 
-    ``decode_config`` (default ``ASSISTANT_DECODE``) with ``k``, ``beam_per_state``, ``plane_gather`` and
-    the decoder's unroll (``decode_unroll``, else ``unroll``) replaced.  Returns ``(options, eps)``.
-    """
-    decode_unroll = dec.check_unroll(unroll if decode_unroll is None else decode_unroll)
-    decode = dec.DecodeConfig.of(ASSISTANT_DECODE if decode_config is None else decode_config, k=k, eps=eps,
-                                 beam_per_state=beam_per_state, unroll=decode_unroll, plane_gather=plane_gather)
-    # eps travels as an array (one dtype, whatever the caller passed): a new value never retraces.
-    eps = jnp.asarray(decode.eps, jnp.float32)
-    return cls(decode=dataclasses.replace(decode, eps=0.0), min_context=min_context, unroll=unroll,
-               window=window), eps
+def _stream_options(*, k=5, eps=0.1, beam_per_state=None, min_context=None, unroll=1, decode_unroll=None,
+                    window="auto", plane_gather="auto", decode_config: dec.DecodeConfig | None = None):
+  """The public functions' arguments -> ``(StreamOptions, eps as a float32 array)``.
+
+  ``decode_config`` (default ``ASSISTANT_DECODE``) with ``k``, ``beam_per_state``, ``plane_gather`` and
+  the decoder's unroll (``decode_unroll``, else ``unroll``) replaced.
+  """
+  decode = dec.DecodeConfig.of(ASSISTANT_DECODE if decode_config is None else decode_config, k=k, eps=eps,
+                               beam_per_state=beam_per_state, plane_gather=plane_gather,
+                               unroll=unroll if decode_unroll is None else decode_unroll)
+  # eps travels as an array (one dtype, whatever the caller passed): a new value never retraces.
+  eps = jnp.asarray(decode.eps, jnp.float32)
+  return StreamOptions(decode=dataclasses.replace(decode, eps=0.0), min_context=min_context, unroll=unroll,
+                       window=window), eps
 
 
 def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
@@ -132,7 +131,7 @@ def _decode_logits(transition_logits, seg, last_action, eps, decode: dec.DecodeC
   """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do)."""
   transitions = network.transition_probs(transition_logits)
   init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
-  return beam_lib.decode_traced(transitions, init_states, decode, eps)
+  return dec.decode_traced(transitions, init_states, decode, eps)
 
 
 def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_full=None):
@@ -220,7 +219,7 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
     ``waypoints [k, L, 2]``, ``valid [k]``); all invalid until
     ``is_ready(state, min_context)``.
   """
-  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
                                   unroll=unroll, decode_unroll=decode_unroll, window=window,
                                   plane_gather=plane_gather, decode_config=decode_config)
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
@@ -246,7 +245,7 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
     ``(new state, Suggestions)``; the suggestions are those of
     ``predict_and_decode`` on the new state.
   """
-  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
                                   unroll=unroll, decode_unroll=decode_unroll, window=window,
                                   plane_gather=plane_gather, decode_config=decode_config)
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
@@ -278,7 +277,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
   Returns:
     ``(new states, Suggestions)``, each with a leading [B].
   """
-  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
                                   unroll=unroll, decode_unroll=decode_unroll, window=window,
                                   plane_gather=plane_gather, decode_config=decode_config)
   return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
@@ -304,7 +303,7 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
   Returns:
     ``Suggestions``.
   """
-  options, eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, unroll=unroll)
+  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, unroll=unroll)
   return _window_jit(params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                      jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
@@ -342,7 +341,7 @@ class RobotStream:
     unroll = default_stream_unroll() if unroll is None else unroll
     self.config = config
     self.params = network.inference_params(params, config)
-    options, self._eps = StreamOptions.of(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
+    options, self._eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
                                           unroll=unroll, decode_unroll=decode_unroll, plane_gather=plane_gather,
                                           decode_config=decode_config)
     self._options = {w: dataclasses.replace(options, window=w) for w in ("buffer", "slots")}

@@ -60,7 +60,8 @@ the same ``Suggestions``.  ``render_suggestions`` draws them as the paper's Fig.
 
 from sats_jax.decode.suggestions import FG_THRESHOLD, INVALID_ACTION, Suggestions  # noqa: F401
 from sats_jax.decode.suggestions import DecodeConfig  # noqa: F401
-from sats_jax.decode.beam import Beam, check_unroll, decode, decode_batch, default_plane_gather  # noqa: F401
+from sats_jax.decode.beam import (  # noqa: F401
+    Beam, check_unroll, decode, decode_batch, decode_traced, default_plane_gather)
 from sats_jax.decode.reference import brute_force_topk, decode_reference  # noqa: F401
 from sats_jax.decode.render import (  # noqa: F401
     render_suggestions, save_suggestions_png, suggestions_to_json)

@@ -26,12 +26,11 @@ import functools
 from flax import struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from sats_jax.decode import fused
-from sats_jax.decode.suggestions import (  # noqa: F401 (FORK_AT, PLANE_GATHERS: re-exported)
+from sats_jax.decode.suggestions import (  # noqa: F401 (FORK_AT, PLANE_GATHERS, check_unroll: re-exported)
     ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, FORK_AT, INVALID_ACTION, NUM_ACTIONS, PLANE_GATHERS, PREFIX_STEPS,
-    DecodeConfig, Suggestions, check_inputs)
+    DecodeConfig, Suggestions, check_inputs, check_unroll)
 
 
 @struct.dataclass
@@ -106,16 +105,6 @@ def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
   """
   onehot = (jnp.arange(x.shape[-1], dtype=index.dtype)[:, None] == index[None, :]).astype(x.dtype)
   return jnp.einsum("...e,ef->...f", x, onehot, precision=jax.lax.Precision.HIGHEST)
-
-
-def default_plane_gather(backend: str | None = None) -> str:
-  """The fastest measured formulation on ``backend`` (default: JAX's default backend).
-
-  On a 2-core CPU, one robot at 64x64 (``benchmarks/cpu_latency.py``'s ``decode_*`` rows): "take".  On
-  an H100, 1,024 robots (``benchmarks/results/decoder_speed_<device>.json``, ``robots_per_s_1024*``):
-  "onehot"; there the gathers compiled to transpose fusions around the propagation.
-  """
-  return "take" if (backend or jax.default_backend()) == "cpu" else "onehot"
 
 
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold, with_mass: bool = False):
@@ -333,9 +322,11 @@ def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int, plan
   slices repeated per entry; its parent's state is not.  ``plane_gather``
   says how its FG row is read:
 
-  * ``"take"``: the 8 FG rows gathered by parent state, ``[H, W, E, S]``,
-    and each entry's child column taken from them.  On a CPU, 64x64, this
-    step was 4.5 times faster than the one-hot sum.
+  * ``"take"``: three ``[H, W, E]`` gathers along the minor axis, the FG
+    rows' BG and RA columns by parent state and the FG-to-FG block
+    (flattened) by (parent state, child state): on a CPU the faster one
+    (``benchmarks/results/cpu_latency.json``, ``decode_take_p50_ms``
+    against ``decode_onehot_p50_ms``).
   * ``"onehot"``: a one-hot sum over the 8 FG rows (exact: one product by 1,
     seven by 0).  With a per-entry gather instead, the H100 compile for 1024
     robots transposed all L transitions source-state-major before the loop
@@ -360,15 +351,13 @@ def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int, plan
     return jnp.repeat(x, beam_per_state, axis=-1)
 
   if plane_gather == "take":
-    # Three [H, W, E] gathers along the minor axis: the FG rows' BG and RA columns by parent state, and
-    # the FG-to-FG block flattened, by (parent state, child state).
     height, width = transitions_j.shape[:2]
     parent_state = parent // beam_per_state
     fg_rows = transitions_j[:, :, FG_OFFSET:, :]
-    take = lambda x, index: jnp.take(x, index, axis=-1, mode="clip")   # noqa: E731
-    from_bg, from_ra = take(fg_rows[..., ACSS_BG], parent_state), take(fg_rows[..., ACSS_RA], parent_state)
-    from_child = take(fg_rows[..., FG_OFFSET:].reshape(height, width, NUM_ACTIONS * NUM_ACTIONS),
-                      parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state)
+    from_bg = gather_beams(fg_rows[..., ACSS_BG], parent_state, axis=-1)
+    from_ra = gather_beams(fg_rows[..., ACSS_RA], parent_state, axis=-1)
+    from_child = gather_beams(fg_rows[..., FG_OFFSET:].reshape(height, width, NUM_ACTIONS * NUM_ACTIONS),
+                              parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state, axis=-1)
   else:
     parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
 
@@ -523,18 +512,11 @@ def _decode_many(transitions, init_states, eps, threshold, *, config: DecodeConf
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
 
 
-def check_unroll(unroll) -> int | bool:
-  """``unroll`` as ``lax.scan`` takes it: an int >= 1, or a bool (True: the whole horizon)."""
-  if not isinstance(unroll, (int, bool)) or (not isinstance(unroll, bool) and unroll < 1):
-    raise ValueError(f"unroll must be an int >= 1 or a bool, got {unroll!r}")
-  return unroll
-
-
 def default_plane_gather(backend: str | None = None) -> str:
   """The fastest measured formulation on ``backend`` (default: JAX's default backend).
 
   On a 2-core CPU, one robot at 64x64, L = 20, the assistant's rules: "take" (``benchmarks/cpu_latency.py``'s
-  ``decode_take`` against ``decode_onehot``).  On an H100, 1,024 robots: "onehot"
+  ``decode_take_p50_ms`` against ``decode_onehot_p50_ms``).  On an H100, 1,024 robots: "onehot"
   (``benchmarks/results/decoder_speed_<device>.json``, ``robots_per_s_1024*``), where the gathers
   compiled to transpose fusions around the propagation.
   """

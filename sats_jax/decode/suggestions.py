@@ -37,6 +37,13 @@ FORK_AT = ("centroid", "segment")
 PLANE_GATHERS = ("take", "onehot", "pallas")   # beam.propagate and fused.py say what each does
 
 
+def check_unroll(unroll) -> int | bool:
+  """``unroll`` as ``lax.scan`` takes it: an int >= 1, or a bool (True: the whole horizon)."""
+  if not isinstance(unroll, (int, bool)) or (not isinstance(unroll, bool) and unroll < 1):
+    raise ValueError(f"unroll must be an int >= 1 or a bool, got {unroll!r}")
+  return unroll
+
+
 def _is_int(x) -> bool:
   return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
 
@@ -103,8 +110,7 @@ class DecodeConfig:
       bad("fork_at", "one of " + ", ".join(FORK_AT))
     if self.stop_at is not None and (not _is_int(self.stop_at) or not 0 <= self.stop_at < NUM_ACTIONS):
       bad("stop_at", f"None or an action index 0..{NUM_ACTIONS - 1}")
-    if not isinstance(self.unroll, (int, bool)) or (not isinstance(self.unroll, bool) and self.unroll < 1):
-      bad("unroll", "an int >= 1 or a bool")
+    check_unroll(self.unroll)
     if not _is_int(self.prefix_steps) or self.prefix_steps < 1:
       bad("prefix_steps", "an int >= 1")
     if self.plane_gather not in ("auto",) + PLANE_GATHERS:
