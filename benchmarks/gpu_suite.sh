@@ -16,7 +16,9 @@
 # step into $OUT/results.tgz (default out/gpu_suite/), and each trained bundle into
 # $OUT/bundle_<dataset>.tgz.  Where the tree has no .git, set SATS_GIT_COMMIT=<hash>
 # (sats_jax.provenance).  Knobs: TRAIN_SECONDS (train, default 450), BUNDLE_SECONDS (bundles,
-# default 330), QUICK=1 (train and bundles as --quick CPU smoke runs: how the suite is tested).
+# default 330), BUNDLE_DATASETS (bundles, default "gm wb pb"; on one 80 GB H100, gm at 64x64 runs out of
+# memory beside the other two: run BUNDLE_DATASETS="wb pb", then BUNDLE_DATASETS=gm), QUICK=1 (train and
+# bundles as --quick CPU smoke runs: how the suite is tested).
 set -u
 suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles}"
 OUT="${OUT:-out/gpu_suite}"
@@ -27,7 +29,7 @@ export PYTHONUNBUFFERED=1
 quick="${QUICK:+--quick}"
 
 WORK="$(mktemp -d)"
-mkdir -p "$WORK/logs" "$WORK/bundle"
+mkdir -p "$WORK/logs"
 touch "$WORK/.start"
 
 collect() {   # one archive of what this suite wrote so far, renamed whole (steps may run at once)
@@ -56,8 +58,8 @@ slug() {   # the device as a file-name part
 bundle() {   # bundle DATASET: generate its 64x64 dataset, train, export, archive the bundle
   local d="$1" s="${BUNDLE_SECONDS:-330}"
   step $((s + 200)) "bundle_$d" python experiments/train_bundled.py --dataset "$d" --time-limit "$s" \
-    --out "$WORK/bundle/$d" $quick \
-    && tar -czf "$OUT/bundle_$d.tgz.tmp" -C "$WORK/bundle" "$d" && mv "$OUT/bundle_$d.tgz.tmp" "$OUT/bundle_$d.tgz"
+    --out "out/gpu_suite_bundles/$d" $quick \
+    && tar -czf "$OUT/bundle_$d.tgz.tmp" -C out/gpu_suite_bundles "$d" && mv "$OUT/bundle_$d.tgz.tmp" "$OUT/bundle_$d.tgz"
 }
 
 case "$suite" in
@@ -85,7 +87,7 @@ case "$suite" in
       --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-450}" --eval-every 500 --car-episodes 40 $quick
     ;;
   bundles)   # one process per dataset on the one GPU (the operator network leaves it mostly idle)
-    for d in gm wb pb; do bundle "$d" & done
+    for d in ${BUNDLE_DATASETS:-gm wb pb}; do bundle "$d" & done
     wait
     ;;
   *)
