@@ -127,10 +127,9 @@ def main(argv=None) -> int:
   _, prediction = assistant_call()
   compile_s = time.perf_counter() - t0
   assistant_times = timed_calls(assistant_call)
-  # The formulations side by side on the same prediction; the default (default_plane_gather) is one of them.
-  decode_times = {g: timed_calls(lambda g=g: jax.block_until_ready(dec.decode_batch(
-      prediction.transitions, prediction.init_states, rules, plane_gather=g))) for g in ("take", "onehot")}
-  by_gather = {g: percentiles(t)[0] for g, t in decode_times.items()}
+  # The decoder alone on the same prediction, with this backend's formulation (default_plane_gather).
+  d50 = percentiles(timed_calls(lambda: jax.block_until_ready(dec.decode_batch(
+      prediction.transitions, prediction.init_states, rules))))[0]
 
   window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
             jax.numpy.asarray(segs[None, c - 1]))
@@ -151,7 +150,6 @@ def main(argv=None) -> int:
 
   p50, p99 = percentiles(assistant_times)
   s50, s99 = percentiles(stream_by_unroll[streaming.default_stream_unroll()])
-  d50 = by_gather[dec.default_plane_gather()]
   record = {
       **common.header(),
       "checkpoint": "shipped gm bundle" if not args.checkpoint else args.checkpoint,
@@ -168,7 +166,7 @@ def main(argv=None) -> int:
       "plane_gather": dec.default_plane_gather(),
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
       "decode_bandwidth_bound_ms": traffic / (bandwidth * 1e9) * 1e3,
-      **{f"decode_{g}_p50_ms": v for g, v in by_gather.items()},
+      "plane_gather": dec.default_plane_gather(),
       "first_call_s_incl_compile": compile_s, "target_p50_ms": TARGET_P50_MS,
       "meets_target": min(p50, s50) <= TARGET_P50_MS,
       "paths": {"p50_ms": "the assistant's call: predictor.predict on the c-frame window + decode_batch "
@@ -177,7 +175,6 @@ def main(argv=None) -> int:
                                  "default unroll, stream_unroll; stream_unroll_p50_ms: with unroll 1 and 5)",
                 "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
                                  "default on this backend)",
-                "decode_take_p50_ms": "the same with plane_gather='take' (decode_onehot_p50_ms: 'onehot')",
                 "model_p50_ms": "predictor.predict alone (the network on the window and transition_probs)",
                 "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
                                "model_gflop_per_s: model_gflop over model_p50_ms",
@@ -187,8 +184,8 @@ def main(argv=None) -> int:
   }
   print(f"{size}x{size} on {os.cpu_count()} CPUs: assistant p50 {p50:.1f} ms (p99 {p99:.1f}), "
         f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), model alone {record['model_p50_ms']:.1f} ms, "
-        f"decode alone {d50:.1f} ms (bound {record['decode_bandwidth_bound_ms']:.1f} ms at {bandwidth:.1f} GB/s; "
-        f"{', '.join(f'{g} {v:.1f}' for g, v in by_gather.items())}); target {TARGET_P50_MS:.0f} ms")
+        f"decode alone {d50:.1f} ms (bound {record['decode_bandwidth_bound_ms']:.1f} ms at {bandwidth:.1f} GB/s, "
+        f"{dec.default_plane_gather()}); target {TARGET_P50_MS:.0f} ms")
   if args.out or not args.quick:
     common.write_results(args.out or "benchmarks/results/cpu_latency.json", record)
   return 0

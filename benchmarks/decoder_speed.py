@@ -62,7 +62,8 @@ from sats_jax import fileio  # noqa: E402
 from sats_jax import provenance  # noqa: E402
 from sats_jax.assist import predictor, streaming  # noqa: E402
 from sats_jax.actions import ACTION_INDEX  # noqa: E402
-from sats_jax.decode import FG_THRESHOLD, decode, decode_batch, decode_reference, synthetic  # noqa: E402
+from sats_jax.decode import (  # noqa: E402
+    FG_THRESHOLD, decode, decode_batch, decode_reference, default_plane_gather, synthetic)
 from sats_jax.model import configs, incremental, network  # noqa: E402
 
 PARTS = ("decoder", "e2e")
@@ -75,13 +76,12 @@ POOL = 8    # distinct robots (or frames), tiled to the batch sizes on the devic
 WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the 3rd call
 # run_decoder's batched rows ("default": decode_batch's defaults) and one-robot variants (name -> fork_at,
 # unroll, plane_gather; "auto": the library's default on this backend, decode.default_plane_gather)
-BATCHED_ROWS = ("default", "_assistant", "_take", "_onehot", "_unroll2", "_pallas", "_assistant_pallas")
+BATCHED_ROWS = ("default", "_assistant", "_take", "_assistant_take", "_unroll2")
 DECODER_VARIANTS = {
     f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'' if gather == 'auto' else '_' + gather}":
         (fork_at, unroll, gather)
-    for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, True), ("auto",)),
-                                    *itertools.product(("centroid", "segment"), (1,), ("take", "onehot")),
-                                    *itertools.product(("centroid", "segment"), (1, 5, True), ("pallas",))]}
+    for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, 5, True), ("auto",)),
+                                    *itertools.product(("centroid", "segment"), (1,), ("take",))]}
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
                 "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
                 "reference_repeats", "variants", "variants_note", "best_variant", "best_jax_p50_ms",
@@ -128,12 +128,12 @@ def _latency(first: float, times: np.ndarray) -> dict:
 
 
 def _timed_unless_kernel_fails(gather: str, label: str, *timed_args):
-  """``(_timed(*timed_args), None)``; where plane_gather="pallas" fails (a kernel this device's Pallas cannot
-  build), ``(None, {"error": ...})`` with the error printed, so the part goes on (the others re-raise)."""
+  """``(_timed(*timed_args), None)``; where plane_gather="pallas" (a GPU's "auto") fails (a kernel this device's
+  Pallas cannot build), ``(None, {"error": ...})`` with the error printed, so the part goes on (the others re-raise)."""
   try:
     return _timed(*timed_args), None
   except Exception as e:  # pylint: disable=broad-except
-    if gather != "pallas":
+    if (default_plane_gather() if gather == "auto" else gather) != "pallas":
       raise
     _progress(f"{label} failed: {str(e)[:200]}")
     return None, dict(error=str(e)[:400])
@@ -180,11 +180,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   rows = {"": ({}, "the paper's rule"),
           "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
           "_take": (dict(plane_gather="take"), "the paper's rule, plane_gather=take"),
-          "_onehot": (dict(plane_gather="onehot"), "the paper's rule, plane_gather=onehot"),
-          "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2"),
-          "_pallas": (dict(plane_gather="pallas"), "the paper's rule, plane_gather=pallas"),
-          "_assistant_pallas": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"], plane_gather="pallas"),
-                                "the assistant's rules, plane_gather=pallas")}
+          "_assistant_take": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"], plane_gather="take"),
+                              "the assistant's rules, plane_gather=take"),
+          "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2")}
   assert tuple(suffix or "default" for suffix in rows) == BATCHED_ROWS
   if row_names is not None:   # --batched-rows: "default" is the "" row
     rows = {suffix: row for suffix, row in rows.items() if (suffix or "default") in row_names}
@@ -203,7 +201,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           rule = {o: v for o, v in options.items() if o in ("fork_at", "stop_at")}
           row.update(_against(run(), decode_batch(batch_t, batch_s, k=k, eps=eps, **rule)))
       except Exception as e:  # pylint: disable=broad-except   # out of device memory, or a kernel this device's
-        if not suffix or (not isinstance(e, jax.errors.JaxRuntimeError) and "pallas" not in suffix):  # Pallas cannot build
+        if not suffix or (not isinstance(e, jax.errors.JaxRuntimeError)):  # or a kernel Pallas cannot build
           raise
         print(f"decode_batch for {robots} robots, {what}, failed: {str(e)[:200]}", file=sys.stderr)
         row = dict(error=str(e)[:400], robots_per_s=None)
@@ -251,7 +249,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   return {
       "variants": variants,
       "variants_note": ("decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop); "
-                        "_take / _onehot / _pallas: that plane_gather (without: the library's default on this "
+                        "_take: plane_gather=take, the CPU's (without: the library's default on this "
                         "backend, decode.default_plane_gather; equals_default etc.: against the default, the same rule)"),
       "best_variant": best,
       "best_jax_p50_ms": variants[best]["p50_ms"],
@@ -276,9 +274,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
-                       "<robots>_take / _onehot: the paper's rule with that plane_gather (the default: "
-                       "decode.default_plane_gather on this backend); <robots>_unroll2: the paper's rule with unroll=2; _pallas / "
-                       "_assistant_pallas: plane_gather=pallas (sats_jax/decode/fused.py) with either rule; "
+                       "<robots>_take / _assistant_take: either rule with plane_gather=take (the default: "
+                       "decode.default_plane_gather on this backend, pallas on a GPU); <robots>_unroll2: the paper's "
+                       "rule with unroll=2; "
                        "equals_default etc. compare a row with the default plane_gather on the same rule"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
@@ -358,9 +356,8 @@ E2E_VARIANTS = {
         ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2),
         ("bfloat16", 1, None, True, "slots", 1), ("bfloat16", 5, None, True, "slots", 1),
         ("bfloat16", 1, None, False, "auto", 1),
-        # the decoder's plane work as one Pallas kernel per step (plane_gather="pallas", sats_jax/decode/fused.py)
-        ("bfloat16", 5, None, True, "slots", None, "pallas"), ("bfloat16", 1, None, True, "slots", None, "pallas"),
-        ("bfloat16", 5, True, True, "slots", None, "pallas"), ("float32", 1, None, False, "auto", None, "pallas")]]}
+        # the decoder's XLA gathers (plane_gather="take", the CPU's) instead of the backend's default
+        ("bfloat16", 5, None, True, "slots", None, "take"), ("float32", 1, None, False, "auto", None, "take")]]}
 
 
 E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_<u>: "
@@ -370,9 +367,9 @@ E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decod
                      "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
                      "call's suggestions, to compare one variant across XLA flags; _rows<n>: ModelConfig.vector_matmul_rows = n "
                      "(each LSTM cell's matvec as a GEMM of n equal rows; 1: the vector alone); without it the "
-                     "network's default (2 rows in bfloat16, 1 in float32); _pallas: the decoder's "
-                     "plane_gather='pallas' (one Pallas kernel per step for the planes); without _pallas the "
-                     "library's default on this backend (decode.default_plane_gather)")
+                     "network's default (2 rows in bfloat16, 1 in float32); _take: the decoder's "
+                     "plane_gather='take' (XLA gathers); without it the library's default on this backend "
+                     "(decode.default_plane_gather: pallas on a GPU)")
 
 
 def _digest(suggestions) -> str:

@@ -34,15 +34,14 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
-# decoder*: 1024 robots, decoder_one: one; "decoder" gathers with take, decoder_onehot with one-hot
-# products (decode.default_plane_gather picks per backend).  e2e_one_fast: params cast, slots, unroll 1 (RobotStream unrolls by 5); e2e_one:
-# streaming.step's defaults.  *_pallas: plane_gather="pallas" (the step's planes in one kernel,
-# sats_jax/decode/fused.py).
-TARGETS = ("decoder", "decoder_onehot", "decoder_pallas", "decoder_segment",
-           "decoder_segment_pallas", "decoder_one", "decoder_one_pallas", "e2e_one", "e2e_one_fast", "physics")
+# decoder*: 1024 robots, decoder_one: one, with the backend's plane_gather (decode.default_plane_gather:
+# "pallas" on a GPU, the step's planes in one kernel, sats_jax/decode/fused.py); *_take: XLA's gathers.
+# e2e_one_fast: params cast, slots, unroll 1 (RobotStream unrolls by 5); e2e_one: streaming.step's defaults.
+TARGETS = ("decoder", "decoder_take", "decoder_segment", "decoder_segment_take", "decoder_one", "decoder_one_take",
+           "e2e_one", "e2e_one_fast", "physics")
 
 
-def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "take"):
+def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "auto"):
   from sats_jax.actions import ACTION_INDEX  # pylint: disable=g-import-not-at-top
   from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
@@ -54,7 +53,8 @@ def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gat
   config = beam.static_config(beam.DecodeConfig(**options), t.shape[1:], s.shape[1:])
   fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
                                               config=config))  # pylint: disable=protected-access
-  return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options}
+  return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options,
+                              "plane_gather": config.plane_gather}
 
 
 def _e2e_target(quick: bool, dtype: str, fast: bool = False):
@@ -169,8 +169,7 @@ def main(argv=None) -> int:
       fn, fargs, units, config = _decoder_target(1 if name.startswith("decoder_one") else robots, size, 20,
                                                  "segment" if name.startswith(("decoder_segment", "decoder_one"))
                                                  else "centroid",
-                                                 "onehot" if name == "decoder_onehot"
-                                                 else "pallas" if name.endswith("_pallas") else "take")
+                                                 "take" if name.endswith("_take") else "auto")
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

@@ -160,9 +160,7 @@ BENCHMARKS = tuple(
             lambda d: f"{d['jax_p50_ms']:.2f} ms vs {d['reference_p50_ms']:,.0f} ms ({d['speedup_p50']:.0f}×)",
             "bash benchmarks/gpu_suite.sh decoder"),
         Row("decoder batched, 1,024 robots, robots/s (target ≥ 10,000)", B + f"decoder_speed_{device}.json",
-            lambda d: ", ".join(f"`{g}` {_k(d.get(f'robots_per_s_1024{s}'))}" for g, s in _gathers(d)
-                                if d.get(f"robots_per_s_1024{s}") is not None),
-            "bash benchmarks/gpu_suite.sh decoder"),
+            lambda d: _gathers(d), "bash benchmarks/gpu_suite.sh decoder", fallbacks=(B + f"decoder_gather_{device}.json",)),
         Row("end to end, paper network + decode, one robot, p50 (target ≤ 2 ms)", B + f"decoder_e2e_{device}.json",
             lambda d: (f"best `{d['e2e_best_variant']}` {d['e2e_best_p50_ms']:.2f} ms; "
                        + _variants(d, ("float32/unroll_1", "bfloat16/unroll_1"))) if d.get("e2e_best_variant") else
@@ -198,12 +196,17 @@ BENCHMARKS = tuple(
         "python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 --solvers i4l4p,i2l2p"),
 )
 
-def _gathers(d: dict) -> tuple:
-  """(label, key suffix) of a decoder_speed file's batched rows by plane_gather: the unsuffixed row is the
-  library's default where the file has a ``_take`` row, else (files made when it had none) ``take``."""
-  if "robots_per_s_1024_take" in d:
-    return (("default", ""), ("take", "_take"), ("onehot", "_onehot"), ("pallas", "_pallas"))
-  return (("take", ""), ("onehot", "_onehot"), ("along", "_along"), ("select", "_select"))
+def _gathers(d: dict) -> str | None:
+  """The batched rows by plane_gather: the default (``pallas`` on a GPU) against ``take``; a file made while
+  ``onehot`` was the GPU's default (``decoder_gather_<device>.json``) gives both of those; an older one ``take``."""
+  if d.get("robots_per_s_1024_take") is not None:
+    return f"default {_k(d.get('robots_per_s_1024'))}, `take` {_k(d['robots_per_s_1024_take'])}"
+  if d.get("robots_per_s_1024_pallas") is not None:
+    return (f"`pallas` (now the default) {_k(d['robots_per_s_1024_pallas'])}, "
+            f"`onehot` (removed) {_k(d.get('robots_per_s_1024_onehot'))}")
+  if d.get("robots_per_s_1024_onehot") is not None:   # succeeded by that device's decoder_gather file
+    return None
+  return f"`take` (then the default) {_k(d.get('robots_per_s_1024'))}"
 
 
 BOUNDS = """\
@@ -225,8 +228,9 @@ BOUNDS = """\
 - **Batched decoding** is bound by the traffic of the beam's three float32 planes per pixel and branch
   ([E, H, W] × 3, 40 branches), gathered, propagated and written at each of the 19 steps. XLA's
   cost analysis of the unrolled one-robot decoder on the H100 counts {dec_mb:.0f} MB per robot (the
-  paper's rule), a bound of {dec_bound:,.0f} robots/s at 3.35 TB/s; the batched `onehot` profile
-  (target `decoder_onehot`) spends {gemm:.1f} of {onehot:.1f} ms per call in its parent-read GEMMs.
+  paper's rule), a bound of {dec_bound:,.0f} robots/s at 3.35 TB/s; the Pallas step, which reads each
+  parent plane and the step's transitions once, decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
+  ([`decoder_gather_{h100}.json`](../benchmarks/results/decoder_gather_{h100}.json)).
   The CPU compiler's counts ([`decoder_cost_cpu.json`](../benchmarks/results/decoder_cost_cpu.json)) take a
   gather's whole operand and overstate the traffic.
 {cpu}"""
@@ -236,9 +240,8 @@ CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/re
   most of it the last transposed conv, which writes L × H × W × 100 logits (`transition_probs` then
   exponentiates each); the decode takes {decode:.0f} ms. The decode must move
   {traffic:.0f} MB ({bound:.1f} ms at the {bandwidth:.0f} GB/s of one large copy), so it runs at
-  {ratio:.0f}× its memory bound: 19 dependent steps of small fused loops each. Its `take` formulation
-  gathers each kept child's three transition columns ({take:.0f} ms); the `onehot` one, the GPU's, sums
-  one-hot products over [H, W, 8, E] ({onehot:.0f} ms).
+  {ratio:.0f}× its memory bound: 19 dependent steps of small fused loops each, whose `take` gathers read
+  each kept child's three transition columns.
 """
 
 FINDINGS = """\
@@ -252,11 +255,15 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   propagation for 1,024 robots on an H100, outputs equal: pixel-major `take` 7.77 ms, `onehot` 5.65 ms,
   entry-major 5.70 ms (transitions transposed per step) and 5.74 ms
   (`benchmarks/results/plane_layout_probe_nvidia_h100_80gb_hbm3.json`). `beam.py` keeps its layout.
-- *How should a kept branch read its parent's planes?* Of the four exact ways timed for 1,024 robots on
-  an H100 (the decoder batched row above), `onehot` was the fastest and `take` the fastest on the CPU;
-  `along` (a per-element gather) and `select` (a chain of selects) were removed. `decode.default_plane_gather`
-  picks `take` on a CPU and `onehot` elsewhere; the Pallas kernel (`plane_gather="pallas"`) is timed
-  against them by `bash benchmarks/gpu_suite.sh decoder`.
+- *How should a kept branch read its parent's planes?* Of the four XLA formulations timed for 1,024 robots
+  on an H100, `onehot` (a one-hot product) was the fastest, 8,092 robots/s against `along` 7,218, `take`
+  6,778 and `select` 2,288 (`decoder_speed_nvidia_h100_80gb_hbm3.json`), and `take` the fastest on the CPU. The Pallas
+  step then beat `onehot` on the same H100, 9,788 against 8,043 robots/s, and one robot's end-to-end step
+  took 3.26 against 3.68 ms (`bfloat16/unroll_5_cast_slots` with and without `_pallas`,
+  `decoder_e2e_nvidia_h100_80gb_hbm3.json` at commit 10f8ac2), the same actions, probabilities and images, waypoints
+  within 8e-6 px (`decoder_gather_nvidia_h100_80gb_hbm3.json`). One robot's decoder alone measured 2.46 against 2.23
+  ms. `decode.default_plane_gather` picks `take` on a CPU and `pallas` elsewhere; the other three were
+  removed.
 - *What made the batched decoder's compile take minutes?* `benchmarks/decoder_compile_probe.py`
   compiled `decode_batch` at each commit of a range: a backtrack that chased parent pointers through an
   unrolled chain of 19 dependent gathers after the loop. Each branch now carries its lineage through the
@@ -374,22 +381,21 @@ def _bounds(root: Path) -> str:
   speed = _load(root / B / f"decoder_speed_{H100}.json") or {}
   if not prof or not speed:
     return "## What bounds each figure\n\nNot measured yet: `bash benchmarks/gpu_suite.sh profile` and `decoder`.\n"
-  e2e, onehot = prof["e2e_one_fast"], prof["decoder_onehot"]
+  e2e = prof["e2e_one_fast"]
   e2e_line = next(iter(e2e["lines"].values()))
-  onehot_line = next(iter(onehot["lines"].values()))
-  gemm = sum(k["ms_per_call"] for k in onehot_line["top"] if k["name"].startswith("gemm_fusion"))
   unrolled = speed["variants"]["centroid/unroll_all"]
+  pallas = (_load(root / B / f"decoder_gather_{H100}.json") or {}).get("robots_per_s_1024_pallas") or float("nan")
   cpu = _load(root / B / "cpu_latency.json") or {}
   cpu_text = CPU_BOUND.format(
       size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
       gflop=cpu.get("model_gflop", float("nan")), rate=cpu.get("model_gflop_per_s", float("nan")),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
-      ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"], take=cpu["decode_take_p50_ms"],
-      onehot=cpu["decode_onehot_p50_ms"]) if "decode_bandwidth_bound_ms" in cpu else ""
+      ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"]) if "decode_bandwidth_bound_ms" in cpu else ""
   return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
                        e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=unrolled["bytes_accessed"] / 1e6,
-                       dec_bound=unrolled["memory_bound_robots_per_s"], gemm=gemm, onehot=onehot_line["ms_per_call"])
+                       dec_bound=unrolled["memory_bound_robots_per_s"], pallas=pallas,
+                       frac=100 * pallas / unrolled["memory_bound_robots_per_s"])
 
 
 def render(root: Path = ROOT) -> dict[str, str]:

@@ -320,40 +320,25 @@ def test_unroll_gives_the_same_result():
     dec.decode(transitions, init, k=3, unroll=0)
 
 
-@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
-def test_formulations_give_the_same_result(fork_at, stop_at):
-  """``plane_gather`` is a compile option: "onehot" gives "take"'s suggestions (the same actions, the
-  numbers up to the rounding of fused products), one robot and batched; "auto" is the backend's."""
-  pairs = [synthetic.moving_blob(np.random.default_rng(20 + i), length=6, height=10, width=12, fork_rate=0.5)
-           for i in range(2)]
-  t, s = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
-  for got, want in [(dec.decode(t[0], s[0], **options, plane_gather="onehot"),
-                     dec.decode(t[0], s[0], **options, plane_gather="take")),
-                    (dec.decode_batch(t, s, **options, plane_gather="onehot"),
-                     dec.decode_batch(t, s, **options, plane_gather="take"))]:
-    np.testing.assert_array_equal(got.actions, want.actions)
-    chex.assert_trees_all_close(got, want, rtol=1e-6, atol=1e-6)
-  chex.assert_trees_all_equal(dec.decode(t[0], s[0], **options),
-                              dec.decode(t[0], s[0], **options, plane_gather=dec.default_plane_gather()))
-  assert dec.default_plane_gather("cpu") == "take" and dec.default_plane_gather("gpu") == "onehot"
+def test_default_formulation_per_backend():
+  """``plane_gather="auto"`` is the backend's formulation ("take" on a CPU, "pallas" on a GPU: tests/test_fused.py
+  holds the kernel to "take" and the reference); an unknown one is refused."""
+  t, s = synthetic.moving_blob(np.random.default_rng(20), length=6, height=10, width=12, fork_rate=0.5)
+  options = dict(k=5, eps=0.1, fork_at="segment", stop_at=D)
+  chex.assert_trees_all_equal(dec.decode(t, s, **options),
+                              dec.decode(t, s, **options, plane_gather=dec.default_plane_gather()))
+  assert dec.default_plane_gather("cpu") == "take" and dec.default_plane_gather("gpu") == "pallas"
+  assert beam_lib.PLANE_GATHERS == ("take", "pallas")
   with pytest.raises(ValueError, match="plane_gather"):
-    dec.decode(t[0], s[0], k=3, plane_gather="scatter")
-
-
-def test_onehot_beams_equal_take():
-  x = jnp.asarray(np.random.default_rng(0).normal(size=(3, 4, 7)), jnp.float32)
-  index = jnp.asarray([6, 0, 0, 3, 5], jnp.int32)
-  np.testing.assert_array_equal(beam_lib.onehot_beams(x, index), np.take(np.asarray(x), np.asarray(index), axis=-1))
+    dec.decode(t, s, k=3, plane_gather="onehot")
 
 
 @pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
-@pytest.mark.parametrize("plane_gather", ["take", "onehot"])
-def test_propagate_formulations_equal_their_numpy_oracle(fork_at, stop_at, plane_gather):
-  """Each formulation's propagation against ``reference.py`` at its tolerances (the whole decoder)."""
+def test_propagate_equals_its_numpy_oracle(fork_at, stop_at):
+  """``take``'s propagation against ``reference.py`` at its tolerances (the whole decoder)."""
   transitions, init = synthetic.moving_blob(np.random.default_rng(40), length=5, height=9, width=11, fork_rate=0.5)
   options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
-  assert_same(dec.decode(transitions, init, **options, plane_gather=plane_gather),
+  assert_same(dec.decode(transitions, init, **options, plane_gather="take"),
               dec.decode_reference(transitions, init, **options))
 
 

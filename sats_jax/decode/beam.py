@@ -85,28 +85,6 @@ def sum_pixels(*xs: jax.Array):
   return out if len(xs) > 1 else out[0]
 
 
-def onehot_beams(x: jax.Array, index: jax.Array) -> jax.Array:
-  """``gather_beams(x, index, axis=-1)`` as a product with a one-hot matrix, in full float32.
-
-  The same numbers as ``take`` for finite ``x`` (each output is one product by
-  1 and ``E - 1`` by 0, summed exactly; ``precision=HIGHEST``: no TF32 or
-  bfloat16 passes on a GPU), up to the sign of a zero (-0.0 comes out 0.0)
-  and subnormals (a CPU flushes them to 0); a NaN or inf entry of a pixel
-  reaches all its outputs.  Probability planes have none of these.  For a
-  batch it is a GEMM per robot, ``[H * W, E] x [E, E']``: no index arrays
-  and no transposes (``take`` of the minor axis compiled to transposes on an H100).
-
-  Args:
-    x: [..., E] entries last (finite).
-    index: [E'] int entries of ``x`` to take (in range).
-
-  Returns:
-    [..., E'].
-  """
-  onehot = (jnp.arange(x.shape[-1], dtype=index.dtype)[:, None] == index[None, :]).astype(x.dtype)
-  return jnp.einsum("...e,ef->...f", x, onehot, precision=jax.lax.Precision.HIGHEST)
-
-
 def segment_centroid(fg: jax.Array, previous: jax.Array, threshold, with_mass: bool = False):
   """P(FG)-weighted centroid of the thresholded FG mask, all blobs together.
 
@@ -314,33 +292,22 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   return beam, StepTrace(images=beam.fg, waypoints=beam.centroid, probs=beam.probs)
 
 
-def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int, plane_gather: str = "take"):
+def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int):
   """The kept children's planes one step on: their parents' planes through ``transitions_j``, conditioned.
 
   Rows BG, RA, FG-<parent state> to columns BG, RA, FG-<child state>.  Entry
   e's child state is static (``e // beam_per_state``), so its columns are
-  slices repeated per entry; its parent's state is not.  ``plane_gather``
-  says how its FG row is read:
-
-  * ``"take"``: three ``[H, W, E]`` gathers along the minor axis, the FG
-    rows' BG and RA columns by parent state and the FG-to-FG block
-    (flattened) by (parent state, child state): on a CPU the faster one
-    (``benchmarks/results/cpu_latency.json``, ``decode_take_p50_ms``
-    against ``decode_onehot_p50_ms``).
-  * ``"onehot"``: a one-hot sum over the 8 FG rows (exact: one product by 1,
-    seven by 0).  With a per-entry gather instead, the H100 compile for 1024
-    robots transposed all L transitions source-state-major before the loop
-    (31 GB, which did not fit beside them); slices and sums leave nothing to
-    gather.
-
-  The two give the same numbers up to the rounding of the fused products.
+  slices repeated per entry; its parent's state is not: its FG row is read
+  by three ``[H, W, E]`` gathers along the minor axis, the FG rows' BG and RA
+  columns by parent state and the FG-to-FG block (flattened) by (parent
+  state, child state).  This is ``plane_gather="take"``, the CPU's; a GPU's
+  ``"pallas"`` does the same in one kernel (``fused.step_planes``).
 
   Args:
     p_bg, p_ra, p_fg: [H, W, E] the parents' planes, already read for each kept entry.
     parent: [E] int the entry each kept child extends.
     transitions_j: [H, W, S, S] this step's transitions.
     beam_per_state: entries per FG state.
-    plane_gather: ``"take"`` or ``"onehot"``.
 
   Returns:
     The children's ``(bg, ra, fg)`` planes, each [H, W, E].
@@ -350,25 +317,13 @@ def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int, plan
   def per_entry(x):  # [..., A] (one per child state) -> [..., E]
     return jnp.repeat(x, beam_per_state, axis=-1)
 
-  if plane_gather == "take":
-    height, width = transitions_j.shape[:2]
-    parent_state = parent // beam_per_state
-    fg_rows = transitions_j[:, :, FG_OFFSET:, :]
-    from_bg = gather_beams(fg_rows[..., ACSS_BG], parent_state, axis=-1)
-    from_ra = gather_beams(fg_rows[..., ACSS_RA], parent_state, axis=-1)
-    from_child = gather_beams(fg_rows[..., FG_OFFSET:].reshape(height, width, NUM_ACTIONS * NUM_ACTIONS),
-                              parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state, axis=-1)
-  else:
-    parent_state = jax.nn.one_hot(parent // beam_per_state, NUM_ACTIONS, dtype=jnp.float32).T   # [A, E]
-
-    def from_parent(x):  # [H, W, A(parent state), E] -> [H, W, E]
-      # Exact for finite transitions (softmax outputs); a NaN or inf in any FG row of a pixel would
-      # reach every entry there, not only the entries whose parent is in that row's state.
-      return (x * parent_state).sum(2)
-
-    from_bg = from_parent(transitions_j[:, :, FG_OFFSET:, ACSS_BG, None])
-    from_ra = from_parent(transitions_j[:, :, FG_OFFSET:, ACSS_RA, None])
-    from_child = from_parent(per_entry(transitions_j[:, :, FG_OFFSET:, FG_OFFSET:]))
+  height, width = transitions_j.shape[:2]
+  parent_state = parent // beam_per_state
+  fg_rows = transitions_j[:, :, FG_OFFSET:, :]
+  from_bg = gather_beams(fg_rows[..., ACSS_BG], parent_state, axis=-1)
+  from_ra = gather_beams(fg_rows[..., ACSS_RA], parent_state, axis=-1)
+  from_child = gather_beams(fg_rows[..., FG_OFFSET:].reshape(height, width, NUM_ACTIONS * NUM_ACTIONS),
+                            parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state, axis=-1)
 
   def column(to, from_fg):  # propagated P(state ``to``) of each kept child, [H, W, E]
     if to == "child":
@@ -415,9 +370,9 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
         next_segment_sums=fork_at == "segment")
     centroid = mean_over_mass(moments, mass, previous)
   else:
-    take = (lambda x, index: gather_beams(x, index, axis=-1)) if plane_gather == "take" else onehot_beams
-    bg, ra, fg = propagate(take(beam.bg, parent), take(beam.ra, parent), take(beam.fg, parent), parent,
-                           transitions_j, beam_per_state, plane_gather)
+    def take(x):
+      return gather_beams(x, parent, axis=-1)
+    bg, ra, fg = propagate(take(beam.bg), take(beam.ra), take(beam.fg), parent, transitions_j, beam_per_state)
     centroid, mass = segment_centroid(fg, previous, threshold, with_mass=True)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass, seg_sums=seg_sums,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
@@ -515,12 +470,13 @@ def _decode_many(transitions, init_states, eps, threshold, *, config: DecodeConf
 def default_plane_gather(backend: str | None = None) -> str:
   """The fastest measured formulation on ``backend`` (default: JAX's default backend).
 
-  On a 2-core CPU, one robot at 64x64, L = 20, the assistant's rules: "take" (``benchmarks/cpu_latency.py``'s
-  ``decode_take_p50_ms`` against ``decode_onehot_p50_ms``).  On an H100, 1,024 robots: "onehot"
-  (``benchmarks/results/decoder_speed_<device>.json``, ``robots_per_s_1024*``), where the gathers
-  compiled to transpose fusions around the propagation.
+  ``"take"`` on a CPU (XLA's gathers; the Pallas kernel only runs interpreted there), ``"pallas"``
+  elsewhere: on an H100, 1,024 robots, it decodes 9,788 robots/s against 8,043 for the one-hot
+  formulation it replaced, and one robot's end-to-end step takes 3.26 against 3.68 ms
+  (``benchmarks/results/decoder_gather_nvidia_h100_80gb_hbm3.json``,
+  ``decoder_e2e_nvidia_h100_80gb_hbm3.json``).
   """
-  return "take" if (backend or jax.default_backend()) == "cpu" else "onehot"
+  return "take" if (backend or jax.default_backend()) == "cpu" else "pallas"
 
 
 def static_config(config: DecodeConfig, transitions_shape, init_states_shape) -> DecodeConfig:

@@ -5,17 +5,15 @@ reads its parent's ``P(BG), P(RA), P(FG)`` planes, propagates them through
 this step's transitions, conditions them on its action (``beam.propagate``)
 and writes them, and the same pass sums each child's thresholded FG mass and
 its row and column moments (``beam.segment_centroid``'s sums) per tile of
-pixels.  XLA runs this as a gather (or a one-hot product) that writes the
-gathered planes, a propagation fusion that reads them again, and the
-centroid's two passes: for 1,024 robots on an H100 the one-hot GEMMs, the
-propagation and the sums were most of a call (``benchmarks/results/profile_kernels_<device>.json``),
-and for one robot a handful of launches per step.  The kernel reads each
-parent plane and the step's transitions once and writes the three planes
-once.
+pixels.  XLA runs this as gathers that write the gathered planes, a
+propagation fusion that reads them again, and the centroid's two passes: for
+one robot a handful of launches per step.  The kernel reads each parent
+plane and the step's transitions once and writes the three planes once.  It
+is the default on a GPU (``beam.default_plane_gather``).
 
 On a GPU it is lowered by Pallas' Triton backend; elsewhere it runs in
 Pallas' interpreter (the tests' path: the same program, slowly), so
-``decode``'s CPU defaults do not use it.  Which one is picked from
+``decode``'s CPU default is ``"take"``.  Which one is picked from
 ``jax.default_backend()`` at trace time: a decode placed on the CPU of a GPU
 host is not supported.  The numbers are those of the XLA path up to the
 order of float additions (the moments are summed per tile, then over tiles),

@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 FORK_AT = ("centroid", "segment")
-PLANE_GATHERS = ("take", "onehot", "pallas")   # beam.propagate and fused.py say what each does
+PLANE_GATHERS = ("take", "pallas")   # beam.propagate and fused.py say what each does
 
 
 def check_unroll(unroll) -> int | bool:
@@ -75,10 +75,10 @@ class DecodeConfig:
       probability that a suggestion's first m actions come true.
     plane_gather: how a kept branch reads its parent's planes and transition
       rows: ``"auto"`` (the fastest measured on the backend that runs it,
-      ``beam.default_plane_gather``: "take" on a CPU, "onehot" elsewhere),
-      ``"take"``, ``"onehot"`` or ``"pallas"`` (``fused.step_planes``: a
-      step's plane work in one Pallas kernel; Triton on a GPU, Pallas'
-      interpreter elsewhere, which is slow).  A compile option, like
+      ``beam.default_plane_gather``: "take" on a CPU, "pallas" elsewhere),
+      ``"take"`` (XLA gathers, ``beam.propagate``) or ``"pallas"``
+      (``fused.step_planes``: a step's plane work in one Pallas kernel;
+      Triton on a GPU, Pallas' interpreter elsewhere, which is slow).  A compile option, like
       ``unroll``: the same suggestions up to float rounding.
   """
   k: int = 5
