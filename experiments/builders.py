@@ -1,6 +1,6 @@
 """Wall Builder and Pyramid Builder (paper IV-F, IV-G, Figs. 16-17): whole structures, assisted.
 
-  python experiments/builders.py              # the bundled wb and pb models (sats_jax/assets/{wb,pb}_small)
+  python experiments/builders.py              # the bundled 64x64 wb and pb models (sats_jax/assets/{wb,pb})
   python experiments/builders.py --quick                              # untrained tiny models: plumbing only
 
 Three missions, each built ``--repeats`` times (default 20; build i has seed
@@ -584,9 +584,9 @@ def _manual_share(runs: dict):
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument("--checkpoint-wb", default=None,
-                      help="a `sats train` workdir (or bundle) of a wb model (default: sats_jax/assets/wb_small)")
+                      help="a `sats train` workdir (or bundle) of a wb model (default: the bundled sats_jax/assets/wb)")
   parser.add_argument("--checkpoint-pb", default=None,
-                      help="a `sats train` workdir (or bundle) of a pb model (default: sats_jax/assets/pb_small)")
+                      help="a `sats train` workdir (or bundle) of a pb model (default: the bundled sats_jax/assets/pb)")
   parser.add_argument("--seed", type=int, default=0, help="the first build's seed (build i: seed + i)")
   parser.add_argument("--repeats", type=positive_int, default=20, help="builds of each mission (quick: 1)")
   parser.add_argument("--operator", default="visual", choices=("visual", "text-only"))

@@ -2,9 +2,9 @@
 
   python experiments/car.py --checkpoint runs/gm_paper --datasets gm --episodes 100       # GPU, minutes
   python experiments/car.py --quick                                                      # CPU, ~1 min
-  python experiments/car.py --datasets gm,wb,pb,real --seeds 5 --episodes 60 \
-      --checkpoint gm=sats_jax/assets/gm_small --checkpoint wb=sats_jax/assets/wb_small \
-      --checkpoint pb=sats_jax/assets/pb_small --checkpoint real=sats_jax/assets/gm_small   # CPU, Table 1 with std
+  python experiments/car.py --datasets gm,wb,pb,real --seed 2 --seeds 5 --episodes 40 \
+      --checkpoint gm=sats_jax/assets/gm --checkpoint wb=sats_jax/assets/wb \
+      --checkpoint pb=sats_jax/assets/pb --checkpoint real=sats_jax/assets/gm   # CPU, ~20 min: Table 1 with std
 
 For each dataset a ``visual`` simulated operator (``sats_jax.assist.operators``,
 assumptions recorded in the JSON) runs ``--episodes`` tasks of its sequence

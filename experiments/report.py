@@ -79,28 +79,23 @@ def _fastest(d: dict) -> str:
 
 E = "experiments/results/"
 B = "benchmarks/results/"
-CAR_CMD = "sats evaluate car --dataset {d} --episodes {n} --out experiments/results/car_{d}.json"
 
 RESULTS = (
     Row("best future-action accuracy any predictor can reach on `gm` (upper bound / with only the background "
         "and last c actions)", E + "accuracy_ceiling_gm.json",
         lambda d: f"{d['oracle_upper_bound_accuracy']:.3f} / {d['achievable_lower_bound_accuracy']:.3f}",
         "python experiments/accuracy_ceiling.py --dataset gm"),
-    Row("held-out future-action accuracy, `gm`, shipped model", "sats_jax/assets/gm_small/bundle.json",
+    Row("held-out future-action accuracy, `gm`, shipped 64×64 model", "sats_jax/assets/gm/bundle.json",
         lambda d: _f(d["heldout_future_action_accuracy"]),
         "python experiments/train_bundled.py --dataset gm", "~0.95"),
     Row("HMM baseline on the same held-out windows (network argmax)", E + "hmm_baseline.json",
         lambda d: f"{d['hmm_accuracy']:.3f} ({d['sats_argmax_accuracy']:.3f})",
         "python experiments/hmm_baseline.py", "0.3687"),
-    Row("CAR, `gm`, 60 tasks", E + "car_gm.json", lambda d: _f(d["car"]),
-        CAR_CMD.format(d="gm", n=60), "0.9342 (mean of its datasets)"),
-    Row("CAR, `wb`, 40 tasks", E + "car_wb.json", lambda d: _f(d["car"]), CAR_CMD.format(d="wb", n=40), "0.9627"),
-    Row("CAR, `pb`, 40 tasks", E + "car_pb.json", lambda d: _f(d["car"]), CAR_CMD.format(d="pb", n=40), "0.9614"),
-    Row("CAR, `real` stand-in (unseen look), 40 tasks, the `gm` model", E + "car_real.json",
-        lambda d: _f(d["car"]), CAR_CMD.format(d="real", n=40), "Table 1, real robot"),
-    Row("CAR mean ± std over 5 missions: `gm` / `wb` / `pb` / `real`", E + "car.json",
-        lambda d: " / ".join(_seed_mean(d, n) for n in ("gm", "wb", "pb", "real")),
-        "python experiments/car.py", "Table 1 (five volunteers)"),
+    *(Row(f"CAR, `{n}`{' stand-in (unseen look), the `gm` model' if n == 'real' else ''}: mean ± std over 5 "
+          f"missions of 40 tasks (target ≥ {target})", E + "car.json", lambda d, n=n: _seed_mean(d, n),
+          "python experiments/car.py", paper)
+      for n, target, paper in (("gm", "0.95", "0.9342 (mean of its datasets)"), ("wb", "0.98", "0.9627"),
+                               ("pb", "0.99", "0.9614"), ("real", "0.92", "Table 1, real robot"))),
     Row("paper network trained on `gm` against the clock: held-out accuracy", E + "train_gm_paper.json",
         lambda d: f"{d['heldout_future_action_accuracy']:.3f} after {d['train_seconds']:.0f} s",
         "bash benchmarks/gpu_suite.sh train", "~0.95 after 30–35 h"),
@@ -182,10 +177,6 @@ BENCHMARKS = tuple(
         B + "demo_time.json",
         lambda d: f"{d['wall_s']:.0f} s at {d['image_size'][0]}×{d['image_size'][1]} ({d['model']})",
         "python benchmarks/demo_time.py"),
-    Row("the same on a model of the 64×64 `operator` architecture", B + "demo_time_operator64.json",
-        lambda d: f"{d['wall_s']:.0f} s at {d['image_size'][0]}×{d['image_size'][1]}",
-        "python benchmarks/demo_time.py --checkpoint out/bundle_operator64_untrained "
-        "--out benchmarks/results/demo_time_operator64.json"),
     Row("cheaper solver settings on the CPU: MJX `i2l2p` vs `i4l4p` steps/s", B + "world_solvers_cpu.json",
         lambda d: " vs ".join(_k(next(r["physics_steps_per_s"] for r in d["physics"] if r["solver"] == s))
                               for s in ("i2l2p", "i4l4p")),
@@ -295,8 +286,8 @@ def _cell(text: str) -> str:
 
 
 # The rows the README shows (by question), with the number and the paper's or the device only.
-README_RESULTS = ("CAR, `gm`, 60 tasks", "CAR, `wb`, 40 tasks", "CAR, `pb`, 40 tasks",
-                  "CAR mean ± std over 5 missions: `gm` / `wb` / `pb` / `real`",
+README_RESULTS = (*(r.question for r in RESULTS if r.question.startswith("CAR, `")),
+                  "held-out future-action accuracy, `gm`, shipped 64×64 model",
                   "HMM baseline on the same held-out windows (network argmax)",
                   "whole wall / whole pyramid / pyramid from a wrong start: CAR",
                   "tasks in 20 min: manual, 1 robot / SATS, 3 robots / text-only, 1 robot",

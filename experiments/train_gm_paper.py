@@ -18,8 +18,8 @@ Steps, each timed:
 3. With ``--car-episodes N``: the trained model in the loop (``evaluate_car``,
    a simulated ``visual`` operator, N gm tasks) and the HMM baseline on the
    same held-out windows (``evaluate_hmm``), written as ``car_gm_paper.json``
-   and ``hmm_gm_paper.json`` beside the training result (``car_gm.json`` is
-   ``sats evaluate car --dataset gm``'s, the per-dataset result).
+   and ``hmm_gm_paper.json`` beside the training result (``car.json`` is
+   ``experiments/car.py``'s, with the shipped models).
 
 Writes ``train_gm_paper.json`` (+ ``.md`` and the training curve PNG) under
 ``experiments/results/`` (``out/experiments`` with ``--quick``).  The

@@ -21,18 +21,22 @@ def test_committed_docs_are_what_the_report_writes():
 def test_an_absent_json_is_not_measured_yet_with_the_command_that_measures_it(tmp_path):
   docs = report.render(tmp_path)
   car_gm = next(line for line in docs["docs/results.md"].splitlines() if line.startswith("| CAR, `gm`"))
-  assert "not measured yet" in car_gm and "sats evaluate car --dataset gm" in car_gm
+  assert "not measured yet" in car_gm and "python experiments/car.py" in car_gm
   assert "Not measured yet" in docs["docs/benchmarks.md"]
 
 
 def test_a_row_gives_its_jsons_number_command_commit_and_device(tmp_path):
   (tmp_path / "experiments" / "results").mkdir(parents=True)
-  (tmp_path / "experiments" / "results" / "car_gm.json").write_text(json.dumps(
-      {"car": 0.5, "command": "sats evaluate car --seed 9", "git_commit": "abcdef0123-dirty", "device_kind": "cpu"}))
-  line = next(line for line in report.render(tmp_path)["docs/results.md"].splitlines()
-              if line.startswith("| CAR, `gm`"))
-  assert line == ("| CAR, `gm`, 60 tasks | [0.500](../experiments/results/car_gm.json) | 0.9342 (mean of its datasets) | "
-                  "cpu | abcdef0-dirty | `sats evaluate car --seed 9` |")
+  results = {n: {"car": 0.5 + i / 10, "car_std": 0.01} for i, n in enumerate(("gm", "wb", "pb", "real"))}
+  (tmp_path / "experiments" / "results" / "car.json").write_text(json.dumps(
+      {"results": results, "command": "python experiments/car.py --seed 9", "git_commit": "abcdef0123-dirty",
+       "device_kind": "cpu"}))
+  lines = [line for line in report.render(tmp_path)["docs/results.md"].splitlines() if line.startswith("| CAR, `")]
+  assert lines[0] == ("| CAR, `gm`: mean ± std over 5 missions of 40 tasks (target ≥ 0.95) | "
+                      "[0.500 ± 0.010](../experiments/results/car.json) | 0.9342 (mean of its datasets) | "
+                      "cpu | abcdef0-dirty | `python experiments/car.py --seed 9` |")
+  assert [line.split(" | ")[1].split("]")[0] for line in lines] == [
+      "[0.500 ± 0.010", "[0.600 ± 0.010", "[0.700 ± 0.010", "[0.800 ± 0.010"]
 
 
 def test_check_fails_on_a_stale_doc(tmp_path, monkeypatch):
