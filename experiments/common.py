@@ -97,9 +97,10 @@ def resolve_checkpoint(arg: str | None, scratch: Path) -> tuple[str, bool]:
 
 
 def model_record(checkpoint: str, untrained: bool, predictor) -> dict:
-  """What the JSON says about the model: path, sizes, and whether it is the untrained stand-in."""
+  """What the JSON says about the model: path (a shipped bundle's relative to the repository: no machine's
+  absolute path), sizes, and whether it is the untrained stand-in."""
   from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
-  out = {"checkpoint": checkpoint, "untrained": untrained, "image_size": list(predictor.image_size),
+  out = {"checkpoint": bundle.display_path(checkpoint), "untrained": untrained, "image_size": list(predictor.image_size),
          "context": predictor.context, "horizon": predictor.horizon}
   if bundle.is_bundle(checkpoint):
     info = bundle.bundled_info(checkpoint) or {}

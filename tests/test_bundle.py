@@ -69,6 +69,8 @@ def test_the_shipped_bundles_load_if_present(dataset):
   assert info["params_bytes"] <= 20 * 2**20 and info["command"]
   assert info.get("dataset", "gm") == dataset
   assert BU.bundled_for("real") == BU.bundled_for("gm")     # the paper: synthetic training, real test
+  if path.name == dataset:   # the shipped 64x64 model (``<dataset>_small``: the 16x16 one, kept for tests)
+    assert info["image_size"] == 64 and predictor.image_size == (64, 64) and info["dataset"] == dataset
   h, w = predictor.image_size
   out = predictor.predict(np.zeros((1, predictor.context, h, w, 3), np.uint8),
                           np.zeros((1, predictor.context), np.int32), np.zeros((1, h, w), np.uint8))
@@ -88,3 +90,19 @@ def test_the_demo_records_the_bundled_model_it_used(capsys):
     cli.main(["demo", "--help"])
   text = " ".join(capsys.readouterr().out.split())
   assert "on the model that ships with the package" in text and "unless --checkpoint is given" in text
+
+
+def test_results_name_a_shipped_bundle_by_its_repository_path():
+  """A runner's model record holds no machine's absolute path for a bundle inside the package."""
+  import sys  # pylint: disable=g-import-not-at-top
+  from pathlib import Path  # pylint: disable=g-import-not-at-top
+  root = Path(__file__).resolve().parent.parent
+  if str(root) not in sys.path:
+    sys.path.insert(0, str(root))
+  from experiments import common  # pylint: disable=g-import-not-at-top
+  if BU.bundled_for("gm") is None:
+    pytest.skip("no bundled gm model in this checkout")
+  stub = type("Stub", (), {"image_size": (64, 64), "context": 10, "horizon": 20})()
+  record = common.model_record(str(BU.BUNDLED.resolve()), False, stub)
+  assert record["checkpoint"] == f"sats_jax/assets/{BU.BUNDLED.name}"
+  assert record["bundle"]["git_commit"] == BU.bundled_info(BU.BUNDLED)["git_commit"]
