@@ -9,6 +9,7 @@
 #                                             # step goes, per kernel (the optimized HLO goes to $OUT/hlo/)
 #   bash benchmarks/gpu_suite.sh train        # the paper network on gm against the clock, its CAR and the HMM
 #   bash benchmarks/gpu_suite.sh bundles      # the shipped 64x64 models (gm, wb, pb), trained at once
+#   bash benchmarks/gpu_suite.sh unseen       # the 64x64 gm model of experiments/unseen.py (yaws 0, 10, 20)
 #
 # Every step writes its JSON where its script puts it (benchmarks/results/, experiments/results/)
 # and has its own time limit, so one that hangs cannot eat the others' time; a failed step is
@@ -20,7 +21,7 @@
 # memory beside the other two: run BUNDLE_DATASETS="wb pb", then BUNDLE_DATASETS=gm), QUICK=1 (train and
 # bundles as --quick CPU smoke runs: how the suite is tested).
 set -u
-suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles}"
+suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles|unseen}"
 OUT="${OUT:-out/gpu_suite}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -85,6 +86,13 @@ case "$suite" in
   train)
     step 570 train_gm_paper python experiments/train_gm_paper.py --bf16 --batch-size 64 \
       --learning-rate 3e-4 --time-limit "${TRAIN_SECONDS:-450}" --eval-every 500 --car-episodes 40 $quick
+    ;;
+  unseen)    # the 64x64 gm model of experiments/unseen.py: filmed from the training yaws 0, 10 and 20 only;
+             # then on the CPU: python experiments/unseen.py --checkpoint <bundle_gm_yaws.tgz unpacked> --yaws=-5:25
+    step $((${BUNDLE_SECONDS:-330} + 200)) bundle_gm_yaws python experiments/train_bundled.py --dataset gm \
+      --yaws 0,10,20 --time-limit "${BUNDLE_SECONDS:-330}" --out out/gpu_suite_bundles/gm_yaws $quick \
+      && tar -czf "$OUT/bundle_gm_yaws.tgz.tmp" -C out/gpu_suite_bundles gm_yaws \
+      && mv "$OUT/bundle_gm_yaws.tgz.tmp" "$OUT/bundle_gm_yaws.tgz"
     ;;
   bundles)   # one process per dataset on the one GPU (the operator network leaves it mostly idle)
     for d in ${BUNDLE_DATASETS:-gm wb pb}; do bundle "$d" & done

@@ -43,6 +43,8 @@ def main(argv=None) -> int:
   parser.add_argument("--image-size", type=int, default=64)
   parser.add_argument("--instances", type=int, default=None, help="per gm type (default: the paper's 100)")
   parser.add_argument("--backend", default="mjx", choices=("mjx", "cpu"), help="dataset generation backend")
+  parser.add_argument("--yaws", default=None,
+                      help="training camera yaws, e.g. 0,10,20 (experiments/unseen.py's model; default: the dataset's)")
   parser.add_argument("--steps", type=int, default=10**6, help="at most this many steps (the time limit stops first)")
   parser.add_argument("--quick", action="store_true", help="2 instances per type, 16x16, 4 steps (CPU)")
   args = parser.parse_args(argv)
@@ -54,10 +56,15 @@ def main(argv=None) -> int:
   from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
 
   size = 16 if args.quick else args.image_size
-  data = Path((args.data or f"out/data/{args.dataset}{size}") + ("_quick" if args.quick else ""))
+  try:
+    yaws = None if args.yaws is None else tuple(float(y) for y in args.yaws.split(","))
+  except ValueError:
+    parser.error(f"--yaws takes comma-separated degrees, e.g. 0,10,20; got {args.yaws!r}")
+  tag = "" if yaws is None else "_yaws" + "-".join(f"{y:g}" for y in yaws)
+  data = Path((args.data or f"out/data/{args.dataset}{size}{tag}") + ("_quick" if args.quick else ""))
   _, generated_s = common.dataset_or_generate(
       data, G.GenerateConfig(dataset=args.dataset, instances=2 if args.quick else args.instances, image_size=size,
-                             backend="cpu" if args.quick else args.backend))
+                             backend="cpu" if args.quick else args.backend, **({} if yaws is None else {"yaws": yaws})))
   overrides = {} if args.min_context is None else {"min_context": args.min_context}
   if args.fg_weight is not None:
     overrides["fg_weight"] = args.fg_weight
@@ -65,7 +72,7 @@ def main(argv=None) -> int:
     overrides["learning_rate"] = args.learning_rate
   config = C.get_config(args.config, image_size=size, eval_every=10**9, checkpoint_every=10**9, eval_examples=4096,
                         log_every=100, **overrides)
-  workdir = Path((args.workdir or f"out/runs/{args.dataset}{size}") + ("_quick" if args.quick else ""))
+  workdir = Path((args.workdir or f"out/runs/{args.dataset}{size}{tag}") + ("_quick" if args.quick else ""))
   if workdir.exists():
     shutil.rmtree(workdir)
   result = T.train_and_evaluate(config, str(data), str(workdir), steps=4 if args.quick else args.steps,
@@ -74,6 +81,7 @@ def main(argv=None) -> int:
   info = {"command": "python experiments/train_bundled.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
           "dataset": args.dataset, "image_size": size, "config": args.config,
           "learning_rate": config.train.learning_rate, "min_context": config.train.min_context,
+          **({} if yaws is None else {"yaws": list(yaws)}),
           "instances_per_type": 2 if args.quick else args.instances,
           "generation_backend": "cpu" if args.quick else args.backend,
           "generated_s": generated_s, "train_seconds": ev.get("elapsed_s"), "step": int(result.state.step),
