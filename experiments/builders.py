@@ -388,8 +388,8 @@ class _Film:
     banner = np.zeros((40, body.shape[1], 3), np.uint8)
     cv2.putText(banner, f"{self.title} {self.task}/{self.n_tasks} {self.name} {what}", (6, 16),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
-    cv2.putText(banner, "model view (16px) | render", (6, 34), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (160, 160, 160), 1,
-                cv2.LINE_AA)
+    cv2.putText(banner, f"model view ({np.shape(frame)[1]}px) | render", (6, 34), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+                (160, 160, 160), 1, cv2.LINE_AA)
     cv2.putText(banner, big, (body.shape[1] - 62, 34), cv2.FONT_HERSHEY_SIMPLEX, 0.8, colour, 2, cv2.LINE_AA)
     self.frames.append(np.concatenate([banner, body], axis=0))
 
