@@ -1,6 +1,6 @@
 """Does the decoder fork at the right step?  First-action accuracy at junctions, per model.
 
-  python experiments/junctions.py --dataset wb --checkpoints sats_jax/assets/wb_small,out/bundle_wb16_cold
+  python experiments/junctions.py --dataset wb --checkpoints sats_jax/assets/wb   # CPU, ~6 min; several: A,B
   python experiments/junctions.py --quick                       # an untrained tiny model: plumbing only
 
 For every window t >= 1 of fresh episodes (a test set that no training run
