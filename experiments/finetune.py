@@ -1,6 +1,7 @@
 """Fine-tuning on recorded `real`-look missions: does the real stand-in's CAR rise above the synthetic-only model's?
 
-  python experiments/finetune.py                 # CPU, 2 cores: under 10 minutes (the committed result)
+  python experiments/finetune.py --checkpoint sats_jax/assets/gm   # the 64x64 model (the committed result; CPU ~45 min)
+  python experiments/finetune.py                 # the 16x16 one, CPU, 2 cores: under 10 minutes
   python experiments/finetune.py --quick         # CPU, a few minutes: checks the runner, means nothing
 
 The paper's loop (Fig. 1) is record -> train -> assist.  Here a simulated
