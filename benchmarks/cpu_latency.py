@@ -166,7 +166,6 @@ def main(argv=None) -> int:
       "plane_gather": dec.default_plane_gather(),
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
       "decode_bandwidth_bound_ms": traffic / (bandwidth * 1e9) * 1e3,
-      "plane_gather": dec.default_plane_gather(),
       "first_call_s_incl_compile": compile_s, "target_p50_ms": TARGET_P50_MS,
       "meets_target": min(p50, s50) <= TARGET_P50_MS,
       "paths": {"p50_ms": "the assistant's call: predictor.predict on the c-frame window + decode_batch "

@@ -56,11 +56,12 @@ slug() {   # the device as a file-name part
   python -c 'from sats_jax import provenance as p; print(p.device_slug())'
 }
 
-bundle() {   # bundle DATASET: generate its 64x64 dataset, train, export, archive the bundle
-  local d="$1" s="${BUNDLE_SECONDS:-330}"
-  step $((s + 200)) "bundle_$d" python experiments/train_bundled.py --dataset "$d" --time-limit "$s" \
-    --out "out/gpu_suite_bundles/$d" $quick \
-    && tar -czf "$OUT/bundle_$d.tgz.tmp" -C out/gpu_suite_bundles "$d" && mv "$OUT/bundle_$d.tgz.tmp" "$OUT/bundle_$d.tgz"
+bundle() {   # bundle NAME DATASET [ARGS...]: generate its 64x64 dataset, train, export, archive the bundle
+  local name="$1" d="$2" s="${BUNDLE_SECONDS:-330}"; shift 2
+  step $((s + 200)) "bundle_$name" python experiments/train_bundled.py --dataset "$d" --time-limit "$s" \
+    --out "out/gpu_suite_bundles/$name" "$@" $quick \
+    && tar -czf "$OUT/bundle_$name.tgz.tmp" -C out/gpu_suite_bundles "$name" \
+    && mv "$OUT/bundle_$name.tgz.tmp" "$OUT/bundle_$name.tgz"
 }
 
 case "$suite" in
@@ -89,13 +90,10 @@ case "$suite" in
     ;;
   unseen)    # the 64x64 gm model of experiments/unseen.py: filmed from the training yaws 0, 10 and 20 only;
              # then on the CPU: python experiments/unseen.py --checkpoint <bundle_gm_yaws.tgz unpacked> --yaws=-5:25
-    step $((${BUNDLE_SECONDS:-330} + 200)) bundle_gm_yaws python experiments/train_bundled.py --dataset gm \
-      --yaws 0,10,20 --time-limit "${BUNDLE_SECONDS:-330}" --out out/gpu_suite_bundles/gm_yaws $quick \
-      && tar -czf "$OUT/bundle_gm_yaws.tgz.tmp" -C out/gpu_suite_bundles gm_yaws \
-      && mv "$OUT/bundle_gm_yaws.tgz.tmp" "$OUT/bundle_gm_yaws.tgz"
+    bundle gm_yaws gm --yaws 0,10,20
     ;;
   bundles)   # one process per dataset on the one GPU (the operator network leaves it mostly idle)
-    for d in ${BUNDLE_DATASETS:-gm wb pb}; do bundle "$d" & done
+    for d in ${BUNDLE_DATASETS:-gm wb pb}; do bundle "$d" "$d" & done
     wait
     ;;
   *)
