@@ -10,6 +10,7 @@
 #   bash benchmarks/gpu_suite.sh train        # the paper network on gm against the clock, its CAR and the HMM
 #   bash benchmarks/gpu_suite.sh bundles      # the shipped 64x64 models (gm, wb, pb), trained at once
 #   bash benchmarks/gpu_suite.sh unseen       # the 64x64 gm model of experiments/unseen.py (yaws 0, 10, 20)
+#   bash benchmarks/gpu_suite.sh scalability  # 3-DoF against 4-DoF: the operator network at 64x64 on each, timed
 #
 # Every step writes its JSON where its script puts it (benchmarks/results/, experiments/results/)
 # and has its own time limit, so one that hangs cannot eat the others' time; a failed step is
@@ -18,10 +19,11 @@
 # $OUT/bundle_<dataset>.tgz.  Where the tree has no .git, set SATS_GIT_COMMIT=<hash>
 # (sats_jax.provenance).  Knobs: TRAIN_SECONDS (train, default 450), BUNDLE_SECONDS (bundles,
 # default 330), BUNDLE_DATASETS (bundles, default "gm wb pb"; on one 80 GB H100, gm at 64x64 runs out of
-# memory beside the other two: run BUNDLE_DATASETS="wb pb", then BUNDLE_DATASETS=gm), QUICK=1 (train and
-# bundles as --quick CPU smoke runs: how the suite is tested).
+# memory beside the other two: run BUNDLE_DATASETS="wb pb", then BUNDLE_DATASETS=gm), SCALABILITY_SECONDS
+# (scalability, per world, default 180), QUICK=1 (train, bundles, unseen and scalability as --quick CPU
+# smoke runs: how the suite is tested).
 set -u
-suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles|unseen}"
+suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles|unseen|scalability}"
 OUT="${OUT:-out/gpu_suite}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -91,6 +93,11 @@ case "$suite" in
   unseen)    # the 64x64 gm model of experiments/unseen.py: filmed from the training yaws 0, 10 and 20 only;
              # then on the CPU: python experiments/unseen.py --checkpoint <bundle_gm_yaws.tgz unpacked> --yaws=-5:25
     bundle gm_yaws gm --yaws 0,10,20
+    ;;
+  scalability)   # paper-size data (100 instances a type, MJX) for each world, trained one after the other
+    step 580 scalability python experiments/scalability.py --config operator --image-size 64 --backend mjx \
+      --instances 100 --batch-size 64 --train-seconds "${SCALABILITY_SECONDS:-180}" --eval-every 500 \
+      --threshold 0.75 --repeats 50 $quick
     ;;
   bundles)   # one process per dataset on the one GPU (the operator network leaves it mostly idle)
     for d in ${BUNDLE_DATASETS:-gm wb pb}; do bundle "$d" "$d" & done

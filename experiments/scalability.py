@@ -1,14 +1,15 @@
 """Scalability (paper IV-E-7): the 3-DoF world against the 4-DoF world, trained and timed side by side.
 
-  JAX_PLATFORMS=cpu python experiments/scalability.py --train-seconds 180     # CPU, ~8 min
+  bash benchmarks/gpu_suite.sh scalability                                    # one GPU, the 64x64 table (~8 min)
+  JAX_PLATFORMS=cpu python experiments/scalability.py --train-seconds 180     # CPU, 16x16 `small`, ~8 min
   JAX_PLATFORMS=cpu python experiments/scalability.py --quick                 # CPU, ~1 min
 
 The paper trained on its 3-DoF data in 23 h and on its 4-DoF data in 33 h,
 and the 4-DoF prediction took 3 % longer.  Here the 3-DoF world is the
 ``real`` sequence types (6 types, no rotation, the real robot's look) and the
 4-DoF world is ``gm`` (22 types, P/N after the grip).  For each, one run:
-generate ``--instances`` per type (CPU backend), train the ``small`` network
-for the same wall-clock budget with evaluations on the way, then time a
+generate ``--instances`` per type (``--backend``), train the ``--config``
+network at ``--image-size`` for the same wall-clock budget with evaluations on the way, then time a
 prediction (network forward + the decoder, the assistant's path) on held-out
 windows.  Both runs happen in this process, one after the other, so their
 ratios compare like with like; absolute CPU times say little about a GPU.
@@ -91,7 +92,7 @@ def prediction_latency(predictor, dataset, repeats: int) -> dict:
 def markdown(record: dict) -> str:
   r3, r4 = record["worlds"]["3-DoF"], record["worlds"]["4-DoF"]
   lines = ["# Scalability: 3-DoF vs 4-DoF (paper IV-E-7)", "",
-           f"Each world: `small` network, {record['image_size']}x{record['image_size']}, batch "
+           f"Each world: `{record['config']}` network, {record['image_size']}x{record['image_size']}, batch "
            f"{record['batch_size']}, {record['train_seconds']:.0f} s of training on {record['device_kind']} "
            f"(one run after the other in one process); threshold {record['threshold']} held-out future-action "
            "accuracy.", "",
@@ -130,12 +131,15 @@ def main(argv=None) -> int:
   parser.add_argument("--train-seconds", type=float, default=180.0)
   parser.add_argument("--instances", type=int, default=12, help="per sequence type")
   parser.add_argument("--image-size", type=int, default=16)
+  parser.add_argument("--config", default="small", help="the network (sats_jax.model.configs)")
+  parser.add_argument("--backend", default="cpu", choices=("cpu", "mjx"), help="dataset generation backend")
   parser.add_argument("--batch-size", type=int, default=16)
   parser.add_argument("--eval-every", type=int, default=100)
   parser.add_argument("--threshold", type=float, default=0.7)
   parser.add_argument("--repeats", type=int, default=20)
   parser.add_argument("--work", default="out/scalability")
-  parser.add_argument("--quick", action="store_true", help="2 instances, 20 s each, few evaluations")
+  parser.add_argument("--quick", action="store_true",
+                      help="2 instances, 16x16, CPU generation, 20 s each, few evaluations")
   parser.add_argument("--out-dir", default=None)
   args = parser.parse_args(argv)
   if args.train_seconds <= 0 or args.instances < 1 or args.image_size < 8 or args.threshold <= 0:
@@ -146,14 +150,15 @@ def main(argv=None) -> int:
   from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
   from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
   instances, seconds = (2, 20.0) if args.quick else (args.instances, args.train_seconds)
+  size, backend = (16, "cpu") if args.quick else (args.image_size, args.backend)
   eval_every = 10 if args.quick else args.eval_every
   work = Path(args.work + ("_quick" if args.quick else ""))
   worlds = {}
   for label, dataset_name in WORLDS:
-    data = work / f"data_{dataset_name}"
+    data = work / f"data_{dataset_name}{size}"
     dataset, generated_s = common.dataset_or_generate(
-        data, G.GenerateConfig(dataset=dataset_name, instances=instances, image_size=args.image_size, backend="cpu"))
-    config = C.get_config("small", image_size=args.image_size, eval_every=eval_every, checkpoint_every=10**9,
+        data, G.GenerateConfig(dataset=dataset_name, instances=instances, image_size=size, backend=backend))
+    config = C.get_config(args.config, image_size=size, eval_every=eval_every, checkpoint_every=10**9,
                           eval_examples=256 if args.quick else 512, log_every=50)
     run = work / f"run_{dataset_name}"
     if run.exists():
@@ -175,7 +180,7 @@ def main(argv=None) -> int:
     print(f"{label}: {worlds[label]['steps']} steps, accuracy {worlds[label]['final_accuracy']}, "
           f"to {args.threshold}: {worlds[label]['time_to_threshold_s']} s, predict {latency['p50_ms']:.1f} ms",
           flush=True)
-  record = {**common.header(args.quick), "image_size": args.image_size,
+  record = {**common.header(args.quick), "config": args.config, "image_size": size, "backend": backend,
             "batch_size": args.batch_size, "train_seconds": seconds, "instances_per_type": instances,
             "threshold": args.threshold, "worlds": worlds, "paper": PAPER}
   common.write(NAME, record, markdown(record), args.quick, args.out_dir)
