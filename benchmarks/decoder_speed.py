@@ -418,8 +418,12 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
       pushed = int(last_state.count)
   best = min((v["p50_ms"], n) for n, v in variants.items() if "p50_ms" in v)[1]
   del outputs
+  model = dict(config=sizes["model"], overrides={k_: list(v) if isinstance(v, tuple) else v
+                                                 for k_, v in sizes["model_overrides"].items()},
+               dtype=base.dtype, image_size=list(base.image_size), c=c, L=base.L,
+               params=network.param_count(params), k=k, eps=eps)
   if single_only:
-    return {"e2e_variants": variants, "e2e_best_variant": best, "e2e_best_p50_ms": variants[best]["p50_ms"],
+    return {"e2e_model": model, "e2e_variants": variants, "e2e_best_variant": best, "e2e_best_p50_ms": variants[best]["p50_ms"],
             "e2e_p50_ms": single.get(base.dtype, {}).get("p50_ms"), "e2e_p99_ms": single.get(base.dtype, {}).get("p99_ms"),
             "e2e_bf16_p50_ms": single.get("bfloat16", {}).get("p50_ms"),
             "e2e_variants_note": E2E_VARIANTS_NOTE, "e2e_note": "--e2e-single-only: the step variants only"}
@@ -519,10 +523,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
       "e2e_cost_note": ("e2e_breakdown.model_unroll_all.flops / bytes_accessed: XLA's cost analysis of the "
                         "compiled unrolled model part on this device; robots/s end to end is at most the "
                         "device's FLOP/s over that"),
-      "e2e_model": dict(config=sizes["model"], overrides={k_: list(v) if isinstance(v, tuple) else v
-                                                          for k_, v in sizes["model_overrides"].items()},
-                        dtype=base.dtype, image_size=list(base.image_size), c=c, L=base.L,
-                        params=network.param_count(params), k=k, eps=eps),
+      "e2e_model": model,
       "e2e_params_s": init_s,
       "e2e_repeats": repeats,
       "e2e_note": ("random params (N(0, 1/fan_in) for every leaf of init_params' shapes, drawn on the host): "

@@ -3,9 +3,10 @@
   python experiments/runtime.py
 
 Measures nothing itself: it reads what the benchmarks measured and wrote
-(``benchmarks/results/decoder_e2e_nvidia_h200.json``: the paper network + decode,
-one robot, on a GPU; ``experiments/results/scalability.json``: the small network +
-decode on this CPU) and puts them beside the paper's figures (section IV-E-7:
+(``benchmarks/results/decoder_e2e_<device>.json``: the paper network + decode,
+one robot, on each GPU measured; ``benchmarks/results/cpu_latency.json``: the
+shipped 64x64 gm model + decode on a CPU; ``experiments/results/scalability.json``:
+the 3-DoF and 4-DoF models + decode) and puts them beside the paper's figures (section IV-E-7:
 SATS ~250 ms per prediction on a GTX 1080 Ti; an HMM motion estimator [14]
 < 1 ms; a semi-autonomous teleoperation method [9] every 60 ms; visual
 foresight [17] replanning every 200 ms).  Each of our rows names its source
@@ -38,29 +39,44 @@ def _load(path: Path) -> dict | None:
     return None
 
 
-E2E = "benchmarks/results/decoder_e2e_nvidia_h200.json"
+CPU_LATENCY = "benchmarks/results/cpu_latency.json"
+SCALABILITY = "experiments/results/scalability.json"
+
+
+def _source(record: dict, path: str) -> dict:
+  return {"source": path, **{k: record.get(k) for k in ("command", "git_commit", "device_kind", "date")}}
 
 
 def ours(root: Path) -> list[dict]:
-  """Our measured rows, from the result files that exist."""
+  """Our measured rows, from the result files that exist: each GPU's end-to-end file, the CPU latency, scalability."""
   rows = []
-  e2e = _load(root / E2E)
-  if e2e and e2e.get("e2e_p50_ms") is not None:
-    src = {k: e2e.get(k) for k in ("command", "git_commit", "device_kind", "date")}
-    model = e2e.get("e2e_model", {})
-    rows.append({"method": f"ours, {model.get('config', '?')} network + decode, fp32, one robot", "ms": e2e["e2e_p50_ms"],
-                 "p99_ms": e2e.get("e2e_p99_ms"), "source": E2E, **src})
-    if e2e.get("e2e_bf16_p50_ms") is not None:
+  for path in sorted((root / "benchmarks" / "results").glob("decoder_e2e_*.json")):
+    e2e, rel = _load(path), path.relative_to(root).as_posix()
+    if path.stem.endswith("_quick") or not e2e or e2e.get("e2e_p50_ms") is None:
+      continue
+    # decoder_speed.py times the paper network unless --quick; files from before it named the model lack it.
+    model = {"config": "paper", "dtype": "float32", **(e2e.get("e2e_model") or {})}
+    rows.append({"method": f"ours, {model['config']} network + decode, {model['dtype']}, one robot",
+                 "ms": e2e["e2e_p50_ms"],
+                 "p99_ms": e2e.get("e2e_p99_ms"), **_source(e2e, rel)})
+    if e2e.get("e2e_best_p50_ms") is not None:
+      rows.append({"method": f"ours, the same, fastest step variant ({e2e.get('e2e_best_variant')})",
+                   "ms": e2e["e2e_best_p50_ms"], "p99_ms": None, **_source(e2e, rel)})
+    elif e2e.get("e2e_bf16_p50_ms") is not None:
       rows.append({"method": "ours, the same in bf16", "ms": e2e["e2e_bf16_p50_ms"], "p99_ms": e2e.get("e2e_bf16_p99_ms"),
-                   "source": E2E, **src})
-  scal = _load(root / "experiments" / "results" / "scalability.json")
+                   **_source(e2e, rel)})
+  cpu = _load(root / CPU_LATENCY)
+  if cpu and cpu.get("p50_ms") is not None:
+    rows.append({"method": f"ours, the shipped {cpu.get('config')} gm model ({cpu.get('image_size')}x"
+                           f"{cpu.get('image_size')}) + decode, one robot, {cpu.get('cpu_count')} CPU cores",
+                 "ms": cpu["p50_ms"], "p99_ms": cpu.get("p99_ms"), **_source(cpu, CPU_LATENCY)})
+  scal = _load(root / SCALABILITY)
   if scal:
-    src = {k: scal.get(k) for k in ("command", "git_commit", "device_kind", "date")}
     for name, world in (scal.get("worlds") or {}).items():
       if world.get("prediction_p50_ms") is not None:
-        rows.append({"method": f"ours, small network ({scal.get('image_size')}x{scal.get('image_size')}) + decode, "
-                               f"{name} world, one robot", "ms": world["prediction_p50_ms"],
-                     "source": "experiments/results/scalability.json", **src})
+        rows.append({"method": f"ours, {scal.get('config', 'small')} network ({scal.get('image_size')}x"
+                               f"{scal.get('image_size')}) + decode, {name} world, one robot",
+                     "ms": world["prediction_p50_ms"], **_source(scal, SCALABILITY)})
   return rows
 
 

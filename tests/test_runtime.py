@@ -15,14 +15,21 @@ from experiments import runtime as R  # noqa: E402  pylint: disable=g-import-not
 
 def test_rows_come_from_the_files_with_their_provenance(tmp_path):
   assert R.ours(tmp_path) == []                                  # nothing measured: no row
-  (tmp_path / "benchmarks" / "results").mkdir(parents=True)
-  (tmp_path / R.E2E).write_text(json.dumps(
+  bench = tmp_path / "benchmarks" / "results"
+  bench.mkdir(parents=True)
+  (bench / "decoder_e2e_x.json").write_text(json.dumps(
       {"e2e_p50_ms": 2.5, "e2e_p99_ms": 3.0, "command": "c", "git_commit": "abc", "device_kind": "X", "date": "d",
-       "e2e_model": {"config": "paper"}}))
+       "e2e_model": {"config": "paper", "dtype": "float32"}, "e2e_best_p50_ms": 2.0, "e2e_best_variant": "v"}))
+  (bench / "decoder_e2e_x_quick.json").write_text(json.dumps({"e2e_p50_ms": 0.1}))   # a smoke run: no row
+  (tmp_path / R.CPU_LATENCY).write_text(json.dumps(
+      {"p50_ms": 90.0, "p99_ms": 120.0, "config": "operator", "image_size": 64, "cpu_count": 2,
+       "git_commit": "cpu1", "device_kind": "cpu"}))
   (tmp_path / "experiments" / "results").mkdir(parents=True)
-  (tmp_path / "experiments" / "results" / "scalability.json").write_text(json.dumps(
-      {"image_size": 16, "git_commit": "def", "device_kind": "cpu",
+  (tmp_path / R.SCALABILITY).write_text(json.dumps(
+      {"config": "operator", "image_size": 64, "git_commit": "def", "device_kind": "cpu",
        "worlds": {"3-DoF": {"prediction_p50_ms": 8.0}, "4-DoF": {"prediction_p50_ms": 7.0}}}))
   rows = R.ours(tmp_path)
-  assert [r["ms"] for r in rows] == [2.5, 8.0, 7.0]
-  assert rows[0]["git_commit"] == "abc" and rows[0]["device_kind"] == "X" and rows[1]["source"].endswith("scalability.json")
+  assert [r["ms"] for r in rows] == [2.5, 2.0, 90.0, 8.0, 7.0]
+  assert rows[0]["git_commit"] == "abc" and rows[0]["device_kind"] == "X" and "paper network" in rows[0]["method"]
+  assert "(v)" in rows[1]["method"] and rows[2]["source"] == R.CPU_LATENCY and "64x64" in rows[2]["method"]
+  assert rows[3]["source"] == R.SCALABILITY and "operator network (64x64)" in rows[3]["method"]
