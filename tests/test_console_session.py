@@ -391,5 +391,6 @@ def test_rows_show_the_probability_passed_and_mark_the_steps_not_run():
   assert [c["step"] for c in rows[0]["columns"]] == [1, 2, 3, 4, 5, 6]
   assert "".join(c["letter"] for c in rows[0]["columns"]) == "GRDRRR"
   assert [c["runs"] for c in rows[0]["columns"]] == [True] * 3 + [False] * 3
+  assert [r["plan"] for r in rows] == ["G R D", "R\u00d76"]     # what accepting runs, in runs of one letter
   with pytest.raises(ValueError, match="one per row"):
     views.suggestion_rows(shown, probs=np.array([0.5]))

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sats_jax.actions import ACTIONS
 from sats_jax.decode import render, save_suggestions_png, suggestions_to_json
 from sats_jax.decode.suggestions import Suggestions
 
@@ -61,6 +62,41 @@ def test_columns_are_the_longest_run_plus_a_little_capped():
   assert render.row_views(s.replace(actions=np.full((2, length), 4, np.int32)))[1] == render.MAX_STEPS
   assert render.row_views(s, steps=3)[1] == 3
   assert render.row_views(s, executable=[1, 1])[1] == 1 + render.EXTRA_STEPS
+
+
+def _plan_oracle(letters: str, times: str = "x") -> str:
+  """Runs of one letter by regular expression: the oracle of ``render.plan_text``."""
+  import re  # pylint: disable=g-import-not-at-top
+  return " ".join(m.group(1) + (f"{times}{len(m.group(0))}" if len(m.group(0)) > 1 else "")
+                  for m in re.finditer(r"(.)\1*", letters))
+
+
+@pytest.mark.parametrize("letters", ["G", "GFFFFFFFFFRRRRRRRRRRRD", "RRRR", "GRDRRR", "GPPFFNBBBBLD"])
+def test_plan_text_is_the_runs_of_one_letter(letters):
+  actions = [ACTIONS.index(a) for a in letters]
+  assert render.plan_text(actions) == _plan_oracle(letters)
+  assert render.plan_text(actions, times="\u00d7") == _plan_oracle(letters, "\u00d7")
+  assert render.plan_text(actions + [-1, -1, 4]) == _plan_oracle(letters)   # padding ends the plan
+  assert render.plan_text([]) == ""
+
+
+def test_rows_that_look_alike_in_the_shown_columns_differ_in_their_plan():
+  length = 20
+  actions = np.full((2, length), 4, np.int32)             # R x20
+  actions[:, :9] = 1                                       # F x9 then R
+  actions[1, 9] = 1                                        # row 1: F x10 R x10
+  s = Suggestions(actions=actions, probs=np.array([0.03, 0.03], np.float32),
+                  images=np.zeros((2, length, 8, 10), np.float32), waypoints=np.zeros((2, length, 2), np.float32),
+                  valid=np.array([True, True]))
+  views, columns = render.row_views(s, steps=8)
+  assert [v.letters() for v in views] == ["FFFFFFFF"] * 2                  # the same in the 8 columns shown
+  assert [v.plan for v in views] == ["Fx9 Rx11", "Fx10 Rx10"]
+  image = render.render_suggestions(frame(), s, legend=False, steps=8)
+  (top0, top1), row_h = _rows_top(16)
+  # the panels' plan line (under the bar, above the note): ranks aside, only the plans tell the rows apart
+  lines = [image[t + 104:t + 126, :render.LABEL_WIDTH].astype(int) for t in (top0, top1)]
+  assert all((line < 200).any() for line in lines)                          # text on both
+  assert not np.array_equal(lines[0], lines[1])
 
 
 def test_probability_colour_is_visible_from_zero_and_distinct():

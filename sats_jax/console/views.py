@@ -54,7 +54,8 @@ def suggestion_rows(shown, probs=None, prob_label: str = "p", frame_px: int = re
   probability shown: ``probs`` if given, e.g. a calibrated one, else
   ``shown.probs``, calibrated where the model has a calibration: ``calibrated``),
   ``prob_raw`` (the decoder's), ``prob_label``, ``colour`` (its CSS colour), ``letters``
-  (the executable actions, what accepting runs), ``steps`` (how many),
+  (the executable actions, what accepting runs), ``plan`` (the same as runs of one letter,
+  ``render.plan_text``: "G F×9 R×11 D"; rows often differ only there), ``steps`` (how many),
   ``columns`` (per shown step: ``step`` number, ``letter``, ``runs``: whether
   accepting runs it) and ``strip`` (a PNG data URL of ``render.draw_strip``
   over those columns: one equal-width cell per column, so the page's step
@@ -78,6 +79,7 @@ def suggestion_rows(shown, probs=None, prob_label: str = "p", frame_px: int = re
     rows.append({"row": view.row, "rank": position + 1, "prob": view.prob, "prob_label": prob_label,
                  "prob_raw": float(shown.probs[view.row] if raw is None else raw[view.row]),
                  "calibrated": bool(shown.calibrated),
-                 "colour": css_rgb(view.prob), "letters": shown.letters(view.row), "steps": view.runs,
+                 "colour": css_rgb(view.prob), "letters": shown.letters(view.row),
+                 "plan": render.plan_text(shown.executable[view.row], times="\u00d7"), "steps": view.runs,
                  "columns": cells, "strip": png_data_url(strip)})
   return rows

@@ -9,7 +9,9 @@ suggestion::
 
 * the left panel: the rank, the probability as text (``prob_label``, "p") and
   as a bar whose fill colour (``probability_rgb``, blue -> violet -> red) is
-  visible from p = 0, the number of steps accepting runs, "accepted";
+  visible from p = 0, the number of steps accepting runs, all of them in
+  short (``plan_text``: "G Fx9 Rx11 D"; rows that look alike in the columns
+  shown often differ only in a run's length), "accepted";
 * the frames: each the current RGB frame, nearest-neighbour upscaled to at
   least ``FRAME_PX`` pixels, with the predicted FG segment over it and the
   action's icon at the predicted waypoint (arrows for F B L R in the
@@ -107,10 +109,29 @@ class RowView:
   actions: np.ndarray  # [n] int the actions of the shown columns (n <= the column count)
   runs: int            # how many actions accepting the row runs (may exceed n)
   accepted: bool
+  plan: str = ""       # what accepting runs, as runs of one letter (``plan_text``): all of it, shown or not
 
   def letters(self) -> str:
     """The actions accepting the row runs, e.g. ``"GRRD"`` (as far as shown)."""
     return "".join(ACTIONS[a] for a in self.actions[:self.runs])
+
+
+def plan_text(actions, times: str = "x") -> str:
+  """Actions as runs of one letter, e.g. ``"G Fx9 Rx11 D"`` for GFFFFFFFFFRRRRRRRRRRRD.
+
+  Rows of one list often differ only in how long a run lasts (runs of 10 +- 2
+  steps), past the columns shown; this says it in a few characters.  Negative
+  entries (padding) end the plan.
+  """
+  parts = []
+  for a in np.asarray(actions, np.int64).ravel():
+    if a < 0:
+      break
+    if parts and parts[-1][0] == a:
+      parts[-1][1] += 1
+    else:
+      parts.append([int(a), 1])
+  return " ".join(ACTIONS[a] + (f"{times}{n}" if n > 1 else "") for a, n in parts)
 
 
 def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | None = None,
@@ -152,7 +173,8 @@ def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | 
     shown = actions[i, :steps]
     if (shown < 0).any():
       shown = shown[:np.argmax(shown < 0)]
-    views.append(RowView(f"#{position + 1}", int(i), float(probs[i]), shown, runs[i], accepted == i))
+    views.append(RowView(f"#{position + 1}", int(i), float(probs[i]), shown, runs[i], accepted == i,
+                         plan_text(actions[i, :runs[i]])))
   return views, int(steps)
 
 
@@ -261,6 +283,16 @@ def _put(image, text: str, x: int, y: int, size: float, colour=TEXT_RGB, thick: 
   cv2.putText(image, text, (int(x), int(y)), FONT, size, colour, thick, cv2.LINE_AA)
 
 
+def _fit(image, text: str, x: int, y: int, size: float, width: int, colour=TEXT_RGB) -> None:
+  """``_put``, the font shrunk (to half at most, then the text cut with "..") so it fits ``width`` pixels."""
+  for scale in (1.0, 0.9, 0.8, 0.7, 0.6, 0.5):
+    if cv2.getTextSize(text, FONT, size * scale, 1)[0][0] <= width:
+      return _put(image, text, x, y, size * scale, colour)
+  while len(text) > 2 and cv2.getTextSize(text + "..", FONT, size * 0.5, 1)[0][0] > width:
+    text = text[:-1]
+  _put(image, text + "..", x, y, size * 0.5, colour)
+
+
 def draw_bar(image, prob: float, x: int, y: int, width: int, height: int) -> None:
   """The probability bar at (x, y): a grey track, filled ``prob`` of its width in ``probability_rgb``."""
   cv2.rectangle(image, (x, y), (x + width, y + height), BAR_TRACK_RGB, -1)
@@ -278,10 +310,13 @@ def _label_panel(view: RowView, height: int, prob_label: str, columns: int, note
     draw_bar(panel, view.prob, 10, 82, LABEL_WIDTH - 24, 16)
   if note:
     _put(panel, note, 10, 70, 0.6, (90, 90, 90))
-  if view.runs > columns:
-    _put(panel, f"+{view.runs - columns} steps not shown", 10, 122, 0.5, (90, 90, 90))
-  if view.accepted:
+  if view.plan:   # the whole plan in short: rows that differ past the shown columns differ here
+    _fit(panel, view.plan, 10, 120, 0.55, LABEL_WIDTH - 16, (60, 60, 60))
+  if view.accepted:   # framed in green too; it takes the place of the note below
     _put(panel, "accepted", 10, 148 if height >= 156 else height - 8, 0.75, ACCEPTED_RGB, 2)
+  elif view.runs > columns:
+    _put(panel, f"+{view.runs - columns} steps not shown", 10, 146 if height >= 156 else height - 8, 0.5,
+         (90, 90, 90))
   return panel
 
 
@@ -443,7 +478,7 @@ def render_suggestions(frame_rgb, suggestions: Suggestions, *, probs=None, prob_
     gt_actions = np.array([ACTION_INDEX[a.upper()] if isinstance(a, str) else int(a) for a in gt_actions], np.int32)
     gt_images = np.asarray(gt_images, np.float32)
     start = np.array([(height - 1) / 2, (width - 1) / 2])
-    gt = RowView("GT", -1, None, gt_actions[:columns], len(gt_actions), False)
+    gt = RowView("GT", -1, None, gt_actions[:columns], len(gt_actions), False, plan_text(gt_actions))
     rows.append(draw_row(frame_rgb, gt, gt_images, _ground_truth_waypoints(gt_images, threshold, start), scale,
                          columns, prob_label, note="what happened", threshold=threshold))
   for view in views:

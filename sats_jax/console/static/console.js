@@ -139,7 +139,7 @@ function suggestionItem(row, position) {
   li.dataset.row = row.row;
   li.dataset.steps = row.steps;
   li.innerHTML = '<div class="rank"><span class="key"></span><span class="prob"></span>' +
-                 '<div class="pbar"><div></div></div><span class="runs"></span></div>' +
+                 '<div class="pbar"><div></div></div><span class="plan"></span><span class="runs"></span></div>' +
                  '<div class="strip"><div class="cells steps"></div><img alt=""><div class="cells letters"></div></div>';
   li.querySelector(".key").textContent = `#${position + 1}`;
   const prob = li.querySelector(".prob");
@@ -150,6 +150,9 @@ function suggestionItem(row, position) {
   const fill = li.querySelector(".pbar div");
   fill.style.width = `${Math.max(2, 100 * Math.min(1, Math.max(0, row.prob)))}%`;
   fill.style.background = row.colour;
+  const plan = li.querySelector(".plan");
+  plan.textContent = row.plan;
+  plan.title = "what accepting runs, as runs of one action (×n: n times)";
   const hidden = row.steps - row.columns.length;
   li.querySelector(".runs").textContent = `runs ${row.steps}` + (hidden > 0 ? ` (+${hidden} not shown)` : "");
   const strip = li.querySelector(".strip");
