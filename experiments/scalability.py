@@ -1,6 +1,6 @@
 """Scalability (paper IV-E-7): the 3-DoF world against the 4-DoF world, trained and timed side by side.
 
-  bash benchmarks/gpu_suite.sh scalability                                    # one GPU, the 64x64 table (~8 min)
+  bash benchmarks/gpu_suite.sh scalability    # one GPU: the operator network at 64x64, 180 s of training a world
   JAX_PLATFORMS=cpu python experiments/scalability.py --train-seconds 180     # CPU, 16x16 `small`, ~8 min
   JAX_PLATFORMS=cpu python experiments/scalability.py --quick                 # CPU, ~1 min
 
