@@ -56,6 +56,8 @@ from sats_jax.assist.sim_robot import SimRobot, SimRobotConfig
 from sats_jax.assist.video import MissionVideo
 from sats_jax.decode import render
 
+TIMES = "\u00d7"   # the log's runs, "F\u00d74" (the video's text is drawn in ASCII: "Fx4")
+
 MARKER = "mission.json"   # a folder holding it is a demo output (replaced without --force)
 
 
@@ -140,18 +142,6 @@ def demo_model(config: DemoConfig, cache: Path | None = None, progress: bool = T
   return workdir
 
 
-def runs(letters: str) -> str:
-  """``"GPFFFFRRD"`` -> ``"G P F×4 R×2 D"``."""
-  out, i = [], 0
-  while i < len(letters):
-    j = i
-    while j < len(letters) and letters[j] == letters[i]:
-      j += 1
-    out.append(letters[i] if j - i == 1 else f"{letters[i]}×{j - i}")
-    i = j
-  return " ".join(out)
-
-
 def list_view(shown, choice) -> dict:
   """``render_suggestions``' keywords for a list the operator looked at: what accepting each row runs, and
   the row chosen (its run cut at the operator's planned stop)."""
@@ -177,8 +167,8 @@ class _Recorder:
     kind = e["kind"]
     if kind == "task_start":
       self.task, self.task_name, self.plan = self.task + 1, e["task"], e["plan"]
-      self.log(f"\n[t={e['time']:7.1f} s] task {self.task}/{self.n_tasks} {e['task']}: plan {runs(e['plan'])} "
-               f"({len(e['plan'])} actions)")
+      self.log(f"\n[t={e['time']:7.1f} s] task {self.task}/{self.n_tasks} {e['task']}: "
+               f"plan {render.plan_text(e['plan'], TIMES)} ({len(e['plan'])} actions)")
       self.flush()
       self.panel, self.caption = None, "no list yet"
       self.pending = e["frame"]
@@ -199,7 +189,7 @@ class _Recorder:
       self.flush()
     elif kind == "accept":
       self.log(f"  step {e['suggestions'].step:3d}  accepted     #{e['index'] + 1} (p={e['prob']:.3f}): "
-               f"{runs(e['actions'])} -> autonomous")
+               f"{render.plan_text(e['actions'], TIMES)} -> autonomous")
     elif kind in ("manual", "autonomous"):
       tag = "manual    " if kind == "manual" else f"autonomous (suggestion #{e['suggestion'] + 1})"
       flag = "" if e["planned"] else "  (not the plan's: will be undone)"
@@ -212,7 +202,7 @@ class _Recorder:
 
   def _frame(self, frame, what: str, colour) -> None:
     status = [(f"task {self.task}/{self.n_tasks} {self.task_name}", (0, 0, 0)), (what, colour),
-              (f"plan {runs(self.plan)}".replace("\u00d7", "x"), (70, 70, 70)), (self.caption, (70, 70, 70))]
+              (f"plan {render.plan_text(self.plan)}", (70, 70, 70)), (self.caption, (70, 70, 70))]
     self.frames.append((frame, status, self.panel))
 
   def flush(self) -> None:

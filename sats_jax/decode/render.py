@@ -120,9 +120,13 @@ def plan_text(actions, times: str = "x") -> str:
   """Actions as runs of one letter, e.g. ``"G Fx9 Rx11 D"`` for GFFFFFFFFFRRRRRRRRRRRD.
 
   Rows of one list often differ only in how long a run lasts (runs of 10 +- 2
-  steps), past the columns shown; this says it in a few characters.  Negative
-  entries (padding) end the plan.
+  steps), past the columns shown; this says it in a few characters.
+  ``actions`` are indices (a negative one, padding, ends the plan) or a string
+  of letters; ``times`` goes between a letter and its count ("x" where the text
+  is drawn with OpenCV's ASCII fonts, "\u00d7" elsewhere).
   """
+  if isinstance(actions, str):
+    actions = [ACTIONS.index(a) for a in actions]
   parts = []
   for a in np.asarray(actions, np.int64).ravel():
     if a < 0:
