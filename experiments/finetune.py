@@ -1,17 +1,20 @@
 """Fine-tuning on recorded `real`-look missions: does the real stand-in's CAR rise above the synthetic-only model's?
 
-  python experiments/finetune.py --checkpoint sats_jax/assets/gm   # the 64x64 model (the committed result; CPU ~45 min)
-  python experiments/finetune.py                 # the 16x16 one, CPU, 2 cores: under 10 minutes
+  python experiments/finetune.py                 # the shipped 64x64 gm model (the committed result): CPU, 2 cores, ~13 min
+  python experiments/finetune.py --checkpoint sats_jax/assets/gm_small   # the 16x16 test model: a few minutes
   python experiments/finetune.py --quick         # CPU, a few minutes: checks the runner, means nothing
 
 The paper's loop (Fig. 1) is record -> train -> assist.  Here a simulated
 operator works ``--record-tasks`` tasks of the ``real`` stand-in (the 3-DoF
 crane's sequence types with the real look) with the shipped synthetic-only
-16x16 gm model (``sats_jax/assets/gm_small``, or ``--checkpoint``) in the
-loop, recorded through the console's recorder (``sats_jax.data.recording``); the model is fine-tuned on that recording
-alone (``sats train --init``'s path, ``--steps`` steps); and the ``real`` CAR of
-both models is measured on held-out missions (``--eval-seeds``, disjoint from
-the recorded one).  ``sats_jax.assist.finetune.finetune_experiment`` does the
+64x64 gm model (``sats_jax/assets/gm``, or ``--checkpoint``) in the loop,
+recorded through the console's recorder (``sats_jax.data.recording``); the
+model is fine-tuned on that recording alone (``sats train --init``'s path,
+``--steps`` steps); and the ``real`` CAR of both models is measured on
+held-out missions (``--eval-seeds``, disjoint from the recorded one).  The
+defaults are the recipe of the committed result: a recording of 48 tasks
+(~1,500 actions) and a small step (1e-4), so that 300 steps of batch 16
+(~3 passes over the recording) move the model little from the synthetic one.  ``sats_jax.assist.finetune.finetune_experiment`` does the
 work.  Writes ``finetune_real.json`` (``car_before``, ``car_after``,
 ``recorded_tasks``, ``finetune_steps``, the seeds, command, commit) and
 ``finetune_real.md``.
@@ -30,7 +33,7 @@ from experiments import common  # noqa: E402
 from sats_jax.assist import bundle as BU  # noqa: E402
 from sats_jax.assist import finetune as F  # noqa: E402
 
-SHIPPED = BU.ASSETS / "gm_small"   # the 16x16 gm model: fine-tuned in minutes on a CPU
+SHIPPED = BU.ASSETS / "gm"   # the shipped 64x64 gm model (gm's and real's)
 
 
 def markdown(record: dict) -> str:
@@ -54,20 +57,20 @@ def markdown(record: dict) -> str:
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument("--checkpoint", default=None,
-                      help="the synthetic-only model (default: the shipped 16x16 gm bundle, assets/gm_small)")
-  parser.add_argument("--record-tasks", type=int, default=12)
+                      help="the synthetic-only model (default: the shipped 64x64 gm bundle, sats_jax/assets/gm)")
+  parser.add_argument("--record-tasks", type=int, default=48)
   parser.add_argument("--record-seed", type=int, default=1000)
-  parser.add_argument("--eval-seeds", default="0,1", help="held-out missions, comma-separated seeds")
-  parser.add_argument("--eval-episodes", type=int, default=12)
+  parser.add_argument("--eval-seeds", default="0,1,2,3", help="held-out missions, comma-separated seeds")
+  parser.add_argument("--eval-episodes", type=int, default=20)
   parser.add_argument("--steps", type=int, default=300)
   parser.add_argument("--batch-size", type=int, default=16)
-  parser.add_argument("--learning-rate", type=float, default=3e-4)
+  parser.add_argument("--learning-rate", type=float, default=1e-4)
   parser.add_argument("--quick", action="store_true", help="2 recorded tasks, 5 steps, 2 held-out tasks")
   parser.add_argument("--out-dir", default=None, help="default: experiments/results (quick: out/experiments)")
   args = parser.parse_args(argv)
   checkpoint = args.checkpoint or str(SHIPPED)
   if not BU.is_bundle(checkpoint) and args.checkpoint is None:
-    parser.error("no shipped bundle at sats_jax/assets/gm_small: pass --checkpoint")
+    parser.error("no shipped bundle at sats_jax/assets/gm: pass --checkpoint")
   try:
     config = F.FinetuneConfig(
         record_tasks=2 if args.quick else args.record_tasks, record_seed=args.record_seed,
@@ -78,7 +81,7 @@ def main(argv=None) -> int:
     parser.error(str(e))
   with tempfile.TemporaryDirectory() as work:
     result = F.finetune_experiment(checkpoint, work, config, log=lambda line: print(line, flush=True))
-  model = {"checkpoint": "sats_jax/assets/gm_small" if args.checkpoint is None else str(checkpoint)}
+  model = {"checkpoint": "sats_jax/assets/gm" if args.checkpoint is None else str(checkpoint)}
   if BU.is_bundle(checkpoint):
     info = BU.bundled_info(checkpoint) or {}
     model["bundle"] = {k: info.get(k) for k in ("git_commit", "date", "step", "params_sha256")}

@@ -50,13 +50,13 @@ class FinetuneConfig:
     learning_rate: fine-tuning step size (None: the model's own).
   """
   dataset: str = "real"
-  record_tasks: int = 12
+  record_tasks: int = 48
   record_seed: int = 1000
-  eval_seeds: tuple[int, ...] = (0, 1)
-  eval_episodes: int = 12
+  eval_seeds: tuple[int, ...] = (0, 1, 2, 3)
+  eval_episodes: int = 20
   steps: int = 300
   batch_size: int = 16
-  learning_rate: float | None = 3e-4
+  learning_rate: float | None = 1e-4
 
   def __post_init__(self):
     if self.record_seed in self.eval_seeds:
