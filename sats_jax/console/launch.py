@@ -53,8 +53,9 @@ def parse_link(text: str) -> tuple[str, int]:
 class FrameFitter:
   """A ``Robot`` whose observations' frames are resized to the model's image size (area interpolation).
 
-  The emulator's camera renders 64x64 while the demo model sees 16x16; the
-  console shows and predicts from what the model can take.
+  A crane's camera (or the emulator's, 64x64) may not render at the model's
+  size (the shipped models take 64x64, the test models 16x16); the console
+  shows and predicts from what the model can take.
   """
 
   def __init__(self, robot, size: tuple[int, int]):
