@@ -90,6 +90,7 @@ def test_the_demo_records_the_bundled_model_it_used(capsys):
     cli.main(["demo", "--help"])
   text = " ".join(capsys.readouterr().out.split())
   assert "on the model that ships with the package" in text and "unless --checkpoint is given" in text
+  assert f"sats_jax/assets/{BU.BUNDLED.name}," in text           # the bundle it uses, by name
 
 
 def test_results_name_a_shipped_bundle_by_its_repository_path():

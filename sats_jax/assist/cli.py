@@ -165,8 +165,8 @@ def _cmd_suggest(args) -> int:
 
 def add_assist_commands(subparsers) -> None:
   """Registers ``sats demo`` and ``sats evaluate car`` on the main parser's subparsers."""
-  about = ("an assisted gm mission with a simulated operator, on the 64x64 model that ships with the package "
-           "(sats_jax/assets/gm) unless --checkpoint is given; without a bundle (or with SATS_NO_BUNDLE=1) "
+  about = ("an assisted gm mission with a simulated operator, on the model that ships with the package "
+           "(sats_jax/assets/gm, 64x64) unless --checkpoint is given; without a bundle (or with SATS_NO_BUNDLE=1) "
            "it first trains a small model (a few minutes on a CPU, cached)")
   d = subparsers.add_parser("demo", help=about, description=f"sats demo: {about}.")
   d.add_argument("--out", default="out/demo", help="output folder: mission.mp4, suggestions/, mission.json")
