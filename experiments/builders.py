@@ -100,6 +100,7 @@ from sats_jax.assist.sim_robot import SimRobot, SimRobotConfig  # noqa: E402
 from sats_jax.cli_args import positive_int  # noqa: E402
 from sats_jax.data import autopilot as AP  # noqa: E402
 from sats_jax.data import sequences as Q  # noqa: E402
+from sats_jax.decode import render  # noqa: E402
 from sats_jax.world import scene as S  # noqa: E402
 
 NAME = "builders"
@@ -447,7 +448,7 @@ def run_build(predictor, name: str, seed: int, operator: O.OperatorConfig, film:
                       "autonomous_commands": int(counts[1].sum())}
   complete = bool(result.tasks_completed == len(tasks) and check["ok"].all())
   out.update({
-      "mission": name, "dataset": dataset, "seed": seed, "tasks": [{"name": t.name, "plan": demo.runs(t.letters)}
+      "mission": name, "dataset": dataset, "seed": seed, "tasks": [{"name": t.name, "plan": render.plan_text(t.letters, demo.TIMES)}
                                                                     for t in tasks],
       "n_tasks": len(tasks), "placed_correctly": check["share"],
       "placed_correctly_count": int(check["ok"].sum()), "bricks": len(scene.objects),

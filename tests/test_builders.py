@@ -172,3 +172,14 @@ def test_correction_order_waits_for_a_covered_slot_and_refuses_a_cycle():
     B.correction_order(scene, B.wrong_start_layout(scene, 4, swapped), swapped)
   with pytest.raises(ValueError, match="its own slot"):
     B.wrong_start_layout(scene, 4, {1: slot(1)})
+
+
+def test_the_quick_run_writes_its_record_with_each_task_plan(tmp_path):
+  """The runner end to end (untrained tiny models, one build a mission): what it writes, not what it scores."""
+  import json  # pylint: disable=g-import-not-at-top
+  assert B.main(["--quick", "--out-dir", str(tmp_path)]) == 0
+  record = json.loads((tmp_path / "builders.json").read_text())
+  builds = [b for run in record["runs"].values() for b in run["per_build"]]
+  assert builds and all(b["tasks"] for b in builds)
+  for task in (t for b in builds for t in b["tasks"]):
+    assert task["plan"] and set(task["plan"]) <= set(ACTIONS) | set(" \u00d70123456789"), task
