@@ -20,8 +20,8 @@
 # (sats_jax.provenance).  Knobs: TRAIN_SECONDS (train, default 450), BUNDLE_SECONDS (bundles,
 # default 330), BUNDLE_DATASETS (bundles, default "gm wb pb"; on one 80 GB H100, gm at 64x64 runs out of
 # memory beside the other two: run BUNDLE_DATASETS="wb pb", then BUNDLE_DATASETS=gm), SCALABILITY_SECONDS
-# (scalability, per world, default 180), QUICK=1 (train, bundles, unseen and scalability as --quick CPU
-# smoke runs: how the suite is tested).
+# (scalability, per world, default 180; at most 190 within one 10-minute command), QUICK=1 (train,
+# bundles, unseen and scalability as --quick CPU smoke runs: how the suite is tested).
 set -u
 suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles|unseen|scalability}"
 OUT="${OUT:-out/gpu_suite}"
@@ -94,9 +94,11 @@ case "$suite" in
              # then on the CPU: python experiments/unseen.py --checkpoint <bundle_gm_yaws.tgz unpacked> --yaws=-5:25
     bundle gm_yaws gm --yaws 0,10,20
     ;;
-  scalability)   # paper-size data (100 instances a type, MJX) for each world, trained one after the other
-    step 580 scalability python experiments/scalability.py --config operator --image-size 64 --backend mjx \
-      --instances 100 --batch-size 64 --train-seconds "${SCALABILITY_SECONDS:-180}" --eval-every 500 \
+  scalability)   # paper-size data (100 instances a type, MJX) for each world, trained one after the other;
+                 # the JSON is written at the end, so the limit is both trainings plus generation and timing
+    s="${SCALABILITY_SECONDS:-180}"
+    step $((2 * s + 220)) scalability python experiments/scalability.py --config operator --image-size 64 \
+      --backend mjx --instances 100 --batch-size 64 --train-seconds "$s" --eval-every 500 \
       --threshold 0.75 --repeats 50 $quick
     ;;
   bundles)   # one process per dataset on the one GPU (the operator network leaves it mostly idle)

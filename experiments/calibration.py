@@ -4,7 +4,7 @@
   python experiments/calibration.py --datasets gm,wb,pb,real           # evaluate the stored maps (held out)
   python experiments/calibration.py --quick                            # CPU, ~1 min: a copy of the gm bundle
 
-A dataset's fit and evaluation (60 + 60 tasks, 16x16 bundles) take about 5 min on a shared 2-core CPU.
+A dataset's fit and its held-out evaluation each run 60 tasks of simulated missions.
 
 What a shown p means (``sats_jax.assist.calibration``): ``whole``, the
 chance that a suggestion's executable actions (up to its first D) are what
@@ -70,7 +70,7 @@ def checkpoints_for(values, datasets) -> dict:
 
 def quick_copy(scratch) -> str:
   """A copy of the shipped gm bundle under ``scratch`` (``--quick`` fits it; the shipped one is not touched)."""
-  copy = Path(scratch) / "gm_small"
+  copy = Path(scratch) / "gm_copy"
   shutil.copytree(BU.bundled_for("gm"), copy)
   return str(copy)
 

@@ -59,25 +59,30 @@ def ours(root: Path) -> list[dict]:
     rows.append({"method": f"ours, {model['config']} network + decode, {model['dtype']}, one robot",
                  "ms": e2e["e2e_p50_ms"],
                  "p99_ms": e2e.get("e2e_p99_ms"), **_source(e2e, rel)})
+    if e2e.get("e2e_bf16_p50_ms") is not None and model["dtype"] != "bfloat16":
+      rows.append({"method": "ours, the same in bfloat16", "ms": e2e["e2e_bf16_p50_ms"],
+                   "p99_ms": e2e.get("e2e_bf16_p99_ms"), **_source(e2e, rel)})
     if e2e.get("e2e_best_p50_ms") is not None:
       rows.append({"method": f"ours, the same, fastest step variant ({e2e.get('e2e_best_variant')})",
                    "ms": e2e["e2e_best_p50_ms"], "p99_ms": None, **_source(e2e, rel)})
-    elif e2e.get("e2e_bf16_p50_ms") is not None:
-      rows.append({"method": "ours, the same in bf16", "ms": e2e["e2e_bf16_p50_ms"], "p99_ms": e2e.get("e2e_bf16_p99_ms"),
-                   **_source(e2e, rel)})
   cpu = _load(root / CPU_LATENCY)
   if cpu and cpu.get("p50_ms") is not None:
-    rows.append({"method": f"ours, the shipped {cpu.get('config')} gm model ({cpu.get('image_size')}x"
-                           f"{cpu.get('image_size')}) + decode, one robot, {cpu.get('cpu_count')} CPU cores",
+    rows.append({"method": f"ours, {cpu.get('checkpoint', 'a model')} ({_network(cpu)}) + decode, one robot, "
+                           f"{cpu.get('cpu_count', '?')} CPU cores",
                  "ms": cpu["p50_ms"], "p99_ms": cpu.get("p99_ms"), **_source(cpu, CPU_LATENCY)})
   scal = _load(root / SCALABILITY)
   if scal:
     for name, world in (scal.get("worlds") or {}).items():
       if world.get("prediction_p50_ms") is not None:
-        rows.append({"method": f"ours, {scal.get('config', 'small')} network ({scal.get('image_size')}x"
-                               f"{scal.get('image_size')}) + decode, {name} world, one robot",
+        rows.append({"method": f"ours, {_network({'config': 'small', **scal})} + decode, {name} world, one robot",
                      "ms": world["prediction_p50_ms"], **_source(scal, SCALABILITY)})
   return rows
+
+
+def _network(record: dict) -> str:
+  """``operator network at 64x64`` from a record's ``config`` and ``image_size`` (``?`` where one is missing)."""
+  size = record.get("image_size")
+  return f"{record.get('config', '?')} network at " + (f"{size}x{size}" if size else "? px")
 
 
 def main(argv=None) -> int:
@@ -86,13 +91,13 @@ def main(argv=None) -> int:
   args = parser.parse_args(argv)
   rows = ours(common.ROOT)
   if not rows:
-    print("runtime: no measured latency found (run benchmarks/decoder_speed.py --parts e2e on a GPU, or "
-          "experiments/scalability.py)", file=sys.stderr)
+    print("runtime: no measured latency found (run benchmarks/decoder_speed.py --parts e2e on a GPU, "
+          "benchmarks/cpu_latency.py, or experiments/scalability.py)", file=sys.stderr)
     return 1
   table = ["| method | p50, ms | vs the paper's 250 ms | device | source |", "|---|---|---|---|---|"]
   for r in rows:
     table.append(f"| {r['method']} | {r['ms']:.2f} | {250.0 / r['ms']:.0f}x faster | {r.get('device_kind')} | "
-                 f"`{r['source']}` ({r.get('git_commit', '?')[:7]}) |")
+                 f"`{r['source']}` ({(r.get('git_commit') or '?')[:7]}) |")
   for p in PAPER:
     table.append(f"| {p['method']} | {p['ms']:.0f} ({p['note']}) | - | (the paper) | IV-E-7 |")
   record = {**common.header(False), "ours": rows, "paper": PAPER,

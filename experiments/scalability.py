@@ -12,7 +12,7 @@ generate ``--instances`` per type (``--backend``), train the ``--config``
 network at ``--image-size`` for the same wall-clock budget with evaluations on the way, then time a
 prediction (network forward + the decoder, the assistant's path) on held-out
 windows.  Both runs happen in this process, one after the other, so their
-ratios compare like with like; absolute CPU times say little about a GPU.
+ratios compare like with like; absolute times belong to the device they ran on.
 
 What it can show and what it cannot: the network and the decoder have the
 same shapes in both worlds (the action alphabet is always the paper's 8;
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
   work = Path(args.work + ("_quick" if args.quick else ""))
   worlds = {}
   for label, dataset_name in WORLDS:
-    data = work / f"data_{dataset_name}{size}"
+    data = work / f"data_{dataset_name}{size}_{backend}_{instances}"   # what it holds: reused only for the same
     dataset, generated_s = common.dataset_or_generate(
         data, G.GenerateConfig(dataset=dataset_name, instances=instances, image_size=size, backend=backend))
     config = C.get_config(args.config, image_size=size, eval_every=eval_every, checkpoint_every=10**9,

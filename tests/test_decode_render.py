@@ -77,7 +77,27 @@ def test_plan_text_is_the_runs_of_one_letter(letters):
   assert render.plan_text(actions) == _plan_oracle(letters)
   assert render.plan_text(actions, times="\u00d7") == _plan_oracle(letters, "\u00d7")
   assert render.plan_text(actions + [-1, -1, 4]) == _plan_oracle(letters)   # padding ends the plan
-  assert render.plan_text([]) == ""
+  assert render.plan_text(letters, "\u00d7") == _plan_oracle(letters, "\u00d7")   # letters, as the demo logs them
+
+
+def test_plan_text_refuses_what_is_no_plan():
+  assert render.plan_text([]) == render.plan_text("") == ""
+  with pytest.raises(ValueError, match="'X' is no action"):
+    render.plan_text("GFFX")
+  with pytest.raises(ValueError, match="past the last action"):
+    render.plan_text([1, len(ACTIONS)])
+  with pytest.raises(ValueError, match="one row"):
+    render.plan_text([[1, 1], [1, 2]])
+
+
+def test_a_plan_too_long_for_the_panel_loses_whole_runs_not_digits(monkeypatch):
+  plan = " ".join(f"{a}x1{n}" for n, a in enumerate("FRBLFRBLFRBL"))       # 12 runs of 10-19 steps
+  written, put = [], render._put
+  monkeypatch.setattr(render, "_put", lambda image, text, *a, **k: (written.append(text), put(image, text, *a, **k)))
+  narrow = np.full((30, 120, 3), 255, np.uint8)
+  render._fit(narrow, plan, 2, 20, 0.55, 110)
+  assert (narrow < 128).any() and not (narrow[:, 113:] < 128).any()       # drawn, within its width
+  assert written[-1].endswith(" ..") and plan.startswith(written[-1][:-3] + " ")   # whole runs kept, the rest cut
 
 
 def test_rows_that_look_alike_in_the_shown_columns_differ_in_their_plan():

@@ -121,14 +121,26 @@ def plan_text(actions, times: str = "x") -> str:
 
   Rows of one list often differ only in how long a run lasts (runs of 10 +- 2
   steps), past the columns shown; this says it in a few characters.
-  ``actions`` are indices (a negative one, padding, ends the plan) or a string
-  of letters; ``times`` goes between a letter and its count ("x" where the text
-  is drawn with OpenCV's ASCII fonts, "\u00d7" elsewhere).
+  ``actions`` are indices, one row (a negative one, padding, ends the plan), or
+  a string of letters; ``times`` goes between a letter and its count ("x" where
+  the text is drawn with OpenCV's ASCII fonts, "\u00d7" elsewhere).
+
+  Raises:
+    ValueError: a letter that is no action, an index past the last action, or not one row.
   """
   if isinstance(actions, str):
+    unknown = sorted(set(actions) - set(ACTIONS))
+    if unknown:
+      raise ValueError(f"plan {actions!r}: {', '.join(map(repr, unknown))} is no action; "
+                       f"the actions are {' '.join(ACTIONS)}")
     actions = [ACTIONS.index(a) for a in actions]
+  actions = np.asarray(actions, np.int64)
+  if actions.ndim != 1:
+    raise ValueError(f"plan_text takes one row of actions, got shape {actions.shape}")
+  if (actions >= len(ACTIONS)).any():
+    raise ValueError(f"action index {int(actions.max())} is past the last action ({len(ACTIONS) - 1})")
   parts = []
-  for a in np.asarray(actions, np.int64).ravel():
+  for a in actions:
     if a < 0:
       break
     if parts and parts[-1][0] == a:
@@ -288,13 +300,17 @@ def _put(image, text: str, x: int, y: int, size: float, colour=TEXT_RGB, thick: 
 
 
 def _fit(image, text: str, x: int, y: int, size: float, width: int, colour=TEXT_RGB) -> None:
-  """``_put``, the font shrunk (to half at most, then the text cut with "..") so it fits ``width`` pixels."""
+  """``_put``, the font shrunk (to half at most) so it fits ``width`` pixels; then whole words dropped from the
+  end, with ".." (a cut inside "Rx11" would read as another count)."""
+  def fits(t, scale):
+    return cv2.getTextSize(t, FONT, size * scale, 1)[0][0] <= width
   for scale in (1.0, 0.9, 0.8, 0.7, 0.6, 0.5):
-    if cv2.getTextSize(text, FONT, size * scale, 1)[0][0] <= width:
+    if fits(text, scale):
       return _put(image, text, x, y, size * scale, colour)
-  while len(text) > 2 and cv2.getTextSize(text + "..", FONT, size * 0.5, 1)[0][0] > width:
-    text = text[:-1]
-  _put(image, text + "..", x, y, size * 0.5, colour)
+  words = text.split(" ")
+  while len(words) > 1 and not fits(" ".join(words) + " ..", 0.5):
+    words.pop()
+  _put(image, " ".join(words) + " ..", x, y, size * 0.5, colour)
 
 
 def draw_bar(image, prob: float, x: int, y: int, width: int, height: int) -> None:
