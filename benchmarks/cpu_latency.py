@@ -11,7 +11,8 @@ the L future rows and their decode).  Frames come from a rendered ``gm`` task
 (the default camera, the carried block moving).  Each call's wall time, after
 two warm-up calls, gives ``p50_ms`` / ``p99_ms`` (the assistant's call, the
 headline) and ``stream_p50_ms`` / ``stream_p99_ms``; ``decode_p50_ms`` is the
-decoder alone on the same prediction.  Target: <= 50 ms p50 on 2 cores.
+decoder alone on the same prediction (``decode_vmapped_p50_ms``: through the
+vmapped program of a batch, beside it).  Target: <= 50 ms p50 on 2 cores.
 
 Writes ``benchmarks/results/cpu_latency.json`` (``image_size``, ``cpu_count``,
 the command, commit, device and date).  The time does not depend on the
@@ -130,6 +131,11 @@ def main(argv=None) -> int:
   # The decoder alone on the same prediction, with this backend's formulation (default_plane_gather).
   d50 = percentiles(timed_calls(lambda: jax.block_until_ready(dec.decode_batch(
       prediction.transitions, prediction.init_states, rules))))[0]
+  # The same one robot through the vmapped program (what decode_batch compiles for two or more robots).
+  eps = jax.numpy.float32(rules.eps)
+  vmapped = jax.jit(jax.vmap(lambda t, s: dec.decode_traced(t, s, rules, eps)))
+  v50 = percentiles(timed_calls(lambda: jax.block_until_ready(vmapped(prediction.transitions,
+                                                                       prediction.init_states))))[0]
 
   window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
             jax.numpy.asarray(segs[None, c - 1]))
@@ -158,6 +164,7 @@ def main(argv=None) -> int:
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(),
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
+      "decode_vmapped_p50_ms": v50,
       "model_p50_ms": model_p50,
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
       "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
@@ -173,7 +180,9 @@ def main(argv=None) -> int:
                 "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded (its "
                                  "default unroll, stream_unroll; stream_unroll_p50_ms: with unroll 1 and 5)",
                 "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
-                                 "default on this backend)",
+                                 "default on this backend; for one robot it runs the unbatched program)",
+                "decode_vmapped_p50_ms": "the same robot through jax.vmap of the decoder, the program "
+                                         "decode_batch runs for two or more robots",
                 "model_p50_ms": "predictor.predict alone (the network on the window and transition_probs)",
                 "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
                                "model_gflop_per_s: model_gflop over model_p50_ms",

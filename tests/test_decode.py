@@ -259,6 +259,17 @@ def test_vmap_and_decode_batch_equal_one_robot_at_a_time():
       chex.assert_trees_all_close(jax.tree.map(lambda x: x[i], out), one, rtol=1e-6, atol=1e-6)
 
 
+def test_decode_batch_of_one_robot_is_the_unbatched_decode():
+  """A batch of one runs ``decode``'s program (faster on a CPU than the vmapped one): the same numbers."""
+  transitions, init = synthetic.moving_blob(np.random.default_rng(21), length=5, height=8, width=9, fork_rate=0.5)
+  options = dict(k=5, eps=0.1, fork_at="segment", stop_at=5)
+  batched = dec.decode_batch(transitions[None], init[None], **options)
+  chex.assert_trees_all_equal(jax.tree.map(lambda x: x[0], batched), dec.decode(transitions, init, **options))
+  mapped = jax.vmap(lambda t, s: dec.decode(t, s, **options))(transitions[None], init[None])
+  chex.assert_trees_all_close(batched, mapped, rtol=1e-6, atol=1e-6)
+  chex.assert_trees_all_equal_shapes(batched, mapped)
+
+
 def test_decode_inside_an_outer_jit():
   transitions, init = synthetic.moving_blob(np.random.default_rng(9), length=3, height=6, width=6)
   outer = jax.jit(lambda t, s: dec.decode(t, s, k=2, eps=0.1))
