@@ -81,6 +81,20 @@ def decode_traffic_bytes(height: int, width: int, length: int, entries: int, sta
   return (length - 1) * (height * width * states * states * 4 + 3 * plane + 4 * plane)
 
 
+def interleaved_calls(fns: dict, repeats: int) -> dict:
+  """Seconds of each call of each function (two warm-up calls each), the functions called in turn."""
+  for fn in fns.values():
+    for _ in range(2):
+      jax.block_until_ready(fn())
+  times = {name: [] for name in fns}
+  for _ in range(repeats):
+    for name, fn in fns.items():
+      t0 = time.perf_counter()
+      jax.block_until_ready(fn())
+      times[name].append(time.perf_counter() - t0)
+  return times
+
+
 def percentiles(times_s) -> tuple[float, float]:
   ms = np.asarray(times_s) * 1e3
   return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
@@ -128,14 +142,15 @@ def main(argv=None) -> int:
   _, prediction = assistant_call()
   compile_s = time.perf_counter() - t0
   assistant_times = timed_calls(assistant_call)
-  # The decoder alone on the same prediction, with this backend's formulation (default_plane_gather).
-  d50 = percentiles(timed_calls(lambda: jax.block_until_ready(dec.decode_batch(
-      prediction.transitions, prediction.init_states, rules))))[0]
-  # The same one robot through the vmapped program (what decode_batch compiles for two or more robots).
+  # The decoder alone on the same prediction, with this backend's formulation (default_plane_gather), and
+  # the same robot through the vmapped program (what decode_batch compiles for two or more robots), their
+  # calls alternated so that both see the same state of the host.
   eps = jax.numpy.float32(rules.eps)
   vmapped = jax.jit(jax.vmap(lambda t, s: dec.decode_traced(t, s, rules, eps)))
-  v50 = percentiles(timed_calls(lambda: jax.block_until_ready(vmapped(prediction.transitions,
-                                                                       prediction.init_states))))[0]
+  decode_times = interleaved_calls({
+      "batch": lambda: dec.decode_batch(prediction.transitions, prediction.init_states, rules),
+      "vmapped": lambda: vmapped(prediction.transitions, prediction.init_states)}, repeats)
+  d50, v50 = (percentiles(decode_times[name])[0] for name in ("batch", "vmapped"))
 
   window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
             jax.numpy.asarray(segs[None, c - 1]))
