@@ -159,14 +159,19 @@ def main(argv=None) -> int:
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
-  def stream_times_of(unroll):
-    stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1, unroll=unroll)
+  def stream_step(unroll, split=None):
+    stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1, unroll=unroll, split=split)
     for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
       stream.step(frames[t], int(actions[t]), segs[t])
-    return timed_calls(lambda: jax.block_until_ready(stream.step(frames[c], int(actions[c]), segs[c])))
+    return lambda: stream.step(frames[c], int(actions[c]), segs[c])
 
-  # The unrolls side by side; the default (streaming.default_stream_unroll) is one of them.
-  stream_by_unroll = {u: stream_times_of(u) for u in (1, 5)}
+  # The unrolls side by side, and the default unroll as one program and as two (streaming's
+  # default_stream_unroll and default_stream_split pick among them), called in turn.
+  unroll = streaming.default_stream_unroll()
+  stream_times = interleaved_calls({**{u: stream_step(u) for u in (1, 5)},
+                                    "split": stream_step(unroll, True), "one": stream_step(unroll, False)},
+                                   repeats)
+  stream_by_unroll = {u: stream_times[u] for u in (1, 5)}
   by_unroll = {u: percentiles(t)[0] for u, t in stream_by_unroll.items()}
 
   p50, p99 = percentiles(assistant_times)
@@ -183,7 +188,9 @@ def main(argv=None) -> int:
       "model_p50_ms": model_p50,
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
       "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
-      "stream_unroll": streaming.default_stream_unroll(),
+      "stream_unroll": streaming.default_stream_unroll(), "stream_split": streaming.default_stream_split(),
+      "stream_split_p50_ms": percentiles(stream_times["split"])[0],
+      "stream_one_program_p50_ms": percentiles(stream_times["one"])[0],
       "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},
       "plane_gather": dec.default_plane_gather(),
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
@@ -193,7 +200,9 @@ def main(argv=None) -> int:
       "paths": {"p50_ms": "the assistant's call: predictor.predict on the c-frame window + decode_batch "
                           "(k 5, fork at the segment, stop at D)",
                 "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded (its "
-                                 "default unroll, stream_unroll; stream_unroll_p50_ms: with unroll 1 and 5)",
+                                 "default unroll, stream_unroll, and split, stream_split; stream_unroll_p50_ms: "
+                                 "with unroll 1 and 5; stream_split_p50_ms / stream_one_program_p50_ms: the "
+                                 "default unroll as two programs, the network's then the decoder's, and as one)",
                 "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
                                  "default on this backend; for one robot it runs the unbatched program)",
                 "decode_vmapped_p50_ms": "the same robot through jax.vmap of the decoder, the program "

@@ -234,8 +234,9 @@ CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/re
   {ratio:.0f}× its memory bound: 19 dependent steps of small fused loops each, whose `take` gathers read
   each kept child's three transition columns. Under `vmap` those gathers become batched gathers:
   the same robot through the vmapped program takes {vmapped:.0f} ms, so `decode_batch` runs a batch of
-  one as the unbatched `decode`. RobotStream (one frame encoded, network and decoder in one jit) takes
-  {stream:.0f} ms against the assistant's {p50:.0f} ms (two calls, all c frames encoded).
+  one as the unbatched `decode`. RobotStream (one frame encoded) takes {stream:.0f} ms against the
+  assistant's {p50:.0f} ms (all c frames encoded); it runs the network and the decoder as two programs
+  on a CPU, which take {split:.0f} ms where one program of both takes {one:.0f} ms.
 """
 
 FINDINGS = """\
@@ -385,7 +386,8 @@ def _bounds(root: Path) -> str:
       gflop=cpu.get("model_gflop", float("nan")), rate=cpu.get("model_gflop_per_s", float("nan")),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"],
-      vmapped=cpu.get("decode_vmapped_p50_ms", float("nan")), stream=cpu["stream_p50_ms"], p50=cpu["p50_ms"]) if "decode_bandwidth_bound_ms" in cpu else ""
+      vmapped=cpu.get("decode_vmapped_p50_ms", float("nan")), stream=cpu["stream_p50_ms"], p50=cpu["p50_ms"],
+      split=cpu.get("stream_split_p50_ms", float("nan")), one=cpu.get("stream_one_program_p50_ms", float("nan"))) if "decode_bandwidth_bound_ms" in cpu else ""
   return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
                        e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=unrolled["bytes_accessed"] / 1e6,

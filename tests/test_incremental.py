@@ -239,11 +239,14 @@ def test_window_chosen_on_the_host_suggests_the_same(params):
     ST.step(params, states["auto"], frames[0], actions[0], segs[0], config=TINY, window="slot")
 
 
-def test_robot_stream_suggests_what_step_suggests(params):
-  """RobotStream (params cast once, the window chosen on the host) = step at every count, through a reset."""
+@pytest.mark.parametrize("split", [True, False])
+def test_robot_stream_suggests_what_step_suggests(params, split):
+  """RobotStream (params cast once, the window chosen on the host; one program or the network's and the
+  decoder's) = step at every count, through a reset."""
   frames, actions, segs = _episode(9, TINY.c + 2)
   config = dataclasses.replace(TINY, dtype="bfloat16")
-  robot = ST.RobotStream(params, config, k=5, eps=0.1, min_context=1)
+  robot = ST.RobotStream(params, config, k=5, eps=0.1, min_context=1, split=split)
+  assert robot.split is split
   assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(robot.params))
   for _ in range(2):
     state = ST.init_stream(config)
@@ -258,6 +261,19 @@ def test_robot_stream_suggests_what_step_suggests(params):
   # The default unroll is the backend's (a compile option: the same suggestions).
   assert ST.default_stream_unroll("cpu") == 1 and ST.default_stream_unroll("gpu") == 5
   assert robot._options["slots"].unroll == ST.default_stream_unroll()
+  assert ST.default_stream_split("cpu") and not ST.default_stream_split("gpu")
+
+
+@pytest.mark.parametrize("split", [True, False])
+def test_robot_stream_suggests_nothing_before_c_pushes(params, split):
+  frames, actions, segs = _episode(5, TINY.c + 1)
+  robot = ST.RobotStream(params, TINY, k=5, eps=0.1, split=split)        # min_context: c
+  for n, (frame, action, seg) in enumerate(zip(frames, actions, segs), start=1):
+    got = robot.step(frame, action, seg)
+    assert bool(got.valid.any()) == (n >= TINY.c), n
+    if n < TINY.c:
+      np.testing.assert_array_equal(got.actions, dec.INVALID_ACTION)
+      np.testing.assert_array_equal(got.images, 0)
 
 
 def test_no_suggestions_before_min_context(params):

@@ -37,7 +37,9 @@ to the model and ``assistant.py`` already imports both.
   (``default_stream_unroll``: 5 on a GPU).  What it runs on a GPU after ``c``
   pushes in bfloat16 is ``decoder_speed.py``'s ``bfloat16/unroll_5_cast_slots``
   variant, against ``bfloat16/unroll_1`` for ``step`` with float32 params and
-  ``window="auto"`` (``benchmarks/results/decoder_e2e_<device>.json``).
+  ``window="auto"`` (``benchmarks/results/decoder_e2e_<device>.json``).  On a
+  CPU it runs the step as two programs, the network's then the decoder's
+  (``default_stream_split``), which there take less than the one.
 
 ``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
 state the first transition starts from is ``acss(seg, last pushed action)``,
@@ -127,24 +129,48 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       prefix_probs=None if suggestions.prefix_probs is None else jnp.where(valid, suggestions.prefix_probs, 0.0))
 
 
+def _decoder_inputs(transition_logits, seg, last_action):
+  """The network's transition logits of one window -> the decoder's ``(transitions, init_states)``."""
+  transitions = network.transition_probs(transition_logits)
+  return transitions, init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
+
+
 def _decode_logits(transition_logits, seg, last_action, eps, decode: dec.DecodeConfig):
   """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do)."""
-  transitions = network.transition_probs(transition_logits)
-  init_states = init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
-  return dec.decode_traced(transitions, init_states, decode, eps)
+  return dec.decode_traced(*_decoder_inputs(transition_logits, seg, last_action), decode, eps)
+
+
+def _ready(state, config, options: StreamOptions):
+  """Whether the stream suggests yet.  A stream holds encoded pushed frames only: a cold-start suggestion
+  (no push yet, min_context = 0) comes from ModelPredictor's padded window; the stream starts suggesting
+  after its first push.  window="slots" reads a slot, which holds the window's carry only once c pairs
+  were pushed."""
+  ready = config.c if options.min_context is None else max(options.min_context, 1)
+  return is_ready(state, max(ready, config.c) if options.window == "slots" else ready)
+
+
+def _window_logits(params, state, *, config, options: StreamOptions, all_full=None):
+  if options.window != "auto":
+    all_full = options.window == "slots"   # chosen on the host: no cond in the program
+  return incremental.window_logits(params, state, config=config, unroll=options.unroll, all_full=all_full)[1]
 
 
 def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_full=None):
-  if options.window != "auto":
-    all_full = options.window == "slots"   # chosen on the host: no cond in the program
-  _, transition_logits = incremental.window_logits(params, state, config=config, unroll=options.unroll,
-                                                   all_full=all_full)
+  transition_logits = _window_logits(params, state, config=config, options=options, all_full=all_full)
   suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, options.decode)
-  # A stream holds encoded pushed frames only: a cold-start suggestion (no push yet, min_context = 0)
-  # comes from ModelPredictor's padded window; the stream starts suggesting after its first push.
-  # window="slots" reads a slot, which holds the window's carry only once c pairs were pushed.
-  ready = config.c if options.min_context is None else max(options.min_context, 1)
-  return mask_unready(suggestions, is_ready(state, max(ready, config.c) if options.window == "slots" else ready))
+  return mask_unready(suggestions, _ready(state, config, options))
+
+
+def _push_and_inputs(params, state, frame, action, seg, *, config, options: StreamOptions):
+  """``_step`` up to the decoder: ``(state, transitions, init_states, ready)`` (``RobotStream``'s split)."""
+  state = incremental.push(params, state, frame, action, config=config)
+  transitions, init_states = _decoder_inputs(_window_logits(params, state, config=config, options=options),
+                                             seg, state.actions[-1])
+  return state, transitions, init_states, _ready(state, config, options)
+
+
+def _decode_ready(transitions, init_states, eps, ready, *, decode: dec.DecodeConfig):
+  return mask_unready(dec.decode_traced(transitions, init_states, decode, eps), ready)
 
 
 def _step(params, state, frame, action, seg, eps, *, config, options: StreamOptions, all_full=None):
@@ -177,6 +203,8 @@ _predict_jit = jax.jit(_predict, static_argnames=("config", "options", "all_full
 _step_jit = jax.jit(_step, static_argnames=("config", "options", "all_full"), donate_argnums=(1,))
 _step_batch_jit = jax.jit(_step_batch, static_argnames=("config", "options", "chunk"), donate_argnums=(1,))
 _window_jit = jax.jit(_window, static_argnames=("config", "options"))
+_push_and_inputs_jit = jax.jit(_push_and_inputs, static_argnames=("config", "options"), donate_argnums=(1,))
+_decode_ready_jit = jax.jit(_decode_ready, static_argnames=("decode",))
 
 
 def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
@@ -318,6 +346,14 @@ def default_stream_unroll(backend: str | None = None) -> int:
   return 1 if (backend or jax.default_backend()) == "cpu" else 5
 
 
+def default_stream_split(backend: str | None = None) -> bool:
+  """Whether ``RobotStream`` runs its step as two programs on ``backend`` (default: JAX's): the network's
+  (push, window, transitions) then the decoder's.  On a 2-core CPU at 64x64 the two take less than the
+  one (``benchmarks/cpu_latency.py``: ``stream_p50_ms`` against ``stream_one_program_p50_ms``); on a
+  GPU the one program is ``decoder_e2e``'s measured step."""
+  return (backend or jax.default_backend()) == "cpu"
+
+
 class RobotStream:
   """One robot's stream of predictions: ``step`` with params cast once and the window chosen on the host.
 
@@ -332,13 +368,16 @@ class RobotStream:
     config: the network's ``ModelConfig``.
     k, eps, beam_per_state, min_context, unroll, decode_unroll, plane_gather, decode_config: as for ``step``;
       ``unroll`` defaults to ``default_stream_unroll()``, the fastest measured on the backend.
+    split: run each step as two programs, the network's then the decoder's (default
+      ``default_stream_split()``, the faster on the backend); the same suggestions.
   """
 
   def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
                min_context: int | None = None, unroll: int | bool | None = None,
                decode_unroll: int | bool | None = None, plane_gather: str = "auto",
-               decode_config: dec.DecodeConfig | None = None):
+               decode_config: dec.DecodeConfig | None = None, split: bool | None = None):
     unroll = default_stream_unroll() if unroll is None else unroll
+    self.split = default_stream_split() if split is None else bool(split)
     self.config = config
     self.params = network.inference_params(params, config)
     options, self._eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
@@ -355,8 +394,13 @@ class RobotStream:
   def step(self, frame, action, seg) -> dec.Suggestions:
     """Pushes (frame, action) and returns the suggestions; ``seg`` is ``frame``'s segmentation."""
     options = self._options["slots" if self.pushed + 1 >= self.config.c else "buffer"]
-    self.state, suggestions = _step_jit(self.params, self.state, jnp.asarray(frame, jnp.uint8),
-                                        jnp.asarray(action, jnp.int32), jnp.asarray(seg, jnp.uint8), self._eps,
-                                        config=self.config, options=options)
+    inputs = (self.params, self.state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
+              jnp.asarray(seg, jnp.uint8))
+    if self.split:
+      self.state, transitions, init_states, ready = _push_and_inputs_jit(*inputs, config=self.config,
+                                                                         options=options)
+      suggestions = _decode_ready_jit(transitions, init_states, self._eps, ready, decode=options.decode)
+    else:
+      self.state, suggestions = _step_jit(*inputs, self._eps, config=self.config, options=options)
     self.pushed += 1
     return suggestions
