@@ -303,7 +303,9 @@ README_BENCHMARKS = ("gm physics steps/s (MJX, target ≥ 5M on one H100)",
                      "full `gm` dataset (2,200 sequences) in one process: compiled / with the compile (s; target ≤ 30)",
                      "decoder, one robot, 64×64, L=20, k=5: p50 vs the reference (target ≥ 100×)",
                      "decoder batched, 1,024 robots, robots/s (target ≥ 10,000)",
-                     "end to end, paper network + decode, one robot, p50 (target ≤ 2 ms)")
+                     "end to end, paper network + decode, one robot, p50 (target ≤ 2 ms)",
+                     "one robot's prediction + decode on the CPU, 2 cores: the assistant's call / RobotStream, p50 "
+                     "(target ≤ 50 ms)")
 
 
 READ_ERRORS = (KeyError, TypeError, ValueError, StopIteration, IndexError)
