@@ -125,18 +125,10 @@ def main(argv=None) -> int:
 
   def assistant_call():
     prediction = predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, rules)
-    return jax.block_until_ready(decoded), prediction
+    return dec.decode_batch(prediction.transitions, prediction.init_states, rules), prediction
 
   def timed_calls(fn):
-    for _ in range(2):
-      fn()
-    times = []
-    for _ in range(repeats):
-      t0 = time.perf_counter()
-      fn()
-      times.append(time.perf_counter() - t0)
-    return times
+    return interleaved_calls({"one": fn}, repeats)["one"]
 
   t0 = time.perf_counter()
   _, prediction = assistant_call()
@@ -154,7 +146,7 @@ def main(argv=None) -> int:
 
   window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
             jax.numpy.asarray(segs[None, c - 1]))
-  model_p50 = percentiles(timed_calls(lambda: jax.block_until_ready(predictor.predict(*window))))[0]
+  model_p50 = percentiles(timed_calls(lambda: predictor.predict(*window)))[0]
   model_cost = common.cost_analysis(jax.jit(predictor._forward.fn).lower(predictor.params, *window).compile())
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)

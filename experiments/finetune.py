@@ -14,8 +14,8 @@ model is fine-tuned on that recording alone (``sats train --init``'s path,
 held-out missions (``--eval-seeds``, disjoint from the recorded one).  The
 defaults are the recipe of the committed result: a recording of 48 tasks
 (~1,500 actions) and a small step (1e-4), so that 300 steps of batch 16
-(~3 passes over the recording) move the model little from the synthetic one.  ``sats_jax.assist.finetune.finetune_experiment`` does the
-work.  Writes ``finetune_real.json`` (``car_before``, ``car_after``,
+(~3 passes over the recording) move the model little from the synthetic one.
+``sats_jax.assist.finetune.finetune_experiment`` does the work.  Writes ``finetune_real.json`` (``car_before``, ``car_after``,
 ``recorded_tasks``, ``finetune_steps``, the seeds, command, commit) and
 ``finetune_real.md``.
 """

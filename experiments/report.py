@@ -383,13 +383,15 @@ def _bounds(root: Path) -> str:
   unrolled = speed["variants"]["centroid/unroll_all"]
   pallas = (_load(root / B / f"decoder_gather_{H100}.json") or {}).get("robots_per_s_1024_pallas") or float("nan")
   cpu = _load(root / B / "cpu_latency.json") or {}
+  nan = float("nan")
   cpu_text = CPU_BOUND.format(
       size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
-      gflop=cpu.get("model_gflop", float("nan")), rate=cpu.get("model_gflop_per_s", float("nan")),
+      gflop=cpu.get("model_gflop", nan), rate=cpu.get("model_gflop_per_s", nan),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"],
-      vmapped=cpu.get("decode_vmapped_p50_ms", float("nan")), stream=cpu["stream_p50_ms"], p50=cpu["p50_ms"],
-      split=cpu.get("stream_split_p50_ms", float("nan")), one=cpu.get("stream_one_program_p50_ms", float("nan"))) if "decode_bandwidth_bound_ms" in cpu else ""
+      vmapped=cpu.get("decode_vmapped_p50_ms", nan), stream=cpu["stream_p50_ms"], p50=cpu["p50_ms"],
+      split=cpu.get("stream_split_p50_ms", nan), one=cpu.get("stream_one_program_p50_ms", nan),
+  ) if "decode_bandwidth_bound_ms" in cpu else ""
   return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
                        e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=unrolled["bytes_accessed"] / 1e6,

@@ -135,11 +135,6 @@ def _decoder_inputs(transition_logits, seg, last_action):
   return transitions, init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
 
 
-def _decode_logits(transition_logits, seg, last_action, eps, decode: dec.DecodeConfig):
-  """The network's transition logits of one window -> ``Suggestions`` (what ``predictor`` + ``decode`` do)."""
-  return dec.decode_traced(*_decoder_inputs(transition_logits, seg, last_action), decode, eps)
-
-
 def _ready(state, config, options: StreamOptions):
   """Whether the stream suggests yet.  A stream holds encoded pushed frames only: a cold-start suggestion
   (no push yet, min_context = 0) comes from ModelPredictor's padded window; the stream starts suggesting
@@ -157,8 +152,8 @@ def _window_logits(params, state, *, config, options: StreamOptions, all_full=No
 
 def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_full=None):
   transition_logits = _window_logits(params, state, config=config, options=options, all_full=all_full)
-  suggestions = _decode_logits(transition_logits, seg, state.actions[-1], eps, options.decode)
-  return mask_unready(suggestions, _ready(state, config, options))
+  return _decode_ready(*_decoder_inputs(transition_logits, seg, state.actions[-1]), eps,
+                       _ready(state, config, options), decode=options.decode)
 
 
 def _push_and_inputs(params, state, frame, action, seg, *, config, options: StreamOptions):
@@ -195,7 +190,7 @@ def _step_batch(params, states, frames, actions, segs, eps, *, config, options: 
 
 def _window(params, frames, actions, seg, eps, *, config, options: StreamOptions):
   _, transition_logits = network.SatsNetwork(config, unroll=options.unroll).apply({"params": params}, frames, actions)
-  return _decode_logits(transition_logits, seg, actions[-1], eps, options.decode)
+  return dec.decode_traced(*_decoder_inputs(transition_logits, seg, actions[-1]), options.decode, eps)
 
 
 # The jitted entry points; ``step`` and ``step_batch`` donate the state (argument 1).

@@ -133,7 +133,7 @@ def plan_text(actions, times: str = "x") -> str:
     if unknown:
       raise ValueError(f"plan {actions!r}: {', '.join(map(repr, unknown))} is no action; "
                        f"the actions are {' '.join(ACTIONS)}")
-    actions = [ACTIONS.index(a) for a in actions]
+    actions = [ACTION_INDEX[a] for a in actions]
   actions = np.asarray(actions, np.int64)
   if actions.ndim != 1:
     raise ValueError(f"plan_text takes one row of actions, got shape {actions.shape}")
