@@ -159,6 +159,20 @@ def test_subpixel_conv_transpose_is_flax_conv_transpose(kernel):
   np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+@pytest.mark.parametrize("kernel,padding", [((1, 1), ((0, 0), (0, 0))), ((2, 3), ((0, 1), (1, 1))),
+                                            ((3, 3), ((1, 1), (2, 0)))])
+def test_stride1_conv_is_lax_conv(kernel, padding, dtype):
+  """The CPU's im2col matmul computes what lax.conv_general_dilated does (the GPU's path), to float rounding."""
+  x = jax.random.normal(jax.random.key(0), (3, 6, 5, 4)).astype(dtype)
+  k = jax.random.normal(jax.random.key(1), kernel + (4, 7)).astype(dtype)
+  want = jax.lax.conv_general_dilated(x, k, (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+  got = N.stride1_conv(x, k, padding)
+  assert jax.default_backend() == "cpu" and got.shape == want.shape and got.dtype == want.dtype
+  tol = 5e-2 if dtype == "bfloat16" else 1e-5
+  np.testing.assert_allclose(np.asarray(got, np.float32), np.asarray(want, np.float32), rtol=tol, atol=tol)
+
+
 def test_subpixel_taps_by_hand():
   # 5x5, 'SAME' (lax pads the dilated input by 3 low): even outputs read taps 1, 3 at offsets -1, 0;
   # odd outputs taps 0, 2, 4 at -1, 0, +1 (5 marks no tap).

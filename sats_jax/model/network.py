@@ -217,6 +217,31 @@ def subpixel_taps(kernel_size: int) -> tuple[np.ndarray, int]:
   return taps, -d_lo
 
 
+def stride1_conv(x: jax.Array, kernel: jax.Array, padding) -> jax.Array:
+  """A stride-1 NHWC x HWIO correlation with explicit ``padding`` ``((lo_h, hi_h), (lo_w, hi_w))``.
+
+  On a GPU, ``lax.conv_general_dilated`` (cuDNN).  On the CPU, the same as one
+  matmul: the kh x kw shifted copies of the padded input side by side
+  (im2col, [N, H, W, kh * kw * in]) times the kernel flattened to
+  [kh * kw * in, out].  XLA's CPU convolution ran the operator decoder's
+  last layer (20 rows of 32 x 32 x 16 -> 400, 2 x 2 taps) at about a fifth
+  of the host's matmul rate; the matmul form halves the whole decoder's
+  time there and gives the same numbers (``benchmarks/cpu_latency.py``
+  measures the prediction it is part of).  The copies cost kh * kw times
+  the input's memory, which a GPU training the ``paper`` network's 5 x 5,
+  128-channel layers at batch 64 should not spend, so the GPU keeps the
+  convolution.  The choice is made at trace time (``jax.default_backend()``).
+  """
+  if jax.default_backend() != "cpu":
+    return jax.lax.conv_general_dilated(x, kernel, (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+  (lo_h, hi_h), (lo_w, hi_w) = padding
+  kh, kw, cin, cout = kernel.shape
+  padded = jnp.pad(x, ((0, 0), (lo_h, hi_h), (lo_w, hi_w), (0, 0)))
+  h, w = padded.shape[1] - kh + 1, padded.shape[2] - kw + 1
+  columns = jnp.concatenate([padded[:, i:i + h, j:j + w, :] for i in range(kh) for j in range(kw)], axis=-1)
+  return jnp.dot(columns, kernel.reshape(kh * kw * cin, cout))
+
+
 class SubpixelConvTranspose(nn.Module):
   """``nn.ConvTranspose(features, kernel_size, strides=(2, 2), padding="SAME")``, as a stride-1 conv.
 
@@ -249,8 +274,7 @@ class SubpixelConvTranspose(nn.Module):
     phases = padded[taps_h[:, None, :, None], taps_w[None, :, None, :]]  # [Dh, Dw, 2, 2, in, out]
     dh, dw, _, _, cin, cout = phases.shape
     phases = phases.transpose(0, 1, 4, 2, 3, 5).reshape(dh, dw, cin, 4 * cout)
-    y = jax.lax.conv_general_dilated(x, phases, (1, 1), ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w)),
-                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    y = stride1_conv(x, phases, ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w)))
     n, h, w, _ = y.shape
     y = y.reshape(n, h, w, 2, 2, cout).transpose(0, 1, 3, 2, 4, 5).reshape(n, 2 * h, 2 * w, cout)
     y = y + bias
