@@ -59,7 +59,20 @@ class StepTrace:
 
 
 def gather_beams(x: jax.Array, index: jax.Array, axis: int) -> jax.Array:
-  """Entries ``index`` of ``x`` along its beam ``axis`` (indices always in range)."""
+  """Entries ``index`` of ``x`` along its beam ``axis`` (indices always in range).
+
+  On the CPU a float gather along the last axis (the ``[H, W, E]`` planes'
+  entries, the transitions' rows read by parent state) is a matmul with the
+  one-hot of ``index``: XLA's CPU gather along the minor axis moves one
+  element at a time, which made the gathers most of a 64x64 decode's time
+  there (``benchmarks/cpu_latency.py``'s ``decode_p50_ms`` measures it).  It
+  is exact: each output is one input times 1 plus zeros (the planes and
+  transitions are finite).  Elsewhere, ``jnp.take``.
+  """
+  if (jax.default_backend() == "cpu" and axis in (-1, x.ndim - 1) and x.ndim > 1
+      and jnp.issubdtype(x.dtype, jnp.floating)):
+    one_hot = jax.nn.one_hot(index, x.shape[-1], dtype=x.dtype, axis=0)      # [n, len(index)]
+    return jnp.dot(x, one_hot, precision=jax.lax.Precision.HIGHEST)
   return jnp.take(x, index, axis=axis, mode="clip")
 
 

@@ -223,11 +223,11 @@ def stride1_conv(x: jax.Array, kernel: jax.Array, padding) -> jax.Array:
   On a GPU, ``lax.conv_general_dilated`` (cuDNN).  On the CPU, the same as one
   matmul: the kh x kw shifted copies of the padded input side by side
   (im2col, [N, H, W, kh * kw * in]) times the kernel flattened to
-  [kh * kw * in, out].  XLA's CPU convolution ran the operator decoder's
-  last layer (20 rows of 32 x 32 x 16 -> 400, 2 x 2 taps) at about a fifth
-  of the host's matmul rate; the matmul form halves the whole decoder's
-  time there and gives the same numbers (``benchmarks/cpu_latency.py``
-  measures the prediction it is part of).  The copies cost kh * kw times
+  [kh * kw * in, out].  XLA's CPU convolution runs the operator decoder's
+  last layer (20 rows of 32 x 32 x 16 -> 400, 2 x 2 taps) far below the
+  host's matmul rate; the matmul form is faster there and gives the same
+  numbers (``benchmarks/cpu_latency.py``'s ``model_p50_ms`` measures the
+  prediction it is part of).  The copies cost kh * kw times
   the input's memory, which a GPU training the ``paper`` network's 5 x 5,
   128-channel layers at batch 64 should not spend, so the GPU keeps the
   convolution.  The choice is made at trace time (``jax.default_backend()``).
