@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import platform
 import statistics
 import sys
 import time
@@ -66,6 +67,25 @@ def copy_bandwidth_gb_s(megabytes: int = 256, repeats: int = 5) -> float:
   dst = np.empty_like(src)
   best = min(_seconds(lambda: np.copyto(dst, src)) for _ in range(repeats))
   return 2 * src.nbytes / best / 1e9
+
+
+def matmul_gflop_s(n: int = 1024, repeats: int = 10) -> float:
+  """This host's float32 matmul rate through XLA (an n x n product, best of ``repeats``): the compute roof."""
+  a = jax.numpy.ones((n, n), jax.numpy.float32)
+  product = jax.jit(lambda x: x @ x)
+  jax.block_until_ready(product(a))
+  best = min(_seconds(lambda: jax.block_until_ready(product(a))) for _ in range(repeats))
+  return 2 * n ** 3 / best / 1e9
+
+
+def host_cpu() -> dict:
+  """The CPU the numbers were measured on (``cpu_model``, ``cpu_vector_isa``): the latency depends on it."""
+  info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+  field = lambda name: next((line.split(":", 1)[1].strip() for line in info.splitlines()  # noqa: E731
+                             if line.startswith(name)), "")
+  flags = set(field("flags").split())
+  isa = next((x for x in ("avx512f", "avx2", "avx", "sse4_2") if x in flags), None)
+  return {"cpu_model": field("model name") or platform.processor() or platform.machine(), "cpu_vector_isa": isa}
 
 
 def _seconds(fn) -> float:
@@ -127,26 +147,13 @@ def main(argv=None) -> int:
     prediction = predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])
     return dec.decode_batch(prediction.transitions, prediction.init_states, rules), prediction
 
-  def timed_calls(fn):
-    return interleaved_calls({"one": fn}, repeats)["one"]
-
   t0 = time.perf_counter()
   _, prediction = assistant_call()
   compile_s = time.perf_counter() - t0
-  assistant_times = timed_calls(assistant_call)
-  # The decoder alone on the same prediction, with this backend's formulation (default_plane_gather), and
-  # the same robot through the vmapped program (what decode_batch compiles for two or more robots), their
-  # calls alternated so that both see the same state of the host.
   eps = jax.numpy.float32(rules.eps)
   vmapped = jax.jit(jax.vmap(lambda t, s: dec.decode_traced(t, s, rules, eps)))
-  decode_times = interleaved_calls({
-      "batch": lambda: dec.decode_batch(prediction.transitions, prediction.init_states, rules),
-      "vmapped": lambda: vmapped(prediction.transitions, prediction.init_states)}, repeats)
-  d50, v50 = (percentiles(decode_times[name])[0] for name in ("batch", "vmapped"))
-
   window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
             jax.numpy.asarray(segs[None, c - 1]))
-  model_p50 = percentiles(timed_calls(lambda: predictor.predict(*window)))[0]
   model_cost = common.cost_analysis(jax.jit(predictor._forward.fn).lower(predictor.params, *window).compile())
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
@@ -157,23 +164,30 @@ def main(argv=None) -> int:
       stream.step(frames[t], int(actions[t]), segs[t])
     return lambda: stream.step(frames[c], int(actions[c]), segs[c])
 
-  # The unrolls side by side, and the default unroll as one program and as two (streaming's
-  # default_stream_unroll and default_stream_split pick among them), called in turn.
+  # Every path called in turn, so that all see the same state of the host: the assistant's call; its
+  # parts, the decoder alone on the same prediction (this backend's formulation, default_plane_gather),
+  # the same robot through the vmapped program (what decode_batch compiles for two or more robots) and
+  # the network alone; RobotStream's step with unroll 1 and 5, and the default unroll as two programs
+  # and as one (streaming's default_stream_unroll and default_stream_split pick among them).
   unroll = streaming.default_stream_unroll()
-  stream_times = interleaved_calls({**{u: stream_step(u) for u in (1, 5)},
-                                    "split": stream_step(unroll, True), "one": stream_step(unroll, False)},
-                                   repeats)
-  stream_by_unroll = {u: stream_times[u] for u in (1, 5)}
-  by_unroll = {u: percentiles(t)[0] for u, t in stream_by_unroll.items()}
-
-  p50, p99 = percentiles(assistant_times)
-  s50, s99 = percentiles(stream_by_unroll[streaming.default_stream_unroll()])
+  times = interleaved_calls({
+      "assistant": assistant_call,
+      "batch": lambda: dec.decode_batch(prediction.transitions, prediction.init_states, rules),
+      "vmapped": lambda: vmapped(prediction.transitions, prediction.init_states),
+      "model": lambda: predictor.predict(*window),
+      **{u: stream_step(u) for u in (1, 5)}, "split": stream_step(unroll, True),
+      "one": stream_step(unroll, False)}, repeats)
+  d50, v50, model_p50 = (percentiles(times[name])[0] for name in ("batch", "vmapped", "model"))
+  by_unroll = {u: percentiles(times[u])[0] for u in (1, 5)}
+  p50, p99 = percentiles(times["assistant"])
+  s50, s99 = percentiles(times[unroll])
   record = {
       **common.header(),
       "checkpoint": "shipped gm bundle" if not args.checkpoint else args.checkpoint,
       "config": bundle.bundled_info(path).get("config") if bundle.is_bundle(path) else None,
       "trained_steps": bundle.bundled_info(path).get("step") if bundle.is_bundle(path) else None,
-      "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(),
+      "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(), **host_cpu(),
+      "host_matmul_gflop_s": matmul_gflop_s(),
       "repeats": repeats, "quick": args.quick,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
       "decode_vmapped_p50_ms": v50,
@@ -181,8 +195,8 @@ def main(argv=None) -> int:
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
       "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
       "stream_unroll": streaming.default_stream_unroll(), "stream_split": streaming.default_stream_split(),
-      "stream_split_p50_ms": percentiles(stream_times["split"])[0],
-      "stream_one_program_p50_ms": percentiles(stream_times["one"])[0],
+      "stream_split_p50_ms": percentiles(times["split"])[0],
+      "stream_one_program_p50_ms": percentiles(times["one"])[0],
       "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},
       "plane_gather": dec.default_plane_gather(),
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
@@ -201,7 +215,10 @@ def main(argv=None) -> int:
                                          "decode_batch runs for two or more robots",
                 "model_p50_ms": "predictor.predict alone (the network on the window and transition_probs)",
                 "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
-                               "model_gflop_per_s: model_gflop over model_p50_ms",
+                               "model_gflop_per_s: model_gflop over model_p50_ms, against host_matmul_gflop_s "
+                               "(a 1024 x 1024 float32 matmul through XLA: this host's compute roof)",
+                "cpu_model": "the host's CPU (cpu_vector_isa: its widest vector extension); the times depend "
+                             "on it",
                 "decode_bandwidth_bound_ms": "decode_traffic_mb (decode_traffic_bytes: the transitions and "
                                              "planes each step must read and write) at host_copy_gb_s (one "
                                              "large NumPy copy): the decode's memory bound on this host"},
