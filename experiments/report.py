@@ -171,7 +171,8 @@ BENCHMARKS = tuple(
     Row("one robot's prediction + decode on the CPU, 2 cores: the assistant's call / RobotStream, p50 "
         "(target ≤ 50 ms)", B + "cpu_latency.json",
         lambda d: (f"{d['p50_ms']:.0f} / {d['stream_p50_ms']:.0f} ms at {d['image_size']}×{d['image_size']} "
-                   f"({d['checkpoint']}; decode alone {d['decode_p50_ms']:.0f} ms)"),
+                   f"({d['checkpoint']}; decode alone {d['decode_p50_ms']:.0f} ms"
+                   + (f"; {d['cpu_model']}, {d['cpu_vector_isa']})" if d.get("cpu_model") else ")")),
         "python benchmarks/cpu_latency.py"),
     Row("`sats demo`, 3 tasks, first run (empty compilation cache), 2 cores: wall time (target ≤ 5 min)",
         B + "demo_time.json",
@@ -227,16 +228,17 @@ BOUNDS = """\
 {cpu}"""
 
 CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/results/cpu_latency.json), {size}×{size},
-  {cpus} cores): the network alone takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s),
-  most of it the last transposed conv, which writes L × H × W × 100 logits (`transition_probs` then
-  exponentiates each); the decode takes {decode:.0f} ms. The decode must move
-  {traffic:.0f} MB ({bound:.1f} ms at the {bandwidth:.0f} GB/s of one large copy), so it runs at
-  {ratio:.0f}× its memory bound: 19 dependent steps of small fused loops each, whose `take` gathers read
-  each kept child's three transition columns. Under `vmap` those gathers become batched gathers:
-  the same robot through the vmapped program takes {vmapped:.0f} ms, so `decode_batch` runs a batch of
-  one as the unbatched `decode`. RobotStream (one frame encoded) takes {stream:.0f} ms against the
-  assistant's {p50:.0f} ms (all c frames encoded); it runs the network and the decoder as two programs
-  on a CPU, which take {split:.0f} ms where one program of both takes {one:.0f} ms.
+  {cpus} cores{host}): the network alone takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s,
+  against {roof} for one large float32 matmul on the same host). Most of those FLOPs are the last transposed
+  conv (one im2col matmul on a CPU), which writes L × H × W × 100 logits that `transition_probs` then
+  exponentiates. The decode takes {decode:.0f} ms. It must move {traffic:.0f} MB ({bound:.1f} ms at the
+  {bandwidth:.0f} GB/s of one large copy), so it runs at {ratio:.0f}× its memory bound: 19 dependent steps of
+  small fused loops, each reading its kept children's transition rows by one-hot matmuls (XLA's CPU gathers
+  along the minor axis move one element at a time). The same robot through the vmapped program takes
+  {vmapped:.0f} ms; `decode_batch` runs a batch of one as the unbatched `decode`. RobotStream (one frame
+  encoded) takes {stream:.0f} ms against the assistant's {p50:.0f} ms (all c frames encoded); it runs the
+  network and the decoder as two programs on a CPU, which take {split:.0f} ms where one program of both
+  takes {one:.0f} ms. These times depend on the host's CPU, which the file names.
 """
 
 FINDINGS = """\
@@ -386,6 +388,8 @@ def _bounds(root: Path) -> str:
   nan = float("nan")
   cpu_text = CPU_BOUND.format(
       size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
+      host=f" of a {cpu['cpu_model']} ({cpu['cpu_vector_isa']})" if cpu.get("cpu_model") else "",
+      roof=f"{cpu['host_matmul_gflop_s']:.0f} GFLOP/s" if cpu.get("host_matmul_gflop_s") else "not measured",
       gflop=cpu.get("model_gflop", nan), rate=cpu.get("model_gflop_per_s", nan),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"],
