@@ -172,7 +172,7 @@ BENCHMARKS = tuple(
         "(target ≤ 50 ms)", B + "cpu_latency.json",
         lambda d: (f"{d['p50_ms']:.0f} / {d['stream_p50_ms']:.0f} ms at {d['image_size']}×{d['image_size']} "
                    f"({d['checkpoint']}; decode alone {d['decode_p50_ms']:.0f} ms"
-                   + (f"; {d['cpu_model']}, {d['cpu_vector_isa']})" if d.get("cpu_model") else ")")),
+                   + (f"; {d['cpu_model']}, {str(d['cpu_vector_isa']).upper()})" if d.get("cpu_model") else ")")),
         "python benchmarks/cpu_latency.py"),
     Row("`sats demo`, 3 tasks, first run (empty compilation cache), 2 cores: wall time (target ≤ 5 min)",
         B + "demo_time.json",
@@ -260,7 +260,8 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   `decoder_e2e_nvidia_h100_80gb_hbm3.json` at commit 10f8ac2), the same actions, probabilities and images, waypoints
   within 8e-6 px (`decoder_gather_nvidia_h100_80gb_hbm3.json`). One robot's decoder alone measured 2.46 against 2.23
   ms. `decode.default_plane_gather` picks `take` on a CPU and `pallas` elsewhere; the other three were
-  removed.
+  removed. On a CPU, `take` reads along the planes' entry axis by one-hot matmuls (`beam.gather_beams`):
+  the same numbers bit for bit, and one robot's 64×64 decode runs faster than with XLA's CPU gather.
 - *What made the batched decoder's compile take minutes?* `benchmarks/decoder_compile_probe.py`
   compiled `decode_batch` at each commit of a range: a backtrack that chased parent pointers through an
   unrolled chain of 19 dependent gathers after the loop. Each branch now carries its lineage through the
@@ -388,7 +389,7 @@ def _bounds(root: Path) -> str:
   nan = float("nan")
   cpu_text = CPU_BOUND.format(
       size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
-      host=f" of a {cpu['cpu_model']} ({cpu['cpu_vector_isa']})" if cpu.get("cpu_model") else "",
+      host=f", {cpu['cpu_model']}, {str(cpu['cpu_vector_isa']).upper()}" if cpu.get("cpu_model") else "",
       roof=f"{cpu['host_matmul_gflop_s']:.0f} GFLOP/s" if cpu.get("host_matmul_gflop_s") else "not measured",
       gflop=cpu.get("model_gflop", nan), rate=cpu.get("model_gflop_per_s", nan),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
