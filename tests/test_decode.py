@@ -446,3 +446,20 @@ def test_prefix_probs_equal_the_reference(seed, fork_at, stop_at, m):
   np.testing.assert_allclose(batch.prefix_probs[0], got.prefix_probs, rtol=1e-6)
   with pytest.raises(ValueError, match="prefix_steps"):
     dec.decode(transitions, init, k=5, prefix_steps=0)
+
+
+def test_gather_beams_is_take_bit_for_bit():
+  """On the CPU the planes' entry gathers are one-hot matmuls: the same floats as jnp.take (zeros, small
+  normal values and repeated indices included); other axes and integer arrays go through jnp.take."""
+  rng = np.random.default_rng(0)
+  planes = np.maximum(rng.random((5, 7, 24), dtype=np.float32) ** 8, 1e-30).astype(np.float32)
+  planes[0, 0, :4] = 0.0
+  index = jnp.asarray(rng.integers(0, 24, size=24), jnp.int32).at[:3].set(5)
+  assert jax.default_backend() == "cpu"
+  np.testing.assert_array_equal(beam_lib.gather_beams(jnp.asarray(planes), index, axis=-1),
+                                np.take(planes, np.asarray(index), axis=-1))
+  np.testing.assert_array_equal(beam_lib.gather_beams(jnp.asarray(planes), index[:5] % 5, axis=0),
+                                np.take(planes, np.asarray(index[:5]) % 5, axis=0))
+  lineage = jnp.arange(24 * 3, dtype=jnp.int32).reshape(3, 24)
+  np.testing.assert_array_equal(beam_lib.gather_beams(lineage, index, axis=-1),
+                                np.take(np.asarray(lineage), np.asarray(index), axis=-1))

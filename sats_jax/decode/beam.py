@@ -67,7 +67,8 @@ def gather_beams(x: jax.Array, index: jax.Array, axis: int) -> jax.Array:
   element at a time, which made the gathers most of a 64x64 decode's time
   there (``benchmarks/cpu_latency.py``'s ``decode_p50_ms`` measures it).  It
   is exact: each output is one input times 1 plus zeros (the planes and
-  transitions are finite).  Elsewhere, ``jnp.take``.
+  transitions are finite), except that the CPU's matmul reads a subnormal
+  (below 1.2e-38) as 0.  Elsewhere, ``jnp.take``.
   """
   if (jax.default_backend() == "cpu" and axis in (-1, x.ndim - 1) and x.ndim > 1
       and jnp.issubdtype(x.dtype, jnp.floating)):
