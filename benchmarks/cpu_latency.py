@@ -181,11 +181,11 @@ def main(argv=None) -> int:
   by_unroll = {u: percentiles(times[u])[0] for u in (1, 5)}
   p50, p99 = percentiles(times["assistant"])
   s50, s99 = percentiles(times[unroll])
+  info = bundle.bundled_info(path) if bundle.is_bundle(path) else {}
   record = {
       **common.header(),
       "checkpoint": "shipped gm bundle" if not args.checkpoint else args.checkpoint,
-      "config": bundle.bundled_info(path).get("config") if bundle.is_bundle(path) else None,
-      "trained_steps": bundle.bundled_info(path).get("step") if bundle.is_bundle(path) else None,
+      "config": info.get("config"), "trained_steps": info.get("step"),
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(), **host_cpu(),
       "host_matmul_gflop_s": matmul_gflop_s(),
       "repeats": repeats, "quick": args.quick,
@@ -194,7 +194,7 @@ def main(argv=None) -> int:
       "model_p50_ms": model_p50,
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
       "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
-      "stream_unroll": streaming.default_stream_unroll(), "stream_split": streaming.default_stream_split(),
+      "stream_unroll": unroll, "stream_split": streaming.default_stream_split(),
       "stream_split_p50_ms": percentiles(times["split"])[0],
       "stream_one_program_p50_ms": percentiles(times["one"])[0],
       "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},

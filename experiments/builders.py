@@ -448,7 +448,7 @@ def run_build(predictor, name: str, seed: int, operator: O.OperatorConfig, film:
                       "autonomous_commands": int(counts[1].sum())}
   complete = bool(result.tasks_completed == len(tasks) and check["ok"].all())
   out.update({
-      "mission": name, "dataset": dataset, "seed": seed, "tasks": [{"name": t.name, "plan": render.plan_text(t.letters, demo.TIMES)}
+      "mission": name, "dataset": dataset, "seed": seed, "tasks": [{"name": t.name, "plan": render.plan_text(t.letters, render.TIMES_SIGN)}
                                                                     for t in tasks],
       "n_tasks": len(tasks), "placed_correctly": check["share"],
       "placed_correctly_count": int(check["ok"].sum()), "bricks": len(scene.objects),

@@ -56,8 +56,6 @@ from sats_jax.assist.sim_robot import SimRobot, SimRobotConfig
 from sats_jax.assist.video import MissionVideo
 from sats_jax.decode import render
 
-TIMES = "\u00d7"   # the log's runs, "F\u00d74" (the video's text is drawn in ASCII: "Fx4")
-
 MARKER = "mission.json"   # a folder holding it is a demo output (replaced without --force)
 
 
@@ -168,7 +166,7 @@ class _Recorder:
     if kind == "task_start":
       self.task, self.task_name, self.plan = self.task + 1, e["task"], e["plan"]
       self.log(f"\n[t={e['time']:7.1f} s] task {self.task}/{self.n_tasks} {e['task']}: "
-               f"plan {render.plan_text(e['plan'], TIMES)} ({len(e['plan'])} actions)")
+               f"plan {render.plan_text(e['plan'], render.TIMES_SIGN)} ({len(e['plan'])} actions)")
       self.flush()
       self.panel, self.caption = None, "no list yet"
       self.pending = e["frame"]
@@ -189,7 +187,7 @@ class _Recorder:
       self.flush()
     elif kind == "accept":
       self.log(f"  step {e['suggestions'].step:3d}  accepted     #{e['index'] + 1} (p={e['prob']:.3f}): "
-               f"{render.plan_text(e['actions'], TIMES)} -> autonomous")
+               f"{render.plan_text(e['actions'], render.TIMES_SIGN)} -> autonomous")
     elif kind in ("manual", "autonomous"):
       tag = "manual    " if kind == "manual" else f"autonomous (suggestion #{e['suggestion'] + 1})"
       flag = "" if e["planned"] else "  (not the plan's: will be undone)"

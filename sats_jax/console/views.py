@@ -80,6 +80,6 @@ def suggestion_rows(shown, probs=None, prob_label: str = "p", frame_px: int = re
                  "prob_raw": float(shown.probs[view.row] if raw is None else raw[view.row]),
                  "calibrated": bool(shown.calibrated),
                  "colour": css_rgb(view.prob), "letters": shown.letters(view.row),
-                 "plan": render.plan_text(shown.executable[view.row], times="\u00d7"), "steps": view.runs,
+                 "plan": render.plan_text(shown.executable[view.row], render.TIMES_SIGN), "steps": view.runs,
                  "columns": cells, "strip": png_data_url(strip)})
   return rows

@@ -480,7 +480,7 @@ def _decode_many(transitions, init_states, eps, threshold, *, config: DecodeConf
   one = functools.partial(_decode, config=config)
   if transitions.shape[0] == 1:
     # One robot (the assistant's usual call): the unbatched program, the same numbers.  Under vmap the
-    # plane gathers become batched gathers, which XLA's CPU backend runs ~40 % slower at 64x64
+    # plane reads become batched ops, which XLA's CPU backend runs slower at 64x64
     # (benchmarks/cpu_latency.py: decode_p50_ms against decode_vmapped_p50_ms).
     return jax.tree.map(lambda x: x[None], one(transitions[0], init_states[0], eps, threshold))
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)

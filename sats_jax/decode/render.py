@@ -116,6 +116,9 @@ class RowView:
     return "".join(ACTIONS[a] for a in self.actions[:self.runs])
 
 
+TIMES_SIGN = "\u00d7"   # plan_text's "F\u00d74" where the text is not drawn with OpenCV's ASCII fonts
+
+
 def plan_text(actions, times: str = "x") -> str:
   """Actions as runs of one letter, e.g. ``"G Fx9 Rx11 D"`` for GFFFFFFFFFRRRRRRRRRRRD.
 
@@ -123,7 +126,7 @@ def plan_text(actions, times: str = "x") -> str:
   steps), past the columns shown; this says it in a few characters.
   ``actions`` are indices, one row (a negative one, padding, ends the plan), or
   a string of letters; ``times`` goes between a letter and its count ("x" where
-  the text is drawn with OpenCV's ASCII fonts, "\u00d7" elsewhere).
+  the text is drawn with OpenCV's ASCII fonts, ``TIMES_SIGN`` elsewhere).
 
   Raises:
     ValueError: a letter that is no action, an index past the last action, or not one row.
