@@ -122,7 +122,7 @@ RESULTS = (
         "python experiments/unseen.py", "performs relatively well"),
     Row("3-DoF vs 4-DoF after equal training: accuracy", E + "scalability.json",
         lambda d: (f"{d['worlds']['3-DoF']['final_accuracy']:.3f} vs {d['worlds']['4-DoF']['final_accuracy']:.3f} "
-                   f"({d['train_seconds']:.0f} s each)"),
+                   f"({d['image_size']}×{d['image_size']}, {d['train_seconds']:.0f} s each)"),
         "python experiments/scalability.py", "23 h vs 33 h of training"),
     Row("prediction latency, one robot, fastest of ours (ms)", E + "runtime.json", _fastest,
         "python experiments/runtime.py", "~250 (GTX 1080 Ti)"),

@@ -1,8 +1,8 @@
 """Scalability (paper IV-E-7): the 3-DoF world against the 4-DoF world, trained and timed side by side.
 
-  bash benchmarks/gpu_suite.sh scalability    # one GPU: the operator network at 64x64, 180 s of training a world
-  JAX_PLATFORMS=cpu python experiments/scalability.py --train-seconds 180     # CPU, 16x16 `small`, ~8 min
-  JAX_PLATFORMS=cpu python experiments/scalability.py --quick                 # CPU, ~1 min
+  bash benchmarks/gpu_suite.sh scalability              # one GPU: 180 s of training a world, paper-size data
+  JAX_PLATFORMS=cpu python experiments/scalability.py   # CPU: 1200 s of training a world, ~50 min on 2 cores
+  JAX_PLATFORMS=cpu python experiments/scalability.py --quick                 # CPU, 16x16 `small`, ~1 min
 
 The paper trained on its 3-DoF data in 23 h and on its 4-DoF data in 33 h,
 and the 4-DoF prediction took 3 % longer.  Here the 3-DoF world is the
@@ -128,18 +128,18 @@ def markdown(record: dict) -> str:
 
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument("--train-seconds", type=float, default=180.0)
+  parser.add_argument("--train-seconds", type=float, default=1200.0)
   parser.add_argument("--instances", type=int, default=12, help="per sequence type")
-  parser.add_argument("--image-size", type=int, default=16)
-  parser.add_argument("--config", default="small", help="the network (sats_jax.model.configs)")
+  parser.add_argument("--image-size", type=int, default=64)
+  parser.add_argument("--config", default="operator", help="the network (sats_jax.model.configs)")
   parser.add_argument("--backend", default="cpu", choices=("cpu", "mjx"), help="dataset generation backend")
   parser.add_argument("--batch-size", type=int, default=16)
-  parser.add_argument("--eval-every", type=int, default=100)
+  parser.add_argument("--eval-every", type=int, default=200)
   parser.add_argument("--threshold", type=float, default=0.7)
   parser.add_argument("--repeats", type=int, default=20)
   parser.add_argument("--work", default="out/scalability")
   parser.add_argument("--quick", action="store_true",
-                      help="2 instances, 16x16, CPU generation, 20 s each, few evaluations")
+                      help="2 instances, the small network at 16x16, CPU generation, 20 s each, few evaluations")
   parser.add_argument("--out-dir", default=None)
   args = parser.parse_args(argv)
   if args.train_seconds <= 0 or args.instances < 1 or args.image_size < 8 or args.threshold <= 0:
@@ -151,6 +151,7 @@ def main(argv=None) -> int:
   from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
   instances, seconds = (2, 20.0) if args.quick else (args.instances, args.train_seconds)
   size, backend = (16, "cpu") if args.quick else (args.image_size, args.backend)
+  config_name = "small" if args.quick else args.config
   eval_every = 10 if args.quick else args.eval_every
   work = Path(args.work + ("_quick" if args.quick else ""))
   worlds = {}
@@ -158,7 +159,7 @@ def main(argv=None) -> int:
     data = work / f"data_{dataset_name}{size}_{backend}_{instances}"   # what it holds: reused only for the same
     dataset, generated_s = common.dataset_or_generate(
         data, G.GenerateConfig(dataset=dataset_name, instances=instances, image_size=size, backend=backend))
-    config = C.get_config(args.config, image_size=size, eval_every=eval_every, checkpoint_every=10**9,
+    config = C.get_config(config_name, image_size=size, eval_every=eval_every, checkpoint_every=10**9,
                           eval_examples=256 if args.quick else 512, log_every=50)
     run = work / f"run_{dataset_name}"
     if run.exists():
@@ -180,7 +181,7 @@ def main(argv=None) -> int:
     print(f"{label}: {worlds[label]['steps']} steps, accuracy {worlds[label]['final_accuracy']}, "
           f"to {args.threshold}: {worlds[label]['time_to_threshold_s']} s, predict {latency['p50_ms']:.1f} ms",
           flush=True)
-  record = {**common.header(args.quick), "config": args.config, "image_size": size, "backend": backend,
+  record = {**common.header(args.quick), "config": config_name, "image_size": size, "backend": backend,
             "batch_size": args.batch_size, "train_seconds": seconds, "instances_per_type": instances,
             "threshold": args.threshold, "worlds": worlds, "paper": PAPER}
   common.write(NAME, record, markdown(record), args.quick, args.out_dir)
