@@ -104,7 +104,7 @@ def model_record(checkpoint: str, untrained: bool, predictor) -> dict:
          "context": predictor.context, "horizon": predictor.horizon}
   if bundle.is_bundle(checkpoint):
     info = bundle.bundled_info(checkpoint) or {}
-    out["bundle"] = {k: info.get(k) for k in ("git_commit", "device_kind", "date", "step", "command") if k in info}
+    out["bundle"] = {k: info.get(k) for k in ("git_commit", "device_kind", "date", "step", "command", "yaws") if k in info}
   if untrained:
     out["warning"] = UNTRAINED_WARNING
   return out

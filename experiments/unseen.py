@@ -9,7 +9,8 @@ The model is trained on ``gm`` filmed from the training viewports only (yaw
 backgrounds ``a``/``b``; without ``--checkpoint`` the runner trains one: the
 ``small`` network at 16x16 on the CPU against the clock (``--train-seconds``),
 and records the equivalent ``sats generate`` / ``sats train`` commands.  (A
-``--checkpoint`` is taken to be trained so; the JSON says it was not checked.)
+``--checkpoint`` bundle that names its training ``yaws`` in ``bundle.json`` must name these; any other
+``--checkpoint`` is taken to be trained so, and the JSON says it was not checked.)
 
 Then, at every yaw of ``--yaws`` (an inclusive integer range ``A:B``, write
 ``--yaws=-5:25``, or a comma list), with the backgrounds training never saw
@@ -267,6 +268,8 @@ def markdown(record: dict) -> str:
            + (f"; trained here for {common.fmt(training.get('train_seconds'), 0)} s ({training.get('step')} steps) "
               f"on gm at yaws {', '.join(f'{y:g}' for y in training['training_yaws'])} with backgrounds "
               f"{'/'.join(training['training_backgrounds'])}" if training.get("trained_here") else
+              f"; trained at yaws {', '.join(f'{y:g}' for y in training['training_yaws'])} (its bundle.json), "
+              "backgrounds taken as a/b" if training.get("training_yaws") else
               "; its training views were not checked (taken as yaws 0/10/20, backgrounds a/b)") + ".",
            f"Per yaw: CAR of {record['car_tasks_per_yaw']} simulated-operator tasks ({record['episodes']} per "
            f"unseen background {', '.join(record['unseen_backgrounds'])}, seeds {record['seed']}.."
@@ -365,6 +368,14 @@ def main(argv=None) -> int:
   if predictor.image_size[0] != predictor.image_size[1]:
     parser.error(f"the simulated camera renders square frames; the model wants {predictor.image_size}")
   model = common.model_record(checkpoint, False, predictor)
+  bundled_yaws = (model.get("bundle") or {}).get("yaws")
+  if training is None and bundled_yaws is not None:
+    if sorted(float(y) for y in bundled_yaws) != sorted(args.training_yaws):
+      parser.error(f"--checkpoint {args.checkpoint}: its bundle.json says it was trained at yaws {bundled_yaws}; "
+                   f"this runner's training views are yaws {list(args.training_yaws)} (train one with "
+                   "experiments/train_bundled.py --yaws " + ",".join(f"{y:g}" for y in args.training_yaws) + ")")
+    training = {"trained_here": False, "training_yaws": list(args.training_yaws),
+                "note": "training yaws checked against the bundle's bundle.json; backgrounds taken as a/b"}
   with tempfile.TemporaryDirectory() as scratch:
     rows = [measure(predictor, y, True, args, Path(scratch)) for y in yaws]
     reference = [measure(predictor, y, False, args, Path(scratch)) for y in args.training_yaws]

@@ -58,3 +58,19 @@ def test_bad_input_exits_2(argv, capsys):
   with pytest.raises(SystemExit) as e:
     U.main(argv)
   assert e.value.code == 2 and "error" in capsys.readouterr().err
+
+
+def test_a_bundle_trained_at_other_yaws_is_refused(tmp_path, capsys):
+  """A bundle whose bundle.json names training yaws other than the runner's is an error, not a mislabelled table."""
+  import json  # pylint: disable=g-import-not-at-top
+  import shutil  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import bundle as BU  # pylint: disable=g-import-not-at-top
+  model = tmp_path / "gm_yaws5"
+  shutil.copytree(BU.ASSETS / "gm_small", model)
+  info = json.loads((model / BU.INFO_FILE).read_text())
+  (model / BU.INFO_FILE).write_text(json.dumps({**info, "yaws": [5.0]}))
+  with pytest.raises(SystemExit) as e:
+    U.main(["--checkpoint", str(model), "--quick"])
+  err = capsys.readouterr().err
+  assert e.value.code == 2 and "trained at yaws [5.0]" in err and "--yaws 0,10,20" in err
+
