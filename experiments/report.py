@@ -38,6 +38,11 @@ def _f(x, digits=3) -> str:
   return "—" if x is None else f"{x:.{digits}f}"
 
 
+def _host_cpu(d: dict, sep: str) -> str:
+  """``sep`` + "AMD EPYC, AVX2": the CPU a timing file names (``benchmarks/cpu_latency.py``'s host_cpu), or ""."""
+  return f"{sep}{d['cpu_model']}, {str(d['cpu_vector_isa']).upper()}" if d.get("cpu_model") else ""
+
+
 def _m(x) -> str:
   """steps or frames per second, in millions."""
   return "—" if x is None else f"{x / 1e6:.2f}M"
@@ -172,7 +177,7 @@ BENCHMARKS = tuple(
         "(target ≤ 50 ms)", B + "cpu_latency.json",
         lambda d: (f"{d['p50_ms']:.0f} / {d['stream_p50_ms']:.0f} ms at {d['image_size']}×{d['image_size']} "
                    f"({d['checkpoint']}; decode alone {d['decode_p50_ms']:.0f} ms"
-                   + (f"; {d['cpu_model']}, {str(d['cpu_vector_isa']).upper()})" if d.get("cpu_model") else ")")),
+                   + _host_cpu(d, "; ") + ")"),
         "python benchmarks/cpu_latency.py"),
     Row("`sats demo`, 3 tasks, first run (empty compilation cache), 2 cores: wall time (target ≤ 5 min)",
         B + "demo_time.json",
@@ -389,7 +394,7 @@ def _bounds(root: Path) -> str:
   nan = float("nan")
   cpu_text = CPU_BOUND.format(
       size=cpu["image_size"], cpus=cpu["cpu_count"], model=cpu["model_p50_ms"], decode=cpu["decode_p50_ms"],
-      host=f", {cpu['cpu_model']}, {str(cpu['cpu_vector_isa']).upper()}" if cpu.get("cpu_model") else "",
+      host=_host_cpu(cpu, ", "),
       roof=f"{cpu['host_matmul_gflop_s']:.0f} GFLOP/s" if cpu.get("host_matmul_gflop_s") else "not measured",
       gflop=cpu.get("model_gflop", nan), rate=cpu.get("model_gflop_per_s", nan),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],

@@ -196,6 +196,11 @@ def measure(predictor, yaw: float, unseen: bool, args, scratch: Path) -> dict:
   return row
 
 
+def yaws_flag(yaws) -> str:
+  """``--yaws``'s value for ``sats generate`` and ``experiments/train_bundled.py``: "0,10,20"."""
+  return ",".join(f"{y:g}" for y in yaws)
+
+
 def train_model(args, quick: bool) -> tuple[str, dict]:
   """Generates gm at the training yaws and trains the small network on the CPU; returns (workdir, record)."""
   from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
@@ -205,7 +210,7 @@ def train_model(args, quick: bool) -> tuple[str, dict]:
   suffix = "_quick" if quick else ""
   data, workdir = Path(args.data + suffix), Path(args.workdir + suffix)
   instances = 2 if quick else args.train_instances
-  yaws = ",".join(f"{y:g}" for y in args.training_yaws)
+  yaws = yaws_flag(args.training_yaws)
   dataset, generated_s = common.dataset_or_generate(
       data, G.GenerateConfig(dataset="gm", instances=instances, seed=0, backend="cpu", image_size=TRAIN_IMAGE_SIZE,
                              yaws=tuple(args.training_yaws)))
@@ -373,7 +378,7 @@ def main(argv=None) -> int:
     if sorted(float(y) for y in bundled_yaws) != sorted(args.training_yaws):
       parser.error(f"--checkpoint {args.checkpoint}: its bundle.json says it was trained at yaws {bundled_yaws}; "
                    f"this runner's training views are yaws {list(args.training_yaws)} (train one with "
-                   "experiments/train_bundled.py --yaws " + ",".join(f"{y:g}" for y in args.training_yaws) + ")")
+                   f"experiments/train_bundled.py --yaws {yaws_flag(args.training_yaws)})")
     training = {"trained_here": False, "training_yaws": list(args.training_yaws),
                 "note": "training yaws checked against the bundle's bundle.json; backgrounds taken as a/b"}
   with tempfile.TemporaryDirectory() as scratch:
