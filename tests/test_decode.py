@@ -463,3 +463,73 @@ def test_gather_beams_is_take_bit_for_bit():
   lineage = jnp.arange(24 * 3, dtype=jnp.int32).reshape(3, 24)
   np.testing.assert_array_equal(beam_lib.gather_beams(lineage, index, axis=-1),
                                 np.take(np.asarray(lineage), np.asarray(index), axis=-1))
+
+
+# --- per-step probabilities and the distinct-prefix list --------------------------
+
+def test_step_probs_of_the_toy_table_by_hand():
+  """GG .5, LL .1875, FF .125, FR .125, LD .0625: after one fork .5 .25 .25 .25 .25, after two the whole p."""
+  t, init = toy_table()
+  got, want = both(t, init, k=6, eps=0.1)
+  expected = [[0.5, 0.5], [0.25, 0.1875], [0.25, 0.125], [0.25, 0.125], [0.25, 0.0625], [0.0, 0.0]]
+  np.testing.assert_allclose(got.step_probs, expected, rtol=1e-6)
+  np.testing.assert_allclose(want.step_probs, expected, rtol=1e-6)
+
+
+def test_step_probs_are_zero_past_a_drop():
+  """DDD .6 ends at its first D: P(first 1) = .6, then 0; FFF .4 has .4 at every step."""
+  t, init = drop_table()
+  got, want = both(t, init, k=2, eps=0.1, stop_at=D)
+  np.testing.assert_allclose(got.step_probs, [[0.6, 0.0, 0.0], [0.4, 0.4, 0.4]], rtol=1e-6)
+  np.testing.assert_allclose(want.step_probs, got.step_probs, rtol=1e-6)
+
+
+@pytest.mark.parametrize("seed,fork_at,stop_at,distinct", [(21, "segment", D, None), (22, "centroid", None, None),
+                                                           (23, "segment", D, 3), (24, "centroid", None, 1)])
+def test_step_probs_equal_the_reference(seed, fork_at, stop_at, distinct):
+  """JAX = NumPy per-step probabilities, nonincreasing along a row, with prefix_probs their column m - 1."""
+  transitions, init = synthetic.moving_blob(np.random.default_rng(seed), length=7, height=10, width=9,
+                                            fork_rate=0.5)
+  got, want = both(transitions, init, k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at, distinct_steps=distinct)
+  assert_same(got, want)
+  np.testing.assert_allclose(got.step_probs, want.step_probs, rtol=1e-5, atol=1e-7)
+  assert np.all(np.diff(got.step_probs, axis=1) <= 1e-7)
+  assert np.all(got.step_probs[got.valid, 0] > 0) and np.all(got.step_probs[~got.valid] == 0)
+  if stop_at is None:   # with stop_at a row that drops early has 0 after its drop, prefix_probs its whole p
+    np.testing.assert_allclose(got.prefix_probs, got.step_probs[:, 2], rtol=1e-6)
+  batch = jax.tree.map(np.asarray, dec.decode_batch(transitions[None], init[None], k=5, eps=0.1, fork_at=fork_at,
+                                                    stop_at=stop_at, distinct_steps=distinct))
+  np.testing.assert_allclose(batch.step_probs[0], got.step_probs, rtol=1e-6)
+
+
+@pytest.mark.parametrize("length,k,eps,seed,m", [
+    (4, 5, 0.0, 0, 3), (5, 3, 0.05, 2, 2), (5, 5, 0.02, 3, 3), (4, 8, 0.1, 4, 1), (6, 5, 0.05, 5, 3),
+    (3, 5, 0.05, 6, 3)])
+def test_distinct_prefixes_equal_brute_force(length, k, eps, seed, m):
+  """Where the plain top-k is exact (FG rows shared by all pixels), so is the distinct-prefix list: the k most
+  probable m-step prefixes, each completed by its most probable continuation, ranked by probability."""
+  transitions, init = synthetic.shared_rows(np.random.default_rng(seed), length=length, height=4, width=4)
+  fg_rows, init_fg = transitions[:, 0, 0, FG_OFFSET:, FG_OFFSET:], init[..., FG_OFFSET:].sum((0, 1))
+  want_actions, want_probs, want_valid = dec.brute_force_topk(fg_rows, init_fg, k=k, eps=eps, distinct_steps=m)
+  got = jax.tree.map(np.asarray, dec.decode(transitions, init, k=k, eps=eps, distinct_steps=m))
+  np.testing.assert_array_equal(got.valid, want_valid)
+  np.testing.assert_array_equal(got.actions, want_actions)
+  np.testing.assert_allclose(got.probs, want_probs, rtol=2e-5)
+  prefixes = [tuple(r[:m]) for r, v in zip(got.actions, got.valid) if v]
+  assert len(set(prefixes)) == len(prefixes)
+  assert np.all(np.diff(got.probs[got.valid]) <= 0)
+  if m >= length:   # nothing to make distinct: the plain top-k
+    np.testing.assert_array_equal(got.actions, dec.brute_force_topk(fg_rows, init_fg, k=k, eps=eps)[0])
+
+
+def test_distinct_prefixes_cover_more_next_moves():
+  """A run whose end is uncertain: the plain top-3 are FFF with three lengths of the run; the distinct list
+  keeps the best of those and adds the other next moves."""
+  rng = np.random.default_rng(0)
+  transitions, init = synthetic.shared_rows(rng, length=6, height=4, width=4)
+  plain = jax.tree.map(np.asarray, dec.decode(transitions, init, k=5, eps=0.0))
+  distinct = jax.tree.map(np.asarray, dec.decode(transitions, init, k=5, eps=0.0, distinct_steps=3))
+  assert len({tuple(r[:3]) for r in distinct.actions}) >= len({tuple(r[:3]) for r in plain.actions})
+  np.testing.assert_array_equal(distinct.actions[0], plain.actions[0])
+  with pytest.raises(ValueError, match="distinct_steps"):
+    dec.DecodeConfig(distinct_steps=0)

@@ -108,12 +108,13 @@ def test_step_planes_lower_for_triton():
   assert "triton" in lowered.as_text()
 
 
-@pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D), ("centroid", D), ("segment", None)])
-def test_pallas_decode_equals_take_and_reference(fork_at, stop_at):
+@pytest.mark.parametrize("fork_at,stop_at,distinct", [("centroid", None, None), ("segment", D, 3), ("centroid", D, None),
+                                                      ("segment", None, None)])
+def test_pallas_decode_equals_take_and_reference(fork_at, stop_at, distinct):
   pairs = [synthetic.moving_blob(np.random.default_rng(40 + i), length=6, height=10, width=12, fork_rate=0.5)
            for i in range(2)]
   t, s = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at)
+  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at, distinct_steps=distinct)
   for got, want in [(dec.decode(t[0], s[0], **options, plane_gather="pallas"), dec.decode(t[0], s[0], **options)),
                     (dec.decode_batch(t, s, **options, plane_gather="pallas"),
                      dec.decode_batch(t, s, **options, plane_gather="take"))]:
@@ -122,6 +123,7 @@ def test_pallas_decode_equals_take_and_reference(fork_at, stop_at):
     np.testing.assert_allclose(got.probs, want.probs, rtol=1e-6)
     np.testing.assert_allclose(got.images, want.images, atol=1e-6)
     np.testing.assert_allclose(got.waypoints, want.waypoints, atol=1e-5)
+    np.testing.assert_allclose(got.step_probs, want.step_probs, rtol=1e-6)
   ref = dec.decode_reference(t[1], s[1], **options)
   got = dec.decode(t[1], s[1], **options, plane_gather="pallas")
   np.testing.assert_array_equal(got.actions, ref.actions)

@@ -257,6 +257,33 @@ def select_per_state(cand: jax.Array, ok: jax.Array, lex_rank: jax.Array, beam_p
   return parent.reshape(-1), probs.reshape(-1), valid.reshape(-1)
 
 
+def select_per_group(cand: jax.Array, ok: jax.Array, lex_rank: jax.Array, groups: int):
+  """The best candidate of each (child state, prefix group): the beam of ``DecodeConfig.distinct_steps``.
+
+  Entry ``e`` is in state ``e // groups`` and group ``e % groups``; a child
+  stays in its parent's group.  Order as ``select_per_state``'s.
+
+  Args:
+    cand: [E, A] probability of extending entry e by action a.
+    ok: [E, A] whether that extension survives.
+    lex_rank: [E] the parents' lexicographic ranks.
+    groups: prefix groups G (E = A * G).
+
+  Returns:
+    ``(parent, probs, valid)``, each [A * groups]: entry ``a * groups + g`` is
+    the best extension by ``a`` of a parent in group g.
+  """
+  key = jnp.where(ok, -cand, 1.0).reshape(NUM_ACTIONS, groups, NUM_ACTIONS)   # [parent state, group, child]
+  lex = lex_rank.reshape(NUM_ACTIONS, groups)[:, :, None]
+  best = key.min(0)                                                            # [G, A]
+  tie = key == best[None]
+  first = jnp.where(tie, lex, jnp.iinfo(jnp.int32).max).min(0)
+  parent_state = jnp.argmax(tie & (lex == first[None]), axis=0)                # [G, A]
+  parent = parent_state * groups + jnp.arange(groups, dtype=jnp.int32)[:, None]
+  valid = best <= 0
+  return parent.T.reshape(-1).astype(jnp.int32), jnp.where(valid, -best, 0.0).T.reshape(-1), valid.T.reshape(-1)
+
+
 def _child_lex_ranks(parent_lex, valid, state):
   num = valid.shape[0]
   key = jnp.where(valid, parent_lex * NUM_ACTIONS + state, NUM_ACTIONS * (num + 1) + jnp.arange(num))
@@ -355,8 +382,11 @@ def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
 
 
 def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          stop_at: int | None = None, plane_gather: str = "take", *, j, transitions=None):
-  """Step ``j`` of the future: fork every branch at its centroid (or segment), keep the best per state, propagate."""
+          stop_at: int | None = None, plane_gather: str = "take", *, j, transitions=None, groups: bool = False):
+  """Step ``j`` of the future: fork every branch at its centroid (or segment), keep the best per state, propagate.
+
+  ``groups``: the entries are prefix groups (``select_per_group`` with ``beam_per_state`` groups).
+  """
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
   state = jnp.arange(num_entries) // beam_per_state
@@ -373,7 +403,8 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     fork = jnp.where((state == stop_at)[:, None], jax.nn.one_hot(stop_at, NUM_ACTIONS, dtype=fork.dtype), fork)
   cand = beam.probs[:, None] * fork
   ok = beam.valid[:, None] & (fork > eps)
-  parent, probs, valid = select_per_state(cand, ok, beam.lex_rank, beam_per_state)
+  select = select_per_group if groups else select_per_state
+  parent, probs, valid = select(cand, ok, beam.lex_rank, beam_per_state)
   # Propagate only the kept children (``propagate``).
   previous = gather_beams(beam.centroid, parent, axis=0)
   seg_sums = None
@@ -402,8 +433,47 @@ def _best(beam: Beam, k: int):
   return index[:k]
 
 
-def _backtrack(root: StepTrace, steps: StepTrace, lineage, beam_per_state: int):
-  """The chosen branches' actions, images and waypoints, from their lineages.
+def _best_per_group(beam: Beam, groups: int, k: int):
+  """The best entry of each prefix group (entry ``state * groups + g``), the k best of those first."""
+  key = jnp.where(beam.valid, -beam.probs, 1.0).reshape(NUM_ACTIONS, groups)
+  lex = beam.lex_rank.reshape(NUM_ACTIONS, groups)
+  best = key.min(0)
+  tie = key == best[None]
+  first = jnp.where(tie, lex, jnp.iinfo(jnp.int32).max).min(0)
+  index = jnp.argmax(tie & (lex == first[None]), axis=0) * groups + jnp.arange(groups, dtype=jnp.int32)
+  _, _, index = jax.lax.sort((best, first, index.astype(jnp.int32)), num_keys=2)
+  return index[:k]
+
+
+def _regroup(beam: Beam, groups: int) -> Beam:
+  """The prefix groups of ``DecodeConfig.distinct_steps``: the ``groups`` best entries, one group each.
+
+  Entry ``a * groups + g`` of the result is the g-th best entry of ``beam`` where
+  that entry is in state a, and invalid elsewhere (a group's branch has one
+  state; its other entries fill as the group's children arrive).
+  """
+  num_entries = NUM_ACTIONS * groups
+  chosen = _best(beam, groups)                                               # [G]
+  source = jnp.tile(chosen, NUM_ACTIONS)                                     # entry a * G + g reads chosen[g]
+  state_of = lambda e: e // (beam.probs.shape[0] // NUM_ACTIONS)             # noqa: E731
+  state = jnp.arange(num_entries) // groups
+  valid = gather_beams(beam.valid, source, axis=0) & (state_of(source) == state)
+  take = lambda x: gather_beams(x, source, axis=-1)                          # noqa: E731
+  take0 = lambda x: None if x is None else gather_beams(x, source, axis=0)   # noqa: E731
+  lex = jnp.where(valid, gather_beams(beam.lex_rank, source, axis=0), beam.probs.shape[0] + jnp.arange(num_entries))
+  return Beam(bg=take(beam.bg), ra=take(beam.ra), fg=take(beam.fg),
+              probs=jnp.where(valid, gather_beams(beam.probs, source, axis=0), 0.0), valid=valid,
+              centroid=take0(beam.centroid), lex_rank=lex_ranks(lex.astype(jnp.int32)),
+              lineage=take0(beam.lineage), mass=take0(beam.mass), seg_sums=take0(beam.seg_sums))
+
+
+def _stacked(root: StepTrace, *steps: StepTrace) -> list[StepTrace]:
+  """The traces as ``[n, ...]`` segments: the root's (one step) first, then each scan's."""
+  return [jax.tree.map(lambda x: x[None], root)] + [s for s in steps if s.probs.shape[0]]
+
+
+def _backtrack(segments, per_state, lineage):
+  """The chosen branches' actions, images, waypoints and per-step probabilities, from their lineages.
 
   Each branch carries its ancestry through the scan (``Beam.lineage``: the
   entry it was at every step, gathered by parent with the other per-entry
@@ -413,63 +483,76 @@ def _backtrack(root: StepTrace, steps: StepTrace, lineage, beam_per_state: int):
   decoder take minutes.
 
   Args:
-    root, steps: the traces of step 0 and of steps 1..L-1 (``[L - 1, ...]``).
+    segments: ``_stacked``'s traces, ``[n_s, ...]`` each, n_s summing to L.
+    per_state: per segment, the entries per state of its layout (``beam_per_state``, or the groups).
     lineage: [k, L] the chosen branches' entries at every step.
+
+  Returns:
+    ``(actions [k, L], images [k, L, H, W], waypoints [k, L, 2], step_probs [k, L])``.
   """
-  entries = lineage[:, 1:].T                                                 # [L - 1, k]
-  actions = lineage // beam_per_state                                        # [k, L]
-  images = jnp.concatenate([gather_beams(root.images, lineage[:, 0], axis=-1)[None],
-                            jnp.take_along_axis(steps.images, entries[:, None, None, :], axis=-1, mode="clip")],
-                           0).transpose(3, 0, 1, 2)                          # [k, L, H, W]
-  waypoints = jnp.concatenate([gather_beams(root.waypoints, lineage[:, 0], axis=0)[None],
-                               jnp.take_along_axis(steps.waypoints, entries[..., None], axis=1, mode="clip")],
-                              0).transpose(1, 0, 2)                          # [k, L, 2]
-  return actions, images, waypoints
+  actions, images, waypoints, probs, j = [], [], [], [], 0
+  for trace, bps in zip(segments, per_state):
+    n = trace.probs.shape[0]
+    entries = lineage[:, j:j + n].T                                          # [n, k]
+    actions.append(lineage[:, j:j + n] // bps)
+    images.append(jnp.take_along_axis(trace.images, entries[:, None, None, :], axis=-1, mode="clip"))
+    waypoints.append(jnp.take_along_axis(trace.waypoints, entries[..., None], axis=1, mode="clip"))
+    probs.append(jnp.take_along_axis(trace.probs, entries, axis=1, mode="clip"))
+    j += n
+  return (jnp.concatenate(actions, 1), jnp.concatenate(images, 0).transpose(3, 0, 1, 2),
+          jnp.concatenate(waypoints, 0).transpose(1, 0, 2), jnp.concatenate(probs, 0).T)
 
 
-def _prefix_probs(root: StepTrace, steps: StepTrace, lineage, prefix_steps: int):
-  """The chosen branches' probabilities after their first ``prefix_steps`` forks (clipped to L), [k].
-
-  Step ``j``'s trace holds every entry's product of forks 0..j, so the
-  prefix probability is the trace of step ``m - 1`` read at the entry the
-  branch had then (its lineage).
-  """
-  m = min(prefix_steps, lineage.shape[1])
-  if m == 1:
-    return gather_beams(root.probs, lineage[:, 0], axis=0)
-  return gather_beams(steps.probs[m - 2], lineage[:, m - 1], axis=0)
+def _past_end(actions, stop_at: int | None):
+  """[k, L] bool: the steps after a row's first ``stop_at`` action (none without one)."""
+  if stop_at is None:
+    return jnp.zeros(actions.shape, bool)
+  stopped = jnp.cumsum(actions == stop_at, axis=1)
+  return jnp.concatenate([jnp.zeros_like(stopped[:, :1]), stopped[:, :-1]], 1) > 0
 
 
 def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -> Suggestions:
   """Decodes one robot (traced; see ``decode``): ``config`` is ``static_config``'s, ``eps`` and ``threshold`` arrays."""
   beam_per_state, fork_at, plane_gather = config.beam_per_state, config.fork_at, config.plane_gather
-  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at,
-                     length=transitions.shape[0])
+  length = transitions.shape[0]
+  beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, length=length)
   if plane_gather == "pallas" and fork_at == "segment":
     # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with
     # L = 1 there is no step 1, but the scan's body is traced all the same and carries them).
     beam = beam.replace(seg_sums=segment_sums(segment_weight(beam.fg, threshold),
-                                              transitions[min(1, transitions.shape[0] - 1)], beam_per_state))
+                                              transitions[min(1, length - 1)], beam_per_state))
 
-  def step(beam, j):
-    # Index the transitions inside the loop: scanning over ``transitions[1:]``
-    # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
-    transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
-    return _step(beam, transitions_j, eps, threshold, beam_per_state, fork_at, config.stop_at, plane_gather, j=j,
-                 transitions=transitions)
+  def scan(beam, start, stop, per_state, groups=False):
+    def step(beam, j):
+      # Index the transitions inside the loop: scanning over ``transitions[1:]``
+      # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
+      transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
+      return _step(beam, transitions_j, eps, threshold, per_state, fork_at, config.stop_at, plane_gather, j=j,
+                   transitions=transitions, groups=groups)
+    return jax.lax.scan(step, beam, jnp.arange(start, stop), unroll=config.unroll)
 
-  beam, steps = jax.lax.scan(step, beam, jnp.arange(1, transitions.shape[0]), unroll=config.unroll)
-  index = _best(beam, config.k)
+  distinct = config.distinct_steps is not None and config.distinct_steps < length
+  split = config.distinct_steps if distinct else length
+  beam, steps = scan(beam, 1, split, beam_per_state)
+  segments, per_state = _stacked(root, steps), [beam_per_state] * (1 + (split > 1))
+  if distinct:   # one entry per (prefix, state) from step ``split`` on; one row per prefix group
+    beam, more = scan(_regroup(beam, config.k), split, length, config.k, groups=True)
+    segments, per_state = segments + [more], per_state + [config.k]
+    index = _best_per_group(beam, config.k, config.k)
+  else:
+    index = _best(beam, config.k)
   lineage = gather_beams(beam.lineage, index, axis=0)
-  actions, images, waypoints = _backtrack(root, steps, lineage, beam_per_state)
+  actions, images, waypoints, step_probs = _backtrack(segments, per_state, lineage)
   valid = gather_beams(beam.valid, index, axis=0)
+  m = min(config.prefix_steps, length)
   return Suggestions(
       actions=jnp.where(valid[:, None], actions, INVALID_ACTION).astype(jnp.int32),
       probs=jnp.where(valid, gather_beams(beam.probs, index, axis=0), 0.0),
       images=jnp.where(valid[:, None, None, None], images, 0.0),
       waypoints=jnp.where(valid[:, None, None], waypoints, 0.0),
       valid=valid,
-      prefix_probs=jnp.where(valid, _prefix_probs(root, steps, lineage, config.prefix_steps), 0.0))
+      prefix_probs=jnp.where(valid, step_probs[:, m - 1], 0.0),
+      step_probs=jnp.where(valid[:, None] & ~_past_end(actions, config.stop_at), step_probs, 0.0))
 
 
 _decode_one = jax.jit(_decode, static_argnames=("config",))
@@ -535,7 +618,7 @@ def decode(transitions, init_states, config: DecodeConfig | None = None, **optio
 
   Returns:
     ``Suggestions`` with ``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
-    ``waypoints [k, L, 2]``, ``valid [k]`` and ``prefix_probs [k]``.
+    ``waypoints [k, L, 2]``, ``valid [k]``, ``prefix_probs [k]`` and ``step_probs [k, L]``.
   """
   config = DecodeConfig.of(config, **options)
   static = static_config(config, jnp.shape(transitions), jnp.shape(init_states))

@@ -32,6 +32,7 @@ class _Branch:
   images: list[np.ndarray]     # per step [H, W] float64
   waypoints: list[np.ndarray]  # per step [2] float64
   step_probs: tuple[float, ...] = ()  # the product of the forks up to each step
+  group: int = 0               # its prefix group (``distinct_steps``)
 
   def key(self):
     return (-self.prob, self.actions)
@@ -100,10 +101,11 @@ def condition_on_action(q: np.ndarray, action: int) -> np.ndarray:
   return out
 
 
-def _prune(branches: list[_Branch], beam_per_state: int) -> list[_Branch]:
-  by_state: dict[int, list[_Branch]] = {}
+def _prune(branches: list[_Branch], beam_per_state: int, grouped: bool = False) -> list[_Branch]:
+  """The ``beam_per_state`` best per FG state (``grouped``: per (prefix group, FG state))."""
+  by_state: dict[tuple, list[_Branch]] = {}
   for b in branches:
-    by_state.setdefault(b.actions[-1], []).append(b)
+    by_state.setdefault((b.group if grouped else 0, b.actions[-1]), []).append(b)
   kept = []
   for group in by_state.values():
     kept += sorted(group, key=_Branch.key)[:beam_per_state]
@@ -126,7 +128,7 @@ def segment_row(dist: np.ndarray, transitions_j: np.ndarray, threshold: float) -
 def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
                      beam_per_state: int | None = None, fg_threshold=FG_THRESHOLD,
                      fork_at: str = "centroid", stop_at: int | None = None,
-                     prefix_steps: int = PREFIX_STEPS) -> Suggestions:
+                     prefix_steps: int = PREFIX_STEPS, distinct_steps: int | None = None) -> Suggestions:
   """NumPy/OpenCV twin of ``beam.decode`` (same arguments, same result).
 
   Args:
@@ -141,6 +143,8 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
     fork_at: ``"centroid"`` or ``"segment"`` (where a branch reads its fork row).
     stop_at: an action after which a branch stays put with probability 1 (None: none).
     prefix_steps: m of ``prefix_probs``, the product of a row's first m forks (clipped to L).
+    distinct_steps: None, or m: the rows are the k best distinct m-step prefixes, each with its best
+      continuation (``DecodeConfig.distinct_steps``).
 
   Returns:
     ``Suggestions`` of NumPy arrays.
@@ -162,7 +166,10 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
   weight = mass / mass.sum() if mass.sum() > 0 else np.full(NUM_ACTIONS, 1.0 / NUM_ACTIONS)
   root = _Branch((), 1.0, init_states, [], [centroid])
   branches = [root]
+  distinct = distinct_steps is not None and distinct_steps < length
   for j in range(length):
+    if distinct and j == distinct_steps:   # the k best prefixes, one group each, one branch per (group, state)
+      branches = [dataclasses.replace(b, group=g) for g, b in enumerate(sorted(branches, key=_Branch.key)[:k])]
     children = []
     for b in branches:
       r, c = centroid_pixel(b.waypoints[-1], height, width)
@@ -185,29 +192,39 @@ def decode_reference(transitions, init_states, *, k: int = 5, eps=0.1,
         children.append(_Branch(
             b.actions + (a,), b.prob * fork[a], dist, b.images + [image],
             b.waypoints + [segment_centroid(image, b.waypoints[-1], fg_threshold)],
-            b.step_probs + (b.prob * fork[a],)))
-    branches = _prune(children, beam)
+            b.step_probs + (b.prob * fork[a],), b.group))
+    grouped = distinct and j >= distinct_steps
+    branches = _prune(children, 1 if grouped else beam, grouped)
+  if distinct:   # each group's best branch
+    firsts: dict[int, _Branch] = {}
+    for b in sorted(branches, key=_Branch.key):
+      firsts.setdefault(b.group, b)
+    branches = list(firsts.values())
   best = sorted(branches, key=_Branch.key)[:k]
-  return _pack(best, k, length, height, width, min(int(prefix_steps), length))
+  return _pack(best, k, length, height, width, min(int(prefix_steps), length), stop_at)
 
 
-def _pack(best: list[_Branch], k: int, length: int, height: int, width: int, prefix_steps: int) -> Suggestions:
+def _pack(best: list[_Branch], k: int, length: int, height: int, width: int, prefix_steps: int,
+          stop_at: int | None = None) -> Suggestions:
   actions = np.full((k, length), INVALID_ACTION, np.int32)
   probs = np.zeros(k, np.float32)
   images = np.zeros((k, length, height, width), np.float32)
   waypoints = np.zeros((k, length, 2), np.float32)
   valid = np.zeros(k, bool)
   prefix_probs = np.zeros(k, np.float32)
+  step_probs = np.zeros((k, length), np.float32)
   for i, b in enumerate(best):
     actions[i], probs[i], valid[i] = b.actions, b.prob, True
     prefix_probs[i] = b.step_probs[prefix_steps - 1]
+    end = b.actions.index(stop_at) + 1 if stop_at in b.actions else length   # past its first stop_at: 0
+    step_probs[i, :end] = b.step_probs[:end]
     images[i] = np.stack(b.images)
     waypoints[i] = np.stack(b.waypoints[1:])
   return Suggestions(actions=actions, probs=probs, images=images, waypoints=waypoints, valid=valid,
-                     prefix_probs=prefix_probs)
+                     prefix_probs=prefix_probs, step_probs=step_probs)
 
 
-def brute_force_topk(fg_rows, init_fg, *, k: int = 5, eps=0.1):
+def brute_force_topk(fg_rows, init_fg, *, k: int = 5, eps=0.1, distinct_steps: int | None = None):
   """Exact top-k over all action sequences of a pixel-independent FG chain.
 
   The probability of ``a_0 .. a_{L-1}`` is ``f_0[a_0] * prod_j N_j[a_{j-1}, a_j]``
@@ -221,6 +238,9 @@ def brute_force_topk(fg_rows, init_fg, *, k: int = 5, eps=0.1):
     init_fg: [A] the object's current FG-state distribution.
     k: number of sequences.
     eps: fork threshold.
+    distinct_steps: None, or m: the k most probable m-step prefixes (the product of their first m
+      factors, each factor above eps), each with its most probable whole sequence, ranked by
+      probability (``DecodeConfig.distinct_steps``).
 
   Returns:
     ``(actions [k, L] int32, probs [k] float32, valid [k] bool)``, padded with
@@ -243,6 +263,20 @@ def brute_force_topk(fg_rows, init_fg, *, k: int = 5, eps=0.1):
 
   extend((), 1.0, first, 0)
   found.sort()
+  if distinct_steps is not None and distinct_steps < length:
+    m = distinct_steps
+    prefixes: dict[tuple, float] = {}
+    def reach(prefix, prob, fork, j):   # every m-step prefix, whether or not it completes
+      for a in range(NUM_ACTIONS):
+        if fork[a] > eps:
+          if j + 1 == m:
+            prefixes[prefix + (a,)] = prob * fork[a]
+          else:
+            reach(prefix + (a,), prob * fork[a], fork_distribution(fg_rows[j + 1, a]), j + 1)
+    reach((), 1.0, first, 0)
+    top = sorted(prefixes, key=lambda p: (-prefixes[p], p))[:k]
+    best = [next(((neg, seq) for neg, seq in found if seq[:m] == p), None) for p in top]
+    found = sorted(f for f in best if f is not None)
   actions = np.full((k, length), INVALID_ACTION, np.int32)
   probs = np.zeros(k, np.float32)
   valid = np.zeros(k, bool)

@@ -73,6 +73,15 @@ class DecodeConfig:
       result does not depend on it.
     prefix_steps: m of ``Suggestions.prefix_probs`` (clipped to L): the
       probability that a suggestion's first m actions come true.
+    distinct_steps: None (default: the k most probable sequences) or m: the
+      k rows are the k most probable distinct m-step prefixes (the next m
+      moves), each completed by its most probable continuation, ranked by
+      whole probability.  Rows that would only repeat another row's first m
+      actions with another run length give way to other next moves.  Exact
+      against ``brute_force_topk(..., distinct_steps=m)`` where the plain
+      top-k is exact against ``brute_force_topk``.  The beam keeps the
+      same number of entries: after step m - 1 it holds one entry per
+      (prefix, FG state) instead of ``beam_per_state`` per FG state.
     plane_gather: how a kept branch reads its parent's planes and transition
       rows: ``"auto"`` (the fastest measured on the backend that runs it,
       ``beam.default_plane_gather``: "take" on a CPU, "pallas" elsewhere),
@@ -89,6 +98,7 @@ class DecodeConfig:
   stop_at: int | None = None
   unroll: int | bool = 1
   prefix_steps: int = PREFIX_STEPS
+  distinct_steps: int | None = None
   plane_gather: str = "auto"
 
   def __post_init__(self):
@@ -113,10 +123,12 @@ class DecodeConfig:
     check_unroll(self.unroll)
     if not _is_int(self.prefix_steps) or self.prefix_steps < 1:
       bad("prefix_steps", "an int >= 1")
+    if self.distinct_steps is not None and (not _is_int(self.distinct_steps) or self.distinct_steps < 1):
+      bad("distinct_steps", "None or an int >= 1")
     if self.plane_gather not in ("auto",) + PLANE_GATHERS:
       bad("plane_gather", "one of auto, " + ", ".join(PLANE_GATHERS))
     # Python ints and floats: equal configs hash equal whatever types the caller passed.
-    for name in ("k", "beam_per_state", "stop_at", "prefix_steps"):
+    for name in ("k", "beam_per_state", "stop_at", "prefix_steps", "distinct_steps"):
       if getattr(self, name) is not None:
         object.__setattr__(self, name, int(getattr(self, name)))
     for name in ("eps", "fg_threshold"):
@@ -147,6 +159,12 @@ class Suggestions:
   probabilities (the decoders' argument, default ``PREFIX_STEPS``): the
   probability of its first m actions, beside ``probs``, that of all of them.
   None where a caller built the rows without it.
+
+  ``step_probs[i, m - 1]`` is the product of row i's first m fork
+  probabilities, for every m = 1..L: the model's probability that the row's
+  first m actions are the intended ones.  It is nonincreasing in m; 0 in an
+  invalid row and past a row's end (with ``stop_at``: the steps after its
+  first ``stop_at`` action, which only repeat it).
   """
   actions: np.ndarray    # [k, L] int32 indices into G F B L R D P N; actions[:, j] is reached by transitions[j]
   probs: np.ndarray      # [k] float32 sequence probabilities, sorted descending
@@ -154,6 +172,7 @@ class Suggestions:
   waypoints: np.ndarray  # [k, L, 2] float32 (row, col) centroid of each predicted FG segment
   valid: np.ndarray      # [k] bool
   prefix_probs: np.ndarray | None = None  # [k] float32 probability of the first m actions (0 where invalid)
+  step_probs: np.ndarray | None = None    # [k, L] float32 probability of the first 1..L actions (0 past the end)
 
   @property
   def num(self) -> int:
