@@ -25,6 +25,17 @@ from test_assist import FakeRobot, RowsPredictor
 G, F, B, L, R, D = (ACTION_INDEX[a] for a in "GFBLRD")
 
 
+def synthetic_steps(rng, n: int, k: int = 5, length: int = 12):
+  """Rows of raw P(first m right) whose truth is P = raw ** 0.5 at m <= 3 and raw ** 1.5 after (nested events:
+  a row is right for its first T actions, P(T >= m) the true curve), all steps counted."""
+  forks = rng.uniform(0.55, 1.0, (n, k, length))
+  raw = np.cumprod(forks, -1)
+  m = np.arange(1, length + 1)
+  true = np.minimum.accumulate(np.where(m <= 3, raw ** 0.5, raw ** 1.5), axis=-1)
+  right_for = (rng.uniform(size=(n, k, 1)) < true).sum(-1, keepdims=True)
+  return raw, m <= right_for, np.ones(raw.shape, bool)
+
+
 def synthetic_looks(rng, n: int, k: int = 5) -> CAL.Looks:
   """Looks whose raw p under-states the truth: a row comes true with probability sqrt(p / mass) * 0.9 (< 1)."""
   raw = np.sort(rng.dirichlet(np.ones(k + 3), n)[:, :k] * rng.uniform(0.1, 0.6, (n, 1)), -1)[:, ::-1]
@@ -33,8 +44,9 @@ def synthetic_looks(rng, n: int, k: int = 5) -> CAL.Looks:
   pick = np.array([rng.choice(k + 1, p=np.r_[row, 1 - row.sum()]) for row in true_p])
   whole = np.arange(k)[None, :] == pick[:, None]
   prefix = whole | (rng.uniform(size=(n, k)) < 0.3)
+  steps_raw, steps, counted = synthetic_steps(rng, n, k)
   return CAL.Looks(whole_raw=raw, prefix_raw=np.minimum(raw * 3, 1), valid=np.ones((n, k), bool), whole=whole,
-                   prefix=prefix)
+                   prefix=prefix, steps_raw=steps_raw, steps=steps, steps_valid=counted)
 
 
 def test_outcomes_by_hand():
@@ -74,6 +86,51 @@ def test_the_map_calibrates_held_out_looks():
   assert sum(report["top1_histogram"]) == 3000 and max(report["top1_histogram"]) < 3000 * 0.7   # spread
 
 
+def test_step_outcomes_by_hand():
+  ex = [np.array([F, F, D]), np.array([F, R]), np.zeros(0, np.int32)]
+  came_true, counted = CAL.step_outcomes(ex, 4, np.array([F, F, D, G]))
+  np.testing.assert_array_equal(came_true, [[1, 1, 1, 0], [1, 0, 0, 0], [0, 0, 0, 0]])
+  np.testing.assert_array_equal(counted, [[1, 1, 1, 0], [1, 1, 0, 0], [0, 0, 0, 0]])
+  came_true, _ = CAL.step_outcomes(ex, 4, np.array([F]))      # a plan shorter than the row: past it, wrong
+  np.testing.assert_array_equal(came_true[:2], [[1, 0, 0, 0], [1, 0, 0, 0]])
+
+
+def test_the_steps_map_is_monotone_in_p_and_along_the_row():
+  calibration = CAL.fit(synthetic_looks(np.random.default_rng(5), 1500), "gm")
+  grid = np.geomspace(1e-6, 1.0, 300)
+  for m in (1, 2, 3, 4, 8, 9, 20, 25):
+    out = calibration.step_map.pointwise(grid, m)
+    assert np.all(np.diff(out) >= 0) and out.min() >= 0 and out.max() <= 1
+  rows = np.cumprod(np.random.default_rng(6).uniform(0.5, 1.0, (50, 5, 12)), -1)
+  rows[:, :, 9:] = 0.0                                      # past the rows' ends
+  shown = calibration.step_map(rows)
+  assert np.all(np.diff(shown, axis=-1) <= 0) and np.all(shown[:, :, 9:] == 0)
+
+
+def test_the_steps_map_calibrates_held_out_looks_per_bucket():
+  """The truth's curve differs between m <= 3 and later steps: one map of log p alone could not fit both."""
+  rng = np.random.default_rng(7)
+  calibration = CAL.fit(synthetic_looks(rng, 2000), "gm")
+  report = CAL.steps_report(calibration, synthetic_looks(rng, 2000))
+  assert report["ece_raw"] > 0.05 and report["ece"] < 0.02 and report["brier"] < report["brier_raw"]
+  assert set(report["buckets"]) == {"1-3", "4-8", "9-20"}
+  for bucket in report["buckets"].values():
+    assert bucket["ece"] < 0.03 and bucket["n"] > 0
+  assert {"ece_raw", "ece", "brier_raw", "brier", "sharpness", "n"} <= set(report)
+
+
+def test_accept_steps_by_hand():
+  steps = np.array([[0.99, 0.95, 0.93, 0.85, 0.0], [0.95, 0.90, 0.90, 0.90, 0.89], [0.8, 0.7, 0.0, 0.0, 0.0],
+                    [0.0, 0.0, 0.0, 0.0, 0.0]])
+  np.testing.assert_array_equal(CAL.accept_steps(steps, 0.9), [3, 4, 0, 0])
+  np.testing.assert_array_equal(CAL.accept_steps(steps, 0.5), [4, 5, 2, 0])
+  np.testing.assert_array_equal(CAL.accept_steps(steps, 0.0), [4, 5, 2, 0])   # never past a row's end
+  np.testing.assert_array_equal(CAL.accept_steps(steps, 1.0), [0, 0, 0, 0])
+  np.testing.assert_array_equal(CAL.executable_steps(steps[:2], [np.zeros(2), np.zeros(5)])[0], [0.99, 0.95, 0, 0, 0])
+  with pytest.raises(ValueError, match="confidence"):
+    CAL.check_confidence(1.2)
+
+
 def test_conformal_threshold_by_hand():
   scores = np.array([-1.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])   # n = 10
   assert CAL.conformal_threshold(scores, 0.8) == 0.1     # floor(11 * 0.2) = 2nd smallest
@@ -106,7 +163,7 @@ def test_fitted_on_training_seeds_only(monkeypatch):
   def fake_collect(predictor, dataset, episodes, seed, k=5, **_):
     seen.append(seed)
     return synthetic_looks(np.random.default_rng(seed), 200), {"fork_at": "segment", "stop_at_drop": True,
-                                                               "operator": {"name": "visual"}}
+                                                               "distinct_steps": 3, "operator": {"name": "visual"}}
 
   monkeypatch.setattr(E, "collect_looks", fake_collect)
   with pytest.raises(ValueError, match="training seeds only"):
@@ -117,8 +174,8 @@ def test_fitted_on_training_seeds_only(monkeypatch):
     with pytest.raises(ValueError, match="training seed"):
       E.evaluate_calibration(None, calibration, "gm", 3, seed)
   record = E.evaluate_calibration(None, calibration, "gm", 3, 7)
-  assert seen[-1] == 7 and set(record["events"]) == set(CAL.EVENTS)
-  for event in CAL.EVENTS:
+  assert seen[-1] == 7 and set(record["events"]) == set(CAL.ALL_EVENTS)
+  for event in CAL.ALL_EVENTS:
     assert {"ece_raw", "ece", "brier_raw", "brier", "sharpness", "n"} <= set(record["events"][event])
   assert set(record["coverage"]) == {"0.8", "0.9", "0.95"}
 
@@ -165,7 +222,8 @@ def _fork_f_or_r(window, horizon=4):
 def _hand_calibration() -> CAL.Calibration:
   """.4 -> .2, .6 -> .9 for both events; 19 fitting looks whose truth had p .9 (coverage 0.9: t = .9)."""
   m = CAL.EventMap((1.0, 0.0), (math.log(0.4), math.log(0.6)), (0.2, 0.9))
-  return CAL.Calibration("gm", {"whole": m, "prefix": m}, {e: np.full(19, 0.9) for e in CAL.EVENTS}, {})
+  steps = CAL.StepMap(((math.log(0.4), math.log(0.6)),) * 3, ((0.2, 0.9),) * 3)
+  return CAL.Calibration("gm", {"whole": m, "prefix": m}, {e: np.full(19, 0.9) for e in CAL.EVENTS}, {}, steps)
 
 
 def test_the_assistant_shows_calibrated_probabilities_and_the_conformal_list():
@@ -189,6 +247,11 @@ def test_the_assistant_shows_calibrated_probabilities_and_the_conformal_list():
   np.testing.assert_allclose(full.probs[:2], [0.9, 0.2], rtol=1e-6)
   np.testing.assert_allclose(full.probs_raw[:2], [0.6, 0.4], rtol=1e-6)
   np.testing.assert_allclose(full.prefix_probs_raw[:2], [0.6, 0.4], rtol=1e-6)
+  np.testing.assert_allclose(full.step_probs_raw[:2], [[0.6] * 4, [0.4] * 4], rtol=1e-6)
+  np.testing.assert_allclose(full.step_probs[:2], [[0.9] * 4, [0.2] * 4], rtol=1e-6)
+  np.testing.assert_array_equal(full.accept_steps[:2], [4, 0])          # theta 0.9: all of FFFF, nothing of RRRR
+  assert full.handover_text(0) == "accept #1 for 4 steps: P 0.90 that all 4 are yours"
+  assert full.accept_prob(0) == pytest.approx(0.9) and full.accept_prob(1) == 0.0
   assert full.calibrated and list(full.valid[:2]) == [True, True]
   assert list(cut.valid) == [True, False, False] and len(cut.executable[1]) == 0 and cut.coverage == 0.9
   assert cut.probs_raw[1] == pytest.approx(0.4) and cut.probs[1] == 0
@@ -197,13 +260,16 @@ def test_the_assistant_shows_calibrated_probabilities_and_the_conformal_list():
 
 
 def test_the_trusting_rule_by_hand():
-  ex = [np.array([F, F, D]), np.array([R, D])]
-  valid = np.array([True, True])
-  choice = O.trust(ex, np.array([0.7, 0.2]), valid, np.array([R, R, D]), theta=0.5)
-  assert choice == O.Choice(0, 3, 0)                      # runs it to its drop, unchecked against the plan
-  assert O.trust(ex, np.array([0.4, 0.2]), valid, np.array([F, F, D]), theta=0.5) is None
-  assert O.trust(ex, np.array([0.9, 0.2]), valid, np.array([F, F, D]), theta=0.5, correcting=True) is None
-  assert O.trust(ex, np.array([0.5, 0.2]), np.array([False, True]), np.array([R, D]), theta=0.2) == O.Choice(1, 2, 2)
+  ex = [np.array([F, F, F, F, D]), np.array([R, R, R, R, D]), np.array([R, D])]
+  valid = np.array([True, True, True])
+  choice = O.trust(ex, np.array([3, 4, 0]), valid, np.array([F, F, R, R, D]), match_steps=3)
+  assert choice == O.Choice(1, 4, 0)                      # the longest n*, run for n* steps, unchecked
+  assert O.trust(ex, np.array([4, 4, 0]), valid, np.array([F, F]), match_steps=3) == O.Choice(0, 4, 2)   # tie: rank
+  assert O.trust(ex, np.array([2, 2, 1]), valid, np.array([F, F, D]), match_steps=3) is None   # too short to click
+  assert O.trust(ex, np.array([2, 0, 2]), valid, np.array([R, D]), match_steps=3) == O.Choice(2, 2, 2)   # whole row
+  assert O.trust(ex, np.array([4, 4, 2]), valid, np.array([F, F, D]), match_steps=3, correcting=True) is None
+  assert O.trust(ex, np.array([4, 4, 2]), np.array([False, False, True]), np.array([R, D]), match_steps=3) == \
+      O.Choice(2, 2, 2)
   assert O.operator_config("trusting", trust_theta=0.3).trust_theta == 0.3
   with pytest.raises(ValueError, match="theta"):
     O.operator_config("trusting", trust_theta=1.5)
@@ -222,8 +288,9 @@ def test_cli_fits_then_evaluates_held_out_and_refuses_training_seeds(tmp_path, c
   out = tmp_path / "cal.json"
   assert cli.main(base + ["--seed", "1", "--coverage", "0.7", "--json", str(out)]) == 0
   record = json.loads(out.read_text())
-  for event in CAL.EVENTS:
+  for event in CAL.ALL_EVENTS:
     assert {"ece_raw", "ece", "brier_raw", "brier", "sharpness", "n"} <= set(record["events"][event])
+  assert set(record["events"]["steps"]["buckets"]) == {"1-3", "4-8", "9-20"}
   assert set(record["coverage"]) == {"0.7", "0.8", "0.9", "0.95"} and record["checkpoint"] == str(bundle)
   car = ["evaluate", "car", "--dataset", "gm", "--checkpoint", str(bundle), "--episodes", "1"]
   assert cli.main(car + ["--operator", "trusting", "--theta", "0.4", "--coverage", "0.8", "--json", str(out)]) == 0

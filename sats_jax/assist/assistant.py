@@ -68,6 +68,13 @@ from sats_jax.assist import calibration as CAL
 from sats_jax.assist.predictor import pad_window
 
 MANUAL, AUTONOMOUS = "manual", "autonomous"
+# The list's rows are the k most probable distinct next-three-action prefixes (``DecodeConfig.distinct_steps``),
+# each with its most probable continuation: rows that only repeat the top row's first steps with another run
+# length give way to other next moves.
+DISTINCT_STEPS = CAL.PREFIX_STEPS
+# The list's fork threshold: below the paper's 0.1, so that the less likely next moves (a run that ends one step
+# sooner or later) survive to compete for the distinct rows (calibration.json's prefix coverage measures it).
+LIST_EPS = 0.02
 DROP = ACTION_INDEX["D"]
 TURNS = (ACTION_INDEX["P"], ACTION_INDEX["N"])
 
@@ -90,11 +97,31 @@ class ShownSuggestions:
   prefix_probs_raw: np.ndarray | None = None  # [k] float32 the decoder's prefix probabilities
   calibrated: bool = False                    # probs / prefix_probs went through the model's calibration map
   coverage: float | None = None               # the conformal level that cut the list (None: the top k)
+  step_probs: np.ndarray | None = None        # [k, L] P(first m executable actions right), m = 1..L; calibrated
+  #                                             if ``calibrated``; nonincreasing; 0 past the executable actions
+  step_probs_raw: np.ndarray | None = None    # [k, L] the decoder's step_probs (0 past the executable actions)
+  accept_steps: np.ndarray | None = None      # [k] int n*: the largest m with step_probs >= confidence (0: none)
+  confidence: float | None = None             # theta of accept_steps
+
+  def accept_prob(self, row: int) -> float:
+    """P(first n* actions right) of ``row`` (its headline number), 0 when n* is 0."""
+    n = int(self.accept_steps[row]) if self.accept_steps is not None else 0
+    return float(self.step_probs[row, n - 1]) if n > 0 else 0.0
+
+  def handover_text(self, row: int) -> str:
+    """``accept #1 for 7 steps: P 0.93 that all 7 are yours`` (rank from 1), or why a row cannot be handed over."""
+    n = int(self.accept_steps[row]) if self.accept_steps is not None else 0
+    if n < 1:
+      return f"#{row + 1}: no step reaches P {self.confidence:g}"
+    word = "step" if n == 1 else "steps"
+    what = "it is" if n == 1 else f"all {n} are"
+    return f"accept #{row + 1} for {n} {word}: P {self.accept_prob(row):.2f} that {what} yours"
 
   def as_decoder_output(self) -> dec.Suggestions:
     """The rows as ``decode.Suggestions`` (for ``render_suggestions`` / ``suggestions_to_json``), shown p."""
     return dec.Suggestions(actions=self.actions, probs=self.probs, images=self.images,
-                           waypoints=self.waypoints, valid=self.valid, prefix_probs=self.prefix_probs)
+                           waypoints=self.waypoints, valid=self.valid, prefix_probs=self.prefix_probs,
+                           step_probs=self.step_probs)
 
   def letters(self, row: int) -> str:
     """The executable actions of ``row`` as letters, e.g. ``"RRRFFD"``."""
@@ -156,17 +183,18 @@ class _Slot:
 class Assistant:
   """SATS for several robots at once (see the module docstring)."""
 
-  def __init__(self, robots: Sequence, predictor, *, k: int = 5, eps: float = 0.1,
+  def __init__(self, robots: Sequence, predictor, *, k: int = 5, eps: float = LIST_EPS,
                beam_per_state: int | None = None, eager: bool = False, autonomous_tau: float = 1.0,
                segment_fn: Callable[[np.ndarray], np.ndarray] | None = None, fork_at: str = "segment",
-               stop_at_drop: bool = True, calibration=None, coverage: float | None = None):
+               stop_at_drop: bool = True, calibration=None, coverage: float | None = None,
+               confidence: float = CAL.CONFIDENCE):
     """Puts the assistant between an operator and ``robots``.
 
     Args:
       robots: the ``Robot`` implementations, one slot each (index = robot id).
       predictor: a ``predictor.Predictor``.
       k: suggestions per list (the paper shows 5).
-      eps: the decoder's fork threshold (paper: 0.1).
+      eps: the decoder's fork threshold (default ``LIST_EPS``; paper: 0.1).
       beam_per_state: the decoder's beam per FG state (default k).
       eager: recompute suggestions after every step (else lazily, on demand).
       autonomous_tau: seconds per autonomous action (the paper's tau = 1 s).
@@ -186,6 +214,8 @@ class Assistant:
         probabilities are shown).
       coverage: show the fewest rows that hold the operator's next intended
         sequence with this probability (needs ``calibration``); None: all k.
+      confidence: theta of each row's accept length n* (``ShownSuggestions.accept_steps``):
+        the largest m whose shown P(first m actions right) >= theta.
     """
     if not robots:
       raise ValueError("the assistant needs at least one robot")
@@ -199,7 +229,8 @@ class Assistant:
     self.stop_at_drop = bool(stop_at_drop)
     # The decoder's options, checked here rather than at the first list.
     self.decode_config = dec.DecodeConfig(k=self.k, eps=self.eps, beam_per_state=beam_per_state, fork_at=fork_at,
-                                          stop_at=DROP if self.stop_at_drop else None)
+                                          stop_at=DROP if self.stop_at_drop else None, distinct_steps=DISTINCT_STEPS)
+    self.confidence = CAL.check_confidence(confidence)
     self.eager = eager
     self.autonomous_tau = float(autonomous_tau)
     self.segment_fn = segment_fn
@@ -375,13 +406,17 @@ class Assistant:
       dof = int(getattr(slot.robot, "dof", 4))
       probs, prefix_probs, valid = CAL.shown_probabilities(self.calibration, row.probs, row.prefix_probs, row.valid,
                                                            self.coverage)
+      executable = tuple(executable_actions(a, dof) if v else np.zeros(0, np.int32)
+                         for a, v in zip(row.actions, valid))
+      steps_raw = CAL.executable_steps(row.step_probs, executable)
+      steps = CAL.shown_step_probs(self.calibration, steps_raw, valid)
       slot.shown = ShownSuggestions(
           robot=i, step=slot.steps, actions=row.actions, probs=probs, valid=valid, images=row.images,
-          waypoints=row.waypoints, action_probs=np.asarray(action_probs[n]),
-          executable=tuple(executable_actions(a, dof) if v else np.zeros(0, np.int32)
-                           for a, v in zip(row.actions, valid)),
+          waypoints=row.waypoints, action_probs=np.asarray(action_probs[n]), executable=executable,
           frame=np.asarray(slot.obs.frame), probs_raw=row.probs, prefix_probs=prefix_probs,
-          prefix_probs_raw=row.prefix_probs, calibrated=self.calibration is not None, coverage=self.coverage)
+          prefix_probs_raw=row.prefix_probs, calibrated=self.calibration is not None, coverage=self.coverage,
+          step_probs=steps, step_probs_raw=steps_raw, accept_steps=CAL.accept_steps(steps, self.confidence),
+          confidence=self.confidence)
       slot.stale = False
     return todo
 

@@ -54,9 +54,13 @@ import numpy as np
 from sats_jax import fileio
 from sats_jax.decode.suggestions import PREFIX_STEPS
 
-EVENTS = ("whole", "prefix")
+EVENTS = ("whole", "prefix")   # one probability per row
+STEP_EVENT = "steps"            # one per row and step: P(first m right), m = 1..L
+ALL_EVENTS = EVENTS + (STEP_EVENT,)
+STEP_BUCKETS = ((1, 3), (4, 8), (9, 20))   # the steps map and its report, per bucket of m (the last also past 20)
+CONFIDENCE = 0.9                # default theta of a row's accept length n*
 CALIBRATION_FILE = "calibration.json"
-FORMAT = 1
+FORMAT = 2   # 2: with the steps map
 TRAINING_SEED_BASE = 10_000   # fitting missions: seeds >= this; held-out ones (and sats evaluate car's) below
 LEVELS = (0.8, 0.9, 0.95)
 BINS = 10
@@ -103,6 +107,9 @@ class Looks:
   valid: np.ndarray        # [N, k] bool rows with something to execute
   whole: np.ndarray        # [N, k] bool the whole event came true
   prefix: np.ndarray       # [N, k] bool the prefix event came true
+  steps_raw: np.ndarray | None = None   # [N, k, L] float64 the decoder's step_probs (0 past the executable actions)
+  steps: np.ndarray | None = None       # [N, k, L] bool the row's first m actions came true
+  steps_valid: np.ndarray | None = None  # [N, k, L] bool m within the row's executable actions
 
   @property
   def num(self) -> int:
@@ -126,11 +133,27 @@ def check_event(event: str) -> str:
   return event
 
 
+def step_outcomes(executable, length: int, plan) -> tuple[np.ndarray, np.ndarray]:
+  """``(came_true [k, L], counted [k, L])``: row i's first m actions are the plan's next m (for m = 1..L),
+  and m is within its executable actions."""
+  plan = np.asarray(plan).reshape(-1)
+  came_true = np.zeros((len(executable), length), bool)
+  counted = np.zeros((len(executable), length), bool)
+  for i, ex in enumerate(executable):
+    ex = np.asarray(ex).reshape(-1)[:length]
+    n = len(ex)
+    counted[i, :n] = True
+    agree = np.cumprod(ex[:min(n, len(plan))] == plan[:min(n, len(plan))]).astype(bool)
+    came_true[i, :len(agree)] = agree
+  return came_true, counted
+
+
 def looks_from(records: list[tuple]) -> Looks:
   """``Looks`` from ``(shown, plan)`` pairs (``ShownSuggestions`` and the plan's remaining actions)."""
   if not records:
     raise ValueError("no suggestion list was looked at: nothing to calibrate on (more --episodes?)")
-  rows = {name: [] for name in ("whole_raw", "prefix_raw", "valid", "whole", "prefix")}
+  names = ("whole_raw", "prefix_raw", "valid", "whole", "prefix", "steps_raw", "steps", "steps_valid")
+  rows = {name: [] for name in names}
   for shown, plan in records:
     valid = np.asarray(shown.valid, bool) & np.array([len(e) > 0 for e in shown.executable])
     whole, prefix = outcomes(shown.executable, valid, plan)
@@ -139,6 +162,11 @@ def looks_from(records: list[tuple]) -> Looks:
     rows["valid"].append(valid)
     rows["whole"].append(whole)
     rows["prefix"].append(prefix)
+    came_true, counted = step_outcomes(shown.executable, shown.actions.shape[-1], plan)
+    counted &= valid[:, None]
+    rows["steps_raw"].append(np.where(counted, shown.step_probs_raw, 0.0))
+    rows["steps"].append(came_true & counted)
+    rows["steps_valid"].append(counted)
   return Looks(**{k: np.asarray(v, np.float64 if k.endswith("raw") else bool) for k, v in rows.items()})
 
 
@@ -221,6 +249,115 @@ def fit_event_map(p, mass, came_true) -> EventMap:
                   tuple(float(v) for v in iso.y_thresholds_))
 
 
+def step_bucket(m) -> np.ndarray:
+  """The index in ``STEP_BUCKETS`` of each step count m (>= 1; past the last bucket: the last)."""
+  m = np.asarray(m)
+  return np.clip(np.searchsorted([hi for _, hi in STEP_BUCKETS], m, side="left"), 0, len(STEP_BUCKETS) - 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepMap:
+  """P(first m right) raw -> calibrated: an isotonic map of log p per bucket of m (``STEP_BUCKETS``).
+
+  Nondecreasing in p for every m.  Applied to a row (``__call__`` on ``[..., L]``), it is then made
+  nonincreasing in m (a running minimum): "the first m + 1 are right" implies "the first m are", so a
+  calibrated probability must not grow along the row, and the accept length n* is then a clean prefix.
+  """
+  knots_x: tuple[tuple[float, ...], ...]   # per bucket, ascending log p
+  knots_y: tuple[tuple[float, ...], ...]
+
+  def pointwise(self, p, m) -> np.ndarray:
+    """Calibrated p of raw ``p`` at step counts ``m`` (broadcast), without the running minimum."""
+    logp = np.log(np.maximum(np.asarray(p, np.float64), FLOOR))
+    bucket = np.broadcast_to(step_bucket(m), logp.shape)
+    out = np.zeros(logp.shape)
+    for b, (x, y) in enumerate(zip(self.knots_x, self.knots_y)):
+      here = bucket == b
+      out[here] = np.interp(logp[here], x, y)
+    return np.clip(out, 0.0, 1.0)
+
+  def __call__(self, step_probs) -> np.ndarray:
+    """``[..., L]`` rows of raw step_probs -> calibrated, nonincreasing along the row (0 where raw is 0)."""
+    step_probs = np.asarray(step_probs, np.float64)
+    m = np.arange(1, step_probs.shape[-1] + 1)
+    out = np.minimum.accumulate(self.pointwise(step_probs, m), axis=-1)
+    return np.where(step_probs > 0, out, 0.0)
+
+  def to_dict(self) -> dict:
+    return {"kind": "isotonic in log p per bucket of m, then a running minimum along the row",
+            "buckets": [list(b) for b in STEP_BUCKETS], "knots_x": [list(x) for x in self.knots_x],
+            "knots_y": [list(y) for y in self.knots_y]}
+
+  @classmethod
+  def from_dict(cls, d: dict) -> "StepMap":
+    x = tuple(tuple(float(v) for v in k) for k in d["knots_x"])
+    y = tuple(tuple(float(v) for v in k) for k in d["knots_y"])
+    if [tuple(b) for b in d.get("buckets", ())] != list(STEP_BUCKETS) or len(x) != len(STEP_BUCKETS) or \
+        len(y) != len(x) or any(not a or len(a) != len(b) or np.any(np.diff(a) < 0) or np.any(np.diff(b) < 0)
+                                for a, b in zip(x, y)):
+      raise CalibrationError(f"a steps map needs the buckets {list(STEP_BUCKETS)} and ascending knots per bucket")
+    return cls(x, y)
+
+
+def fit_step_map(step_probs, came_true, counted) -> StepMap:
+  """The ``StepMap`` of rows' raw step_probs ``[N, k, L]`` against what came true, over the ``counted`` steps.
+
+  A bucket without events maps p to itself.
+  """
+  from sklearn.isotonic import IsotonicRegression  # pylint: disable=g-import-not-at-top
+  step_probs, came_true, counted = (np.asarray(v) for v in (step_probs, came_true, counted))
+  m = np.broadcast_to(np.arange(1, step_probs.shape[-1] + 1), step_probs.shape)
+  bucket = step_bucket(m)
+  xs, ys = [], []
+  for b in range(len(STEP_BUCKETS)):
+    here = counted & (bucket == b)
+    if not here.any():
+      xs.append((math.log(FLOOR), 0.0))
+      ys.append((FLOOR, 1.0))
+      continue
+    logp = np.log(np.maximum(step_probs[here].astype(np.float64), FLOOR))
+    iso = IsotonicRegression(y_min=0.0, y_max=1.0, increasing=True, out_of_bounds="clip").fit(
+        logp, came_true[here].astype(np.float64))
+    xs.append(tuple(float(v) for v in iso.X_thresholds_))
+    ys.append(tuple(float(v) for v in iso.y_thresholds_))
+  return StepMap(tuple(xs), tuple(ys))
+
+
+def check_confidence(theta) -> float:
+  """``theta`` as a float in [0, 1] (the confidence of an accept length), else a ValueError."""
+  theta = float(theta)
+  if not 0.0 <= theta <= 1.0:
+    raise ValueError(f"confidence must be in [0, 1], got {theta}")
+  return theta
+
+
+def executable_steps(step_probs, executable) -> np.ndarray:
+  """[k, L] float64 ``step_probs`` with 0 past each row's executable actions (the steps accept() would run)."""
+  step_probs = np.asarray(step_probs, np.float64)
+  length = np.array([len(e) for e in executable])
+  return np.where(np.arange(step_probs.shape[-1]) < length[:, None], step_probs, 0.0)
+
+
+def accept_steps(step_probs, theta: float) -> np.ndarray:
+  """[..., k] int n*(theta): per row the largest m whose P(first m right) >= theta (0: none).
+
+  ``step_probs`` [..., k, L] are nonincreasing along a row (``StepMap`` makes the shown ones so).
+  """
+  step_probs = np.asarray(step_probs, np.float64)
+  ok = (step_probs >= theta) & (step_probs > 0)
+  m = np.arange(1, step_probs.shape[-1] + 1)
+  return np.where(ok, m, 0).max(-1).astype(np.int64)
+
+
+def shown_step_probs(calibration, step_probs, valid) -> np.ndarray:
+  """[k, L] P(first m right) as the operator is shown it: the calibration's steps map (without one: the raw
+  numbers, made nonincreasing along the row as the map's are)."""
+  step_probs = np.where(np.asarray(valid, bool)[:, None], np.asarray(step_probs, np.float64), 0.0)
+  if calibration is None:
+    return np.minimum.accumulate(step_probs, axis=-1)
+  return calibration.step_map(step_probs)
+
+
 # --- the calibration of one model on one dataset -------------------------------------------------
 
 def true_scores(calibrated: np.ndarray, valid: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -273,6 +410,7 @@ class Calibration:
   maps: dict            # event -> EventMap
   scores: dict          # event -> [n] float64 sorted conformal scores of the fitting looks
   info: dict            # provenance: seeds, episodes, looks, k, params_sha256, command, ...
+  step_map: StepMap | None = None   # the steps event's map (P(first m right) per row and m)
 
   @property
   def seeds(self) -> tuple[int, ...]:
@@ -303,22 +441,24 @@ class Calibration:
     return float(np.mean(scores >= 0)) if len(scores) else float("nan")
 
   def to_dict(self) -> dict:
-    return {**self.info, "events": {e: {"map": self.maps[e].to_dict(),
-                                        "conformal_scores": [round(float(s), 6) for s in self.scores[e]]}
-                                    for e in EVENTS}}
+    events = {e: {"map": self.maps[e].to_dict(), "conformal_scores": [round(float(s), 6) for s in self.scores[e]]}
+              for e in EVENTS}
+    return {**self.info, "events": {**events, STEP_EVENT: {"map": self.step_map.to_dict()}}}
 
   @classmethod
   def from_dict(cls, dataset: str, d: dict) -> "Calibration":
     try:
       maps = {e: EventMap.from_dict(d["events"][e]["map"]) for e in EVENTS}
       scores = {e: np.sort(np.asarray(d["events"][e]["conformal_scores"], np.float64)) for e in EVENTS}
+      step_map = StepMap.from_dict(d["events"][STEP_EVENT]["map"])
     except (KeyError, TypeError, ValueError) as e:
-      raise CalibrationError(f"calibration of {dataset!r}: unreadable entry ({e})") from e
-    return cls(dataset, maps, scores, {k: v for k, v in d.items() if k != "events"})
+      raise CalibrationError(f"calibration of {dataset!r}: unreadable entry ({e}); refit it with "
+                             "`sats evaluate calibration --fit`") from e
+    return cls(dataset, maps, scores, {k: v for k, v in d.items() if k != "events"}, step_map)
 
 
 def fit(looks: Looks, dataset: str, info: dict | None = None) -> Calibration:
-  """Fits both events' maps and conformal scores on ``looks`` (of training-seed missions)."""
+  """Fits the events' maps (whole, prefix, steps) and conformal scores on ``looks`` (of training-seed missions)."""
   mass = np.broadcast_to(looks.mass[:, None], looks.valid.shape)
   maps, scores = {}, {}
   for event in EVENTS:
@@ -326,7 +466,9 @@ def fit(looks: Looks, dataset: str, info: dict | None = None) -> Calibration:
     maps[event] = fit_event_map(looks.raw(event)[v], mass[v], looks.truth(event)[v])
     calibrated = np.where(v, maps[event](looks.raw(event), mass), 0.0)
     scores[event] = np.sort(true_scores(calibrated, v, looks.truth(event)))
-  return Calibration(dataset, maps, scores, {"looks": looks.num, "rows": int(looks.valid.sum()), **(info or {})})
+  step_map = fit_step_map(looks.steps_raw, looks.steps, looks.steps_valid)
+  return Calibration(dataset, maps, scores, {"looks": looks.num, "rows": int(looks.valid.sum()),
+                                             "steps": int(looks.steps_valid.sum()), **(info or {})}, step_map)
 
 
 def check_training_seed(seed: int) -> int:
@@ -424,4 +566,25 @@ def event_report(calibration: Calibration, looks: Looks, event: str, levels=LEVE
       "coverage_cap": float((valid & truth).any(-1).mean()),
       "coverage": {f"{level:g}": coverage_report(calibrated, valid, truth, calibration.threshold(level, event))
                    for level in levels},
+  }
+
+
+def steps_report(calibration: Calibration, looks: Looks, bins: int = BINS) -> dict:
+  """The steps event's held-out scores: the fields of ``event_report`` and ECE per bucket of m."""
+  from sats_jax.assist import metrics as M  # pylint: disable=g-import-not-at-top
+  counted, truth = looks.steps_valid, looks.steps
+  calibrated = calibration.step_map(looks.steps_raw)
+  p_raw, p, y = looks.steps_raw[counted], calibrated[counted], truth[counted]
+  bucket = step_bucket(np.broadcast_to(np.arange(1, counted.shape[-1] + 1), counted.shape))[counted]
+  per_bucket = {}
+  for b, (lo, hi) in enumerate(STEP_BUCKETS):
+    here = bucket == b
+    per_bucket[f"{lo}-{hi}"] = {"n": int(here.sum()), "ece_raw": M.expected_calibration_error(p_raw[here], y[here], bins),
+                                "ece": M.expected_calibration_error(p[here], y[here], bins),
+                                "base_rate": float(y[here].mean()) if here.any() else float("nan")}
+  return {
+      "ece_raw": M.expected_calibration_error(p_raw, y, bins), "ece": M.expected_calibration_error(p, y, bins),
+      "brier_raw": brier(p_raw, y), "brier": brier(p, y), "sharpness": float(np.std(p)) if p.size else float("nan"),
+      "n": int(counted.sum()), "looks": looks.num, "base_rate": float(y.mean()) if y.size else float("nan"),
+      "buckets": per_bucket, "bins_raw": M.reliability_bins(p_raw, y, bins), "bins": M.reliability_bins(p, y, bins),
   }

@@ -134,8 +134,9 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   tasks = O.mission_tasks(dataset, episodes, seed, yaw, background=background)
   robot = SimRobot(SimRobotConfig(scene=AP.SCENE_OF[dataset], image_size=height, yaw=tasks[0].yaw,
                                   background=tasks[0].background))
+  confidence = CAL.CONFIDENCE if operator.trust_theta is None else operator.trust_theta
   assistant = Assistant([robot], predictor, fork_at=fork_at, stop_at_drop=stop_at_drop, k=k, calibration=calibration,
-                        coverage=coverage)
+                        coverage=coverage, confidence=confidence)
   tracker = _SegmentTracker(assistant)
 
   def events(event):
@@ -149,8 +150,9 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   out.update({"dataset": dataset, "episodes": episodes, "seed": seed, "yaw": tasks[0].yaw, "background": background,
               "image_size": [height, width], "context": predictor.context, "horizon": predictor.horizon,
               "predict_calls": assistant.predict_calls, "fork_at": assistant.fork_at,
+              "distinct_steps": assistant.decode_config.distinct_steps,
               "stop_at_drop": assistant.stop_at_drop, "k": k, "calibrated": calibration is not None,
-              "coverage": coverage, **operator_record(operator)})
+              "coverage": coverage, "confidence": confidence, **operator_record(operator)})
   return out
 
 
@@ -249,7 +251,8 @@ def fit_calibration(predictor, dataset: str, episodes: int, seed: int = CAL.TRAI
   """Runs a training-seed mission and fits its calibration (``sats_jax.assist.calibration``'s docstring)."""
   looks, record = collect_looks(predictor, dataset, episodes, CAL.check_training_seed(seed), k=k)
   info = {"dataset": dataset, "seeds": [int(seed)], "episodes": int(episodes), "k": int(k),
-          "prefix_steps": CAL.PREFIX_STEPS, "fork_at": record["fork_at"], "stop_at_drop": record["stop_at_drop"],
+          "prefix_steps": CAL.PREFIX_STEPS, "distinct_steps": record.get("distinct_steps"),
+          "fork_at": record["fork_at"], "stop_at_drop": record["stop_at_drop"],
           "operator": record["operator"]["name"], "params_sha256": params_sha256}
   return CAL.fit(looks, dataset, info)
 
@@ -261,7 +264,8 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
   """Scores ``calibration`` on a held-out mission (``seed`` must not be one it was fitted on).
 
   Returns:
-    A JSON-ready dict: ``events.whole`` and ``events.prefix`` (``event_report``),
+    A JSON-ready dict: ``events.whole`` and ``events.prefix`` (``event_report``), ``events.steps``
+    (``steps_report``: P(first m right) for every row and m, with ECE per bucket of m),
     ``coverage`` (per level: the whole event's list, and the prefix event's
     where the cap makes the whole one unreachable), and the mission's record.
   """
@@ -270,6 +274,7 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
                      f"training seeds are >= {CAL.TRAINING_SEED_BASE}): a held-out evaluation needs a fresh one")
   looks, record = collect_looks(predictor, dataset, episodes, seed, k=k)
   events = {e: CAL.event_report(calibration, looks, e, levels) for e in CAL.EVENTS}
+  events[CAL.STEP_EVENT] = CAL.steps_report(calibration, looks)
   coverage = {}
   for level in levels:
     key = f"{level:g}"

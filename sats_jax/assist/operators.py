@@ -42,14 +42,16 @@ The two kinds of operator (paper IV-E-3):
   Both use the same rule on the actions; the images are not modelled beyond
   these two parameters (the simulated operator reads its own plan, not pixels).
 * ``manual`` never looks at suggestions (the no-SATS baseline).
-* ``trusting`` (beyond the paper) acts on the number alone (``trust``): it
-  accepts the top suggestion whenever its shown whole-sequence probability
-  (calibrated, ``assist.calibration``) is at least ``trust_theta`` (theta),
-  and lets it run to its drop (all its executable actions) without checking
-  it against its plan.  An action that was not the plan's is undone by hand
-  afterwards (the mission's undo: the inverse action, a manual command), and
-  while it corrects it does not accept.  Its timings are ``visual``'s.
-  It answers: how much can an operator hand over on the number alone?
+* ``trusting`` (beyond the paper) acts on the number alone (``trust``): each
+  row says how many of its steps can be handed over, n*(theta), the largest
+  m whose shown (calibrated, ``assist.calibration``) P(first m actions right)
+  is at least ``trust_theta`` (theta).  It accepts the row with the largest
+  n* of at least ``match_steps`` (or the whole row), the higher rank on a
+  tie, and lets it run n* steps without checking them against its plan.  An
+  action that was not the plan's is undone by hand afterwards (the mission's
+  undo: the inverse action, a manual command), and while it corrects it does
+  not accept.  Its timings are ``visual``'s.  It answers: how much can an
+  operator hand over on the number alone?
 
 Time (used by the throughput experiment, ``mission.run_mission``): a manual
 command costs ``command_latency_s`` (0.3 s) of reaction before the robot moves
@@ -71,6 +73,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from sats_jax.actions import ACTION_INDEX, ACTIONS
+from sats_jax.assist import calibration as CAL
 
 INVERSE = {ACTION_INDEX[a]: ACTION_INDEX[b] for a, b in
            (("F", "B"), ("B", "F"), ("L", "R"), ("R", "L"), ("P", "N"), ("N", "P"), ("G", "D"), ("D", "G"))}
@@ -92,7 +95,7 @@ class OperatorConfig:
     context_switch_s: seconds to switch attention to another robot.
     count_error_prob: chance of stopping a suggestion one step early or late.
     trust_theta: None (the plan-checking rule, ``choose``) or theta of the
-      ``trusting`` rule (``trust``): accept the top row when its shown p >= theta.
+      ``trusting`` rule (``trust``): hand over the steps whose shown P(first m right) >= theta.
   """
   name: str = "visual"
   uses_suggestions: bool = True
@@ -120,7 +123,7 @@ class OperatorConfig:
 VISUAL = OperatorConfig()
 TEXT_ONLY = OperatorConfig(name="text-only", sees_images=False, perception_s=2.5, count_error_prob=0.2)
 MANUAL = OperatorConfig(name="manual", uses_suggestions=False, sees_images=False, perception_s=0.0)
-TRUSTING = OperatorConfig(name="trusting", trust_theta=0.5)
+TRUSTING = OperatorConfig(name="trusting", trust_theta=0.9)
 OPERATORS = {"visual": VISUAL, "text-only": TEXT_ONLY, "manual": MANUAL, "trusting": TRUSTING}
 
 
@@ -310,29 +313,33 @@ def choose(executable: Sequence[np.ndarray], valid, plan, config: OperatorConfig
   return dataclasses.replace(best, steps=steps)
 
 
-def trust(executable: Sequence[np.ndarray], probs, valid, plan, theta: float,
+def trust(executable: Sequence[np.ndarray], accept_steps, valid, plan, match_steps: int,
           correcting: bool = False) -> Choice | None:
-  """The ``trusting`` rule: the top row, run to its drop, when its shown p >= ``theta``.
+  """The ``trusting`` rule: the row with the longest accept length n*, run for n* steps unchecked.
 
   Args:
     executable: per row (best first), the actions accepting it would run.
-    probs: [k] the shown (calibrated) whole-sequence probabilities.
+    accept_steps: [k] each row's n*(theta) (``ShownSuggestions.accept_steps``: the largest m whose shown
+      P(first m right) >= theta).
     valid: [k] bool rows to consider.
     plan: the remaining planned actions (only to record the agreement; not checked).
-    theta: the trust threshold.
+    match_steps: the hand-over a click must buy: n* >= match_steps, or n* covers the whole row.
     correcting: the operator is undoing a wrong action by hand (it accepts nothing then).
 
   Returns:
-    The ``Choice``, or None to go on manually.
+    The ``Choice`` (the largest n*, the higher-ranked row on a tie), or None to go on manually.
   """
   plan = np.asarray(plan).reshape(-1)
   if correcting or not len(plan):
     return None
-  rows = [i for i, ok in enumerate(np.asarray(valid, bool)) if ok and len(executable[i])]
-  if not rows or not float(np.asarray(probs)[rows[0]]) >= theta:
-    return None
-  top = rows[0]
-  return Choice(top, len(executable[top]), agreement(executable[top], plan))
+  best = None
+  for row, (ex, ok) in enumerate(zip(executable, np.asarray(valid, bool))):
+    n = int(np.asarray(accept_steps)[row])
+    if not ok or n < 1 or not (n >= match_steps or n >= len(ex)):
+      continue
+    if best is None or n > best.steps:
+      best = Choice(row, n, agreement(np.asarray(ex)[:n], plan))
+  return best
 
 
 class SimulatedOperator:
@@ -348,7 +355,10 @@ class SimulatedOperator:
     if shown is None or not self.config.uses_suggestions:
       return None
     if self.config.trust_theta is not None:
-      return trust(shown.executable, shown.probs, shown.valid, intent.remaining, self.config.trust_theta,
+      accept = shown.accept_steps
+      if shown.confidence != self.config.trust_theta:   # the list's n* was made for another theta
+        accept = CAL.accept_steps(shown.step_probs, self.config.trust_theta)
+      return trust(shown.executable, accept, shown.valid, intent.remaining, self.config.match_steps,
                    intent.correcting)
     return choose(shown.executable, shown.valid, intent.remaining, self.config, self.rng)
 

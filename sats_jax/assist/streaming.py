@@ -76,8 +76,8 @@ from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
 WINDOWS = ("auto", "slots", "buffer")
-# The assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``).
-ASSISTANT_DECODE = dec.DecodeConfig(fork_at="segment", stop_at=ACTION_INDEX["D"])
+# The assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``, its distinct next moves).
+ASSISTANT_DECODE = dec.DecodeConfig(fork_at="segment", stop_at=ACTION_INDEX["D"], distinct_steps=dec.DecodeConfig().prefix_steps)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +126,8 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       images=jnp.where(valid[..., None, None, None], suggestions.images, 0.0),
       waypoints=jnp.where(valid[..., None, None], suggestions.waypoints, 0.0),
       valid=valid,
-      prefix_probs=None if suggestions.prefix_probs is None else jnp.where(valid, suggestions.prefix_probs, 0.0))
+      prefix_probs=None if suggestions.prefix_probs is None else jnp.where(valid, suggestions.prefix_probs, 0.0),
+      step_probs=None if suggestions.step_probs is None else jnp.where(valid[..., None], suggestions.step_probs, 0.0))
 
 
 def _decoder_inputs(transition_logits, seg, last_action):
