@@ -4,11 +4,14 @@
   python experiments/calibration.py --datasets gm,wb,pb,real           # evaluate the stored maps (held out)
   python experiments/calibration.py --quick                            # CPU, ~1 min: a copy of the gm bundle
 
-A dataset's fit and its held-out evaluation each run 60 tasks of simulated missions.
+A dataset's fit and its held-out evaluation each run 120 tasks of simulated missions.
 
 What a shown p means (``sats_jax.assist.calibration``): ``whole``, the
 chance that a suggestion's executable actions (up to its first D) are what
-the operator intends next; ``prefix``, that its first min(3, len) are.  Per
+the operator intends next; ``prefix``, that its first min(3, len) are (the
+next move: the list's rows are distinct in it); ``steps``, for every step m
+of every row, that its first m are (what an accept length n* is read from,
+reported per bucket of m: 1-3, 4-8, 9-20).  Per
 dataset, with its shipped model (``bundle.bundled_for``; ``real``: the gm
 one) or ``--checkpoint NAME=DIR``:
 
@@ -25,9 +28,9 @@ one) or ``--checkpoint NAME=DIR``:
    conformal lists (``sats evaluate calibration``, the same function).
 
 Writes ``calibration.json`` (per dataset the ``sats evaluate calibration``
-record: ``events.whole``, ``events.prefix``, ``coverage``), ``calibration.md``
-and ``calibration_reliability.png`` (per dataset, a reliability diagram per
-event, raw and calibrated).  ``--quick`` fits and evaluates a temporary copy
+record: ``events.whole``, ``events.prefix``, ``events.steps``, ``coverage``),
+``calibration.md`` and ``calibration_reliability.png`` (per dataset, a
+reliability diagram per event, raw and calibrated).  ``--quick`` fits and evaluates a temporary copy
 of the gm bundle on 3 tasks each (the shipped bundle is not touched); it
 checks the runner, nothing else.
 """
@@ -53,6 +56,8 @@ from sats_jax.assist import predictor as P  # noqa: E402
 
 NAME = "calibration"
 TARGET_ECE = 0.05
+TARGET_STEPS_ECE, TARGET_STEPS_BUCKET_ECE = 0.03, 0.05
+TARGET_NEXT_MOVE = {"level": 0.9, "tolerance": 0.02, "mean_length": 3.0}   # the prefix event's conformal list
 
 
 def checkpoints_for(values, datasets) -> dict:
@@ -94,10 +99,12 @@ def run_dataset(name: str, checkpoint: str, args) -> dict:
   record = E.evaluate_calibration(predictor, calibration, name, args.episodes, args.seed, k=args.k,
                                     levels=args.levels)
   timings["evaluate_s"] = time.perf_counter() - t0
-  for event in CAL.EVENTS:
+  for event in CAL.ALL_EVENTS:
     r = record["events"][event]
     print(f"{name} {event:6s}: ECE {r['ece_raw']:.3f} -> {r['ece']:.3f}, Brier {r['brier_raw']:.3f} -> "
           f"{r['brier']:.3f}, sharpness {r['sharpness']:.3f} ({r['n']} rows)", flush=True)
+  buckets = record["events"][CAL.STEP_EVENT]["buckets"]
+  print(f"{name} steps per bucket of m: " + ", ".join(f"{b} ECE {v['ece']:.3f} ({v['n']})" for b, v in buckets.items()))
   return {"checkpoint": BU.display_path(checkpoint), **record, "timings_s": timings}
 
 
@@ -108,16 +115,22 @@ def markdown(record: dict) -> str:
            f"(>= {CAL.TRAINING_SEED_BASE}). Top-{record['k']} lists; ECE over {CAL.BINS} equal bins; "
            "sharpness: the std of the shown p.", "",
            "whole: a suggestion's actions up to its first drop are what the operator intends next; "
-           "prefix: its first min(3, len) are.", "",
+           "prefix: its first min(3, len) are; steps: for every row and step m, its first m are (one event per "
+           "row and step: what a row's accept length n* is read from).", "",
            "| dataset | event | rows | base rate | ECE raw | ECE | Brier raw | Brier | sharpness | top-1 ECE |",
            "|---|---|---|---|---|---|---|---|---|---|"]
   f = common.fmt
   for name, r in record["results"].items():
-    for event in CAL.EVENTS:
+    for event in CAL.ALL_EVENTS:
       e = r["events"][event]
       lines.append(f"| {name} | {event} | {e['n']} | {f(e['base_rate'])} | {f(e['ece_raw'])} | {f(e['ece'])} | "
-                   f"{f(e['brier_raw'])} | {f(e['brier'])} | {f(e['sharpness'])} | {f(e['ece_top1'])} |")
-  lines += ["", f"Target: held-out ECE <= {TARGET_ECE} for both events. What bounds the top suggestion's p: "
+                   f"{f(e['brier_raw'])} | {f(e['brier'])} | {f(e['sharpness'])} | {f(e.get('ece_top1'))} |")
+  lines += ["", f"The steps event per bucket of m (target: pooled ECE <= {TARGET_STEPS_ECE}, each bucket <= "
+            f"{TARGET_STEPS_BUCKET_ECE}):", "", "| dataset | m | events | base rate | ECE raw | ECE |", "|---|---|---|---|---|---|"]
+  for name, r in record["results"].items():
+    for bucket, b in r["events"][CAL.STEP_EVENT]["buckets"].items():
+      lines.append(f"| {name} | {bucket} | {b['n']} | {f(b['base_rate'])} | {f(b['ece_raw'])} | {f(b['ece'])} |")
+  lines += ["", f"Target: held-out ECE <= {TARGET_ECE} for the whole and prefix events. What bounds the top suggestion's p: "
             "calibrated, its mean is the share of looks whose top row came true, at most the share whose list "
             "holds the truth at all:", ""]
   for name, r in record["results"].items():
@@ -125,8 +138,12 @@ def markdown(record: dict) -> str:
                  f"{f(r['events']['whole']['coverage_cap'])} of held-out looks, the prefix event's in "
                  f"{f(r['events']['prefix']['coverage_cap'])}; top-1 p histogram (10 bins) whole "
                  f"{r['events']['whole']['top1_histogram']}, prefix {r['events']['prefix']['top1_histogram']}.")
+  t = TARGET_NEXT_MOVE
   lines += ["",
-            "Conformal lists (split conformal, threshold fitted on the training-seed looks; at least the top row):", "",
+            "Conformal lists (split conformal, threshold fitted on the training-seed looks; at least the top row). "
+            f"Target for the prefix event (the next move) on gm and real: coverage {t['level']} within "
+            f"{t['tolerance']}, mean length <= {t['mean_length']:g} rows of at most {record['k']}; the capped list's "
+            "coverage bounds what any threshold reaches:", "",
             "| dataset | level | event | empirical coverage | mean length | p95 length | capped list's coverage |",
             "|---|---|---|---|---|---|---|"]
   for name, r in record["results"].items():
@@ -143,9 +160,9 @@ def markdown(record: dict) -> str:
 
 def figure(record: dict):
   names = list(record["results"])
-  fig, axes = plots.grid(len(names), len(CAL.EVENTS), size=(4.2, 4.0))
+  fig, axes = plots.grid(len(names), len(CAL.ALL_EVENTS), size=(4.2, 4.0))
   for i, name in enumerate(names):
-    for j, event in enumerate(CAL.EVENTS):
+    for j, event in enumerate(CAL.ALL_EVENTS):
       e = record["results"][name]["events"][event]
       plots.reliability(axes[i, j], e["bins_raw"], e["bins"],
                         f"{name}, {event}: ECE {e['ece_raw']:.3f} raw -> {e['ece']:.3f}")
@@ -158,9 +175,9 @@ def main(argv=None) -> int:
   parser.add_argument("--checkpoint", action="append", default=[], help="DIR, or NAME=DIR per dataset "
                                                                         "(default: the shipped bundles)")
   parser.add_argument("--fit", action="store_true", help="fit each model's map first (writes its calibration.json)")
-  parser.add_argument("--fit-episodes", type=int, default=60, help="tasks of the training-seed mission")
+  parser.add_argument("--fit-episodes", type=int, default=120, help="tasks of the training-seed mission")
   parser.add_argument("--fit-seed", type=int, default=CAL.TRAINING_SEED_BASE)
-  parser.add_argument("--episodes", type=int, default=60, help="tasks of the held-out mission")
+  parser.add_argument("--episodes", type=int, default=120, help="tasks of the held-out mission")
   parser.add_argument("--seed", type=int, default=1, help="the held-out mission's seed (< 10000)")
   parser.add_argument("--k", type=int, default=5, help="suggestions per list (the conformal list's cap)")
   parser.add_argument("--levels", default=",".join(f"{v:g}" for v in CAL.LEVELS),
@@ -190,6 +207,8 @@ def main(argv=None) -> int:
   record = {**common.header(args.quick), **E.operator_record(O.VISUAL), "episodes": args.episodes,
             "seed": args.seed, "fit": args.fit, "fit_episodes": args.fit_episodes if args.fit else None,
             "fit_seed": args.fit_seed if args.fit else None, "k": args.k, "target_ece": TARGET_ECE,
+            "target_steps_ece": TARGET_STEPS_ECE, "target_steps_bucket_ece": TARGET_STEPS_BUCKET_ECE,
+            "target_next_move": TARGET_NEXT_MOVE,
             "results": results}
   common.write_with_figures(NAME, record, markdown(record), {f"{NAME}_reliability.png": figure(record)}, args.quick,
                       args.out_dir)

@@ -69,3 +69,21 @@ def fail(command: str, message: str, code: int = 2) -> int:
   """Prints ``sats <command>: error: <message>`` on stderr and returns the exit code."""
   print(f"sats {command}: error: {message}", file=sys.stderr)
   return code
+
+
+def confidence_level(text: str) -> float:
+  """argparse type: a confidence theta in [0, 1]."""
+  try:
+    value = float(text)
+  except ValueError:
+    value = float("nan")
+  if not 0.0 <= value <= 1.0:
+    raise argparse.ArgumentTypeError(f"expected a confidence in [0, 1], got {text!r}")
+  return value
+
+
+def add_confidence(parser) -> None:
+  """``--confidence theta``: a row's accept length n* is the largest m whose shown P(first m right) >= theta."""
+  parser.add_argument("--confidence", type=confidence_level, default=None,
+                      help="theta of each suggestion's accept length n*: the most steps whose calibrated "
+                           "P(all right) >= theta (default 0.9)")

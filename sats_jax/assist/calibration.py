@@ -498,14 +498,27 @@ def _read(path: Path) -> dict:
   except (OSError, json.JSONDecodeError) as e:
     raise CalibrationError(f"{path}: unreadable ({e}); refit it with `sats evaluate calibration --fit`") from e
   if record.get("format") != FORMAT or not isinstance(record.get("datasets"), dict):
-    raise CalibrationError(f"{path}: not a calibration file of format {FORMAT}")
+    raise CalibrationError(f"{path}: not a calibration file of format {FORMAT} (format {record.get('format')}: refit "
+                           "it with `sats evaluate calibration --fit`)")
   return record
 
 
+def _older_format(path: Path) -> bool:
+  """Whether ``path`` is a readable calibration file of an earlier format (refitting replaces it whole)."""
+  try:
+    version = json.loads(path.read_text()).get("format")
+  except (OSError, json.JSONDecodeError, AttributeError):
+    return False
+  return isinstance(version, int) and version < FORMAT
+
+
 def save_calibration(checkpoint, calibration: Calibration, header: dict | None = None) -> Path:
-  """Writes (or replaces) ``calibration``'s dataset entry in the model's ``calibration.json``, atomically."""
+  """Writes (or replaces) ``calibration``'s dataset entry in the model's ``calibration.json``, atomically.
+
+  A file of an earlier format (without the steps map) is replaced whole: its other entries could not be read.
+  """
   path = calibration_path(checkpoint)
-  record = _read(path) if path.is_file() else {"format": FORMAT, "datasets": {}}
+  record = _read(path) if path.is_file() and not _older_format(path) else {"format": FORMAT, "datasets": {}}
   record["datasets"][calibration.dataset] = {**(header or {}), **calibration.to_dict()}
   fileio.write_json(path, json.loads(json.dumps(record, default=float)))
   return path

@@ -11,7 +11,7 @@ import argparse
 
 import sys
 
-from sats_jax.cli_args import coverage_level, fail, positive_int
+from sats_jax.cli_args import add_confidence, coverage_level, fail, positive_int
 
 
 def _cmd_demo(args) -> int:
@@ -92,9 +92,11 @@ def _cmd_evaluate(args) -> int:
     needed = ("--operator trusting" if operator.trust_theta is not None else
               "--coverage" if args.coverage is not None else None)
     calibration = calibration_for(checkpoint, args.dataset, needed)
+    if args.theta is None and args.confidence is not None and operator.trust_theta is not None:
+      operator = O.operator_config(args.operator, trust_theta=args.confidence)
     record = E.evaluate_car(predictor, args.dataset, args.episodes, seed=args.seed, yaw=args.yaw, operator=operator,
                             fork_at=args.fork_at, stop_at_drop=args.stop_at_drop, k=args.k, calibration=calibration,
-                            coverage=args.coverage)
+                            coverage=args.coverage, confidence=args.confidence)
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
     return fail("evaluate", str(e))
   from sats_jax import provenance  # pylint: disable=g-import-not-at-top
@@ -131,7 +133,7 @@ def _cmd_evaluate_calibration(args) -> int:
       record = E.evaluate_calibration(predictor, calibration, args.dataset, args.episodes, seed, k=args.k,
                                         levels=levels)
       record = {**provenance.header(), "checkpoint": bundle.display_path(checkpoint), **record}
-      for event in CAL.EVENTS:
+      for event in CAL.ALL_EVENTS:
         r = record["events"][event]
         print(f"{event:6s}: ECE {r['ece_raw']:.3f} -> {r['ece']:.3f}, Brier {r['brier_raw']:.3f} -> {r['brier']:.3f}, "
               f"sharpness {r['sharpness']:.3f}, n {r['n']}")
@@ -208,10 +210,11 @@ def add_assist_commands(subparsers) -> None:
   car.add_argument("--seed", type=int, default=0)
   car.add_argument("--yaw", type=float, default=None, help="camera yaw, degrees (default 0)")
   car.add_argument("--operator", default="visual", choices=("visual", "text-only", "trusting"),
-                   help="the simulated operator's assumptions (default visual; trusting: accepts the top "
-                        "suggestion when its calibrated p >= --theta)")
+                   help="the simulated operator's assumptions (default visual; trusting: runs the row with "
+                        "the longest accept length n*(--theta) for n* steps, unchecked)")
   car.add_argument("--theta", type=float, default=None,
-                   help="the trusting operator's threshold on the calibrated p (default 0.5)")
+                   help="the trusting operator's confidence: it hands over the steps whose calibrated "
+                        "P(first m right) >= theta (default 0.9)")
   car.add_argument("--fork-at", default="segment", choices=("segment", "centroid"),
                    help="where the decoder reads a branch's fork row: the FG segment's mean row (default) or "
                         "the centroid's pixel (the paper's rule)")
@@ -219,6 +222,7 @@ def add_assist_commands(subparsers) -> None:
                    help="a suggestion ends at its first drop and is ranked by what it would run (default); "
                         "--no-stop-at-drop: the paper's ranking of whole L-step sequences")
   _add_list_options(car)
+  add_confidence(car)
   car.add_argument("--json", default=None, help="also write the result as JSON here")
 
   cal = ev_sub.add_parser("calibration", help="are the suggestion probabilities calibrated? (held-out missions); "

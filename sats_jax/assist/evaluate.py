@@ -96,7 +96,7 @@ class _SegmentTracker:
 def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int = 0, yaw: float | None = None,
                  operator: O.OperatorConfig = O.VISUAL, on_event=None, background: str | None = None,
                  fork_at: str = "segment", stop_at_drop: bool = True, k: int = 5, calibration=None,
-                 coverage: float | None = None) -> dict:
+                 coverage: float | None = None, confidence: float | None = None) -> dict:
   """CAR of SATS with a simulated operator on a mission of ``episodes`` tasks.
 
   Args:
@@ -114,6 +114,7 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
     calibration: the model's ``calibration.Calibration`` on ``dataset`` (None: raw probabilities; the
       ``trusting`` operator needs one).
     coverage: the conformal list's level (``Assistant``), or None for the top k.
+    confidence: theta of the rows' accept lengths (default: the trusting operator's theta, else 0.9).
 
   Returns:
     A JSON-ready dict: ``car``, ``car_per_action``, ``manual_commands``,
@@ -134,7 +135,8 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
   tasks = O.mission_tasks(dataset, episodes, seed, yaw, background=background)
   robot = SimRobot(SimRobotConfig(scene=AP.SCENE_OF[dataset], image_size=height, yaw=tasks[0].yaw,
                                   background=tasks[0].background))
-  confidence = CAL.CONFIDENCE if operator.trust_theta is None else operator.trust_theta
+  if confidence is None:
+    confidence = CAL.CONFIDENCE if operator.trust_theta is None else operator.trust_theta
   assistant = Assistant([robot], predictor, fork_at=fork_at, stop_at_drop=stop_at_drop, k=k, calibration=calibration,
                         coverage=coverage, confidence=confidence)
   tracker = _SegmentTracker(assistant)
