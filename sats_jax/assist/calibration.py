@@ -59,6 +59,7 @@ STEP_EVENT = "steps"            # one per row and step: P(first m right), m = 1.
 ALL_EVENTS = EVENTS + (STEP_EVENT,)
 STEP_BUCKETS = ((1, 3), (4, 8), (9, 20))   # the steps map and its report, per bucket of m (the last also past 20)
 CONFIDENCE = 0.9                # default theta of a row's accept length n*
+COVERAGE_EVENT = "prefix"       # the event a conformal list (``--coverage``) holds: the next move
 CALIBRATION_FILE = "calibration.json"
 FORMAT = 2   # 2: with the steps map
 TRAINING_SEED_BASE = 10_000   # fitting missions: seeds >= this; held-out ones (and sats evaluate car's) below
@@ -388,8 +389,10 @@ def shown_probabilities(calibration, probs, prefix_probs, valid, coverage: float
   """``(probs, prefix_probs, valid)`` of a list as an operator is shown it.
 
   Calibrated by ``calibration`` (None: the raw numbers), and with ``coverage``
-  cut to the conformal list of the whole event (rows outside it invalid,
-  their probabilities 0).
+  cut to the conformal list of the next move, the prefix event (rows outside
+  it invalid, their probabilities 0): the rows are distinct in their first
+  three actions, so the fewest rows that hold the next three with
+  probability ``coverage``.
   """
   if calibration is None:
     if coverage is not None:
@@ -399,7 +402,7 @@ def shown_probabilities(calibration, probs, prefix_probs, valid, coverage: float
   calibration.check_k(valid.shape[-1])
   whole, prefix = calibration.apply(probs, prefix_probs, valid)
   if coverage is not None:
-    valid = listed(whole, valid, calibration.threshold(coverage, "whole"))
+    valid = listed(prefix, valid, calibration.threshold(coverage, COVERAGE_EVENT))
   return np.where(valid, whole, 0.0), np.where(valid, prefix, 0.0), valid
 
 

@@ -268,8 +268,8 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
   Returns:
     A JSON-ready dict: ``events.whole`` and ``events.prefix`` (``event_report``), ``events.steps``
     (``steps_report``: P(first m right) for every row and m, with ECE per bucket of m),
-    ``coverage`` (per level: the whole event's list, and the prefix event's
-    where the cap makes the whole one unreachable), and the mission's record.
+    ``coverage`` (per level: the conformal lists of both events; ``event`` names the one the assistant's
+    ``coverage`` cuts to, the next move), and the mission's record.
   """
   if seed in calibration.seeds or seed >= CAL.TRAINING_SEED_BASE:
     raise ValueError(f"seed {seed} is a training seed of the calibration (fitted on {list(calibration.seeds)}; "
@@ -280,12 +280,9 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
   coverage = {}
   for level in levels:
     key = f"{level:g}"
-    whole = events["whole"]["coverage"][key]
-    entry = {"level": level, "whole": whole, "event": "whole"}
-    if not whole["reachable"]:
-      entry.update(event="prefix", prefix=events["prefix"]["coverage"][key],
-                   whole_coverage_cap=events["whole"]["coverage_cap"])
-    coverage[key] = entry
+    coverage[key] = {"level": level, "event": CAL.COVERAGE_EVENT,
+                     **{e: events[e]["coverage"][key] for e in CAL.EVENTS},
+                     "coverage_cap": events[CAL.COVERAGE_EVENT]["coverage_cap"]}
   return {"dataset": dataset, "seed": seed, "episodes": episodes, "k": k, "bins": CAL.BINS,
           "fitted_on": {k_: calibration.info.get(k_) for k_ in ("seeds", "episodes", "looks", "rows")},
           "events": events, "coverage": coverage,
