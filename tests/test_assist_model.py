@@ -11,6 +11,7 @@ not its CAR; ``test_assist.py`` checks the CAR with known transitions.
 from __future__ import annotations
 
 import json
+import re
 import stat
 
 import chex
@@ -128,7 +129,13 @@ def test_cli_evaluate_car_and_demo(checkpoint, tmp_path, capsys):
   assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask
   assert (out / "mission.mp4").stat().st_size > 1000 and (out / "log.txt").is_file()
   assert list((out / "suggestions").glob("*.png"))
-  assert "CAR" in capsys.readouterr().out
+  printed = capsys.readouterr().out
+  assert "CAR" in printed
+  # every accepted suggestion is logged as its hand-over: "accept #1 for 2 steps: P 0.93 that all 2 are yours"
+  accepted = [line for line in (out / "log.txt").read_text().splitlines() if "  accepted  " in line]
+  assert len(accepted) == record["accepted"]
+  assert all(re.search(r"accepted     (accept #\d for \d+ steps?: P \d\.\d\d that (it is|all \d+ are) yours"
+                       r"|#\d: no step reaches P 0\.9) \(whole p=\d\.\d{3}\)", line) for line in accepted), accepted
   assert cli.main(["demo", "--checkpoint", str(checkpoint), "--out", str(out), "--tasks", "1"]) == 0  # replaces a demo
   other = tmp_path / "other"
   other.mkdir()
@@ -150,6 +157,15 @@ def test_cli_suggest_writes_json_and_png(checkpoint, tmp_path, capsys):
   assert np.array(payload["images"]).shape == (5, TINY.model.L, 16, 16)
   assert payload["probs"] == sorted(payload["probs"], reverse=True)
   assert payload["ground_truth_actions"] and (out / "suggestions.png").stat().st_size > 0
+  # P(first m right) per row and step, shown and raw (0 past a row's executable actions), and each row's n*
+  steps, raw = np.array(payload["step_probs"]), np.array(payload["step_probs_raw"])
+  assert steps.shape == raw.shape == (5, TINY.model.L) and (np.diff(steps, axis=1) <= 1e-12).all()
+  assert payload["confidence"] == 0.9 and len(payload["accept_steps"]) == 5
+  for row, n in enumerate(payload["accept_steps"]):
+    assert n == int(((steps[row] >= 0.9) & (steps[row] > 0)).sum())
+  assert all(h is None or h.startswith((f"accept #{i + 1} for", f"#{i + 1}: no step"))
+             for i, h in enumerate(payload["handover"]))
+  assert "->" in capsys.readouterr().out                                    # the hand-over of each row printed
   assert cli.main(args[:-2] + ["--out", str(tmp_path / "cold"), "--t", "0"]) == 0   # min_context 0: a cold start
   cold = json.loads((tmp_path / "cold" / "suggestions.json").read_text())
   assert cold["t"] == 0 and cold["ground_truth_actions"].startswith("G") and cold["fork_at"] == "segment"

@@ -30,6 +30,8 @@ def test_hello_asks_for_the_state_and_changes_nothing():
     ({"type": "act", "robot": 1, "action": "r"}, PR.Act(1, ACTION_INDEX["R"]), 1),   # lower case; takes over
     ({"type": "accept", "robot": 0, "row": 3}, PR.Accept(0, 3, 7), 0),
     ({"type": "accept", "robot": 0, "row": 1, "list": 7}, PR.Accept(0, 1, 7), 0),
+    ({"type": "accept", "robot": 0, "row": 1, "list": 7, "steps": 3}, PR.Accept(0, 1, 7, 3), 0),   # its n*
+    ({"type": "accept", "robot": 0, "row": 1, "steps": None}, PR.Accept(0, 1, 7, None), 0),       # to its drop
     ({"type": "interrupt", "robot": 1}, PR.Interrupt(1), 1),
     ({"type": "new_task", "robot": 1}, PR.NewTask(1), 1),
 ])
@@ -80,6 +82,9 @@ def test_interrupt_in_manual_control_is_acknowledged_without_a_command():
     ({"type": "accept", "robot": 0, "row": True}, "not a suggestion"),
     ({"type": "accept", "robot": 0, "row": 0, "list": 6}, "no longer shown"),
     ({"type": "accept", "robot": 0, "row": 0, "list": "7"}, "list must be an integer"),
+    ({"type": "accept", "robot": 0, "row": 0, "steps": 0}, "steps must be an integer >= 1"),
+    ({"type": "accept", "robot": 0, "row": 0, "steps": "3"}, "steps must be an integer >= 1"),
+    ({"type": "accept", "robot": 0, "row": 0, "steps": True}, "steps must be an integer >= 1"),
     ({"type": "select", "robot": 0, "id": ["x"]}, "id must be"),
     ({"type": "hello", "id": "x" * 65}, "id must be"),
 ])

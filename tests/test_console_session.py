@@ -13,6 +13,7 @@ the middle of an autonomous execution.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 
 import jax.numpy as jnp
@@ -136,15 +137,20 @@ def test_manual_then_accept_then_paced_autonomous_execution_by_hand():
   assert [(r["row"], r["letters"], r["steps"]) for r in rows] == [(0, "RRRR", 4)]
   assert rows[0]["prob"] == pytest.approx(1.0) and rows[0]["colour"] == views.css_rgb(1.0)
   assert rows[0]["rank"] == 1 and rows[0]["prob_label"] == "p"
-  # L = 4 and no D: all four steps run and are shown, numbered 1-4 with their letters
-  assert rows[0]["columns"] == [{"step": j + 1, "letter": "R", "runs": True} for j in range(4)]
+  # L = 4 and no D: all four steps run and are shown, numbered 1-4 with their letters and P(first m right) = 1,
+  # so a plain accept hands all four over (n* = 4)
+  assert rows[0]["columns"] == [{"step": j + 1, "letter": "R", "runs": True, "accept": True, "p": 1.0,
+                                 "colour": views.css_rgb(1.0)} for j in range(4)]
+  assert rows[0]["accept_steps"] == 4 and rows[0]["accept_prob"] == pytest.approx(1.0)
+  assert rows[0]["step_probs"] == rows[0]["step_probs_raw"] == pytest.approx([1.0] * 4)
+  assert rows[0]["handover"] == "accept #1 for 4 steps: P 1.00 that all 4 are yours" and rows[0]["confidence"] == 0.9
   assert rows[0]["strip"].startswith("data:image/png;base64,")
   assert session.snapshot()["robots"][0]["executing"] is None
   list_id = session.snapshot()["robots"][0]["suggestions"]["list"]
   assert send(session, type="accept", robot=0, row=0, list=list_id).replies[0]["type"] == "ack"
   snap = session.snapshot()["robots"][0]
   assert snap["mode"] == PR.AUTONOMOUS
-  assert snap["executing"] == {"list": list_id, "row": 0, "rows": rows}    # the accepted list, framed on the page
+  assert snap["executing"] == {"list": list_id, "row": 0, "rows": rows, "steps": 4}   # the accepted list, framed
   assert session.tick() and robots[0].done[-1] == ACTION_INDEX["R"] and len(robots[0].done) == 4
   assert not session.tick()                           # the next action waits pace_s
   clock.now += 0.5
@@ -163,6 +169,29 @@ def test_manual_then_accept_then_paced_autonomous_execution_by_hand():
   assert snap["attention"] == 1                        # robot 2 has waited longer than robot 1
   send(session, type="select", robot=1)
   assert session.snapshot()["attention"] == 0          # robot 1 waits now; robot 2 is attended
+
+
+def test_an_accept_of_n_steps_runs_them_then_shows_a_fresh_list_and_logs_the_handover():
+  clock = Clock()
+  session, robots = make_session(clock=clock)
+  drive(session, 0, "GRR")
+  first = session.snapshot()["robots"][0]["suggestions"]["list"]
+  assert send(session, type="accept", robot=0, row=0, list=first, steps=2).replies[0]["type"] == "ack"
+  assert session.snapshot()["robots"][0]["executing"]["steps"] == 2
+  assert session.snapshot()["log"][-1].endswith(
+      "robot 1: accept #1 for 2 steps: P 1.00 that all 2 are yours (whole p=1.00) RR: autonomous")
+  for _ in range(2):
+    assert session.tick()
+    clock.now += 1.0
+  assert not session.tick() and len(robots[0].done) == 5          # G R R and the two handed over
+  session.refresh()
+  snap = session.snapshot()["robots"][0]
+  assert snap["control"] == PR.MANUAL and snap["suggestions"]["list"] > first   # a fresh list, after the stop
+  # the row's n* (4 here): the handover in ShownSuggestions.handover_text's words
+  send(session, type="accept", robot=0, row=0, steps=snap["suggestions"]["rows"][0]["accept_steps"])
+  assert session.snapshot()["log"][-1].endswith(
+      "accept #1 for 4 steps: P 1.00 that all 4 are yours (whole p=1.00) RRRR: autonomous")
+  assert session.snapshot()["robots"][0]["progress"]["total"] == 4
 
 
 def test_interrupt_stops_between_actions_and_a_manual_command_takes_over():
@@ -394,3 +423,26 @@ def test_rows_show_the_probability_passed_and_mark_the_steps_not_run():
   assert [r["plan"] for r in rows] == ["G R D", "R\u00d76"]     # what accepting runs, in runs of one letter
   with pytest.raises(ValueError, match="one per row"):
     views.suggestion_rows(shown, probs=np.array([0.5]))
+  # without step probabilities a plain accept runs the whole row; nothing to fill the confidence cells with
+  assert [(r["accept_steps"], r["accept_prob"], r["step_probs"], r["handover"]) for r in rows] == [
+      (3, None, None, None), (6, None, None, None)]
+  assert all(c["p"] is None and c["accept"] == c["runs"] for c in rows[0]["columns"])
+  assert views.handover(shown, 0, 3) == "accept #1 to its drop, 3 steps"            # the log's words, then
+
+  # with them: n* (theta 0.9) is 2 of row 0's 3 steps and 0 of row 1's 6
+  steps = np.zeros((2, 6))
+  steps[0, :3], steps[1] = [0.97, 0.92, 0.4], [0.8, 0.7, 0.6, 0.5, 0.4, 0.3]
+  shown = dataclasses.replace(shown, step_probs=steps, step_probs_raw=steps / 2, accept_steps=np.array([2, 0]),
+                              confidence=0.9, calibrated=True, probs_raw=np.array([0.5, 0.2]))
+  rows = views.suggestion_rows(shown)
+  assert [(r["accept_steps"], r["steps"]) for r in rows] == [(2, 3), (0, 6)]
+  assert rows[0]["accept_prob"] == pytest.approx(0.92) and rows[1]["accept_prob"] is None
+  assert rows[0]["accept_colour"] == views.css_rgb(0.92) and rows[1]["accept_colour"] == views.css_rgb(0.0)
+  assert rows[0]["step_probs"] == pytest.approx([0.97, 0.92, 0.4])             # the executable steps only
+  assert rows[0]["step_probs_raw"] == pytest.approx([0.485, 0.46, 0.2])
+  assert [(c["accept"], c["runs"], c["p"]) for c in rows[0]["columns"]] == [
+      (True, True, 0.97), (True, True, 0.92), (False, True, 0.4)] + [(False, False, None)] * 3
+  assert rows[0]["handover"] == "accept #1 for 2 steps: P 0.92 that all 2 are yours"
+  assert rows[1]["handover"] == "#2: no step reaches P 0.9"
+  assert views.handover(shown, 0, 3) == "accept #1 to its drop, 3 steps: P 0.40 that all 3 are yours"
+  assert views.handover(shown, 1, 1) == "accept #2 for 1 step: P 0.80 that it is yours"

@@ -211,10 +211,134 @@ def test_png_is_written_atomically(tmp_path):
 def test_json_round_trip():
   s = two_suggestions()
   data = json.loads(json.dumps(suggestions_to_json(s)))
-  assert set(data) == {"actions", "probs", "images", "waypoints", "valid"}
+  assert set(data) == {"actions", "probs", "images", "waypoints", "valid", "step_probs", "step_probs_raw",
+                       "accept_steps"}
+  assert data["step_probs"] is data["step_probs_raw"] is data["accept_steps"] is None   # built without them
   np.testing.assert_array_equal(data["actions"], s.actions)
   np.testing.assert_allclose(data["probs"], s.probs)
   np.testing.assert_allclose(data["images"], s.images)
   np.testing.assert_allclose(data["waypoints"], s.waypoints)
   assert data["valid"] == [True, True, False]
   assert "images" not in suggestions_to_json(s, include_images=False)
+
+
+# --- the accept length n* and the confidence strip ---------------------------------------------------
+
+def steps_suggestions(height=8, width=10):
+  """Row 0: G R R R D (then D), P(first m) 0.99 0.95 0.93 0.6 0.5: n* = 3 of 5 to the drop.
+  Row 1: F x6 (no drop), 0.8 0.5 ...: n* = 0.  Row 2: invalid."""
+  letters = ["GRRRDD", "FFFFFF"]
+  actions = np.array([[ACTIONS.index(a) for a in row] for row in letters] + [[-1] * 6], np.int32)
+  step_probs = np.array([[0.99, 0.95, 0.93, 0.6, 0.5, 0.0], [0.8, 0.5, 0.4, 0.3, 0.2, 0.1], [0.0] * 6])
+  return Suggestions(actions=actions, probs=np.array([0.5, 0.1, 0.0], np.float32),
+                     images=np.zeros((3, 6, height, width), np.float32), waypoints=np.zeros((3, 6, 2), np.float32),
+                     valid=np.array([True, True, False]), step_probs=step_probs.astype(np.float32))
+
+
+def test_accept_length_is_the_longest_prefix_at_the_confidence():
+  from sats_jax.assist import calibration as CAL  # pylint: disable=g-import-not-at-top
+  s = steps_suggestions()
+  assert render.accept_length(s.step_probs).tolist() == [3, 0, 0]
+  assert render.accept_length(s.step_probs, 0.5).tolist() == [5, 2, 0]
+  assert render.accept_length(s.step_probs, 0.0).tolist() == [5, 6, 0]      # P 0 past a row's end never counts
+  assert render.CONFIDENCE == CAL.CONFIDENCE                                 # the images' default is the assistant's
+  rng = np.random.default_rng(0)
+  rows = np.minimum.accumulate(rng.uniform(0, 1, (4, 5, 9)), axis=-1)
+  for theta in (0.1, 0.5, 0.9):
+    np.testing.assert_array_equal(render.accept_length(rows, theta), CAL.accept_steps(rows, theta))
+
+
+def test_rows_carry_their_step_probabilities_and_n_star():
+  views, columns = render.row_views(steps_suggestions())
+  assert [(v.runs, v.accept, v.plain_steps) for v in views] == [(5, 3, 3), (6, 0, 0)]
+  assert views[0].accept_prob == pytest.approx(0.93) and views[1].accept_prob is None
+  np.testing.assert_allclose(views[0].step_probs, [0.99, 0.95, 0.93, 0.6, 0.5, 0.0], atol=1e-6)
+  given, _ = render.row_views(steps_suggestions(), accept_steps=[1, 9, 0])
+  assert [v.accept for v in given] == [1, 6]                                   # n* never past the run
+  assert [v.accept for v in render.row_views(steps_suggestions(), confidence=0.5)[0]] == [5, 2]
+  three_dof, _ = render.row_views(steps_suggestions(), executable=[2, 6, 0])
+  assert three_dof[0].accept == 2 and three_dof[0].step_probs[2:].max() == 0   # nothing past what runs
+  with pytest.raises(ValueError, match="accept_steps must be one count per row"):
+    render.row_views(steps_suggestions(), accept_steps=[1, 2])
+  old, _ = render.row_views(two_suggestions())
+  assert old[0].accept is None and old[0].plain_steps == old[0].runs and old[0].accept_prob is None
+
+
+def _strip_top(scale=16, height=8):
+  return height * scale + render.LETTER_HEIGHT
+
+
+def test_each_row_has_a_confidence_strip_filled_to_each_steps_probability():
+  s, scale, cell_width = steps_suggestions(), 16, 10 * 16
+  image = render.render_suggestions(frame(), s, legend=False)
+  row_h = 8 * scale + render.LETTER_HEIGHT + render.STRIP_HEIGHT
+  assert image.shape == (render.HEADER_HEIGHT + 2 * row_h + render.GAP,
+                         render.LABEL_WIDTH + 6 * (cell_width + render.GAP), 3)   # 6 columns: all of L
+  cell = cell_width + render.GAP
+  span = render.STRIP_HEIGHT - 5
+  strip = image[render.HEADER_HEIGHT + _strip_top():render.HEADER_HEIGHT + row_h, render.LABEL_WIDTH:]
+  for j, p in enumerate([0.99, 0.95, 0.93, 0.6, 0.5]):
+    column = strip[:, j * cell + cell_width - 12].astype(int)               # right of the number's label
+    colour = np.array(render.probability_rgb(p), float)
+    if j >= 3:                                                                # past n*: the fill is lighter
+      colour = colour * (1 - render.FADE) + 255 * render.FADE
+    filled = (np.abs(column - colour.astype(int)).sum(-1) <= 3).sum()
+    assert abs(filled - round(span * p)) <= 2, (j, filled)
+  assert (strip[:, 5 * cell:] == 255).all()                                  # past the drop: no cell
+  # where a plain accept stops: a dark bar in the gap after step n* = 3
+  assert (strip[:, 3 * cell - render.GAP:3 * cell] == render.TEXT_RGB).all()
+  assert (strip[:, 2 * cell - render.GAP:2 * cell] == 255).all()
+  # without step probabilities there is no strip (a list built by hand keeps its layout)
+  assert render.render_suggestions(frame(), two_suggestions(), legend=False).shape[0] == (
+      render.HEADER_HEIGHT + 2 * (8 * scale + render.LETTER_HEIGHT) + render.GAP)
+
+
+def test_frames_past_n_star_are_faded_and_past_the_drop_paler():
+  cell = 10 * 16 + render.GAP
+  image = render.render_suggestions(frame(), steps_suggestions(), legend=False)
+  top = render.HEADER_HEIGHT
+  def patch(j):   # the plain background of frame j of row 0, away from the icon at the top left
+    return image[top + 100:top + 120, render.LABEL_WIDTH + j * cell + 130:render.LABEL_WIDTH + j * cell + 150]
+  for j in range(3):
+    assert (patch(j) == 90).all(), j                                          # the n* = 3 steps: as they are
+  faded = 90 * (1 - render.FADE) + 255 * render.FADE
+  paler = 90 * (1 - render.FADE_PAST_DROP) + 255 * render.FADE_PAST_DROP
+  for j in (3, 4):
+    assert abs(patch(j).mean() - faded) < 2, j                                # to the drop: faded
+  assert abs(patch(5).mean() - paler) < 2                                     # past the drop: paler
+  assert paler - faded > 30
+  # row 1 has n* = 0: every frame is faded
+  top1 = top + 8 * 16 + render.LETTER_HEIGHT + render.STRIP_HEIGHT + render.GAP
+  first = image[top1 + 100:top1 + 120, render.LABEL_WIDTH + 130:render.LABEL_WIDTH + 150]
+  assert abs(first.mean() - faded) < 2
+
+
+def test_the_headline_is_n_star_and_its_probability_the_whole_p_small(monkeypatch):
+  written, put = [], render._put
+  monkeypatch.setattr(render, "_put", lambda image, text, x, y, size, *a, **k: (
+      written.append((text, size)), put(image, text, x, y, size, *a, **k)))
+  render.render_suggestions(frame(), steps_suggestions(), accepted=0, accepted_steps=2)
+  sizes = dict(written)
+  assert "3 steps  P 0.93" in sizes and "0 steps  P < 0.9" in sizes         # row 0 and row 1
+  assert "p 0.50 whole row" in sizes and sizes["p 0.50 whole row"] < sizes["3 steps  P 0.93"]
+  assert "5 to drop" in sizes and "6 in all" in sizes                         # row 1 has no drop
+  assert "accepted, runs 2" in sizes
+  assert {"0.99", "0.95", "0.93", "0.60", "0.50"} <= set(sizes)               # the strip's numbers
+  written.clear()
+  render.render_suggestions(frame(), steps_suggestions(), accept_steps=[1, 0, 0], confidence=0.95, legend=False)
+  assert "1 step  P 0.99" in dict(written) and "0 steps  P < 0.95" in dict(written)
+
+
+def test_json_carries_the_step_probabilities_and_n_star():
+  s = steps_suggestions()
+  data = json.loads(json.dumps(suggestions_to_json(s, include_images=False)))
+  np.testing.assert_allclose(data["step_probs"], s.step_probs, atol=1e-6)
+  assert data["step_probs_raw"] == data["step_probs"]                         # the decoder's own rows
+  assert data["accept_steps"] == [3, 0, 0] and data["probs"][0] == pytest.approx(0.5)
+  raw = np.full((3, 6), 0.25)
+  given = suggestions_to_json(s, include_images=False, step_probs_raw=raw, accept_steps=np.array([2, 1, 0]))
+  assert given["step_probs_raw"] == raw.tolist() and given["accept_steps"] == [2, 1, 0]
+  assert suggestions_to_json(s, include_images=False, confidence=0.5)["accept_steps"] == [5, 2, 0]
+  batch = s.replace(**{f: np.stack([getattr(s, f)] * 2) for f in ("actions", "probs", "images", "waypoints",
+                                                                  "valid", "step_probs")})
+  assert suggestions_to_json(batch, include_images=False)["accept_steps"] == [[3, 0, 0]] * 2

@@ -10,14 +10,17 @@ from sats_jax.decode import render
 from sats_jax.decode.suggestions import Suggestions
 
 
-def suggestions(k=5, length=20, size=16):
+def suggestions(k=5, length=20, size=16, steps=False):
+  """k rows R R R D ...: each runs 4 steps; with ``steps``, P(first m right) 0.95 0.92 0.6 0.5 (n* = 2)."""
   actions = np.full((k, length), 4, np.int32)
-  actions[:, 3] = 5                                    # R R R D ...: each row runs 4 steps
+  actions[:, 3] = 5
   images = np.zeros((k, length, size, size), np.float32)
   images[..., 6:9, 6:9] = 0.9
   waypoints = np.full((k, length, 2), 7.0, np.float32)
+  step_probs = np.zeros((k, length), np.float32)
+  step_probs[:, :4] = [0.95, 0.92, 0.6, 0.5]
   return Suggestions(actions=actions, probs=np.linspace(0.4, 0.05, k).astype(np.float32), images=images,
-                     waypoints=waypoints, valid=np.ones(k, bool))
+                     waypoints=waypoints, valid=np.ones(k, bool), step_probs=step_probs if steps else None)
 
 
 def camera(size=16):
@@ -56,3 +59,18 @@ def test_bad_sizes_are_refused():
     video.frame(camera(), [], video.list_image(camera(), suggestions(k=5)))
   with pytest.raises(ValueError, match="sized for"):
     video.frame(camera(8), [], None)
+
+
+def test_lists_with_confidence_strips_fill_the_space_for_lists():
+  video = MissionVideo((16, 16), rows=5, steps=10, confidence=0.9)
+  panel = video.list_image(camera(), suggestions(steps=True), accepted=1, accepted_steps=3)
+  room = video.height - 2 * MARGIN - video.legend.shape[0]
+  assert room - render.GAP <= panel.shape[0] <= room                  # five rows with their strips: the list's space
+  assert panel.shape[0] == video.list_image(camera(), suggestions()).shape[0] + 5 * render.STRIP_HEIGHT
+  frame = video.frame(camera(), [("step 3: AUTONOMOUS R", (0, 140, 50))], panel)
+  assert frame.shape == (video.height, video.width, 3)
+  # the strips' cells are coloured: P 0.95 red, not the panel's grey or white
+  x = MARGIN + video.camera_width + 2 * MARGIN + render.LABEL_WIDTH
+  y = MARGIN + render.HEADER_HEIGHT + 16 * 8 + render.LETTER_HEIGHT + render.STRIP_HEIGHT // 2
+  cell = frame[y - 5:y + 5, x + 100:x + 120].reshape(-1, 3).astype(int)
+  assert (np.abs(cell - np.array(render.probability_rgb(0.95))).sum(-1) <= 3).mean() > 0.9

@@ -141,7 +141,7 @@ def _cmd_evaluate_calibration(args) -> int:
         shown = c[c["event"]]
         print(f"coverage {key}: {c['event']} event, empirical {shown['empirical']:.3f}, mean list "
               f"{shown['mean_length']:.2f}, p95 {shown['p95_length']:.0f}"
-              + ("" if c["event"] == "whole" else f" (whole unreachable: cap {c['whole_coverage_cap']:.3f})"))
+              + ("" if shown["reachable"] else f" (unreachable: the capped list holds it in {c['coverage_cap']:.3f})"))
   except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as e:
     return fail("evaluate", str(e))
   return _write_json(args.json, record) if args.json else 0
@@ -152,14 +152,16 @@ def _cmd_suggest(args) -> int:
   from sats_jax.data import store  # pylint: disable=g-import-not-at-top
   try:
     payload = SG.suggest(args.checkpoint, args.data, args.episode, args.t, args.out, k=args.k, eps=args.eps,
-                         fork_at=args.fork_at, force=args.force, coverage=args.coverage)
+                         fork_at=args.fork_at, force=args.force, coverage=args.coverage,
+                         **({} if args.confidence is None else {"confidence": args.confidence}))
   except (ValueError, FileNotFoundError, FileExistsError, store.DatasetError) as e:
     return fail("suggest", str(e))
-  rows = zip(payload["actions_letters"], payload["probs"], payload["prefix_probs"], payload["valid"])
+  rows = zip(payload["actions_letters"], payload["probs"], payload["prefix_probs"], payload["valid"],
+             payload["handover"])
   label = "p" if payload["calibrated"] else "p (raw: no calibration)"
-  for rank, (letters, p, prefix, valid) in enumerate(rows, 1):
-    if valid:
-      print(f"#{rank}  {label}={p:.3f} (first 3: {prefix:.3f})  {letters}")
+  for rank, (letters, p, prefix, valid, handover) in enumerate(rows, 1):
+    if valid:   # the whole p, the first three's, the actions, and how many steps can be handed over
+      print(f"#{rank}  {label}={p:.3f} (first 3: {prefix:.3f})  {letters}  -> {handover}")
   print(f"truth     {payload['ground_truth_actions']}")
   print(f"wrote suggestions.json and suggestions.png to {args.out}")
   return 0
@@ -195,6 +197,7 @@ def add_assist_commands(subparsers) -> None:
   sg.add_argument("--coverage", type=coverage_level, default=None,
                   help="show the fewest suggestions that hold the next intended sequence with this probability "
                        "(the model's conformal threshold; --k is the cap)")
+  add_confidence(sg)
   sg.add_argument("--out", required=True)
   sg.add_argument("--force", action="store_true")
   sg.set_defaults(func=_cmd_suggest)

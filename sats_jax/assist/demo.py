@@ -15,16 +15,19 @@ What it does:
    types (fresh instances), one ``SimRobot``, the ``Assistant`` in the loop and
    the ``visual`` simulated operator (``operators``: its rule and times are
    assumptions).  Every step is printed: manual and autonomous commands, the
-   suggestion lists it looked at and the ones it accepted, with their
-   probabilities (calibrated where the model has a gm calibration,
-   ``assist.calibration``; ``mission.json`` says ``calibrated``); at the end the CAR.
+   suggestion lists it looked at (each row's whole p and its accept length
+   n*) and the ones it accepted, each as ``ShownSuggestions.handover_text``
+   ("accept #1 for 7 steps: P 0.93 that all 7 are yours"; calibrated where
+   the model has a gm calibration, ``assist.calibration``; ``mission.json``
+   says ``calibrated``), with the whole p and, where the operator's planned
+   stop differs from n*, how many steps it runs; at the end the CAR.
 3. The output folder (``--out``, written atomically: staged, then renamed):
    ``mission.mp4`` (the camera and the status beside the last suggestion
    list, the accepted row framed, one video frame per action, mp4v;
    ``sats_jax.assist.video``), ``suggestions/*.png`` (every list it looked
-   at, drawn by ``decode.render`` as the paper's Fig. 9 with ranks,
-   probability bars, step numbers, action letters and a legend;
-   ``*_accepted<row>.png`` where it chose one, that row framed),
+   at, drawn by ``decode.render`` as the paper's Fig. 9 with ranks, n* and
+   P(first n* right), confidence strips, step numbers, action letters and a
+   legend; ``*_accepted<row>.png`` where it chose one, that row framed),
    ``mission.json`` (the counts, the CAR, the timings, the operator's
    assumptions, the model it used: ``model_record``) and ``log.txt`` (what was
    printed).
@@ -141,12 +144,21 @@ def demo_model(config: DemoConfig, cache: Path | None = None, progress: bool = T
 
 
 def list_view(shown, choice) -> dict:
-  """``render_suggestions``' keywords for a list the operator looked at: what accepting each row runs, and
-  the row chosen (its run cut at the operator's planned stop)."""
-  executable = [len(e) for e in shown.executable]
-  if choice is not None:
-    executable[choice.index] = min(executable[choice.index], choice.steps)
-  return {"executable": executable, "accepted": None if choice is None else choice.index}
+  """``render_suggestions``' keywords for a list the operator looked at: what accepting each row to its drop
+  runs, each row's n*, and the row chosen with the steps it runs (the operator's planned stop)."""
+  return {"executable": [len(e) for e in shown.executable], "accept_steps": shown.accept_steps,
+          "confidence": render.CONFIDENCE if shown.confidence is None else shown.confidence,
+          "accepted": None if choice is None else choice.index,
+          "accepted_steps": None if choice is None else min(choice.steps, len(shown.executable[choice.index]))}
+
+
+def accept_line(shown, row: int, prob: float, actions: str) -> str:
+  """What the log says of an accepted row: its ``handover_text``, the whole p, the steps run where they are
+  not n* (the operator's planned stop), and the actions."""
+  n = len(actions)
+  ran = "" if shown.accept_steps is not None and n == int(shown.accept_steps[row]) else f"; runs {n}"
+  return (f"{shown.handover_text(row)} (whole p={prob:.3f}){ran}: "
+          f"{render.plan_text(actions, render.TIMES_SIGN)} -> autonomous")
 
 
 class _Recorder:
@@ -172,8 +184,9 @@ class _Recorder:
       self.pending = e["frame"]
     elif kind == "look":
       shown = e["suggestions"]
-      rows = [f"#{i + 1} {shown.probs[i]:.2f} {shown.letters(i) or '-'}" for i in range(len(shown.valid))
-              if shown.valid[i]]
+      rows = [f"#{i + 1} {shown.probs[i]:.2f} {shown.letters(i) or '-'}"
+              + (f" n*={int(shown.accept_steps[i])}" if shown.accept_steps is not None else "")
+              for i in range(len(shown.valid)) if shown.valid[i]]
       choice = e["choice"]
       verdict = (f"-> accept #{choice.index + 1} for {choice.steps} steps" if choice is not None
                  else "-> none agrees with the plan; go on by hand")
@@ -186,8 +199,8 @@ class _Recorder:
                       (f"#{choice.index + 1} accepted" if choice is not None else "none accepted"))
       self.flush()
     elif kind == "accept":
-      self.log(f"  step {e['suggestions'].step:3d}  accepted     #{e['index'] + 1} (p={e['prob']:.3f}): "
-               f"{render.plan_text(e['actions'], render.TIMES_SIGN)} -> autonomous")
+      shown = e["suggestions"]
+      self.log(f"  step {shown.step:3d}  accepted     {accept_line(shown, e['index'], e['prob'], e['actions'])}")
     elif kind in ("manual", "autonomous"):
       tag = "manual    " if kind == "manual" else f"autonomous (suggestion #{e['suggestion'] + 1})"
       flag = "" if e["planned"] else "  (not the plan's: will be undone)"
@@ -326,7 +339,8 @@ def run_demo(out, checkpoint=None, config: DemoConfig = DemoConfig(), force: boo
       f"(suggestions {_from_step(predictor.min_context)} of each task on), top-5 suggestions of "
       f"L={predictor.horizon} steps")
   recorder = _Recorder(config.tasks, log, MissionVideo((size, size), rows=assistant.k,
-                                                      steps=min(predictor.horizon, render.MAX_STEPS)))
+                                                      steps=min(predictor.horizon, render.MAX_STEPS),
+                                                      confidence=assistant.confidence))
   result = M.run_mission(assistant, operator, [tasks], on_event=recorder)
   recorder.flush()
   t_mission = time.perf_counter()

@@ -7,10 +7,15 @@ windowing convention).  For ``t < c`` (down to the model's ``min_context``;
 (``predictor.pad_window``; at t = 0 the state is frame 0's labels under
 ``START_ACTION``).  Decoded with the assistant's fork rule unless
 ``fork_at`` says otherwise, and as the assistant does, a suggestion ends at its
-first drop (``stop_at=D``).  The probabilities are the model's calibrated ones
-(``assist.calibration``, its entry for the dataset's name) when it has a
-calibration, and ``coverage`` cuts the list to the conformal set; the decoder's
-numbers stay in ``probs_raw`` and ``prefix_probs_raw``.  Writes
+first drop (``stop_at=D``) and the rows are the most probable distinct
+next-three-action prefixes (``assistant.DISTINCT_STEPS``).  The probabilities
+are the model's calibrated ones (``assist.calibration``, its entry for the
+dataset's name) when it has a calibration, and ``coverage`` cuts the list to
+the conformal set; the decoder's numbers stay in ``probs_raw``,
+``prefix_probs_raw`` and ``step_probs_raw``.  Each row's accept length n*
+(``accept_steps``: the most steps whose shown P(first m right) >= the
+confidence theta, 0.9) is computed as the assistant computes it, and
+``handover`` says it in words (``ShownSuggestions.handover_text``).  Writes
 ``suggestions.json`` (the decoder's fields as lists, the probabilities shown and
 raw, plus the ground-truth future actions) and ``suggestions.png`` (the Fig.
 9-style list with the ground-truth future as its first row), atomically.
@@ -24,17 +29,20 @@ import numpy as np
 from sats_jax import actions as A
 from sats_jax import fileio
 from sats_jax.assist import calibration as CAL
+from sats_jax.assist.assistant import DISTINCT_STEPS, ShownSuggestions, executable_actions
 from sats_jax.assist.predictor import load_predictor, pad_window
 from sats_jax.data import store
 from sats_jax.decode import decode_batch, render_suggestions, suggestions_to_json
 
 
 def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: float = 0.1,
-            force: bool = False, fork_at: str = "segment", coverage: float | None = None) -> dict:
+            force: bool = False, fork_at: str = "segment", coverage: float | None = None,
+            confidence: float = CAL.CONFIDENCE) -> dict:
   """Predicts and decodes at step ``t`` of ``episode``; writes the JSON and PNG into ``out``.
 
   ``coverage``: show the fewest suggestions that hold the next intended sequence with this
-  probability (needs the model's calibration); None: the top ``k``.
+  probability (needs the model's calibration); None: the top ``k``.  ``confidence``: theta
+  of each row's accept length n*.
 
   Returns:
     The JSON dict written.
@@ -61,17 +69,31 @@ def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: fl
   actions = np.asarray(ep["actions"], np.int32)
   frames, window = pad_window(ep["rgb"][max(t - c, 0):t], actions[max(t - c, 0):t], c, first_frame=ep["rgb"][0])
   pred = predictor.predict(frames[None], window[None], ep["seg"][None, max(t - 1, 0)])
-  decoded = decode_batch(pred.transitions, pred.init_states, k=k, eps=eps, fork_at=fork_at, stop_at=A.ACTION_INDEX["D"])
+  decoded = decode_batch(pred.transitions, pred.init_states, k=k, eps=eps, fork_at=fork_at,
+                         stop_at=A.ACTION_INDEX["D"], distinct_steps=DISTINCT_STEPS)
   raw = jax.device_get(jax.tree.map(lambda x: x[0], decoded))
   probs, prefix_probs, valid = CAL.shown_probabilities(calibration, raw.probs, raw.prefix_probs, raw.valid, coverage)
-  suggestions = raw.replace(probs=probs, prefix_probs=prefix_probs, valid=valid)
+  executable = tuple(executable_actions(a) if v else np.zeros(0, np.int32) for a, v in zip(raw.actions, valid))
+  steps_raw = CAL.executable_steps(raw.step_probs, executable)
+  step_probs = CAL.shown_step_probs(calibration, steps_raw, valid)
+  theta = CAL.check_confidence(confidence)
+  shown = ShownSuggestions(
+      robot=0, step=t, actions=raw.actions, probs=probs, valid=valid, images=raw.images, waypoints=raw.waypoints,
+      action_probs=np.asarray(pred.action_probs[0]), executable=executable, frame=ep["rgb"][max(t - 1, 0)],
+      probs_raw=raw.probs, prefix_probs=prefix_probs, prefix_probs_raw=raw.prefix_probs,
+      calibrated=calibration is not None, coverage=coverage, step_probs=step_probs, step_probs_raw=steps_raw,
+      accept_steps=CAL.accept_steps(step_probs, theta), confidence=theta)
+  suggestions = shown.as_decoder_output()
   steps = min(horizon, n - t)
   truth_actions = actions[t:t + steps]
   truth_images = (np.asarray(ep["seg"][t:t + steps]) == A.FG).astype(np.float32)
   payload = {
       "episode": episode, "t": t, "sequence_type": ep["meta"]["sequence_type"], "k": k, "eps": eps,
       "fork_at": fork_at,
-      **suggestions_to_json(suggestions, include_images=True),
+      **suggestions_to_json(suggestions, include_images=True, step_probs_raw=steps_raw,
+                            accept_steps=shown.accept_steps),
+      "confidence": theta,
+      "handover": [shown.handover_text(i) if valid[i] else None for i in range(len(valid))],
       "prefix_probs": np.asarray(prefix_probs, np.float64).tolist(),
       "probs_raw": np.asarray(raw.probs, np.float64).tolist(),
       "prefix_probs_raw": np.asarray(raw.prefix_probs, np.float64).tolist(),
@@ -79,7 +101,9 @@ def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: fl
       "actions_letters": ["".join(A.ACTIONS[a] for a in row if a >= 0) for row in np.asarray(suggestions.actions)],
       "ground_truth_actions": "".join(A.ACTIONS[a] for a in truth_actions),
   }
-  image = render_suggestions(ep["rgb"][max(t - 1, 0)], suggestions, ground_truth=(truth_actions, truth_images))
+  image = render_suggestions(shown.frame, suggestions, ground_truth=(truth_actions, truth_images),
+                             executable=[len(e) for e in executable], accept_steps=shown.accept_steps,
+                             confidence=theta)
   with fileio.staged_dir(out, force=force) as tmp:
     fileio.write_json(tmp / "suggestions.json", payload)
     fileio.write_png(tmp / "suggestions.png", image)

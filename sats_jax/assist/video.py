@@ -3,10 +3,11 @@
 A frame is two columns of the same height::
 
     +------------------+---------------------------------------------+
-    | camera           | step  1   2   3 ...  (the list: rank, p,    |
-    | (nearest-        | #1   [ ][ ][ ]        bar, frames, letters, |
-    |  neighbour)      | #2   [ ][ ][ ]        the accepted row       |
-    |                  | ...                   framed)                |
+    | camera           | step  1   2   3 ...  (the list: rank, n* and |
+    | (nearest-        | #1   [ ][ ][ ]        P(first n* right), bar,|
+    |  neighbour)      |      [.][.][.]        frames, letters, the   |
+    |                  | #2   [ ][ ][ ]        confidence strip, the  |
+    |                  | ...                   accepted row framed)   |
     | task, step, mode |                                             |
     | plan, list       | legend                                      |
     +------------------+---------------------------------------------+
@@ -14,9 +15,10 @@ A frame is two columns of the same height::
 The list is ``decode.render``'s, drawn at its own size (frames of at least
 ``render.FRAME_PX`` pixels, never scaled down, so it reads as the PNGs do),
 with a fixed column count (``steps``) so that every list has the same width;
-the legend sits at the bottom, under the longest list (``rows`` rows).  The
-camera takes the height the status text leaves, in a whole multiple of its
-resolution.  Text is OpenCV's (ASCII only).
+each row carries its confidence strip (P(first m right) per step) and fades
+its frames past n*; the legend sits at the bottom, under the longest list
+(``rows`` rows).  The camera takes the height the status text leaves, in a
+whole multiple of its resolution.  Text is OpenCV's (ASCII only).
 """
 
 from __future__ import annotations
@@ -37,22 +39,24 @@ class MissionVideo:
   """Composes the video frames of one mission (see the module docstring)."""
 
   def __init__(self, frame_hw: tuple[int, int], rows: int, steps: int, prob_label: str = "p",
-               frame_px: int = render.FRAME_PX):
+               frame_px: int = render.FRAME_PX, confidence: float = render.CONFIDENCE):
     """Sizes the frame for lists of up to ``rows`` rows and ``steps`` columns of ``frame_hw`` frames.
 
     Args:
       frame_hw: (H, W) of the camera.
       rows: the most rows a list has (the decoder's k).
       steps: the column count of every list.
-      prob_label: the name of the probability shown.
+      prob_label: the name of the whole probability shown.
       frame_px: the lists' frames are drawn at least this many pixels.
+      confidence: theta of the rows' n* (the strips' line and the legend).
     """
     height, width = frame_hw
     self.frame_hw, self.steps, self.prob_label, self.frame_px = (height, width), int(steps), prob_label, frame_px
+    self.confidence = float(confidence)
     scale = render.frame_scale(height, width, frame_px)
     self.list_width = render.LABEL_WIDTH + self.steps * (width * scale + render.GAP)
-    self.legend = render.draw_legend(self.list_width, prob_label)
-    list_height = (render.HEADER_HEIGHT + rows * (height * scale + render.LETTER_HEIGHT)
+    self.legend = render.draw_legend(self.list_width, prob_label, self.confidence)
+    list_height = (render.HEADER_HEIGHT + rows * (height * scale + render.LETTER_HEIGHT + render.STRIP_HEIGHT)
                    + (rows - 1) * render.GAP)
     self.height = list_height + self.legend.shape[0] + 2 * MARGIN
     self.height += self.height % 2                     # even sizes, as the MP4 encoders want
@@ -63,7 +67,12 @@ class MissionVideo:
     self.width += self.width % 2
 
   def list_image(self, frame_rgb, suggestions, **kwargs) -> np.ndarray:
-    """A list as the video draws it: ``render.render_suggestions`` with the video's columns, no legend."""
+    """A list as the video draws it: ``render.render_suggestions`` with the video's columns and theta, no legend.
+
+    ``kwargs`` go to ``render_suggestions`` (``accepted``, ``executable``,
+    ``accept_steps``: each row's n*, ``accepted_steps``).
+    """
+    kwargs.setdefault("confidence", self.confidence)
     return render.render_suggestions(frame_rgb, suggestions, steps=self.steps, prob_label=self.prob_label,
                                      frame_px=self.frame_px, legend=False, **kwargs)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from sats_jax.cli_args import bind_port, coverage_level, fail, positive_int
+from sats_jax.cli_args import add_confidence, bind_port, coverage_level, fail, positive_int
 
 
 def _pace(text: str) -> float:
@@ -37,7 +37,7 @@ def _cmd_console(args) -> int:
     return launch.run_console(args.robots, args.checkpoint, args.robot_link, host=args.host, port=args.port,
                               token=args.robot_token, pace_s=args.pace, cameras=args.camera,
                               camera_file=args.camera_file, record=args.record, sequence_type=args.sequence_type,
-                              coverage=args.coverage)
+                              coverage=args.coverage, confidence=args.confidence)
   except (ValueError, FileNotFoundError, NotADirectoryError) as e:   # DatasetError is a ValueError
     return _fail(str(e), 2)
   except I.RobotError as e:
@@ -73,4 +73,5 @@ def add_console_commands(subparsers) -> None:
   c.add_argument("--coverage", type=coverage_level, default=None,
                  help="show the fewest suggestions that hold the next intended sequence with this probability "
                       "(the model's conformal threshold; at most 5)")
+  add_confidence(c)   # a number key runs a row's n* steps
   c.set_defaults(func=_cmd_console)

@@ -177,7 +177,8 @@ def make_robots(count: int, image_size: int, clients: Sequence = (), links: Sequ
 def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *, token: str | None = None,
                   pace_s: float = 0.5, predictor=None, warm_up: bool = True,
                   log: Callable[[str], None] = print, cameras: Sequence[str] = (), camera_file=None,
-                  record=None, sequence_type: str | None = None, coverage: float | None = None, calibration=None):
+                  record=None, sequence_type: str | None = None, coverage: float | None = None, calibration=None,
+                  confidence: float | None = None):
   """The ``Session`` of a console: model, robots, assistant (started, and warmed up if asked).
 
   Args:
@@ -197,6 +198,8 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
       (``Assistant``; needs a calibration), None: the top 5.
     calibration: the ``assist.calibration.Calibration`` to show probabilities with (default: the
       checkpoint's gm one, when it has one; else the raw probabilities are shown).
+    confidence: theta of each row's accept length n* (what a number key runs), or None for the
+      assistant's default (``assist.calibration.CONFIDENCE``).
 
   Returns:
     The started ``session.Session``.
@@ -240,7 +243,8 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
     for client in clients:
       client.close()
     raise
-  assistant = Assistant(robot_list, predictor, segment_fn=segment_fn, calibration=calibration, coverage=coverage)
+  assistant = Assistant(robot_list, predictor, segment_fn=segment_fn, calibration=calibration, coverage=coverage,
+                        **({} if confidence is None else {"confidence": confidence}))
   session = Session(assistant, links=descriptions, pace_s=pace_s, log=log, recorder=recorder)
   if warm_up:
     log(f"model: compiling the prediction and the decoder for {len(robot_list)} robot(s)...")
@@ -252,7 +256,7 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
 def run_console(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *, host: str = "127.0.0.1",
                 port: int = 8000, token: str | None = None, pace_s: float = 0.5, stream=None,
                 cameras: Sequence[str] = (), camera_file=None, record=None, sequence_type: str | None = None,
-                coverage: float | None = None) -> int:
+                coverage: float | None = None, confidence: float | None = None) -> int:
   """``sats console``: builds the session and serves it until Ctrl-C (see the module docstring).
 
   Returns:
@@ -272,7 +276,8 @@ def run_console(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *, 
   if not is_loopback(host):
     say(f"sats console: WARNING: binding {host}: anyone who can reach this port can drive the robots")
   session = build_session(robots, checkpoint, links, token=token, pace_s=pace_s, log=say, cameras=cameras,
-                          camera_file=camera_file, record=record, sequence_type=sequence_type, coverage=coverage)
+                          camera_file=camera_file, record=record, sequence_type=sequence_type, coverage=coverage,
+                          confidence=confidence)
   server = ConsoleServer(session, host, port, announce=say)
   try:
     server.serve_forever()

@@ -11,7 +11,10 @@ everything that concerns a robot, its ``robot`` index; an optional ``id``
 ``select``             the operator attends ``robot`` (its suggestions are shown)
 ``act``                a manual command: ``action`` is one of G F B L R D P N
 ``accept``             run suggestion ``row`` (0-based) of ``robot`` autonomously;
-                       ``list`` (optional) is the id of the list the operator saw
+                       ``list`` (optional) is the id of the list the operator saw;
+                       ``steps`` (optional, >= 1) runs only its first ``steps``
+                       actions (the page sends the row's n*), absent or null:
+                       all of them, to its drop
 ``interrupt``          stop ``robot``'s autonomous execution (a no-op in manual)
 ``new_task``           home ``robot`` and start a new task (the window restarts)
 ====================  ===========================================================
@@ -44,7 +47,7 @@ _FIELDS = {                                   # per type: required fields, optio
     "hello": ((), ()),
     "select": (("robot",), ()),
     "act": (("robot", "action"), ()),
-    "accept": (("robot", "row"), ("list",)),
+    "accept": (("robot", "row"), ("list", "steps")),
     "interrupt": (("robot",), ()),
     "new_task": (("robot",), ()),
 }
@@ -83,6 +86,7 @@ class Accept(NamedTuple):
   robot: int
   row: int
   list_id: int
+  steps: int | None = None   # run only the first ``steps`` actions (None: to the drop)
 
 
 class Interrupt(NamedTuple):
@@ -205,7 +209,10 @@ def _command(state: ConsoleState, kind: str, message: dict):
     if isinstance(row, bool) or not isinstance(row, int) or row not in view.valid_rows:
       raise MessageError(f"row {row!r} is not a suggestion of robot {robot}; the rows are "
                          f"{', '.join(map(str, view.valid_rows)) or 'none'}")
-    return Accept(robot, row, view.list_id)
+    steps = message.get("steps")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+      raise MessageError(f"steps must be an integer >= 1 (or absent: to the drop), got {steps!r}")
+    return Accept(robot, row, view.list_id, steps)
   if kind == "interrupt":
     return Interrupt(robot) if view.mode == AUTONOMOUS else None
   return NewTask(robot)

@@ -4,8 +4,10 @@
 console with three simulated robots on the demo's model (``--checkpoint`` for
 another one), drives it from the page as an operator would (robot 2: a grip
 and a few moves, then left, so it needs attention; robot 1: a grip and a few
-moves, then its longest suggestion accepted: the page shows it running, its
-row framed in the list; robot 3: untouched), and saves the page.
+moves, then the row with the longest accept length n* accepted with its
+number key (runs n* steps; with Shift, to its drop, where no n* reaches 2):
+the page shows it running, its row framed in the list; robot 3: untouched),
+and saves the page.
 
 The browser is the system's Chromium (Debian's ``chromium`` package) driven
 by Playwright's Python package; Playwright's own browser downloads are not
@@ -80,8 +82,12 @@ def take(out, checkpoint=None, robots: int = 3) -> Path:
       press(page, key, robot=0)
     wait_for_state(page, "state.robots[0].suggestions !== null && state.robots[0].suggestions.rows.length > 0")
     rows = page.evaluate("() => window.consoleState().robots[0].suggestions.rows")
-    longest = max(range(len(rows)), key=lambda n: rows[n]["steps"])   # it runs long enough to be seen running
-    page.keyboard.press(str(longest + 1))
+    # the longest hand-over (two steps at least, so that it is seen running), else the longest run to a drop
+    plain = [n for n in range(len(rows)) if rows[n]["accept_steps"] >= 2]
+    if plain:
+      page.keyboard.press(f"Digit{max(plain, key=lambda n: rows[n]['accept_steps']) + 1}")
+    else:
+      page.keyboard.press(f"Shift+Digit{max(range(len(rows)), key=lambda n: rows[n]['steps']) + 1}")
     wait_for_state(page, "state.robots[0].progress !== null && state.robots[0].progress.done >= 1")
     page.wait_for_selector(".suggestion.executing img[src^='data:image/png']")
     out.parent.mkdir(parents=True, exist_ok=True)

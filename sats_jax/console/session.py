@@ -21,10 +21,14 @@ What it adds to the ``Assistant``:
   to S is not part of the recorded sequences);
 * the tally (manual and autonomous commands, CAR, tasks done, suggestions
   accepted, interruptions, time) and a short log;
+* accepting: a row runs its first ``steps`` actions (the page sends its
+  accept length n*, or nothing: to its drop), then control comes back and a
+  fresh list follows; the log says it as ``ShownSuggestions.handover_text``
+  ("accept #1 for 7 steps: P 0.93 that all 7 are yours");
 * ``snapshot()``, the JSON state the page draws (``views`` makes the images);
   while an accepted suggestion runs, its list stays there (``executing``: the
-  list, the accepted row, the rows as they were shown) so the page can frame
-  the row that is running;
+  list, the accepted row, the rows as they were shown, the steps it runs) so
+  the page can frame the row that is running;
 * ``close()``: halts every autonomous execution and closes the robots;
 * recording (``recorder``, a ``data.recording.TaskRecorder``): every task that
   ends with its drop is appended to a dataset, manual and accepted-suggestion
@@ -230,16 +234,17 @@ class Session:
     if isinstance(command, PR.Accept):
       if command.list_id != r.list_id:
         return f"suggestion list {command.list_id} of {r.name} is no longer shown"
+      shown = self.assistant.suggestions(i)
       try:
-        queued = self.assistant.accept(i, command.row)
+        queued = self.assistant.accept(i, command.row, command.steps)
       except ValueError as e:
         return str(e)
       row = next(row for row in r.rows if row["row"] == command.row)
       r.progress_total, r.next_due = len(queued), self.clock()
-      r.executing = {"list": r.list_id, "row": command.row, "rows": r.rows}
+      r.executing = {"list": r.list_id, "row": command.row, "rows": r.rows, "steps": len(queued)}
       self.accepted += 1
-      self._say(f"{r.name}: accepted suggestion #{command.row + 1} (p={row['prob']:.2f}) "
-                f"{row['letters']}: autonomous")
+      self._say(f"{r.name}: {views.handover(shown, command.row, len(queued))} (whole p={row['prob']:.2f}) "
+                f"{''.join(ACTIONS[a] for a in queued)}: autonomous")
       return None
     if isinstance(command, PR.Interrupt):
       left = self.assistant.interrupt(i)

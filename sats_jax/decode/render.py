@@ -3,36 +3,51 @@
 ``render_suggestions`` draws the list best first, one row per valid
 suggestion::
 
-    step            1      2      3      4
-    #1  runs 3   [frame][frame][frame][frame]     <- the accepted row is framed in green
-    p 0.42 [bar]    G      R      D      F        <- letters; steps not run are faded
+    step                  1      2      3      4
+    #1      9 to drop  [frame][frame][frame][frame]  <- the accepted row is framed in green
+    2 steps  P 0.93       G      R      D      F     <- letters; faded past n*, paler past the drop
+    p 0.42 whole row    [0.97] [0.93] [0.61]         <- the confidence strip: P(first m right) per step
 
-* the left panel: the rank, the probability as text (``prob_label``, "p") and
-  as a bar whose fill colour (``probability_rgb``, blue -> violet -> red) is
-  visible from p = 0, the number of steps accepting runs, all of them in
-  short (``plan_text``: "G Fx9 Rx11 D"; rows that look alike in the columns
-  shown often differ only in a run's length), "accepted";
+* the left panel: the rank; the headline, the accept length n* and the
+  probability that those n* actions are all the intended ones (text and a
+  bar whose fill colour, ``probability_rgb``: blue -> violet -> red, is
+  visible from p = 0); the row's whole plan in short (``plan_text``: "G Fx9
+  Rx11 D"; rows that look alike in the columns shown often differ only in a
+  run's length); in small type the whole row's probability (``prob_label``,
+  "p": all its actions up to the drop) and how many steps it runs to its
+  drop; "accepted";
 * the frames: each the current RGB frame, nearest-neighbour upscaled to at
   least ``FRAME_PX`` pixels, with the predicted FG segment over it and the
   action's icon at the predicted waypoint (arrows for F B L R in the
   ``IMAGE_DIRECTION`` convention, marks for G D P N); the step numbers run
   along the top and the action letters under the frames;
-* a legend of the icons, the segment, the colour scale and the marks.
+* the confidence strip under the letters: one cell per step m that the row
+  runs, filled to the height of P(its first m actions are right)
+  (``Suggestions.step_probs``: nonincreasing along the row), its number
+  written in it, a line across at the confidence theta and a bar after
+  step n*;
+* a legend of the icons, the segment, the strip, the colour scale and the marks.
 
-Which steps: accepting a row runs its actions up to and including its first
-D (the assistant's rule; the caller may pass its own counts, e.g. for a
-3-DoF robot or an operator's planned stop).  Drawing all ``L`` steps at
-128 px is 2560 px wide for L = 20 and shows mostly what will not run, so the
-image shows the longest run of the rows plus ``EXTRA_STEPS`` (what the model
-expects next, faded), at most ``MAX_STEPS`` columns (a row that runs longer
-says how many steps are not shown); ``steps`` fixes the count instead (the
-mission video does, so that its frames keep one size).
+Which steps.  n* (``accept_length``) is the largest m whose P(first m right)
+>= theta (``CONFIDENCE``, 0.9, the assistant's default): a plain accept runs
+n* steps and stops; frames past n* are faded.  Accepting a row "to its drop"
+runs its actions up to and including its first D (the assistant's rule; the
+caller may pass its own counts, ``executable``, e.g. for a 3-DoF robot);
+frames past that are paler still.  Drawing all ``L`` steps at 128 px is 2560
+px wide for L = 20 and shows mostly what will not run, so the image shows the
+longest run of the rows plus ``EXTRA_STEPS`` (what the model expects next),
+at most ``MAX_STEPS`` columns (a row that runs longer says how many steps are
+not shown); ``steps`` fixes the count instead (the mission video does, so
+that its frames keep one size).  ``Suggestions`` without ``step_probs``
+(built by hand) have no strip and no n*: the headline is the whole row's p
+and frames fade past the drop.
 
-The probability shown is ``suggestions.probs`` unless ``probs`` gives another
-one of the same shape (a calibrated probability): the layout does not depend on
-which.  ``row_views`` and ``draw_strip`` are the parts the console reuses, so
-the page and the images show the same rows.  All drawing is OpenCV on RGB
-uint8 arrays; files are written atomically.
+The whole probability shown is ``suggestions.probs`` unless ``probs`` gives
+another one of the same shape (a calibrated probability): the layout does not
+depend on which.  ``row_views`` and ``draw_strip`` are the parts the console
+reuses (it draws the strip's cells from the rows' data), so the page and the
+images show the same rows.  All drawing is OpenCV on RGB uint8 arrays; files
+are written atomically.
 """
 
 from __future__ import annotations
@@ -55,7 +70,9 @@ OUTLINE_RGB = (255, 230, 0)   # its outline at the threshold
 ICON_RGB = (255, 255, 255)    # action icons (drawn on a black halo)
 LABEL_BG_RGB = (240, 240, 240)
 TEXT_RGB = (20, 20, 20)
-FADED_TEXT_RGB = (160, 160, 160)
+FADED_TEXT_RGB = (160, 160, 160)   # letters past n* (run only to the drop)
+PALE_TEXT_RGB = (205, 205, 205)    # letters past the drop (never run)
+NOTE_RGB = (90, 90, 90)            # the panel's small type
 ACCEPTED_RGB = (0, 150, 60)   # the frame around the accepted row
 BAR_TRACK_RGB = (222, 222, 222)
 # The probability scale: blue at 0, violet, orange, red at 1 (saturated all along: no value is grey,
@@ -67,9 +84,12 @@ GAP = 4             # pixels between frames and between rows
 LABEL_WIDTH = 190   # the rank / probability panel
 HEADER_HEIGHT = 30  # the step numbers
 LETTER_HEIGHT = 34  # the action letters under the frames
+STRIP_HEIGHT = 30   # the confidence strip under the letters
 EXTRA_STEPS = 2     # steps shown after the longest run (faded)
 MAX_STEPS = 12      # columns at most (12 * 132 px + the panel fits a 1920 px screen)
-FADE = 0.6          # how far a step that is not run is blended toward white
+FADE = 0.6          # how far a step past n* (run only to the drop) is blended toward white
+FADE_PAST_DROP = 0.82   # how far a step past the drop (never run) is
+CONFIDENCE = 0.9    # theta of n* when the caller gives none (the assistant's default, assist.calibration.CONFIDENCE)
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -100,16 +120,46 @@ def runs_to_drop(actions) -> int:
   return n
 
 
+def accept_length(step_probs, theta: float = CONFIDENCE) -> np.ndarray:
+  """n*(theta) of each row: the largest m whose P(first m right) >= ``theta`` (0: none).
+
+  Args:
+    step_probs: [..., k, L] P(first m actions right), m = 1..L, nonincreasing
+      along a row (0 past its end).
+    theta: the confidence.
+
+  Returns:
+    int64 [..., k].
+  """
+  step_probs = np.asarray(step_probs, np.float64)
+  ok = (step_probs >= theta) & (step_probs > 0)
+  return np.where(ok, np.arange(1, step_probs.shape[-1] + 1), 0).max(-1).astype(np.int64)
+
+
 @dataclasses.dataclass(frozen=True)
 class RowView:
   """What one row of the list shows (the images draw it; the console sends it as data)."""
   rank: str            # "#1" ... or "GT"
   row: int             # row of the suggestions (-1 for the ground truth)
-  prob: float | None   # the probability shown (None for the ground truth)
+  prob: float | None   # the whole row's probability shown (None for the ground truth)
   actions: np.ndarray  # [n] int the actions of the shown columns (n <= the column count)
-  runs: int            # how many actions accepting the row runs (may exceed n)
+  runs: int            # how many actions accepting the row to its drop runs (may exceed n)
   accepted: bool
   plan: str = ""       # what accepting runs, as runs of one letter (``plan_text``): all of it, shown or not
+  step_probs: np.ndarray | None = None   # [L] float64 P(first m right), 0 past ``runs`` (None: not known)
+  accept: int | None = None              # n*: the steps a plain accept runs (None without step_probs)
+
+  @property
+  def plain_steps(self) -> int:
+    """How many steps are drawn unfaded: n*, or ``runs`` for a row without step probabilities."""
+    return self.runs if self.accept is None else self.accept
+
+  @property
+  def accept_prob(self) -> float | None:
+    """P(first n* right), the headline (None without step_probs or when n* is 0)."""
+    if self.step_probs is None or not self.accept:
+      return None
+    return float(self.step_probs[self.accept - 1])
 
   def letters(self) -> str:
     """The actions accepting the row runs, e.g. ``"GRRD"`` (as far as shown)."""
@@ -154,23 +204,28 @@ def plan_text(actions, times: str = "x") -> str:
 
 
 def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | None = None,
-              accepted: int | None = None, steps: int | None = None) -> tuple[list[RowView], int]:
+              accepted: int | None = None, steps: int | None = None, accept_steps: Sequence[int] | None = None,
+              confidence: float = CONFIDENCE) -> tuple[list[RowView], int]:
   """The valid rows of one robot's suggestions as ``RowView`` s, best first, and the column count.
 
   Args:
-    suggestions: one robot's ``Suggestions`` (``actions`` [k, L]).
-    probs: [k] the probability to show, or None for ``suggestions.probs``.
-    executable: [k] how many actions accepting each row runs, or None for
-      ``runs_to_drop`` of each row.
+    suggestions: one robot's ``Suggestions`` (``actions`` [k, L]; ``step_probs``
+      [k, L] or None).
+    probs: [k] the whole probability to show, or None for ``suggestions.probs``.
+    executable: [k] how many actions accepting each row to its drop runs, or
+      None for ``runs_to_drop`` of each row.
     accepted: the accepted row (framed), or None.
     steps: the number of columns, or None for the longest run plus
       ``EXTRA_STEPS``, at most ``MAX_STEPS`` and ``L``.
+    accept_steps: [k] each row's n* (``ShownSuggestions.accept_steps``), or
+      None for ``accept_length(step_probs, confidence)``; at most the row's run.
+    confidence: theta of n* when ``accept_steps`` is None.
 
   Returns:
     ``(views, columns)``.
 
   Raises:
-    ValueError: ``probs`` or ``executable`` not one per row, ``steps`` < 1.
+    ValueError: ``probs``, ``executable`` or ``accept_steps`` not one per row, ``steps`` < 1.
   """
   actions = np.asarray(suggestions.actions)
   if actions.ndim != 2:
@@ -182,6 +237,15 @@ def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | 
   runs = [runs_to_drop(a) for a in actions] if executable is None else [int(n) for n in executable]
   if len(runs) != k:
     raise ValueError(f"executable must be one count per row ({k}), got {len(runs)}")
+  step_probs, n_star = None, [None] * k
+  if suggestions.step_probs is not None:
+    step_probs = np.asarray(suggestions.step_probs, np.float64)
+    step_probs = np.where(np.arange(length) < np.asarray(runs)[:, None], step_probs, 0.0)   # what runs, only
+    n_star = (accept_length(step_probs, confidence) if accept_steps is None
+              else np.asarray(accept_steps, np.int64))
+    if n_star.shape != (k,):
+      raise ValueError(f"accept_steps must be one count per row ({k}), got {n_star.shape}")
+    n_star = [min(int(n), r) for n, r in zip(n_star, runs)]
   valid = np.flatnonzero(np.asarray(suggestions.valid))
   if steps is None:
     steps = min(length, MAX_STEPS, max([runs[i] for i in valid], default=0) + EXTRA_STEPS)
@@ -193,7 +257,8 @@ def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | 
     if (shown < 0).any():
       shown = shown[:np.argmax(shown < 0)]
     views.append(RowView(f"#{position + 1}", int(i), float(probs[i]), shown, runs[i], accepted == i,
-                         plan_text(actions[i, :runs[i]])))
+                         plan_text(actions[i, :runs[i]]), None if step_probs is None else step_probs[i],
+                         n_star[i]))
   return views, int(steps)
 
 
@@ -261,26 +326,35 @@ def draw_frame(frame_rgb: np.ndarray, fg: np.ndarray, action: int, waypoint, sca
   return out
 
 
-def _fade(image: np.ndarray) -> np.ndarray:
-  return (image.astype(np.float32) * (1 - FADE) + 255 * FADE).astype(np.uint8)
+def _fade(image: np.ndarray, amount: float = FADE) -> np.ndarray:
+  """``image`` blended ``amount`` of the way toward white."""
+  return (image.astype(np.float32) * (1 - amount) + 255 * amount).astype(np.uint8)
+
+
+def _fade_of(step: int, plain: int, runs: int) -> float:
+  """How far the frame of ``step`` (0-based) is faded: 0 up to n* (``plain``), ``FADE`` to the drop, then more."""
+  return 0.0 if step < plain else FADE if step < runs else FADE_PAST_DROP
 
 
 def draw_strip(frame_rgb, images, actions, waypoints, runs: int, scale: int, columns: int | None = None,
-               threshold: float = FG_THRESHOLD) -> np.ndarray:
-  """A row's predicted frames left to right, each followed by ``GAP`` white pixels; steps past ``runs`` faded.
+               threshold: float = FG_THRESHOLD, accept: int | None = None) -> np.ndarray:
+  """A row's predicted frames left to right, each followed by ``GAP`` white pixels; steps past n* faded.
 
   Every column is ``W * scale + GAP`` wide, so text laid out in equal columns
-  over the strip (the step numbers, the letters) lines up with the frames.
+  over the strip (the step numbers, the letters, the confidence strip) lines
+  up with the frames.
 
   Args:
     frame_rgb: [H, W, 3] uint8 the current frame.
     images: [>= n, H, W] predicted P(FG).
     actions: [n] action indices of the shown steps.
     waypoints: [>= n, 2] (row, col) predicted waypoints.
-    runs: how many steps accepting the row runs (the rest are faded).
+    runs: how many steps accepting the row to its drop runs (the rest are faded more).
     scale: integer upscaling of each frame.
     columns: the strip's width in columns (white past ``n``), or None for ``n``.
     threshold: FG segment threshold of the outlines.
+    accept: n*, the steps a plain accept runs (the frames after it are
+      faded), or None for ``runs``.
 
   Returns:
     [H * scale, columns * (W * scale + GAP), 3] uint8 RGB.
@@ -288,10 +362,62 @@ def draw_strip(frame_rgb, images, actions, waypoints, runs: int, scale: int, col
   height, width = frame_rgb.shape[:2]
   cell = width * scale + GAP
   columns = len(actions) if columns is None else columns
+  plain = runs if accept is None else accept
   out = np.full((height * scale, max(1, columns) * cell, 3), 255, np.uint8)
   for j, action in enumerate(list(actions)[:columns]):
     panel = draw_frame(frame_rgb, np.asarray(images[j], np.float32), int(action), waypoints[j], scale, threshold)
-    out[:, j * cell:j * cell + width * scale] = panel if j < runs else _fade(panel)
+    amount = _fade_of(j, plain, runs)
+    out[:, j * cell:j * cell + width * scale] = _fade(panel, amount) if amount else panel
+  return out
+
+
+def draw_confidence(step_probs, accept: int, runs: int, cell_width: int, columns: int,
+                    confidence: float | None = CONFIDENCE) -> np.ndarray:
+  """The confidence strip: per step m that the row runs, a cell filled to the height of P(first m right).
+
+  The cells line up with ``draw_strip``'s frames (``cell_width`` + ``GAP`` per
+  column).  Each is filled from the bottom in ``probability_rgb`` of its P,
+  lighter past n*, with the number written in it; a dashed line crosses the
+  cells at ``confidence`` (the cut that made n*) and a dark bar stands in the
+  gap after step n*.  Steps past ``runs`` are left white.
+
+  Args:
+    step_probs: [>= runs] P(first m right), m = 1..
+    accept: n*.
+    runs: how many steps accepting the row to its drop runs.
+    cell_width: a frame's width in pixels (``W * scale``).
+    columns: the strip's width in columns.
+    confidence: theta (the dashed line), or None for none.
+
+  Returns:
+    [STRIP_HEIGHT, columns * (cell_width + GAP), 3] uint8 RGB.
+  """
+  cell = cell_width + GAP
+  out = np.full((STRIP_HEIGHT, max(1, columns) * cell, 3), 255, np.uint8)
+  top, bottom = 2, STRIP_HEIGHT - 3
+  span = bottom - top
+  for j in range(min(columns, runs)):
+    p = float(np.clip(step_probs[j], 0.0, 1.0))
+    x0, x1 = j * cell, j * cell + cell_width - 1
+    cv2.rectangle(out, (x0, top), (x1, bottom), BAR_TRACK_RGB, -1)
+    fill = int(round(span * p))
+    if fill > 0:
+      colour = probability_rgb(p)
+      if j >= accept:
+        colour = tuple(int(c * (1 - FADE) + 255 * FADE) for c in colour)
+      cv2.rectangle(out, (x0, bottom - fill), (x1, bottom), colour, -1)
+    if confidence is not None:
+      y = bottom - int(round(span * float(confidence)))
+      for x in range(x0, x1, 8):
+        cv2.line(out, (x, y), (min(x + 4, x1), y), (40, 40, 40), 1)
+    cv2.rectangle(out, (x0, top), (x1, bottom), (110, 110, 110), 1)
+    text, size = f"{p:.2f}", 0.5 if cell_width >= 64 else 0.35
+    (tw, th), _ = cv2.getTextSize(text, FONT, size, 1)
+    if tw + 8 <= cell_width:   # the number on a white label, readable on any fill
+      cv2.rectangle(out, (x0 + 2, top + 2), (x0 + tw + 7, bottom - 2), (255, 255, 255), -1)
+      _put(out, text, x0 + 5, top + (span + th) // 2, size, TEXT_RGB if j < accept else NOTE_RGB)
+  if 0 < accept < columns:   # where a plain accept stops
+    out[:, accept * cell - GAP:accept * cell] = TEXT_RGB
   return out
 
 
@@ -302,18 +428,18 @@ def _put(image, text: str, x: int, y: int, size: float, colour=TEXT_RGB, thick: 
   cv2.putText(image, text, (int(x), int(y)), FONT, size, colour, thick, cv2.LINE_AA)
 
 
-def _fit(image, text: str, x: int, y: int, size: float, width: int, colour=TEXT_RGB) -> None:
+def _fit(image, text: str, x: int, y: int, size: float, width: int, colour=TEXT_RGB, thick: int = 1) -> None:
   """``_put``, the font shrunk (to half at most) so it fits ``width`` pixels; then whole words dropped from the
   end, with ".." (a cut inside "Rx11" would read as another count)."""
   def fits(t, scale):
-    return cv2.getTextSize(t, FONT, size * scale, 1)[0][0] <= width
+    return cv2.getTextSize(t, FONT, size * scale, thick)[0][0] <= width
   for scale in (1.0, 0.9, 0.8, 0.7, 0.6, 0.5):
     if fits(text, scale):
-      return _put(image, text, x, y, size * scale, colour)
+      return _put(image, text, x, y, size * scale, colour, thick)
   words = text.split(" ")
   while len(words) > 1 and not fits(" ".join(words) + " ..", 0.5):
     words.pop()
-  _put(image, " ".join(words) + " ..", x, y, size * 0.5, colour)
+  _put(image, " ".join(words) + " ..", x, y, size * 0.5, colour, thick)
 
 
 def draw_bar(image, prob: float, x: int, y: int, width: int, height: int) -> None:
@@ -324,28 +450,43 @@ def draw_bar(image, prob: float, x: int, y: int, width: int, height: int) -> Non
   cv2.rectangle(image, (x, y), (x + width, y + height), (110, 110, 110), 1)
 
 
-def _label_panel(view: RowView, height: int, prob_label: str, columns: int, note: str | None) -> np.ndarray:
+def _label_panel(view: RowView, height: int, prob_label: str, columns: int, note: str | None,
+                 accepted_steps: int | None = None, confidence: float | None = CONFIDENCE) -> np.ndarray:
   panel = np.full((height, LABEL_WIDTH, 3), LABEL_BG_RGB, np.uint8)
   _put(panel, view.rank, 10, 34, 1.1, thick=2)
-  if view.prob is not None:
-    _put(panel, f"runs {view.runs}", 80, 32, 0.6, (90, 90, 90))
+  last = 172 if height >= 180 else 148 if height >= 156 else height - 8
+  if view.prob is not None and view.step_probs is None:   # no step probabilities: the whole p is the headline
+    _put(panel, f"runs {view.runs}", 80, 32, 0.6, NOTE_RGB)
     _put(panel, f"{prob_label} {view.prob:.2f}", 10, 70, 0.85, thick=2)
     draw_bar(panel, view.prob, 10, 82, LABEL_WIDTH - 24, 16)
+  elif view.prob is not None:
+    _put(panel, f"{view.runs} to drop" if view.plan.endswith("D") else f"{view.runs} in all", 70, 32, 0.55, NOTE_RGB)
+    n = view.accept
+    word = "step" if n == 1 else "steps"
+    if n:
+      _fit(panel, f"{n} {word}  P {view.accept_prob:.2f}", 10, 70, 0.7, LABEL_WIDTH - 16, TEXT_RGB, thick=2)
+    else:
+      below = "" if confidence is None else f"  P < {confidence:g}"   # no step reaches theta
+      _fit(panel, "0 steps" + below, 10, 70, 0.7, LABEL_WIDTH - 16, FADED_TEXT_RGB, thick=2)
+    draw_bar(panel, view.accept_prob or 0.0, 10, 82, LABEL_WIDTH - 24, 16)
+    _fit(panel, f"{prob_label} {view.prob:.2f} whole row", 10, 146 if height >= 180 else 140, 0.45,
+         LABEL_WIDTH - 16, NOTE_RGB)
   if note:
-    _put(panel, note, 10, 70, 0.6, (90, 90, 90))
+    _put(panel, note, 10, 70, 0.6, NOTE_RGB)
   if view.plan:   # the whole plan in short: rows that differ past the shown columns differ here
     _fit(panel, view.plan, 10, 120, 0.55, LABEL_WIDTH - 16, (60, 60, 60))
   if view.accepted:   # framed in green too; it takes the place of the note below
-    _put(panel, "accepted", 10, 148 if height >= 156 else height - 8, 0.75, ACCEPTED_RGB, 2)
+    text = "accepted" if accepted_steps is None else f"accepted, runs {accepted_steps}"
+    _fit(panel, text, 10, last, 0.65, LABEL_WIDTH - 16, ACCEPTED_RGB, thick=2)
   elif view.runs > columns:
-    _put(panel, f"+{view.runs - columns} steps not shown", 10, 146 if height >= 156 else height - 8, 0.5,
-         (90, 90, 90))
+    _put(panel, f"+{view.runs - columns} steps not shown", 10, last, 0.5, NOTE_RGB)
   return panel
 
 
 def draw_row(frame_rgb, view: RowView, images, waypoints, scale: int, columns: int, prob_label: str = "p",
-             note: str | None = None, threshold: float = FG_THRESHOLD) -> np.ndarray:
-  """One row: the rank / probability panel, the frames and the action letters under them.
+             note: str | None = None, threshold: float = FG_THRESHOLD, confidence: float | None = CONFIDENCE,
+             accepted_steps: int | None = None) -> np.ndarray:
+  """One row: the panel, the frames, the action letters under them and (with step probabilities) the strip.
 
   Args:
     frame_rgb: [H, W, 3] uint8 the current frame.
@@ -354,22 +495,30 @@ def draw_row(frame_rgb, view: RowView, images, waypoints, scale: int, columns: i
     waypoints: [L, 2] its waypoints.
     scale: integer upscaling of each frame.
     columns: the list's column count.
-    prob_label: the name written before the probability.
+    prob_label: the name written before the whole probability.
     note: a line written in the panel instead of the probability (the ground truth's).
     threshold: FG segment threshold of the outlines.
+    confidence: theta of n* (the strip's line), or None for no line.
+    accepted_steps: the steps the accepted row was run for (written beside "accepted"), or None.
 
   Returns:
-    [H * scale + LETTER_HEIGHT, LABEL_WIDTH + columns * (W * scale + GAP), 3] uint8 RGB.
+    [H * scale + LETTER_HEIGHT (+ STRIP_HEIGHT with ``view.step_probs``),
+    LABEL_WIDTH + columns * (W * scale + GAP), 3] uint8 RGB.
   """
   height, width = frame_rgb.shape[:2]
   cell = width * scale + GAP
-  strip = draw_strip(frame_rgb, images, view.actions, waypoints, view.runs, scale, columns, threshold)
+  plain = view.plain_steps
+  strip = draw_strip(frame_rgb, images, view.actions, waypoints, view.runs, scale, columns, threshold, plain)
   letters = np.full((LETTER_HEIGHT, strip.shape[1], 3), 255, np.uint8)
   for j, action in enumerate(view.actions):
-    _put(letters, ACTIONS[action], j * cell + (cell - GAP) // 2, 27, 0.9,
-         TEXT_RGB if j < view.runs else FADED_TEXT_RGB, 2, centre=True)
-  body = np.concatenate([strip, letters], axis=0)
-  row = np.concatenate([_label_panel(view, body.shape[0], prob_label, columns, note), body], axis=1)
+    colour = TEXT_RGB if j < plain else FADED_TEXT_RGB if j < view.runs else PALE_TEXT_RGB
+    _put(letters, ACTIONS[action], j * cell + (cell - GAP) // 2, 27, 0.9, colour, 2, centre=True)
+  parts = [strip, letters]
+  if view.step_probs is not None:
+    parts.append(draw_confidence(view.step_probs, plain, view.runs, width * scale, columns, confidence))
+  body = np.concatenate(parts, axis=0)
+  panel = _label_panel(view, body.shape[0], prob_label, columns, note, accepted_steps, confidence)
+  row = np.concatenate([panel, body], axis=1)
   if view.accepted:
     cv2.rectangle(row, (0, 0), (row.shape[1] - 1, row.shape[0] - 1), ACCEPTED_RGB, 5)
   return row
@@ -384,8 +533,8 @@ def step_header(columns: int, cell: int, width: int) -> np.ndarray:
   return header
 
 
-def _legend_entries(prob_label: str):
-  """(swatch width, draw(swatch), text) of each legend entry."""
+def _legend_entries(prob_label: str, confidence: float | None = CONFIDENCE, steps: bool = True):
+  """(swatch width, draw(swatch), text) of each legend entry (``steps``: those of n* and the strip)."""
   def icon(action):
     def draw(swatch):
       swatch[:] = (95, 95, 95)
@@ -406,26 +555,53 @@ def _legend_entries(prob_label: str):
     _put(swatch, "0", 0, 7 + 33, 0.4)
     _put(swatch, "1", swatch.shape[1] - 9, 7 + 33, 0.4)
 
-  def faded(swatch):
-    swatch[:] = 95
-    draw_action_icon(swatch, ACTION_INDEX["F"], (20, 20), 30)
-    swatch[:] = _fade(swatch)
+  def faded(amount):
+    def draw(swatch):
+      swatch[:] = 95
+      draw_action_icon(swatch, ACTION_INDEX["F"], (20, 20), 30)
+      swatch[:] = _fade(swatch, amount)
+    return draw
+
+  def sample(text, size, colour, thick):
+    def draw(swatch):
+      swatch[:] = LABEL_BG_RGB
+      _put(swatch, text, 4, 25, size, colour, thick)
+    return draw
+
+  def strip(swatch):
+    cells = draw_confidence([0.97, 0.93, 0.6], 2, 3, swatch.shape[1] // 3 - GAP, 3, confidence)
+    swatch[:] = 255
+    swatch[5:5 + STRIP_HEIGHT] = cells[:, :swatch.shape[1]]
 
   def accepted(swatch):
     swatch[:] = 255
     cv2.rectangle(swatch, (2, 2), (swatch.shape[1] - 3, swatch.shape[0] - 3), ACCEPTED_RGB, 4)
 
   entries = [(40, icon(ACTION_INDEX[a]), f"{a} {ACTION_NAMES[a]}") for a in ACTIONS]
-  entries += [(40, segment, f"predicted object: fill P(FG), outline P(FG) > {FG_THRESHOLD:g}"),
-              (100, scale, f"{prob_label}: probability of the row"),
-              (40, faded, "faded: not run by accepting"),
-              (40, accepted, "the accepted row")]
-  return entries
+  entries += [(40, segment, f"predicted object: fill P(FG), outline P(FG) > {FG_THRESHOLD:g}")]
+  if not steps:
+    return entries + [(100, scale, f"{prob_label}: probability of the row"),
+                      (40, faded(FADE_PAST_DROP), "faded: not run by accepting"),
+                      (40, accepted, "the accepted row")]
+  theta = "" if confidence is None else f" >= {confidence:g}"
+  return entries + [
+      (150, strip, "strip: P(the first m steps are right), per step m"
+       + (f"; line at {confidence:g}" if theta else "")),
+      (100, scale, "colour of P and p"),
+      (118, sample("2 steps  P 0.93", 0.45, TEXT_RGB, 2), f"n*, the most steps with P{theta}, and their P"),
+      (118, sample(f"{prob_label} 0.42 whole row", 0.42, NOTE_RGB, 1), "the whole row, to its drop"),
+      (40, faded(FADE), "faded: after n* (run only to the drop)"),
+      (40, faded(FADE_PAST_DROP), "paler: after the drop (not run)"),
+      (40, accepted, "the accepted row")]
 
 
-def draw_legend(width: int, prob_label: str = "p") -> np.ndarray:
-  """The legend of the icons, the segment, the probability colours and the marks, wrapped to ``width``."""
-  entries = _legend_entries(prob_label)
+def draw_legend(width: int, prob_label: str = "p", confidence: float | None = CONFIDENCE,
+                steps: bool = True) -> np.ndarray:
+  """The legend of the icons, the segment, the strip, the probability colours and the marks, wrapped to ``width``.
+
+  ``steps`` False: the legend of a list without step probabilities (no strip, no n*).
+  """
+  entries = _legend_entries(prob_label, confidence, steps)
   line_h, pad = 50, 10
   placed, x, y = [], pad, pad
   for swatch_w, draw, text in entries:
@@ -456,33 +632,41 @@ def _ground_truth_waypoints(images, threshold, start):
 def render_suggestions(frame_rgb, suggestions: Suggestions, *, probs=None, prob_label: str = "p",
                        accepted: int | None = None, executable: Sequence[int] | None = None,
                        steps: int | None = None, frame_px: int = FRAME_PX, ground_truth=None,
-                       legend: bool = True, threshold: float = FG_THRESHOLD) -> np.ndarray:
+                       legend: bool = True, threshold: float = FG_THRESHOLD,
+                       accept_steps: Sequence[int] | None = None, confidence: float = CONFIDENCE,
+                       accepted_steps: int | None = None) -> np.ndarray:
   """The suggestion list as an image (see the module docstring for the layout).
 
   Args:
     frame_rgb: [H, W, 3] uint8 current RGB frame.
-    suggestions: one robot's ``Suggestions`` (NumPy or JAX arrays).
-    probs: [k] the probability to show (e.g. a calibrated one), or None for
-      ``suggestions.probs``.
+    suggestions: one robot's ``Suggestions`` (NumPy or JAX arrays); its
+      ``step_probs`` (the shown P(first m right)) make the strip and n*.
+    probs: [k] the whole probability to show (e.g. a calibrated one), or None
+      for ``suggestions.probs``.
     prob_label: its name in the rows and the legend.
     accepted: the row the operator accepted (framed), or None.
-    executable: [k] how many actions accepting each row runs, or None for up
-      to and including its first D.
+    executable: [k] how many actions accepting each row to its drop runs, or
+      None for up to and including its first D.
     steps: the number of columns, or None (the longest run plus ``EXTRA_STEPS``).
     frame_px: each frame is drawn at least this many pixels on its shorter side.
     ground_truth: optional ``(actions [n], images [n, H, W])`` of what really
       happened (actions as indices or letters), drawn as a first row "GT".
     legend: whether to draw the legend under the rows.
     threshold: FG segment threshold of the outlines.
+    accept_steps: [k] each row's n* (``ShownSuggestions.accept_steps``), or
+      None for ``accept_length(suggestions.step_probs, confidence)``.
+    confidence: theta: the strip's line, and n* when ``accept_steps`` is None.
+    accepted_steps: how many steps the accepted row runs (written beside
+      "accepted"), or None.
 
   Returns:
-    [HEADER_HEIGHT + rows * (H * s + LETTER_HEIGHT + GAP) + legend,
-    LABEL_WIDTH + columns * (W * s + GAP), 3] uint8 RGB, with s =
-    ``frame_scale(H, W, frame_px)``.
+    [HEADER_HEIGHT + rows * (H * s + LETTER_HEIGHT + STRIP_HEIGHT + GAP) - GAP
+    + legend, LABEL_WIDTH + columns * (W * s + GAP), 3] uint8 RGB, with s =
+    ``frame_scale(H, W, frame_px)`` (no STRIP_HEIGHT without ``step_probs``).
 
   Raises:
     ValueError: a frame that is not [H, W, 3], images of another size, or
-      ``probs`` / ``executable`` that are not one per row.
+      ``probs`` / ``executable`` / ``accept_steps`` that are not one per row.
   """
   frame_rgb = np.asarray(frame_rgb, np.uint8)
   if frame_rgb.ndim != 3 or frame_rgb.shape[-1] != 3:
@@ -492,7 +676,8 @@ def render_suggestions(frame_rgb, suggestions: Suggestions, *, probs=None, prob_
   height, width = frame_rgb.shape[:2]
   if images.shape[-2:] != (height, width):
     raise ValueError(f"images are {images.shape[-2:]} but the frame is {(height, width)}")
-  views, columns = row_views(suggestions, probs, executable, accepted, steps)
+  views, columns = row_views(suggestions, probs, executable, accepted, steps, accept_steps, confidence)
+  has_steps = suggestions.step_probs is not None
   scale = frame_scale(height, width, frame_px)
   cell = width * scale + GAP
   rows = []
@@ -506,10 +691,11 @@ def render_suggestions(frame_rgb, suggestions: Suggestions, *, probs=None, prob_
                          columns, prob_label, note="what happened", threshold=threshold))
   for view in views:
     rows.append(draw_row(frame_rgb, view, images[view.row], waypoints[view.row], scale, columns, prob_label,
-                         threshold=threshold))
+                         threshold=threshold, confidence=confidence,
+                         accepted_steps=accepted_steps if view.accepted else None))
   total_width = LABEL_WIDTH + columns * cell
   if not views:
-    empty = np.full((height * scale + LETTER_HEIGHT, total_width, 3), 255, np.uint8)
+    empty = np.full((height * scale + LETTER_HEIGHT + STRIP_HEIGHT * has_steps, total_width, 3), 255, np.uint8)
     empty[:, :LABEL_WIDTH] = LABEL_BG_RGB
     _put(empty, "none", 10, 40, 0.9, thick=2)
     _put(empty, "no suggestion above the threshold", LABEL_WIDTH + 10, 40, 0.7)
@@ -520,7 +706,7 @@ def render_suggestions(frame_rgb, suggestions: Suggestions, *, probs=None, prob_
       out.append(np.full((GAP, total_width, 3), 255, np.uint8))
     out.append(row)
   if legend:
-    out.append(draw_legend(total_width, prob_label))
+    out.append(draw_legend(total_width, prob_label, confidence, has_steps))
   return np.concatenate(out, axis=0)
 
 
@@ -531,23 +717,41 @@ def save_suggestions_png(path: str | os.PathLike, frame_rgb, suggestions: Sugges
   return image
 
 
-def suggestions_to_json(suggestions: Suggestions, include_images: bool = True) -> dict:
+def suggestions_to_json(suggestions: Suggestions, include_images: bool = True, *, step_probs_raw=None,
+                        accept_steps=None, confidence: float = CONFIDENCE) -> dict:
   """``Suggestions`` as a dict of (nested) lists, ready for ``json.dumps``.
 
   Args:
     suggestions: NumPy or JAX ``Suggestions`` (any batch shape).
     include_images: whether to include the ``images`` field (k * L * H * W floats).
+    step_probs_raw: [..., k, L] the decoder's step probabilities when
+      ``suggestions.step_probs`` are other ones (calibrated), or None: they
+      are the decoder's.
+    accept_steps: [..., k] each row's n*, or None for
+      ``accept_length(suggestions.step_probs, confidence)``.
+    confidence: theta of n* when ``accept_steps`` is None.
 
   Returns:
-    ``{"actions", "probs", "waypoints", "valid"[, "images"]}`` of Python
-    ints, floats and bools, in the shapes of the fields.
+    ``{"actions", "probs", "waypoints", "valid", "step_probs", "step_probs_raw",
+    "accept_steps"[, "images"]}`` of Python ints, floats and bools, in the
+    shapes of the fields; the three step fields are None for ``Suggestions``
+    without ``step_probs``.
   """
+  step_probs = suggestions.step_probs
+  if step_probs is not None:
+    step_probs = np.asarray(step_probs, np.float64)
+    accept_steps = accept_length(step_probs, confidence) if accept_steps is None else accept_steps
+    step_probs_raw = step_probs if step_probs_raw is None else step_probs_raw
   out = {
       "actions": np.asarray(suggestions.actions).astype(int).tolist(),
       "probs": np.asarray(suggestions.probs, np.float64).tolist(),
       "waypoints": np.asarray(suggestions.waypoints, np.float64).tolist(),
       "valid": np.asarray(suggestions.valid).astype(bool).tolist(),
+      "step_probs": None if step_probs is None else step_probs.tolist(),
+      "step_probs_raw": None if step_probs is None else np.asarray(step_probs_raw, np.float64).tolist(),
+      "accept_steps": None if step_probs is None else np.asarray(accept_steps).astype(int).tolist(),
   }
   if include_images:
     out["images"] = np.asarray(suggestions.images, np.float64).tolist()
   return out
+

@@ -58,11 +58,21 @@ function act(letter) {
   if (robot) send({type: "act", robot: robot.id, action: letter});
 }
 
-function accept(position) {
+// A plain accept (number key, click) runs the row's first n* steps (accept_steps: the most steps whose P(first m
+// right) reaches the confidence), then stops for a fresh list; toDrop (Shift, the row's button) runs all of it.
+function accept(position, toDrop) {
   const robot = selected();
   if (!robot || !robot.suggestions) return;
   const row = robot.suggestions.rows[position];
-  if (row) send({type: "accept", robot: robot.id, row: row.row, list: robot.suggestions.list});
+  if (!row) return;
+  if (!toDrop && row.accept_steps < 1) {
+    showError(`#${position + 1}: no step reaches P ${row.confidence}, so it has nothing to hand over; ` +
+              `Shift+${position + 1} or its button runs it to its drop`);
+    return;
+  }
+  const message = {type: "accept", robot: robot.id, row: row.row, list: robot.suggestions.list};
+  if (!toDrop) message.steps = row.accept_steps;
+  send(message);
 }
 
 function interrupt() {
@@ -90,8 +100,10 @@ function drawRobots() {
     let card = box.children[i];
     if (!card) {
       card = document.createElement("div");
+      // One mark of attention: the mode badge says "needs attention"; the robot that has waited longest
+      // also gets the pulsing red frame (class "attention").
       card.innerHTML = '<img alt=""><div><div class="name"></div><span class="mode"></span>' +
-                       '<div class="flag">NEEDS ATTENTION</div><div class="info"></div></div>';
+                       '<div class="info"></div></div>';
       card.addEventListener("click", () => select(i));
       box.appendChild(card);
     }
@@ -131,40 +143,70 @@ function drawDriver(robot) {
   if (robot.error) showError(robot.error);
 }
 
-// One suggestion row, as the suggestion images draw it (sats_jax/decode/render.py): the rank, the probability as
-// text and as a bar, and the predicted frames with the step numbers over them and the action letters under them.
+// One suggestion row, as the suggestion images draw it (sats_jax/decode/render.py): the rank, the headline (n* and
+// P(first n* right), as text and as a bar), the plan, the whole p in small type, and the predicted frames with the
+// step numbers over them, the action letters and the confidence strip (P(first m right) per step) under them.
 function suggestionItem(row, position) {
   const li = document.createElement("li");
-  li.className = "suggestion";
+  li.className = "suggestion" + (row.accept_steps < 1 ? " no-accept" : "");
   li.dataset.row = row.row;
   li.dataset.steps = row.steps;
-  li.innerHTML = '<div class="rank"><span class="key"></span><span class="prob"></span>' +
-                 '<div class="pbar"><div></div></div><span class="plan"></span><span class="runs"></span></div>' +
-                 '<div class="strip"><div class="cells steps"></div><img alt=""><div class="cells letters"></div></div>';
+  li.dataset.accept = row.accept_steps;
+  li.innerHTML = '<div class="rank"><span class="key"></span><span class="headline"></span>' +
+                 '<div class="pbar"><div></div></div><span class="plan"></span>' +
+                 '<span class="small"><span class="prob"></span> · <span class="runs"></span></span>' +
+                 '<button class="to-drop"></button></div>' +
+                 '<div class="strip"><div class="cells steps"></div><img alt=""><div class="cells letters"></div>' +
+                 '<div class="cells conf"></div></div>';
   li.querySelector(".key").textContent = `#${position + 1}`;
+  const headline = li.querySelector(".headline");
+  const word = row.accept_steps === 1 ? "step" : "steps";
+  headline.textContent = row.accept_prob === null
+      ? `${row.accept_steps} steps · P < ${row.confidence}`
+      : `${row.accept_steps} ${word} · P ${row.accept_prob.toFixed(2)}`;
+  headline.title = row.accept_steps < 1
+      ? `no step reaches P ${row.confidence}: only Shift+${position + 1} or its button runs this row`
+      : `${row.handover}: ${position + 1} or a click runs these ${row.accept_steps}, then stops`;
+  const fill = li.querySelector(".pbar div");
+  fill.style.width = `${Math.max(2, 100 * Math.min(1, Math.max(0, row.accept_prob || 0)))}%`;
+  fill.style.background = row.accept_colour;
   const prob = li.querySelector(".prob");
-  prob.textContent = `${row.prob_label} ${row.prob.toFixed(2)}`;
+  prob.textContent = `${row.prob_label} ${row.prob.toFixed(2)} whole row`;
   prob.title = row.calibrated
       ? `chance that these actions, up to the drop, are what you intend next (calibrated; the model's raw number: ${row.prob_raw.toFixed(3)})`
-      : "the model's raw probability (this model has no calibration)";
-  const fill = li.querySelector(".pbar div");
-  fill.style.width = `${Math.max(2, 100 * Math.min(1, Math.max(0, row.prob)))}%`;
-  fill.style.background = row.colour;
+      : "the model's raw probability of the whole row (this model has no calibration)";
   const plan = li.querySelector(".plan");
   plan.textContent = row.plan;
-  plan.title = "what accepting runs, as runs of one action (×n: n times)";
+  plan.title = "what accepting to the drop runs, as runs of one action (×n: n times)";
   const hidden = row.steps - row.columns.length;
-  li.querySelector(".runs").textContent = `runs ${row.steps}` + (hidden > 0 ? ` (+${hidden} not shown)` : "");
+  const drops = row.letters.endsWith("D");   // else the row runs all L steps, no drop among them
+  li.querySelector(".runs").textContent = `${row.steps} ${drops ? "to drop" : "in all"}` +
+      (hidden > 0 ? ` (+${hidden} not shown)` : "");
+  const toDrop = li.querySelector(".to-drop");
+  toDrop.textContent = `${drops ? "to drop" : "run all"} (⇧${position + 1})`;
+  toDrop.title = `run all ${row.steps} steps${drops ? ", to the drop" : ""} (Shift+${position + 1})`;
   const strip = li.querySelector(".strip");
   strip.style.setProperty("--columns", row.columns.length);
+  strip.style.setProperty("--theta", row.confidence);
   for (const cell of row.columns) {
     const step = document.createElement("span");
     step.textContent = cell.step;
     strip.querySelector(".steps").appendChild(step);
     const letter = document.createElement("span");
     letter.textContent = cell.letter;
-    if (!cell.runs) letter.className = "faded";
+    if (!cell.runs) letter.className = "pale";
+    else if (!cell.accept) letter.className = "faded";
     strip.querySelector(".letters").appendChild(letter);
+    const conf = document.createElement("span");
+    if (cell.p !== null) {
+      conf.innerHTML = "<i></i><b></b>";
+      conf.querySelector("i").style.height = `${100 * Math.min(1, Math.max(0, cell.p))}%`;
+      conf.querySelector("i").style.background = cell.colour;
+      conf.querySelector("b").textContent = cell.p.toFixed(2);
+      conf.title = `P ${cell.p.toFixed(2)} that the first ${cell.step} are right`;
+      conf.className = "p" + (cell.accept ? "" : " faded") + (cell.step === row.accept_steps ? " stop" : "");
+    }
+    strip.querySelector(".conf").appendChild(conf);
   }
   li.querySelector("img").src = row.strip;
   return li;
@@ -182,16 +224,26 @@ function drawSuggestions(robot) {
         `manual control: suggestions after ${robot.needed} steps of the task (${robot.observed}/${robot.needed})`;
     return;
   }
-  status.textContent = running ? "executing the framed suggestion; interrupt (Esc) to choose another" :
-      (s.rows.length ? "" : "no suggestion above the threshold");
+  status.textContent = running
+      ? `executing the framed suggestion for ${robot.progress.total} steps; interrupt (Esc) to choose another`
+      : (s.rows.length ? "" : "no suggestion above the threshold");
   s.rows.forEach((row, position) => {
     const li = suggestionItem(row, position);
+    const toDrop = li.querySelector(".to-drop");
     if (running) {
       li.classList.add(row.row === s.row ? "executing" : "disabled");
-      if (row.row === s.row) li.title = `running ${row.letters}: ${robot.progress.done}/${robot.progress.total}`;
+      toDrop.disabled = true;
+      if (row.row === s.row) li.title = `running ${robot.progress.total} steps: ${robot.progress.done}/${robot.progress.total}`;
     } else {
-      li.title = `accept: run ${row.letters} autonomously`;
-      li.addEventListener("click", () => accept(position));
+      li.title = row.accept_steps < 1
+          ? `no step reaches P ${row.confidence}: Shift+${position + 1}, Shift+click or its button runs ${row.letters}`
+          : `${row.handover}: click or ${position + 1} runs ${row.letters.slice(0, row.accept_steps)}, then stops; ` +
+            `Shift+click, Shift+${position + 1} or its button runs ${row.letters}`;
+      li.addEventListener("click", (event) => accept(position, event.shiftKey));
+      toDrop.addEventListener("click", (event) => {
+        event.stopPropagation();
+        accept(position, true);
+      });
     }
     list.appendChild(li);
   });
@@ -231,8 +283,10 @@ function draw(next) {
 document.addEventListener("keydown", (event) => {
   if (event.ctrlKey || event.metaKey || event.altKey || !state) return;
   const key = event.key.length === 1 ? event.key.toLowerCase() : event.key;
-  if (KEYS[key]) act(KEYS[key]);
-  else if (key >= "1" && key <= "5") accept(Number(key) - 1);
+  // Digits by their key position: Shift+1 types "!" (or another sign, by the layout), still key 1.
+  const digit = /^(?:Digit|Numpad)([1-5])$/.exec(event.code) || (/^[1-5]$/.test(key) ? [key, key] : null);
+  if (digit) accept(Number(digit[1]) - 1, event.shiftKey);
+  else if (KEYS[key]) act(KEYS[key]);
   else if (key === "Escape" || key === " ") interrupt();
   else if (key === "Tab") select(state.attention !== null ? state.attention : (state.selected + 1) % state.robots.length);
   else return;
