@@ -4,7 +4,7 @@
   python experiments/calibration.py --datasets gm,wb,pb,real           # evaluate the stored maps (held out)
   python experiments/calibration.py --quick                            # CPU, ~1 min: a copy of the gm bundle
 
-A dataset's fit and its held-out evaluation each run 120 tasks of simulated missions.
+A dataset's fit runs 240 tasks of simulated missions, its held-out evaluation 120.
 
 What a shown p means (``sats_jax.assist.calibration``): ``whole``, the
 chance that a suggestion's executable actions (up to its first D) are what
@@ -153,6 +153,18 @@ def markdown(record: dict) -> str:
         lines.append(f"| {name} | {key} | {event} | {f(entry['empirical'])} | {f(entry['mean_length'], 2)} | "
                      f"{f(entry['p95_length'], 0)} | {f(r['events'][event]['coverage_cap'])}"
                      + ("" if entry["reachable"] else " (level unreachable: the whole capped list)") + " |")
+  lines += ["", "What the generator allows on the same held-out looks (exact, `sats_jax.data.handover`): the smallest "
+            "mean list that holds the next move at each level, uncapped / with at most k rows, and the best coverage "
+            f"of any {record['k']}-row list, knowing the sequence type and the past, or only the scene and the past:",
+            "", "| dataset | information | level | smallest mean length | capped | best k-row coverage |",
+            "|---|---|---|---|---|---|"]
+  for name, r in record["results"].items():
+    ref = r.get("next_move_reference", {})
+    for information in ("type_past", "scene_past"):
+      for key, o in ref.get(information, {}).items():
+        capped = "unreachable" if o["smallest_mean_length_capped"] is None else f(o["smallest_mean_length_capped"], 2)
+        lines.append(f"| {name} | {information} | {key} | {f(o['smallest_mean_length'], 2)} | {capped} | "
+                     f"{f(o['capped_coverage'])} |")
   lines += ["", "`calibration_reliability.png`: per dataset and event, the share of rows that came true per bin of "
             "the raw (grey) and calibrated (blue) p; orange: rows per calibrated bin."]
   return "\n".join(lines)
@@ -175,7 +187,7 @@ def main(argv=None) -> int:
   parser.add_argument("--checkpoint", action="append", default=[], help="DIR, or NAME=DIR per dataset "
                                                                         "(default: the shipped bundles)")
   parser.add_argument("--fit", action="store_true", help="fit each model's map first (writes its calibration.json)")
-  parser.add_argument("--fit-episodes", type=int, default=120, help="tasks of the training-seed mission")
+  parser.add_argument("--fit-episodes", type=int, default=240, help="tasks of the training-seed mission")
   parser.add_argument("--fit-seed", type=int, default=CAL.TRAINING_SEED_BASE)
   parser.add_argument("--episodes", type=int, default=120, help="tasks of the held-out mission")
   parser.add_argument("--seed", type=int, default=1, help="the held-out mission's seed (< 10000)")

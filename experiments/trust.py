@@ -105,19 +105,25 @@ def sweep(checkpoints: dict, thetas, episodes: int, seeds, jobs: int = 1) -> dic
     ceiling = _ceilings(name, thetas)
     rows = []
     for theta in thetas:
+      upper, scene = ceiling[theta]["type_past"], ceiling[theta]["scene_past"]
       rows.append({"operator": "trusting", "theta": theta, **pooled(by[(name, theta)]),
-                   "ceiling_car": ceiling[theta]["car"], "ceiling_wrong_per_100": ceiling[theta]["wrong_per_100"]})
+                   "ceiling_car": upper["car"], "ceiling_wrong_per_100": upper["wrong_per_100"],
+                   "ceiling_car_scene": scene["car"], "ceiling_wrong_per_100_scene": scene["wrong_per_100"]})
       r = rows[-1]
       print(f"{name} theta {theta:.2f}: CAR {r['car']:.3f} (ceiling {r['ceiling_car']:.3f}), wrong/100 "
             f"{r['wrong_per_100']:.2f}, {r['tasks_per_h']:.0f} tasks/h", flush=True)
-    rows.append({"operator": "visual", "theta": None, **pooled(by[(name, None)]), "ceiling_car": None})
+    rows.append({"operator": "visual", "theta": None, **pooled(by[(name, None)]), "ceiling_car": None,
+                 "ceiling_car_scene": None})
     results[name] = rows
   return results
 
 
 def _ceilings(dataset: str, thetas) -> dict:
+  """Per theta, the hand-over ceiling with the type and the past known (``type_past``: the upper bound, the
+  targets' reference) and with only what perfect perception of the frames and the past give (``scene_past``)."""
   from sats_jax.data import handover  # pylint: disable=g-import-not-at-top
-  return {theta: handover.handover_ceiling(dataset, theta) for theta in thetas}
+  return {theta: {info: handover.handover_ceiling(dataset, theta, information=info)
+                  for info in ("type_past", "scene_past")} for theta in thetas}
 
 
 def verdict(rows: list[dict], dataset: str) -> dict:
@@ -143,18 +149,23 @@ def markdown(record: dict) -> str:
            "longest accept length n*(theta) (the most steps whose calibrated P(all right) >= theta, at least "
            "match_steps or the whole row) for n* steps, unchecked; `visual` checks its plan and ignores p. The "
            "ceiling is the CAR of an operator that hands over exactly the steps whose true probability under the "
-           "generator is >= theta (exact).", "",
+           "generator is >= theta (exact, `sats_jax.data.handover`): knowing the sequence type and the past (the "
+           "upper bound the targets use), and knowing only what perfect perception of the frames and the past give "
+           "(background, builder slot; `scene`).", "",
            f"Target at theta = {t['theta']}: at most {t['wrong_per_100']:g} wrong autonomous commands per 100 "
            f"commands and CAR >= {t['ceiling_share']} x the ceiling (wb, pb: also CAR >= {t['exact_runs_car']}).", ""]
   for name, rows in record["results"].items():
     v = record["verdicts"][name]
     lines += [f"## {name}" + ("" if not v.get("checked") else (" (target met)" if v["met"] else " (target not met)")),
-              "", "| operator | theta | CAR | ceiling CAR | wrong autonomous / 100 commands | tasks / h | accepted |",
-              "|---|---|---|---|---|---|---|"]
+              "", "| operator | theta | CAR | ceiling CAR (type + past / scene + past) | wrong autonomous / 100 commands "
+              "(ceiling) | tasks / h | accepted |", "|---|---|---|---|---|---|---|"]
     for row in rows:
       theta = "-" if row["theta"] is None else f"{row['theta']:.2f}"
-      lines.append(f"| {row['operator']} | {theta} | {f(row['car'])} ± {f(row['car_std'])} | {f(row['ceiling_car'])} | "
-                   f"{f(row['wrong_per_100'], 2)} | {f(row['tasks_per_h'], 0)} | {row['accepted']} |")
+      ceiling = "-" if row["ceiling_car"] is None else f"{f(row['ceiling_car'])} / {f(row['ceiling_car_scene'])}"
+      wrong = f(row["wrong_per_100"], 2) + ("" if row["ceiling_car"] is None else
+                                            f" ({f(row['ceiling_wrong_per_100'], 2)})")
+      lines.append(f"| {row['operator']} | {theta} | {f(row['car'])} ± {f(row['car_std'])} | {ceiling} | {wrong} | "
+                   f"{f(row['tasks_per_h'], 0)} | {row['accepted']} |")
     lines.append("")
   lines.append("`trust.png`: per dataset, CAR and its ceiling, and wrong commands per 100, against theta.")
   return "\n".join(lines)
@@ -167,7 +178,8 @@ def figure(record: dict):
     rows = [r for r in record["results"][name] if r["operator"] == "trusting"]
     x = [r["theta"] for r in rows]
     plots.curves(axes[0, i], x, {"CAR (trusting)": [r["car"] for r in rows],
-                                 "hand-over ceiling": [r["ceiling_car"] for r in rows]},
+                                 "ceiling (type + past)": [r["ceiling_car"] for r in rows],
+                                 "ceiling (scene + past)": [r["ceiling_car_scene"] for r in rows]},
                  "theta (confidence of the accept length)", f"{name}",
                  twin={"wrong autonomous / 100 commands": [r["wrong_per_100"] for r in rows]})
   return fig

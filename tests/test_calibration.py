@@ -7,6 +7,7 @@ the shared-rows predictor of ``test_assist.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -26,12 +27,12 @@ G, F, B, L, R, D = (ACTION_INDEX[a] for a in "GFBLRD")
 
 
 def synthetic_steps(rng, n: int, k: int = 5, length: int = 12):
-  """Rows of raw P(first m right) whose truth is P = raw ** 0.5 at m <= 3 and raw ** 1.5 after (nested events:
-  a row is right for its first T actions, P(T >= m) the true curve), all steps counted."""
+  """Rows of raw P(first m right) whose truth is P = raw ** (0.25 + m / 4): the same raw p means more at small m
+  (nested events: a row is right for its first T actions, P(T >= m) the true curve), all steps counted."""
   forks = rng.uniform(0.55, 1.0, (n, k, length))
   raw = np.cumprod(forks, -1)
   m = np.arange(1, length + 1)
-  true = np.minimum.accumulate(np.where(m <= 3, raw ** 0.5, raw ** 1.5), axis=-1)
+  true = np.minimum.accumulate(raw ** (0.25 + m / 4), axis=-1)
   right_for = (rng.uniform(size=(n, k, 1)) < true).sum(-1, keepdims=True)
   return raw, m <= right_for, np.ones(raw.shape, bool)
 
@@ -107,16 +108,21 @@ def test_the_steps_map_is_monotone_in_p_and_along_the_row():
   assert np.all(np.diff(shown, axis=-1) <= 0) and np.all(shown[:, :, 9:] == 0)
 
 
-def test_the_steps_map_calibrates_held_out_looks_per_bucket():
-  """The truth's curve differs between m <= 3 and later steps: one map of log p alone could not fit both."""
+def test_the_steps_map_calibrates_held_out_looks_per_bucket(monkeypatch):
+  """The truth's curve changes with m: one map of log p for every m does not fit it, one per m does."""
   rng = np.random.default_rng(7)
-  calibration = CAL.fit(synthetic_looks(rng, 2000), "gm")
-  report = CAL.steps_report(calibration, synthetic_looks(rng, 2000))
+  fit_looks, held = synthetic_looks(rng, 2000), synthetic_looks(rng, 2000)
+  calibration = CAL.fit(fit_looks, "gm")
+  report = CAL.steps_report(calibration, held)
   assert report["ece_raw"] > 0.05 and report["ece"] < 0.02 and report["brier"] < report["brier_raw"]
   assert set(report["buckets"]) == {"1-3", "4-8", "9-20"}
   for bucket in report["buckets"].values():
     assert bucket["ece"] < 0.03 and bucket["n"] > 0
   assert {"ece_raw", "ece", "brier_raw", "brier", "sharpness", "n"} <= set(report)
+  monkeypatch.setattr(CAL, "STEP_MAPS", 1)                 # one map for every m
+  one = CAL.fit_step_map(fit_looks.steps_raw, fit_looks.steps, fit_looks.steps_valid)
+  pooled = CAL.steps_report(dataclasses.replace(calibration, step_map=one), held)
+  assert max(b["ece"] for b in pooled["buckets"].values()) > 0.03    # where each of the per-m maps is below
 
 
 def test_accept_steps_by_hand():
@@ -222,7 +228,7 @@ def _fork_f_or_r(window, horizon=4):
 def _hand_calibration() -> CAL.Calibration:
   """.4 -> .2, .6 -> .9 for both events; 19 fitting looks whose truth had p .9 (coverage 0.9: t = .9)."""
   m = CAL.EventMap((1.0, 0.0), (math.log(0.4), math.log(0.6)), (0.2, 0.9))
-  steps = CAL.StepMap(((math.log(0.4), math.log(0.6)),) * 3, ((0.2, 0.9),) * 3)
+  steps = CAL.StepMap(((math.log(0.4), math.log(0.6)),) * CAL.STEP_MAPS, ((0.2, 0.9),) * CAL.STEP_MAPS)
   return CAL.Calibration("gm", {"whole": m, "prefix": m}, {e: np.full(19, 0.9) for e in CAL.EVENTS}, {}, steps)
 
 
@@ -307,3 +313,12 @@ def test_a_calibration_is_used_only_on_lists_of_its_length():
     AS.Assistant([FakeRobot()], RowsPredictor(_fork_f_or_r), k=3, calibration=calibration)
   probs, _, valid = CAL.shown_probabilities(calibration, np.full(5, 0.1), np.full(5, 0.2), np.ones(5, bool), 0.8)
   assert valid[0] and probs.shape == (5,)
+
+
+def test_a_look_knows_its_situation_only_when_its_plan_is_the_rest_of_its_task():
+  task = O.Task(name="a0/3", actions=np.array([G, F, F, D], np.int32), tau=np.ones(4, np.float32), background="a",
+                yaw=0.0)
+  assert E._situation(task, np.array([F, D])) == ("a0", (G, F))
+  assert E._situation(task, np.array([G, F, F, D])) == ("a0", ())
+  assert E._situation(task, np.array([B, F, D])) is None          # an undo pending: not the task's own past
+  assert E._situation(None, np.array([D])) is None

@@ -57,7 +57,8 @@ from sats_jax.decode.suggestions import PREFIX_STEPS
 EVENTS = ("whole", "prefix")   # one probability per row
 STEP_EVENT = "steps"            # one per row and step: P(first m right), m = 1..L
 ALL_EVENTS = EVENTS + (STEP_EVENT,)
-STEP_BUCKETS = ((1, 3), (4, 8), (9, 20))   # the steps map and its report, per bucket of m (the last also past 20)
+STEP_BUCKETS = ((1, 3), (4, 8), (9, 20))   # the steps event's report, per bucket of m (the last also past 20)
+STEP_MAPS = 13                  # the steps map: one isotonic map per m = 1..12, one for every m >= 13
 CONFIDENCE = 0.9                # default theta of a row's accept length n*
 COVERAGE_EVENT = "prefix"       # the event a conformal list (``--coverage``) holds: the next move
 CALIBRATION_FILE = "calibration.json"
@@ -111,6 +112,7 @@ class Looks:
   steps_raw: np.ndarray | None = None   # [N, k, L] float64 the decoder's step_probs (0 past the executable actions)
   steps: np.ndarray | None = None       # [N, k, L] bool the row's first m actions came true
   steps_valid: np.ndarray | None = None  # [N, k, L] bool m within the row's executable actions
+  situations: tuple | None = None      # per look (sequence type, the task's actions done), where known
 
   @property
   def num(self) -> int:
@@ -251,29 +253,37 @@ def fit_event_map(p, mass, came_true) -> EventMap:
 
 
 def step_bucket(m) -> np.ndarray:
-  """The index in ``STEP_BUCKETS`` of each step count m (>= 1; past the last bucket: the last)."""
+  """The index in ``STEP_BUCKETS`` (the report's buckets of m) of each step count m (>= 1; past the last: the last)."""
   m = np.asarray(m)
   return np.clip(np.searchsorted([hi for _, hi in STEP_BUCKETS], m, side="left"), 0, len(STEP_BUCKETS) - 1)
 
 
+def step_map_index(m) -> np.ndarray:
+  """Which of the ``STEP_MAPS`` maps reads step count m: its own up to ``STEP_MAPS - 1``, the last after."""
+  return np.clip(np.asarray(m), 1, STEP_MAPS) - 1
+
+
 @dataclasses.dataclass(frozen=True)
 class StepMap:
-  """P(first m right) raw -> calibrated: an isotonic map of log p per bucket of m (``STEP_BUCKETS``).
+  """P(first m right) raw -> calibrated: an isotonic map of log p for each m (``STEP_MAPS``; one for all larger m).
 
-  Nondecreasing in p for every m.  Applied to a row (``__call__`` on ``[..., L]``), it is then made
+  Each m has its own map because m sets how a raw product of forks reads: the network's per-step forks are
+  not independent, so the same raw p means another thing at m = 1 than at m = 8.  Pooling neighbouring m
+  (or all of a bucket) blurs the high-p end, which is where an accept length is decided: fewer rows then
+  reach theta for three steps or more.  Nondecreasing in p for every m.  Applied to a row (``__call__`` on ``[..., L]``), it is then made
   nonincreasing in m (a running minimum): "the first m + 1 are right" implies "the first m are", so a
   calibrated probability must not grow along the row, and the accept length n* is then a clean prefix.
   """
-  knots_x: tuple[tuple[float, ...], ...]   # per bucket, ascending log p
+  knots_x: tuple[tuple[float, ...], ...]   # per map, ascending log p
   knots_y: tuple[tuple[float, ...], ...]
 
   def pointwise(self, p, m) -> np.ndarray:
     """Calibrated p of raw ``p`` at step counts ``m`` (broadcast), without the running minimum."""
     logp = np.log(np.maximum(np.asarray(p, np.float64), FLOOR))
-    bucket = np.broadcast_to(step_bucket(m), logp.shape)
+    index = np.broadcast_to(step_map_index(m), logp.shape)
     out = np.zeros(logp.shape)
-    for b, (x, y) in enumerate(zip(self.knots_x, self.knots_y)):
-      here = bucket == b
+    for i, (x, y) in enumerate(zip(self.knots_x, self.knots_y)):
+      here = index == i
       out[here] = np.interp(logp[here], x, y)
     return np.clip(out, 0.0, 1.0)
 
@@ -285,33 +295,31 @@ class StepMap:
     return np.where(step_probs > 0, out, 0.0)
 
   def to_dict(self) -> dict:
-    return {"kind": "isotonic in log p per bucket of m, then a running minimum along the row",
-            "buckets": [list(b) for b in STEP_BUCKETS], "knots_x": [list(x) for x in self.knots_x],
+    return {"kind": "isotonic in log p per m, then a running minimum along the row",
+            "maps": STEP_MAPS, "knots_x": [list(x) for x in self.knots_x],
             "knots_y": [list(y) for y in self.knots_y]}
 
   @classmethod
   def from_dict(cls, d: dict) -> "StepMap":
     x = tuple(tuple(float(v) for v in k) for k in d["knots_x"])
     y = tuple(tuple(float(v) for v in k) for k in d["knots_y"])
-    if [tuple(b) for b in d.get("buckets", ())] != list(STEP_BUCKETS) or len(x) != len(STEP_BUCKETS) or \
-        len(y) != len(x) or any(not a or len(a) != len(b) or np.any(np.diff(a) < 0) or np.any(np.diff(b) < 0)
-                                for a, b in zip(x, y)):
-      raise CalibrationError(f"a steps map needs the buckets {list(STEP_BUCKETS)} and ascending knots per bucket")
+    if d.get("maps") != STEP_MAPS or len(x) != STEP_MAPS or len(y) != len(x) or any(
+        not a or len(a) != len(b) or np.any(np.diff(a) < 0) or np.any(np.diff(b) < 0) for a, b in zip(x, y)):
+      raise CalibrationError(f"a steps map needs {STEP_MAPS} maps of ascending knots")
     return cls(x, y)
 
 
 def fit_step_map(step_probs, came_true, counted) -> StepMap:
   """The ``StepMap`` of rows' raw step_probs ``[N, k, L]`` against what came true, over the ``counted`` steps.
 
-  A bucket without events maps p to itself.
+  A map without events maps p to itself.
   """
   from sklearn.isotonic import IsotonicRegression  # pylint: disable=g-import-not-at-top
   step_probs, came_true, counted = (np.asarray(v) for v in (step_probs, came_true, counted))
   m = np.broadcast_to(np.arange(1, step_probs.shape[-1] + 1), step_probs.shape)
-  bucket = step_bucket(m)
   xs, ys = [], []
-  for b in range(len(STEP_BUCKETS)):
-    here = counted & (bucket == b)
+  for i in range(1, STEP_MAPS + 1):
+    here = counted & (step_map_index(m) == i - 1)
     if not here.any():
       xs.append((math.log(FLOOR), 0.0))
       ys.append((FLOOR, 1.0))

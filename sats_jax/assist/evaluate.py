@@ -236,14 +236,44 @@ def collect_looks(predictor, dataset: str, episodes: int, seed: int, k: int = 5,
   Returns:
     ``(Looks, the mission's CAR record)``.
   """
-  records = []
+  records, situations = [], []
 
   def on_event(event):
     if event["kind"] == "look":
       records.append((event["suggestions"], np.asarray(event["plan"])))
+      situations.append(_situation(event.get("task"), event["plan"]))
 
   record = evaluate_car(predictor, dataset, episodes, seed=seed, on_event=on_event, k=k, **car_kwargs)
-  return CAL.looks_from(records), record
+  return dataclasses.replace(CAL.looks_from(records), situations=tuple(situations)), record
+
+
+def _situation(task, plan) -> tuple | None:
+  """``(sequence type, the task's actions done)`` of a look whose remaining plan is the rest of its task (no undo
+  pending), else None."""
+  if task is None:
+    return None
+  actions, plan = np.asarray(task.actions), np.asarray(plan)
+  done = len(actions) - len(plan)
+  if done < 0 or not np.array_equal(actions[done:], plan):
+    return None
+  return task.name.split("/")[0], tuple(int(a) for a in actions[:done])
+
+
+def next_move_reference(dataset: str, looks: CAL.Looks, levels=CAL.LEVELS, k: int = 5) -> dict:
+  """What the generator itself allows a list for the next move (``data.handover.oracle_list_report``) on these
+  looks: per information set (the type and the past; the scene and the past) and level, the smallest mean list
+  that holds the next three actions at that level (uncapped and with at most ``k`` rows), and the best coverage
+  of any ``k``-row list."""
+  from sats_jax.data import handover  # pylint: disable=g-import-not-at-top
+  known = [s for s in (looks.situations or ()) if s is not None]
+  if not known:
+    return {"looks": 0}
+  out = {"looks": len(known), "looks_without_situation": looks.num - len(known)}
+  for information in ("type_past", "scene_past"):
+    posteriors = [handover.next_move_posterior(dataset, kind, past, CAL.PREFIX_STEPS, information=information)
+                  for kind, past in known]
+    out[information] = {f"{level:g}": handover.oracle_list_report(posteriors, level=level, k=k) for level in levels}
+  return out
 
 
 
@@ -277,6 +307,7 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
   looks, record = collect_looks(predictor, dataset, episodes, seed, k=k)
   events = {e: CAL.event_report(calibration, looks, e, levels) for e in CAL.EVENTS}
   events[CAL.STEP_EVENT] = CAL.steps_report(calibration, looks)
+  reference = next_move_reference(dataset, looks, levels, k)
   coverage = {}
   for level in levels:
     key = f"{level:g}"
@@ -285,6 +316,6 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
                      "coverage_cap": events[CAL.COVERAGE_EVENT]["coverage_cap"]}
   return {"dataset": dataset, "seed": seed, "episodes": episodes, "k": k, "bins": CAL.BINS,
           "fitted_on": {k_: calibration.info.get(k_) for k_ in ("seeds", "episodes", "looks", "rows")},
-          "events": events, "coverage": coverage,
+          "events": events, "coverage": coverage, "next_move_reference": reference,
           "mission": {k_: record.get(k_)
                       for k_ in ("car", "looks", "accepted", "manual_commands", "autonomous_commands")}}

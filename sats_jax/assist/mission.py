@@ -195,7 +195,7 @@ def run_mission(assistant, operator, missions: Sequence[Sequence[O.Task]], *, ti
       result.looks += 1
       choice = operator.decide(r, shown, intents[r])
       emit({"kind": "look", "robot": r, "time": t, "suggestions": shown, "choice": choice,
-            "plan": intents[r].remaining})
+            "plan": intents[r].remaining, "task": intents[r].task})
     t += cfg.command_latency_s
     result.operator_busy_s += cfg.command_latency_s
     if choice is not None:
