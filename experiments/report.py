@@ -77,6 +77,45 @@ def _calibration(d: dict) -> str:
   return "; ".join(f"{event(r, 'whole')} / {event(r, 'prefix')}" for r in d["results"].values())
 
 
+def _steps(d: dict) -> str | None:
+  """The steps event's held-out ECE pooled (per bucket of m, the worst) per dataset."""
+  if any("steps" not in r["events"] for r in d["results"].values()):
+    return None
+  def one(r):
+    e = r["events"]["steps"]
+    return f"{e['ece']:.3f} ({max(b['ece'] for b in e['buckets'].values()):.3f})"
+  return "; ".join(one(r) for r in d["results"].values())
+
+
+def _next_move(d: dict) -> str | None:
+  """The next-move list at 0.9 (coverage, mean rows) against the smallest list the generator allows (scene +
+  past), per dataset."""
+  out = []
+  for name in ("gm", "real"):
+    r = d["results"].get(name)
+    if r is None or "next_move_reference" not in r:
+      return None
+    c = r["events"]["prefix"]["coverage"]["0.9"]
+    ref = r["next_move_reference"]["scene_past"]["0.9"]
+    out.append(f"{name} {c['empirical']:.3f} in {c['mean_length']:.2f} rows (generator: 0.9 in "
+               f"{ref['smallest_mean_length']:.2f}, 5 rows hold {ref['capped_coverage']:.3f})")
+  return "; ".join(out)
+
+
+def _trust(d: dict) -> str | None:
+  """The trusting operator at theta 0.9: CAR (ceiling with scene + past / type + past), wrong per 100."""
+  out = []
+  for name, rows in d["results"].items():
+    if not isinstance(rows, list):
+      return None
+    row = next((r for r in rows if r["operator"] == "trusting" and r["theta"] == 0.9), None)
+    if row is None:
+      return None
+    out.append(f"{name} {row['car']:.3f} ({row['ceiling_car_scene']:.3f} / {row['ceiling_car']:.3f}), "
+               f"{row['wrong_per_100']:.2f}")
+  return "; ".join(out)
+
+
 def _fastest(d: dict) -> str:
   best = min(d["ours"], key=lambda r: r["ms"])
   return f"{best['ms']:.2f} on {best.get('device_kind')}"
@@ -133,6 +172,13 @@ RESULTS = (
         "python experiments/runtime.py", "~250 (GTX 1080 Ti)"),
     Row("held-out ECE of the shown p, raw → calibrated, whole / prefix event: `gm`; `wb`; `pb`; `real`",
         E + "calibration.json", _calibration, "python experiments/calibration.py --fit --datasets gm,wb,pb,real"),
+    Row("held-out ECE of P(first m steps right), pooled (worst bucket of m; targets ≤ 0.03, ≤ 0.05): `gm`; `wb`; "
+        "`pb`; `real`", E + "calibration.json", _steps, "python experiments/calibration.py --fit --datasets gm,wb,pb,real"),
+    Row("the conformal next-move list at 0.9 (target: 0.9 within 0.02 in ≤ 3 rows of 5): coverage and mean rows",
+        E + "calibration.json", _next_move, "python experiments/calibration.py --fit --datasets gm,wb,pb,real"),
+    Row("handing over n*(0.9) steps unchecked: CAR (hand-over ceiling, scene + past / type + past), wrong "
+        "autonomous commands per 100 (targets ≥ 0.95 × ceiling, ≤ 2): `gm`; `real`; `wb`; `pb`", E + "trust.json",
+        _trust, "python experiments/trust.py"),
     Row("fine-tuned on recorded `real`-look missions: `real` CAR before → after", E + "finetune_real.json",
         lambda d: f"{d['car_before']:.3f} → {d['car_after']:.3f} ({d['recorded_tasks']} tasks, "
                   f"{d['finetune_steps']} steps)", "python experiments/finetune.py"),
@@ -306,6 +352,8 @@ README_RESULTS = (*(r.question for r in RESULTS if r.question.startswith("CAR, `
                   "Dice of the accepted future FG, SATS vs MOG2 (`gm`)", "waypoint error, SATS vs MOG2 (`gm`, px)",
                   "prediction latency, one robot, fastest of ours (ms)",
                   "held-out ECE of the shown p, raw → calibrated, whole / prefix event: `gm`; `wb`; `pb`; `real`",
+                  *(r.question for r in RESULTS if r.question.startswith(("held-out ECE of P(first m", "the conformal "
+                                                                          "next-move", "handing over n*"))),
                   "fine-tuned on recorded `real`-look missions: `real` CAR before → after")
 README_BENCHMARKS = ("gm physics steps/s (MJX, target ≥ 5M on one H100)",
                      "full `gm` dataset (2,200 sequences) in one process: compiled / with the compile (s; target ≤ 30)",

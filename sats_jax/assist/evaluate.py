@@ -260,19 +260,19 @@ def _situation(task, plan) -> tuple | None:
 
 
 def next_move_reference(dataset: str, looks: CAL.Looks, levels=CAL.LEVELS, k: int = 5) -> dict:
-  """What the generator itself allows a list for the next move (``data.handover.oracle_list_report``) on these
+  """What the generator itself allows a list for the next move (``data.next_move.oracle_list_report``) on these
   looks: per information set (the type and the past; the scene and the past) and level, the smallest mean list
   that holds the next three actions at that level (uncapped and with at most ``k`` rows), and the best coverage
   of any ``k``-row list."""
-  from sats_jax.data import handover  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import next_move  # pylint: disable=g-import-not-at-top
   known = [s for s in (looks.situations or ()) if s is not None]
   if not known:
     return {"looks": 0}
   out = {"looks": len(known), "looks_without_situation": looks.num - len(known)}
   for information in ("type_past", "scene_past"):
-    posteriors = [handover.next_move_posterior(dataset, kind, past, CAL.PREFIX_STEPS, information=information)
+    posteriors = [next_move.next_move_posterior(dataset, kind, past, CAL.PREFIX_STEPS, information=information)
                   for kind, past in known]
-    out[information] = {f"{level:g}": handover.oracle_list_report(posteriors, level=level, k=k) for level in levels}
+    out[information] = {f"{level:g}": next_move.oracle_list_report(posteriors, level=level, k=k) for level in levels}
   return out
 
 
