@@ -191,7 +191,8 @@ def add_assist_commands(subparsers) -> None:
   sg.add_argument("--t", type=int, required=True,
                   help="the current step: min_context <= t <= T-1 (t < c: a padded window, as in training)")
   sg.add_argument("--k", type=positive_int, default=5)
-  sg.add_argument("--eps", type=float, default=0.1)
+  sg.add_argument("--eps", type=float, default=None,
+                  help="the decoder's fork threshold (default: the assistant's, 0.02; the paper's: 0.1)")
   sg.add_argument("--fork-at", default="segment", choices=("segment", "centroid"),
                   help="the decoder's fork rule (the assistant's default: segment; centroid: the paper's)")
   sg.add_argument("--coverage", type=coverage_level, default=None,

@@ -29,13 +29,13 @@ import numpy as np
 from sats_jax import actions as A
 from sats_jax import fileio
 from sats_jax.assist import calibration as CAL
-from sats_jax.assist.assistant import DISTINCT_STEPS, ShownSuggestions, executable_actions
+from sats_jax.assist.assistant import DISTINCT_STEPS, LIST_EPS, ShownSuggestions, executable_actions
 from sats_jax.assist.predictor import load_predictor, pad_window
 from sats_jax.data import store
 from sats_jax.decode import decode_batch, render_suggestions, suggestions_to_json
 
 
-def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: float = 0.1,
+def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: float | None = None,
             force: bool = False, fork_at: str = "segment", coverage: float | None = None,
             confidence: float = CAL.CONFIDENCE) -> dict:
   """Predicts and decodes at step ``t`` of ``episode``; writes the JSON and PNG into ``out``.
@@ -69,6 +69,7 @@ def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: fl
   actions = np.asarray(ep["actions"], np.int32)
   frames, window = pad_window(ep["rgb"][max(t - c, 0):t], actions[max(t - c, 0):t], c, first_frame=ep["rgb"][0])
   pred = predictor.predict(frames[None], window[None], ep["seg"][None, max(t - 1, 0)])
+  eps = LIST_EPS if eps is None else eps   # the assistant's list, which the calibration was fitted on
   decoded = decode_batch(pred.transitions, pred.init_states, k=k, eps=eps, fork_at=fork_at,
                          stop_at=A.ACTION_INDEX["D"], distinct_steps=DISTINCT_STEPS)
   raw = jax.device_get(jax.tree.map(lambda x: x[0], decoded))
