@@ -235,17 +235,14 @@ def steps_suggestions(height=8, width=10):
                      valid=np.array([True, True, False]), step_probs=step_probs.astype(np.float32))
 
 
-def test_accept_length_is_the_longest_prefix_at_the_confidence():
+def test_accept_steps_is_the_longest_prefix_at_the_confidence():
   from sats_jax.assist import calibration as CAL  # pylint: disable=g-import-not-at-top
+  from sats_jax.decode import suggestions as SU  # pylint: disable=g-import-not-at-top
   s = steps_suggestions()
-  assert render.accept_length(s.step_probs).tolist() == [3, 0, 0]
-  assert render.accept_length(s.step_probs, 0.5).tolist() == [5, 2, 0]
-  assert render.accept_length(s.step_probs, 0.0).tolist() == [5, 6, 0]      # P 0 past a row's end never counts
-  assert render.CONFIDENCE == CAL.CONFIDENCE                                 # the images' default is the assistant's
-  rng = np.random.default_rng(0)
-  rows = np.minimum.accumulate(rng.uniform(0, 1, (4, 5, 9)), axis=-1)
-  for theta in (0.1, 0.5, 0.9):
-    np.testing.assert_array_equal(render.accept_length(rows, theta), CAL.accept_steps(rows, theta))
+  assert SU.accept_steps(s.step_probs).tolist() == [3, 0, 0]
+  assert SU.accept_steps(s.step_probs, 0.5).tolist() == [5, 2, 0]
+  assert SU.accept_steps(s.step_probs, 0.0).tolist() == [5, 6, 0]      # P 0 past a row's end never counts
+  assert render.CONFIDENCE == CAL.CONFIDENCE and CAL.accept_steps is SU.accept_steps   # one n*, one default
 
 
 def test_rows_carry_their_step_probabilities_and_n_star():

@@ -52,14 +52,13 @@ from pathlib import Path
 import numpy as np
 
 from sats_jax import fileio
-from sats_jax.decode.suggestions import PREFIX_STEPS
+from sats_jax.decode.suggestions import CONFIDENCE, PREFIX_STEPS, accept_steps  # noqa: F401 (re-exported)
 
 EVENTS = ("whole", "prefix")   # one probability per row
 STEP_EVENT = "steps"            # one per row and step: P(first m right), m = 1..L
 ALL_EVENTS = EVENTS + (STEP_EVENT,)
 STEP_BUCKETS = ((1, 3), (4, 8), (9, 20))   # the steps event's report, per bucket of m (the last also past 20)
 STEP_MAPS = 13                  # the steps map: one isotonic map per m = 1..12, one for every m >= 13
-CONFIDENCE = 0.9                # default theta of a row's accept length n*
 COVERAGE_EVENT = "prefix"       # the event a conformal list (``--coverage``) holds: the next move
 CALIBRATION_FILE = "calibration.json"
 FORMAT = 2   # 2: with the steps map
@@ -345,17 +344,6 @@ def executable_steps(step_probs, executable) -> np.ndarray:
   step_probs = np.asarray(step_probs, np.float64)
   length = np.array([len(e) for e in executable])
   return np.where(np.arange(step_probs.shape[-1]) < length[:, None], step_probs, 0.0)
-
-
-def accept_steps(step_probs, theta: float) -> np.ndarray:
-  """[..., k] int n*(theta): per row the largest m whose P(first m right) >= theta (0: none).
-
-  ``step_probs`` [..., k, L] are nonincreasing along a row (``StepMap`` makes the shown ones so).
-  """
-  step_probs = np.asarray(step_probs, np.float64)
-  ok = (step_probs >= theta) & (step_probs > 0)
-  m = np.arange(1, step_probs.shape[-1] + 1)
-  return np.where(ok, m, 0).max(-1).astype(np.int64)
 
 
 def shown_step_probs(calibration, step_probs, valid) -> np.ndarray:

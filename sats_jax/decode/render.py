@@ -28,7 +28,7 @@ suggestion::
   step n*;
 * a legend of the icons, the segment, the strip, the colour scale and the marks.
 
-Which steps.  n* (``accept_length``) is the largest m whose P(first m right)
+Which steps.  n* (``suggestions.accept_steps``) is the largest m whose P(first m right)
 >= theta (``CONFIDENCE``, 0.9, the assistant's default): a plain accept runs
 n* steps and stops; frames past n* are faded.  Accepting a row "to its drop"
 runs its actions up to and including its first D (the assistant's rule; the
@@ -63,7 +63,8 @@ import numpy as np
 from sats_jax import fileio
 from sats_jax.actions import ACTION_INDEX, ACTION_NAMES, ACTIONS
 from sats_jax.decode.reference import segment_centroid
-from sats_jax.decode.suggestions import FG_THRESHOLD, IMAGE_DIRECTION, Suggestions
+from sats_jax.decode import suggestions as SU
+from sats_jax.decode.suggestions import CONFIDENCE, FG_THRESHOLD, IMAGE_DIRECTION, Suggestions
 
 SEGMENT_RGB = (0, 200, 255)   # fill of the predicted FG segment
 OUTLINE_RGB = (255, 230, 0)   # its outline at the threshold
@@ -89,7 +90,6 @@ EXTRA_STEPS = 2     # steps shown after the longest run (faded)
 MAX_STEPS = 12      # columns at most (12 * 132 px + the panel fits a 1920 px screen)
 FADE = 0.6          # how far a step past n* (run only to the drop) is blended toward white
 FADE_PAST_DROP = 0.82   # how far a step past the drop (never run) is
-CONFIDENCE = 0.9    # theta of n* when the caller gives none (the assistant's default, assist.calibration.CONFIDENCE)
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -118,22 +118,6 @@ def runs_to_drop(actions) -> int:
     if a == ACTION_INDEX["D"]:
       break
   return n
-
-
-def accept_length(step_probs, theta: float = CONFIDENCE) -> np.ndarray:
-  """n*(theta) of each row: the largest m whose P(first m right) >= ``theta`` (0: none).
-
-  Args:
-    step_probs: [..., k, L] P(first m actions right), m = 1..L, nonincreasing
-      along a row (0 past its end).
-    theta: the confidence.
-
-  Returns:
-    int64 [..., k].
-  """
-  step_probs = np.asarray(step_probs, np.float64)
-  ok = (step_probs >= theta) & (step_probs > 0)
-  return np.where(ok, np.arange(1, step_probs.shape[-1] + 1), 0).max(-1).astype(np.int64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,7 +202,7 @@ def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | 
     steps: the number of columns, or None for the longest run plus
       ``EXTRA_STEPS``, at most ``MAX_STEPS`` and ``L``.
     accept_steps: [k] each row's n* (``ShownSuggestions.accept_steps``), or
-      None for ``accept_length(step_probs, confidence)``; at most the row's run.
+      None for ``suggestions.accept_steps(step_probs, confidence)``; at most the row's run.
     confidence: theta of n* when ``accept_steps`` is None.
 
   Returns:
@@ -241,7 +225,7 @@ def row_views(suggestions: Suggestions, probs=None, executable: Sequence[int] | 
   if suggestions.step_probs is not None:
     step_probs = np.asarray(suggestions.step_probs, np.float64)
     step_probs = np.where(np.arange(length) < np.asarray(runs)[:, None], step_probs, 0.0)   # what runs, only
-    n_star = (accept_length(step_probs, confidence) if accept_steps is None
+    n_star = (SU.accept_steps(step_probs, confidence) if accept_steps is None
               else np.asarray(accept_steps, np.int64))
     if n_star.shape != (k,):
       raise ValueError(f"accept_steps must be one count per row ({k}), got {n_star.shape}")
@@ -654,7 +638,7 @@ def render_suggestions(frame_rgb, suggestions: Suggestions, *, probs=None, prob_
     legend: whether to draw the legend under the rows.
     threshold: FG segment threshold of the outlines.
     accept_steps: [k] each row's n* (``ShownSuggestions.accept_steps``), or
-      None for ``accept_length(suggestions.step_probs, confidence)``.
+      None for ``suggestions.accept_steps(suggestions.step_probs, confidence)``.
     confidence: theta: the strip's line, and n* when ``accept_steps`` is None.
     accepted_steps: how many steps the accepted row runs (written beside
       "accepted"), or None.
@@ -728,7 +712,7 @@ def suggestions_to_json(suggestions: Suggestions, include_images: bool = True, *
       ``suggestions.step_probs`` are other ones (calibrated), or None: they
       are the decoder's.
     accept_steps: [..., k] each row's n*, or None for
-      ``accept_length(suggestions.step_probs, confidence)``.
+      ``suggestions.accept_steps(suggestions.step_probs, confidence)``.
     confidence: theta of n* when ``accept_steps`` is None.
 
   Returns:
@@ -740,7 +724,7 @@ def suggestions_to_json(suggestions: Suggestions, include_images: bool = True, *
   step_probs = suggestions.step_probs
   if step_probs is not None:
     step_probs = np.asarray(step_probs, np.float64)
-    accept_steps = accept_length(step_probs, confidence) if accept_steps is None else accept_steps
+    accept_steps = SU.accept_steps(step_probs, confidence) if accept_steps is None else accept_steps
     step_probs_raw = step_probs if step_probs_raw is None else step_probs_raw
   out = {
       "actions": np.asarray(suggestions.actions).astype(int).tolist(),

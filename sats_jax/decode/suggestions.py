@@ -23,6 +23,7 @@ ACSS_RA = ACSS_STATES.index("RA")
 FG_THRESHOLD = 0.5  # a pixel belongs to the FG segment when P(FG) > this
 INVALID_ACTION = -1  # action index of the rows of an invalid suggestion
 PREFIX_STEPS = 3  # m of ``Suggestions.prefix_probs``: the operator's "next three actions" (operators.match_steps)
+CONFIDENCE = 0.9  # the default theta of a row's accept length n* (``accept_steps``)
 # Image direction (d_row, d_col) in which each action moves the object, as the
 # suggestion images draw it and the synthetic inputs move it: F up, B down,
 # L left, R right; G D P N stay in place.
@@ -30,7 +31,7 @@ IMAGE_DIRECTION = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1], [0, 0], [0
 
 __all__ = [
     "ACSS_BG", "ACSS_RA", "FG_OFFSET", "FG_THRESHOLD", "IMAGE_DIRECTION", "INVALID_ACTION", "NUM_ACSS",
-    "NUM_ACTIONS", "PREFIX_STEPS", "DecodeConfig", "Suggestions", "check_inputs",
+    "NUM_ACTIONS", "PREFIX_STEPS", "CONFIDENCE", "DecodeConfig", "Suggestions", "accept_steps", "check_inputs",
 ]
 
 FORK_AT = ("centroid", "segment")
@@ -217,3 +218,15 @@ def check_inputs(transitions_shape, init_states_shape, k: int, beam_per_state: i
     raise ValueError(
         f"beam_per_state={beam} keeps {NUM_ACTIONS * beam} branches, fewer than k={k}")
   return beam
+
+
+def accept_steps(step_probs, theta: float = CONFIDENCE) -> np.ndarray:
+  """[..., k] int n*(theta): per row the largest m whose P(first m right) >= theta (0: none).
+
+  ``step_probs`` [..., k, L] are P(the first m actions are right), m = 1..L, nonincreasing along a row
+  (the shown ones are, ``assist.calibration.StepMap``) and 0 past its end, which never counts.
+  """
+  step_probs = np.asarray(step_probs, np.float64)
+  ok = (step_probs >= theta) & (step_probs > 0)
+  m = np.arange(1, step_probs.shape[-1] + 1)
+  return np.where(ok, m, 0).max(-1).astype(np.int64)
