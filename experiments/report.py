@@ -368,7 +368,8 @@ READ_ERRORS = (KeyError, TypeError, ValueError, StopIteration, IndexError)
 
 
 def _pick(row: Row, root: Path) -> tuple[str, dict | None]:
-  """The file a row reads: the first of ``path`` and its fallbacks that exists and holds its value."""
+  """The file a row reads: the first of ``path`` and its fallbacks that exists and holds its value (None: none
+  does)."""
   for path in (row.path,) + row.fallbacks:
     d = _load(root / path)
     if d is None:
@@ -379,7 +380,7 @@ def _pick(row: Row, root: Path) -> tuple[str, dict | None]:
     except READ_ERRORS:
       pass             # shown as unreadable, from this file
     return path, d
-  return row.path, _load(root / row.path)
+  return row.path, None   # absent, or a file that predates the question: not measured yet
 
 
 def table(rows: tuple[Row, ...], root: Path, with_paper: bool, short: bool = False, link: str = "../") -> list[str]:
