@@ -9,17 +9,45 @@
 #include <stdio.h>
 #include <string.h>
 
+// On the AVR, constant strings would be copied into the 2 KB of RAM at start-up: the names and the
+// format strings live in flash instead (PROGMEM, read with pgm_read_byte and snprintf_P).  On the host
+// the same calls are the plain ones.
+#if defined(__AVR__)
+#include <avr/pgmspace.h>
+#define SATS_FMT(s) PSTR(s)
+#else
+#define PROGMEM
+#define SATS_FMT(s) (s)
+#define snprintf_P snprintf
+#define pgm_read_byte(p) (*reinterpret_cast<const uint8_t*>(p))
+#endif
+
 namespace sats {
 namespace {
 
-const char* const kErrorNames[] = {"NONE", "SYNTAX", "TOOLONG", "BADCHAR", "UNKNOWN", "AUTH", "ARGS", "RANGE",
-                                   "VERSION", "UNSUPPORTED", "SEQ", "BUSY", "STUCK", "STOPPED", "WATCHDOG",
-                                   "NOFRAME", "BACKEND"};
-const char* const kCommandNames[NUM_COMMANDS] = {"HELLO", "SERVO", "MAG", "HOME", "STATUS", "STOP", "PING",
-                                                 "FRAME", "G", "F", "B", "L", "R", "D", "P", "N"};
+// Names in Error's and Command's order, one space between (in flash).
+const char kErrorNames[] PROGMEM =
+    "NONE SYNTAX TOOLONG BADCHAR UNKNOWN AUTH ARGS RANGE VERSION UNSUPPORTED SEQ BUSY STUCK STOPPED WATCHDOG "
+    "NOFRAME BACKEND";
+const char kCommandNames[] PROGMEM = "HELLO SERVO MAG HOME STATUS STOP PING FRAME G F B L R D P N";
+const uint8_t kMaxName = 12;  // UNSUPPORTED and its terminator
+
+// The i-th name of a flash list, copied into `dst` (kMaxName bytes).
+const char* name_at(const char* names, uint8_t i, char* dst) {
+  const char* p = names;
+  for (; i > 0; ++p) {
+    char c = static_cast<char>(pgm_read_byte(p));
+    if (c == 0) break;
+    if (c == ' ') --i;
+  }
+  uint8_t n = 0;
+  for (char c; n + 1 < kMaxName && (c = static_cast<char>(pgm_read_byte(p))) != 0 && c != ' '; ++p) dst[n++] = c;
+  dst[n] = 0;
+  return dst;
+}
 const uint8_t kMinArgs[NUM_COMMANDS] = {1, 2, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
 const uint8_t kMaxArgs[NUM_COMMANDS] = {2, 2, 1, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1};
-const char kAxisLetters[NUM_AXES + 1] = "xzhr";
+const char kAxisLetters[NUM_AXES + 1] = "xzhr";  // 5 bytes: left in RAM
 const int16_t kLimitLo[NUM_AXES] = {-450, -300, 0, -180};
 const int16_t kLimitHi[NUM_AXES] = {450, 300, kHoistStrokeMm, 180};
 const int32_t kSpeed[NUM_AXES] = {250, 250, 300, 180};  // units per second (SERVO, HOME)
@@ -89,7 +117,7 @@ bool same_pose(const Pose& a, const Pose& b) {
 }
 
 int format_state(char* dst, size_t cap, const Pose& p) {
-  return snprintf(dst, cap, "x=%d z=%d h=%d r=%d mag=%d held=%d", static_cast<int>(p.p[AX_X]),
+  return snprintf_P(dst, cap, SATS_FMT("x=%d z=%d h=%d r=%d mag=%d held=%d"), static_cast<int>(p.p[AX_X]),
                   static_cast<int>(p.p[AX_Z]), static_cast<int>(p.p[AX_H]), static_cast<int>(p.p[AX_R]),
                   static_cast<int>(p.mag), static_cast<int>(p.held));
 }
@@ -142,7 +170,8 @@ void Controller::line_end(uint32_t now) {
 
 void Controller::err(const char* seq, Error code) {
   last_err_ = code;
-  snprintf(out_, sizeof(out_), "%s ERR %s", seq, kErrorNames[code]);
+  char name[kMaxName];
+  snprintf_P(out_, sizeof(out_), SATS_FMT("%s ERR %s"), seq, name_at(kErrorNames, code, name));
   emit_(user_, out_);
 }
 
@@ -179,8 +208,9 @@ void Controller::handle(const char* s, size_t n, uint32_t now) {
   for (const char* d = seqt; *d; ++d) seq = seq * 10 + static_cast<uint32_t>(*d - '0');
   if (ntok == 1) return err(seqt, E_SYNTAX);
   int cmd = -1;
+  char name[kMaxName];
   for (int c = 0; c < NUM_COMMANDS && cmd < 0; ++c) {
-    if (token_is(tok[1], kCommandNames[c])) cmd = c;
+    if (token_is(tok[1], name_at(kCommandNames, static_cast<uint8_t>(c), name))) cmd = c;
   }
   if (cmd < 0) return err(seqt, E_UNKNOWN);
   if (!authed_ && cmd != C_HELLO) return err(seqt, E_AUTH);
@@ -195,14 +225,14 @@ void Controller::handle(const char* s, size_t n, uint32_t now) {
       if (!parse_int(args[0], &version) || (has_token && args[1].n > kMaxAuthToken)) return err(seqt, E_ARGS);
       if (version != kProtocolVersion) {
         last_err_ = E_VERSION;
-        snprintf(out_, sizeof(out_), "%s ERR VERSION proto=%d", seqt, static_cast<int>(kProtocolVersion));
+        snprintf_P(out_, sizeof(out_), SATS_FMT("%s ERR VERSION proto=%d"), seqt, static_cast<int>(kProtocolVersion));
         return emit_(user_, out_);
       }
       if (config_.token && config_.token[0]) {
         authed_ = has_token && strlen(config_.token) == args[1].n && memcmp(config_.token, args[1].s, args[1].n) == 0;
         if (!authed_) return err(seqt, E_AUTH);
       }
-      snprintf(out_, sizeof(out_), "%s OK proto=%d dof=%d wd=%lu cam=0 name=%s", seqt,
+      snprintf_P(out_, sizeof(out_), SATS_FMT("%s OK proto=%d dof=%d wd=%lu cam=0 name=%s"), seqt,
                static_cast<int>(kProtocolVersion), static_cast<int>(config_.dof),
                static_cast<unsigned long>(config_.watchdog_ms), config_.name);
       return emit_(user_, out_);
@@ -241,7 +271,7 @@ void Controller::handle(const char* s, size_t n, uint32_t now) {
       e.a0 = value;
       e.state = 3;
       e.pose = pose_;
-      return emit_state_line(seq, "OK", e);
+      return emit_state_line(seq, 0, e);
     }
     case C_HOME: {
       if (replayed(seqt, seq, C_HOME, 0, 0, now)) return;
@@ -261,7 +291,7 @@ void Controller::handle(const char* s, size_t n, uint32_t now) {
       if (motion_.active) abort_motion(now, E_STOPPED);
       return status(seqt, now);
     case C_PING:
-      snprintf(out_, sizeof(out_), "%s OK", seqt);
+      snprintf_P(out_, sizeof(out_), SATS_FMT("%s OK"), seqt);
       return emit_(user_, out_);
     case C_FRAME:
       if (nargs && !token_is(args[0], "PNG") && !token_is(args[0], "RGB")) return err(seqt, E_ARGS);
@@ -306,20 +336,24 @@ void Controller::handle(const char* s, size_t n, uint32_t now) {
   }
 }
 
-void Controller::emit_state_line(uint32_t seq, const char* kind, const Entry& e) {
-  int n = snprintf(out_, sizeof(out_), "%lu %s ", static_cast<unsigned long>(seq), kind);
+void Controller::emit_state_line(uint32_t seq, uint8_t kind, const Entry& e) {
+  // kind: 0 OK, 1 DONE, 2 ERR (e.state's names)
+  static const char kKinds[] PROGMEM = "OK DONE ERR";
+  char name[kMaxName];
+  int n = snprintf_P(out_, sizeof(out_), SATS_FMT("%lu %s "), static_cast<unsigned long>(seq),
+                     name_at(kKinds, kind, name));
   if (e.state == 3) {
-    snprintf(out_ + n, sizeof(out_) - n, "mag=%d held=%d", static_cast<int>(e.pose.mag),
-             static_cast<int>(e.pose.held));
+    snprintf_P(out_ + n, sizeof(out_) - n, SATS_FMT("mag=%d held=%d"), static_cast<int>(e.pose.mag),
+               static_cast<int>(e.pose.held));
   } else {
     if (e.state == 2) {
-      n += snprintf(out_ + n, sizeof(out_) - n, "%s ", kErrorNames[e.code]);
-      if (e.code == E_STUCK) n += snprintf(out_ + n, sizeof(out_) - n, "axis=%c ", kAxisLetters[e.axis]);
+      n += snprintf_P(out_ + n, sizeof(out_) - n, SATS_FMT("%s "), name_at(kErrorNames, e.code, name));
+      if (e.code == E_STUCK) n += snprintf_P(out_ + n, sizeof(out_) - n, SATS_FMT("axis=%c "), kAxisLetters[e.axis]);
     }
     n += format_state(out_ + n, sizeof(out_) - n, e.pose);
     if (e.state == 1) {
-      snprintf(out_ + n, sizeof(out_) - n, " clamped=%d noop=%d", static_cast<int>(e.clamped),
-               static_cast<int>(e.noop));
+      snprintf_P(out_ + n, sizeof(out_) - n, SATS_FMT(" clamped=%d noop=%d"), static_cast<int>(e.clamped),
+                 static_cast<int>(e.noop));
     }
   }
   emit_(user_, out_);
@@ -334,10 +368,10 @@ bool Controller::replayed(const char* seq_text, uint32_t seq, uint8_t cmd, int32
     } else if (e.state == 0) {  // still running: the retry joins it
       uint32_t el = now - motion_.start;
       uint32_t left = el >= motion_.dur ? 0 : motion_.dur - el;
-      snprintf(out_, sizeof(out_), "%s ACK ms=%lu", seq_text, static_cast<unsigned long>(left));
+      snprintf_P(out_, sizeof(out_), SATS_FMT("%s ACK ms=%lu"), seq_text, static_cast<unsigned long>(left));
       emit_(user_, out_);
     } else {
-      emit_state_line(seq, e.state == 2 ? "ERR" : e.state == 1 ? "DONE" : "OK", e);
+      emit_state_line(seq, e.state == 2 ? 2 : e.state == 1 ? 1 : 0, e);
     }
     return true;
   }
@@ -377,7 +411,7 @@ void Controller::start(const char* seq_text, uint32_t seq, uint8_t cmd, int32_t 
   e.cmd = cmd;
   e.a0 = a0;
   e.a1 = a1;
-  snprintf(out_, sizeof(out_), "%s ACK ms=%lu", seq_text, static_cast<unsigned long>(dur));
+  snprintf_P(out_, sizeof(out_), SATS_FMT("%s ACK ms=%lu"), seq_text, static_cast<unsigned long>(dur));
   emit_(user_, out_);
 }
 
@@ -424,7 +458,7 @@ void Controller::complete() {
   }
   pose_ = m.to;
   m.active = false;
-  emit_state_line(m.seq, e.state == 2 ? "ERR" : "DONE", e);
+  emit_state_line(m.seq, e.state == 2 ? 2 : 1, e);
 }
 
 void Controller::abort_motion(uint32_t now, Error code) {
@@ -436,7 +470,7 @@ void Controller::abort_motion(uint32_t now, Error code) {
   e.code = code;
   last_err_ = code;
   m.active = false;
-  emit_state_line(m.seq, "ERR", e);
+  emit_state_line(m.seq, 2, e);
 }
 
 void Controller::tick(uint32_t now) {
@@ -451,9 +485,11 @@ void Controller::tick(uint32_t now) {
 Pose Controller::pose_at(uint32_t now) const { return motion_.active ? interp(now - motion_.start) : pose_; }
 
 void Controller::status(const char* seq, uint32_t now) {
-  int n = snprintf(out_, sizeof(out_), "%s OK ", seq);
+  char name[kMaxName];
+  int n = snprintf_P(out_, sizeof(out_), SATS_FMT("%s OK "), seq);
   n += format_state(out_ + n, sizeof(out_) - n, pose_at(now));
-  snprintf(out_ + n, sizeof(out_) - n, " busy=%d err=%s", motion_.active ? 1 : 0, kErrorNames[last_err_]);
+  snprintf_P(out_ + n, sizeof(out_) - n, SATS_FMT(" busy=%d err=%s"), motion_.active ? 1 : 0,
+             name_at(kErrorNames, last_err_, name));
   emit_(user_, out_);
 }
 

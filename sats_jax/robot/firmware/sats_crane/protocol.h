@@ -69,12 +69,11 @@ class Controller {
   void set_stuck(uint8_t axis_mask) { stuck_mask_ = axis_mask; }
 
  private:
-  struct Entry {          // one remembered request and, once known, its outcome
+  struct Entry {          // one remembered request and, once known, its outcome (20 bytes on the AVR)
     uint32_t seq;
-    uint8_t used, cmd, state;  // state: 0 running, 1 DONE, 2 ERR (code), 3 OK (MAG)
-    int32_t a0, a1;
-    uint8_t code, axis, clamped, noop;
-    Pose pose;
+    int16_t a0, a1;       // the request's arguments (range-checked before they are stored)
+    uint16_t used : 1, cmd : 4, state : 2, code : 5, axis : 2, clamped : 1, noop : 1;
+    Pose pose;            // state: 0 running, 1 DONE, 2 ERR (code), 3 OK (MAG)
   };
   struct Motion {
     bool active, has_via, switch_mag, clamped;
@@ -88,7 +87,7 @@ class Controller {
   void line_end(uint32_t now);
   void handle(const char* s, size_t n, uint32_t now);
   void err(const char* seq, Error code);
-  void emit_state_line(uint32_t seq, const char* kind, const Entry& e);
+  void emit_state_line(uint32_t seq, uint8_t kind, const Entry& e);
   bool replayed(const char* seq_text, uint32_t seq, uint8_t cmd, int32_t a0, int32_t a1, uint32_t now);
   void start(const char* seq_text, uint32_t seq, uint8_t cmd, int32_t a0, int32_t a1, Pose to, bool has_via,
              uint32_t dur, bool clamped, uint32_t now);
@@ -109,7 +108,7 @@ class Controller {
   Pose pose_;
   Motion motion_;
   Entry cache_[kCacheSize];
-  char out_[160];
+  char out_[96];         // the longest reply (STATUS with a 9-digit seq) is 75 characters
 };
 
 }  // namespace sats

@@ -7,18 +7,26 @@
 // Ethernet/Wi-Fi shield forwarding the same bytes, and drive it with
 // sats_jax.robot.client.CraneClient or `nc`:
 //
-//   $ socat TCP-LISTEN:7341,reuseaddr,fork FILE:/dev/ttyACM0,b115200,raw,echo=0
+//   $ socat -t 0 TCP-LISTEN:7341,bind=127.0.0.1,reuseaddr,fork,nodelay FILE:/dev/ttyACM0,b115200,raw,echo=0,hupcl=0
+//     (bind=127.0.0.1: this machine only, leave it out to serve the LAN; why -t 0, nodelay and
+//     hupcl=0: docs/own_crane.md)
 //   $ nc 127.0.0.1 7341
 //   1 HELLO 1
 //   1 OK proto=1 dof=3 wd=3000 cam=0 name=sats-crane
 //
-// Board: any Arduino with the Servo library (Uno, Mega, Nano); about 1 KB RAM.
+// Board: an Uno, Nano or Mega 2560, with the Arduino AVR core alone (the servo pulses come from Timer1,
+// pulses.h; no Servo library).  Build, size check and upload: the Makefile beside this folder
+// (`make`, `make BOARD=mega`, `make flash PORT=/dev/ttyACM0`; docs/own_crane.md).  Measured with
+// Debian's arduino-core-avr and gcc-avr 5.4 (`make`):
+//   Uno (ATmega328P): 12450 B of flash (38 % of 32,256), 953 B of static RAM (47 % of 2,048);
+//   the rest of the 2 KB is the stack.
 // Calibrate the SATS_*_US tables to your servos: each axis maps its range
 // (protocol.py AXIS_LIMITS) linearly onto [min_us, max_us].
 
-#include <Servo.h>
+#include <Arduino.h>
 
 #include "protocol.h"
+#include "pulses.h"
 
 #define SATS_BAUD 115200
 #define SATS_DOF 3                  // 4 with the gripper-turn servo fitted
@@ -46,7 +54,6 @@ const int kStallTolerance = 20;
 #endif
 
 sats::Controller controller;
-Servo servos[sats::NUM_AXES];
 uint8_t stuck_mask = 0;
 bool was_busy = false;
 
@@ -55,10 +62,14 @@ void emit_line(void*, const char* line) {
   Serial.print('\n');
 }
 
+// The axis value's pulse width: [kLow, kHigh] onto [kMinUs, kMaxUs], linearly.
+uint16_t pulse_us(uint8_t a, int16_t value) {
+  return static_cast<uint16_t>(map(value, kLow[a], kHigh[a], kMinUs[a], kMaxUs[a]));
+}
+
 void drive(const sats::Pose& pose) {
   for (uint8_t a = 0; a < SATS_DOF; ++a) {
-    long us = map(pose.p[a], kLow[a], kHigh[a], kMinUs[a], kMaxUs[a]);
-    servos[a].writeMicroseconds(static_cast<int>(us));
+    pulses::write_us(a, pulse_us(a, pose.p[a]));
   }
   digitalWrite(kMagnetPin, pose.mag ? HIGH : LOW);
 }
@@ -77,7 +88,8 @@ void setup() {
   Serial.begin(SATS_BAUD);
   pinMode(kMagnetPin, OUTPUT);
   digitalWrite(kMagnetPin, LOW);
-  for (uint8_t a = 0; a < SATS_DOF; ++a) servos[a].attach(kServoPin[a]);
+  for (uint8_t a = 0; a < SATS_DOF; ++a) pulses::attach(a, kServoPin[a], pulse_us(a, 0));
+  pulses::begin();
   sats::Config config;
   config.dof = SATS_DOF;
   config.watchdog_ms = SATS_WATCHDOG_MS;
