@@ -172,3 +172,61 @@ def random_script(rng: random.Random, n: int, dof: int = 3, token: str | None = 
     recent = (recent + [line])[-20:]
     records.append(b">" + line.encode())
   return b"".join(r + b"\n" for r in records)
+
+
+def board_script(rng: random.Random, n: int, dof: int = 3) -> bytes:
+  """A driver script whose replies do not depend on timing: for a board that runs on the wall clock.
+
+  ``random_script`` steps a counted clock (``@50``) and asks STATUS in the
+  middle of motions, which a board answers by the millisecond it reads the
+  line.  Here every motion is followed by ``@settle`` (wait for its DONE or
+  ERR), so what a board answers is fixed by the requests alone: the same
+  malformed lines, valid requests (actions with short taus, SERVO, MAG, HOME,
+  STATUS, STOP, PING, HELLO, FRAME) and retries of finished requests (the
+  replay, or ERR SEQ for another request under a used seq).  A SERVO move may
+  last longer than the watchdog, whose trip is then part of the script (the
+  clock starts at the line's end on both sides).  No ``@N`` and no stuck
+  servos.
+
+  Args:
+    rng: the seeded generator.
+    n: how many request records (each ``@settle`` comes on top).
+    dof: the controller's DoF.
+
+  Returns:
+    The script (records as ``controller.run_script`` documents).
+  """
+  records, done, seq = [], [], rng.randrange(1000)
+  actions = list(P.ACTION_COMMANDS if dof == 4 else "GFBLRD")
+  for _ in range(n):
+    roll = rng.random()
+    if roll < 0.3:
+      records.append(b">" + malformed_lines(rng, 1, dof)[0][0])
+      continue
+    if roll < 0.4 and done:
+      line = rng.choice(done)
+      if rng.random() < 0.4:
+        line = line.split(" ")[0] + rng.choice((" R", " MAG 1", " HOME", " L 500"))
+      records += [b">" + line.encode(), b"@settle"]  # a seq no longer remembered starts a motion
+      continue
+    seq += 1
+    cmd = rng.choice(actions + ["SERVO", "SERVO", "MAG", "HOME", "STATUS", "STOP", "PING", "HELLO", "FRAME"])
+    motion = cmd in P.ACTION_COMMANDS or cmd in ("SERVO", "HOME")
+    if cmd in P.ACTION_COMMANDS:
+      line = f"{seq} {cmd}" + (f" {rng.choice((100, 150, 200, 300))}" if rng.random() < 0.8 else "")
+    elif cmd == "SERVO":
+      axis = rng.choice(P.AXES if dof == 4 else P.AXES[:3])
+      lo, hi = P.AXIS_LIMITS[axis]
+      line = f"{seq} SERVO {axis} {rng.randint(lo, hi)}"
+    elif cmd == "MAG":
+      line = f"{seq} MAG {rng.choice((0, 1))}"
+    elif cmd == "HELLO":
+      line = f"{seq} HELLO 1"
+    else:
+      line = f"{seq} {cmd}"
+    records.append(b">" + line.encode())
+    if motion:
+      records.append(b"@settle")
+    done.append(line)
+    done = done[-10:]
+  return b"".join(r + b"\n" for r in records)
