@@ -7,7 +7,6 @@ manager, i.e. try/finally), so nothing outlives a test.
 import random
 import socket
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -118,7 +117,8 @@ def test_fuzz_ten_thousand_malformed_lines():
     assert emu.controller.lines_handled == len(lines) + 1
 
 
-def test_load_ten_thousand_requests_none_lost(capsys):
+def test_load_ten_thousand_requests_none_lost():
+  # How fast is measured in benchmarks/robot_link.py (a wall-clock rate is no test on a loaded host).
   per_link, links = 5000, 2
   with EM.Emulator(config=C.ControllerConfig(**FAST)) as emu:
     clients = [CL.CraneClient(*emu.address, timeout=10.0) for _ in range(links)]
@@ -131,12 +131,10 @@ def test_load_ten_thousand_requests_none_lost(capsys):
         failures.append(e)
 
     threads = [threading.Thread(target=run, args=(k,)) for k in range(links)]
-    start = time.perf_counter()
     for t in threads:
       t.start()
     for t in threads:
-      t.join(timeout=30)
-    elapsed = time.perf_counter() - start
+      t.join(timeout=60)
     for c in clients:
       c.close()
     assert not failures
@@ -144,10 +142,6 @@ def test_load_ten_thousand_requests_none_lost(capsys):
     assert len(replies) == per_link * links and all(r.kind == "OK" for r in replies)
     assert all(P.parse_reply(r.line).seq is not None for r in replies)
     assert emu.controller.lines_handled == per_link * links + links   # + the HELLOs
-  rate = len(replies) / elapsed
-  with capsys.disabled():
-    print(f"\n[robot load] {len(replies)} requests over {links} links in {elapsed:.3f} s: {rate:,.0f} req/s")
-  assert rate >= 1000
 
 
 def test_a_token_guards_the_link_and_wide_binds_need_one():
