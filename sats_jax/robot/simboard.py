@@ -40,7 +40,7 @@ BYTE_S = 10.0 / BAUD  # one 8N1 frame
 # -t 0: a bridge process whose client has gone ends at once; with socat's default 0.5 s linger it goes on
 # reading the pty and takes the first bytes of the replies meant for a client that reconnects sooner.
 # nodelay: each reply goes out as the board sends it (without, Nagle's algorithm holds a reply's tail until
-# the client's delayed ACK: a 40 ms round trip instead of 4).  hupcl=0: DTR stays up between clients, so a
+# the client's delayed ACK, tens of ms on every round trip).  hupcl=0: DTR stays up between clients, so a
 # real Uno is not reset by each new connection.
 BRIDGE = "-t 0 TCP-LISTEN:{port},bind={host},reuseaddr,fork,nodelay FILE:{pty},b115200,raw,echo=0,hupcl=0"
 _SIZE = re.compile(r"^(\w+): flash (\d+) B \(max (\d+)\), static RAM (\d+) B \(max (\d+)\)$", re.M)
