@@ -111,7 +111,7 @@ class SimulatedBoard:
     self.trace_path = self.build_dir / "pins.txt"
     self.log_path = self.build_dir / "sim_board.log"
     self.size = None
-    self._sim = self._bridge = None
+    self._sim = self._bridge = self._drain = None
     self.pty = None
 
   @property
@@ -164,7 +164,8 @@ class SimulatedBoard:
       if not line or time.monotonic() > deadline:
         raise RuntimeError(f"socat did not listen on {self.host}:{self.port}: {''.join(said)}")
       said.append(line)
-    threading.Thread(target=self._bridge.stderr.read, daemon=True).start()  # keep its pipe drained
+    self._drain = threading.Thread(target=self._bridge.stderr.read, daemon=True)  # keep its pipe drained
+    self._drain.start()
 
   def close(self) -> None:
     """Stops the bridge and the simulator (idempotent)."""
@@ -176,8 +177,11 @@ class SimulatedBoard:
         except subprocess.TimeoutExpired:
           proc.kill()
           proc.wait()
+    if self._drain is not None:
+      self._drain.join(timeout=5)  # socat has exited: its stderr is at its end
     if self._bridge is not None and self._bridge.stderr is not None:
       self._bridge.stderr.close()
+    self._drain = None
     self._bridge = self._sim = None
 
   def reset(self, timeout: float = 5.0) -> None:
