@@ -141,11 +141,10 @@ def main(argv=None) -> int:
   repeats = 5 if args.quick else args.repeats
   frames, segs, actions = rendered_task(size, c + 2)
 
-  rules = dec.DecodeConfig(k=5, eps=0.1, fork_at="segment", stop_at=AS.DROP)   # the assistant's
+  rules = AS.RULES
 
   def assistant_call():
-    prediction = predictor.predict(frames[None, :c], actions[None, :c], segs[None, c - 1])
-    return dec.decode_batch(prediction.transitions, prediction.init_states, rules), prediction
+    return AS.predict_and_decode(predictor, frames[None, :c], actions[None, :c], segs[None, c - 1], rules)
 
   t0 = time.perf_counter()
   _, prediction = assistant_call()
@@ -159,7 +158,8 @@ def main(argv=None) -> int:
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
   def stream_step(unroll, split=None):
-    stream = streaming.RobotStream(predictor.params, config, k=5, eps=0.1, unroll=unroll, split=split)
+    stream = streaming.RobotStream(predictor.params, config, k=rules.k, eps=rules.eps, unroll=unroll, split=split,
+                                   decode_config=rules)
     for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
       stream.step(frames[t], int(actions[t]), segs[t])
     return lambda: stream.step(frames[c], int(actions[c]), segs[c])

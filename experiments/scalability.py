@@ -66,7 +66,7 @@ def time_to(curve, threshold: float) -> float | None:
 def prediction_latency(predictor, dataset, repeats: int) -> dict:
   """p50 / p99 of one robot's network forward + decode on held-out frames (third call on)."""
   import jax  # pylint: disable=g-import-not-at-top
-  from sats_jax import decode as dec  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
   c = predictor.context
   ep = dataset.episode(int(np.argmax(dataset.lengths)))
   t = min(c, len(ep["actions"]) - 1)
@@ -75,8 +75,7 @@ def prediction_latency(predictor, dataset, repeats: int) -> dict:
   seg = ep["seg"][t - 1][None]
 
   def once():
-    p = predictor.predict(frames, actions, seg)
-    return dec.decode_batch(p.transitions, p.init_states, k=5, eps=0.1, fork_at="segment")
+    return AS.predict_and_decode(predictor, frames, actions, seg)[0]
 
   jax.block_until_ready(once())
   jax.block_until_ready(once())

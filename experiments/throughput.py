@@ -48,7 +48,7 @@ PAPER = {"ot_increase_3_robots": 0.9205}
 def prediction_time(predictor, robots: int, repeats: int = 5) -> dict:
   """Seconds of one batched predict + decode (compile apart, median of repeats)."""
   import jax  # pylint: disable=g-import-not-at-top
-  from sats_jax import decode as dec  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
   h, w = predictor.image_size
   rng = np.random.default_rng(0)
   frames = rng.integers(0, 256, (robots, predictor.context, h, w, 3), dtype=np.uint8)
@@ -56,8 +56,7 @@ def prediction_time(predictor, robots: int, repeats: int = 5) -> dict:
   segs = rng.integers(0, 3, (robots, h, w)).astype(np.uint8)
 
   def once():
-    pred = predictor.predict(frames, actions, segs)
-    return dec.decode_batch(pred.transitions, pred.init_states, k=5, fork_at="segment")
+    return AS.predict_and_decode(predictor, frames, actions, segs)[0]
 
   t0 = time.perf_counter()
   jax.block_until_ready(once())

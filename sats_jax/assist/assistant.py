@@ -77,6 +77,26 @@ DISTINCT_STEPS = CAL.PREFIX_STEPS
 LIST_EPS = 0.02
 DROP = ACTION_INDEX["D"]
 TURNS = (ACTION_INDEX["P"], ACTION_INDEX["N"])
+# The assistant's decoding rules: every list a user sees is decoded with these (``Assistant``'s defaults), and
+# what the benchmarks time and the experiments measure is ``predict_and_decode`` with them.
+RULES = dec.DecodeConfig(k=5, eps=LIST_EPS, fork_at="segment", stop_at=DROP, distinct_steps=DISTINCT_STEPS)
+
+
+def predict_and_decode(predictor, frames, actions, segs, rules: dec.DecodeConfig = RULES):
+  """The assistant's call: one batched prediction of B windows, then its decode (``Assistant.refresh``).
+
+  Args:
+    predictor: a ``predictor.Predictor``.
+    frames: [B, c, H, W, 3] uint8 windows.
+    actions: [B, c] int32.
+    segs: [B, H, W] uint8, the segmentation of each window's last frame.
+    rules: the decoder's options (default ``RULES``, the assistant's).
+
+  Returns:
+    ``(Suggestions`` with a leading [B]``, the Prediction)``.
+  """
+  prediction = predictor.predict(frames, actions, segs)
+  return dec.decode_batch(prediction.transitions, prediction.init_states, rules), prediction
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,8 +248,8 @@ class Assistant:
     self.fork_at = fork_at
     self.stop_at_drop = bool(stop_at_drop)
     # The decoder's options, checked here rather than at the first list.
-    self.decode_config = dec.DecodeConfig(k=self.k, eps=self.eps, beam_per_state=beam_per_state, fork_at=fork_at,
-                                          stop_at=DROP if self.stop_at_drop else None, distinct_steps=DISTINCT_STEPS)
+    self.decode_config = dec.DecodeConfig.of(RULES, k=self.k, eps=self.eps, beam_per_state=beam_per_state,
+                                             fork_at=fork_at, stop_at=DROP if self.stop_at_drop else None)
     self.confidence = CAL.check_confidence(confidence)
     self.eager = eager
     self.autonomous_tau = float(autonomous_tau)
@@ -396,8 +416,7 @@ class Assistant:
     frames = np.stack([w[0] for w in windows])
     actions = np.stack([w[1] for w in windows])
     segs = np.stack([w[2] for w in windows]).astype(np.uint8)
-    prediction = self.predictor.predict(frames, actions, segs)
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, self.decode_config)
+    decoded, prediction = predict_and_decode(self.predictor, frames, actions, segs, self.decode_config)
     self.predict_calls += 1
     decoded, action_probs = jax.device_get((decoded, prediction.action_probs))
     for n, i in enumerate(todo):

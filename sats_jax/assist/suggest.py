@@ -29,10 +29,10 @@ import numpy as np
 from sats_jax import actions as A
 from sats_jax import fileio
 from sats_jax.assist import calibration as CAL
-from sats_jax.assist.assistant import DISTINCT_STEPS, LIST_EPS, ShownSuggestions, executable_actions
+from sats_jax.assist.assistant import LIST_EPS, RULES, ShownSuggestions, executable_actions, predict_and_decode
 from sats_jax.assist.predictor import load_predictor, pad_window
 from sats_jax.data import store
-from sats_jax.decode import decode_batch, render_suggestions, suggestions_to_json
+from sats_jax.decode import DecodeConfig, render_suggestions, suggestions_to_json
 
 
 def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: float | None = None,
@@ -68,10 +68,9 @@ def suggest(checkpoint, data_dir, episode: int, t: int, out, k: int = 5, eps: fl
                      f"min_context {first}), got {t}")
   actions = np.asarray(ep["actions"], np.int32)
   frames, window = pad_window(ep["rgb"][max(t - c, 0):t], actions[max(t - c, 0):t], c, first_frame=ep["rgb"][0])
-  pred = predictor.predict(frames[None], window[None], ep["seg"][None, max(t - 1, 0)])
   eps = LIST_EPS if eps is None else eps   # the assistant's list, which the calibration was fitted on
-  decoded = decode_batch(pred.transitions, pred.init_states, k=k, eps=eps, fork_at=fork_at,
-                         stop_at=A.ACTION_INDEX["D"], distinct_steps=DISTINCT_STEPS)
+  decoded, pred = predict_and_decode(predictor, frames[None], window[None], ep["seg"][None, max(t - 1, 0)],
+                                     DecodeConfig.of(RULES, k=k, eps=eps, fork_at=fork_at))
   raw = jax.device_get(jax.tree.map(lambda x: x[0], decoded))
   probs, prefix_probs, valid = CAL.shown_probabilities(calibration, raw.probs, raw.prefix_probs, raw.valid, coverage)
   executable = tuple(executable_actions(a) if v else np.zeros(0, np.int32) for a, v in zip(raw.actions, valid))

@@ -145,13 +145,12 @@ class Session:
       The seconds it took.
     """
     import jax  # pylint: disable=g-import-not-at-top
-    from sats_jax import decode as dec  # pylint: disable=g-import-not-at-top
+    from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
     t0 = time.perf_counter()
     a = self.assistant
     n, c, (h, w) = a.num_robots, a.context, a.predictor.image_size
-    prediction = a.predictor.predict(np.zeros((n, c, h, w, 3), np.uint8), np.zeros((n, c), np.int32),
-                                     np.zeros((n, h, w), np.uint8))
-    decoded = dec.decode_batch(prediction.transitions, prediction.init_states, a.decode_config)
+    decoded, _ = AS.predict_and_decode(a.predictor, np.zeros((n, c, h, w, 3), np.uint8), np.zeros((n, c), np.int32),
+                                       np.zeros((n, h, w), np.uint8), a.decode_config)
     jax.block_until_ready(decoded)
     return time.perf_counter() - t0
 
