@@ -25,7 +25,6 @@ import socket
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -45,24 +44,10 @@ def emulator_rate(requests: int, links: int) -> dict:
   per_link = requests // links
   config = C.ControllerConfig(time_scale=0.001)
   with EM.Emulator(config=config) as emu:
-    clients = [CL.CraneClient(*emu.address, timeout=10.0) for _ in range(links)]
-    results, failures = [None] * links, []
-
-    def run(k):
-      try:
-        results[k] = clients[k].pipeline(["STATUS" if i % 2 else "PING" for i in range(per_link)], window=256)
-      except Exception as e:  # pylint: disable=broad-except
-        failures.append(repr(e))
-
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(links)]
     start = time.perf_counter()
-    for t in threads:
-      t.start()
-    for t in threads:
-      t.join()
+    results, failures = CL.pipelined_load(*emu.address, per_link, links)
     elapsed = time.perf_counter() - start
-    for c in clients:
-      c.close()
+  failures = [repr(e) for e in failures]
   answered = sum(len(r) for r in results if r)
   return {"requests": per_link * links, "links": links, "answered": answered, "failures": failures,
           "seconds": elapsed, "requests_per_s": answered / elapsed, "target_requests_per_s": TARGET_REQUESTS_PER_S}

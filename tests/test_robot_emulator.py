@@ -121,22 +121,7 @@ def test_load_ten_thousand_requests_none_lost():
   # How fast is measured in benchmarks/robot_link.py (a wall-clock rate is no test on a loaded host).
   per_link, links = 5000, 2
   with EM.Emulator(config=C.ControllerConfig(**FAST)) as emu:
-    clients = [CL.CraneClient(*emu.address, timeout=10.0) for _ in range(links)]
-    results, failures = [None] * links, []
-
-    def run(k):
-      try:
-        results[k] = clients[k].pipeline(["STATUS" if i % 2 else "PING" for i in range(per_link)], window=256)
-      except Exception as e:  # pylint: disable=broad-except
-        failures.append(e)
-
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(links)]
-    for t in threads:
-      t.start()
-    for t in threads:
-      t.join(timeout=60)
-    for c in clients:
-      c.close()
+    results, failures = CL.pipelined_load(*emu.address, per_link, links)
     assert not failures
     replies = [r for rs in results for r in rs]
     assert len(replies) == per_link * links and all(r.kind == "OK" for r in replies)

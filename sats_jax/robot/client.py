@@ -26,6 +26,7 @@ import collections
 import dataclasses
 import random
 import socket
+import threading
 import time
 from typing import Sequence
 
@@ -444,3 +445,31 @@ def read_status(host: str, port: int, *, token: str | None = None,
   """Connects, reads HELLO and STATUS and disconnects (``sats robot status``)."""
   with CraneClient(host, port, token=token, timeout=timeout) as crane:
     return crane.hello, crane.status()
+
+
+def pipelined_load(host: str, port: int, per_link: int, links: int = 2, *, window: int = 256,
+                   timeout: float = 10.0) -> tuple[list[list[P.Reply] | None], list[Exception]]:
+  """``per_link`` PING/STATUS requests pipelined over each of ``links`` links at once (a load test).
+
+  Returns:
+    ``(replies per link, or None where a link failed, the failures)``.
+  """
+  clients = [CraneClient(host, port, timeout=timeout) for _ in range(links)]
+  results, failures = [None] * links, []
+
+  def run(k):
+    try:
+      results[k] = clients[k].pipeline(["STATUS" if i % 2 else "PING" for i in range(per_link)], window=window)
+    except Exception as e:  # pylint: disable=broad-except
+      failures.append(e)
+
+  threads = [threading.Thread(target=run, args=(k,)) for k in range(links)]
+  try:
+    for t in threads:
+      t.start()
+    for t in threads:
+      t.join()
+  finally:
+    for c in clients:
+      c.close()
+  return results, failures

@@ -136,15 +136,6 @@ static void* pty_reader(void* param) {
   sim_t* s = (sim_t*)param;
   uint8_t buf[512];
   while (!g_stop) {
-    if (g_reset) {
-      g_reset = 0;
-      avr_reset(s->avr);  // also clears the cycle timers: the wire's is set again
-      pthread_mutex_lock(&s->lock);
-      s->tail = s->head;
-      pthread_mutex_unlock(&s->lock);
-      avr_cycle_timer_register(s->avr, s->cycles_per_byte, wire_timer, s);
-      fprintf(stderr, "sim_board: reset at %.0f us\n", sim_us(s));
-    }
     struct pollfd p = {s->master, POLLIN, 0};
     int r = poll(&p, 1, 20);
     if (r <= 0) continue;
