@@ -105,6 +105,9 @@ def run_dataset(name: str, checkpoint: str, args) -> dict:
           f"{r['brier']:.3f}, sharpness {r['sharpness']:.3f} ({r['n']} rows)", flush=True)
   buckets = record["events"][CAL.STEP_EVENT]["buckets"]
   print(f"{name} steps per bucket of m: " + ", ".join(f"{b} ECE {v['ece']:.3f} ({v['n']})" for b, v in buckets.items()))
+  h = record["events"][CAL.STEP_EVENT]["handover"]
+  print(f"{name} hand-over at {h['confidence']:g}: {h['handed_over']:.3f} of the rows, mean n* "
+        f"{h['mean_accept_steps']:.2f}, all right {h['right']:.3f}")
   return {"checkpoint": BU.display_path(checkpoint), **record, "timings_s": timings}
 
 
@@ -130,6 +133,14 @@ def markdown(record: dict) -> str:
   for name, r in record["results"].items():
     for bucket, b in r["events"][CAL.STEP_EVENT]["buckets"].items():
       lines.append(f"| {name} | {bucket} | {b['n']} | {f(b['base_rate'])} | {f(b['ece_raw'])} | {f(b['ece'])} |")
+  lines += ["", "The hand-over an operator who trusts the number meets on the same looks: the rows whose accept "
+            "length n*(theta) is at least 1, their mean n*, and how often all n* of their actions came true (a "
+            "number that does not mislead keeps it at theta or above):", "",
+            "| dataset | theta | rows handing over | mean n* | all n* right | looks with one |", "|---|---|---|---|---|---|"]
+  for name, r in record["results"].items():
+    h = r["events"][CAL.STEP_EVENT]["handover"]
+    lines.append(f"| {name} | {h['confidence']:g} | {f(h['handed_over'])} | {f(h['mean_accept_steps'], 2)} | "
+                 f"{f(h['right'])} | {f(h['looks_with_handover'])} |")
   lines += ["", f"Target: held-out ECE <= {TARGET_ECE} for the whole and prefix events. What bounds the top suggestion's p: "
             "calibrated, its mean is the share of looks whose top row came true, at most the share whose list "
             "holds the truth at all:", ""]

@@ -125,6 +125,30 @@ def test_the_steps_map_calibrates_held_out_looks_per_bucket(monkeypatch):
   assert max(b["ece"] for b in pooled["buckets"].values()) > 0.03    # where each of the per-m maps is below
 
 
+def test_the_handover_by_hand():
+  """Rows' n* at 0.9 under an identity map at the raw values used, and whether their first n* came true."""
+  ps = (0.5, 0.92, 0.95)
+  steps_map = CAL.StepMap((tuple(math.log(p) for p in ps),) * CAL.STEP_MAPS, (ps,) * CAL.STEP_MAPS)
+  calibration = dataclasses.replace(_hand_calibration(), step_map=steps_map)
+  raw = np.array([[[0.95, 0.92, 0.5], [0.95, 0.5, 0.5]], [[0.5, 0.5, 0.5], [0.95, 0.95, 0.95]]])
+  truth = np.array([[[1, 1, 0], [0, 0, 0]], [[1, 0, 0], [1, 1, 1]]], bool)
+  counted = np.ones(raw.shape, bool)
+  counted[1, 1] = False                                   # an invalid row counts nowhere
+  looks = CAL.Looks(whole_raw=raw[..., -1], prefix_raw=raw[..., -1], valid=counted[..., 0], whole=truth[..., -1],
+                    prefix=truth[..., -1], steps_raw=raw, steps=truth, steps_valid=counted)
+  h = CAL.handover_report(calibration, looks, 0.9)
+  assert (h["rows"], h["handed_over"], h["mean_accept_steps"], h["right"], h["looks_with_handover"]) == (
+      3, pytest.approx(2 / 3), 1.5, 0.5, 0.5)
+  assert CAL.handover_report(calibration, looks, 0.94)["mean_accept_steps"] == 1.0
+
+
+def test_a_calibrated_handover_is_right_as_often_as_it_says():
+  rng = np.random.default_rng(11)
+  fit_looks, held = synthetic_looks(rng, 2000), synthetic_looks(rng, 2000)
+  h = CAL.steps_report(CAL.fit(fit_looks, "gm"), held, confidence=0.9)["handover"]
+  assert h["handed_over"] > 0.2 and h["right"] >= 0.87
+
+
 def test_accept_steps_by_hand():
   steps = np.array([[0.99, 0.95, 0.93, 0.85, 0.0], [0.95, 0.90, 0.90, 0.90, 0.89], [0.8, 0.7, 0.0, 0.0, 0.0],
                     [0.0, 0.0, 0.0, 0.0, 0.0]])
@@ -292,8 +316,10 @@ def test_cli_fits_then_evaluates_held_out_and_refuses_training_seeds(tmp_path, c
   assert stored["seeds"] == [CAL.TRAINING_SEED_BASE] and stored["command"] and stored["params_sha256"]
   assert cli.main(base + ["--seed", str(CAL.TRAINING_SEED_BASE)]) == 2     # never evaluated on its own seed
   out = tmp_path / "cal.json"
-  assert cli.main(base + ["--seed", "1", "--coverage", "0.7", "--json", str(out)]) == 0
+  assert cli.main(base + ["--seed", "1", "--coverage", "0.7", "--confidence", "0.8", "--json", str(out)]) == 0
   record = json.loads(out.read_text())
+  assert record["events"]["steps"]["handover"]["confidence"] == 0.8
+  assert "hand-over at 0.8:" in capsys.readouterr().out
   for event in CAL.ALL_EVENTS:
     assert {"ece_raw", "ece", "brier_raw", "brier", "sharpness", "n"} <= set(record["events"][event])
   assert set(record["events"]["steps"]["buckets"]) == {"1-3", "4-8", "9-20"}

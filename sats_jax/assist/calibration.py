@@ -581,8 +581,33 @@ def event_report(calibration: Calibration, looks: Looks, event: str, levels=LEVE
   }
 
 
-def steps_report(calibration: Calibration, looks: Looks, bins: int = BINS) -> dict:
-  """The steps event's held-out scores: the fields of ``event_report`` and ECE per bucket of m."""
+def handover_report(calibration: Calibration, looks: Looks, confidence: float = CONFIDENCE) -> dict:
+  """What an operator who trusts the number meets: each row's accept length n*(confidence) on held-out looks.
+
+  Returns:
+    ``confidence``; ``rows`` (valid rows); ``handed_over`` (the share of them with n* >= 1);
+    ``mean_accept_steps`` (mean n* over those); ``right`` (the share of those whose first n* actions all
+    came true: a number that does not mislead keeps it >= ``confidence``); ``looks_with_handover`` (the
+    share of looks with at least one such row).
+  """
+  counted = looks.steps_valid
+  calibrated = np.where(counted, calibration.step_map(looks.steps_raw), 0.0)
+  n_star = accept_steps(calibrated, confidence)                                    # [N, k]
+  rows = counted[..., 0]
+  handed = rows & (n_star > 0)
+  at = np.clip(n_star - 1, 0, counted.shape[-1] - 1)
+  right = np.take_along_axis(looks.steps, at[..., None], -1)[..., 0] & handed
+  n_handed = int(handed.sum())
+  return {"confidence": float(confidence), "rows": int(rows.sum()),
+          "handed_over": n_handed / max(int(rows.sum()), 1),
+          "mean_accept_steps": float(n_star[handed].mean()) if n_handed else 0.0,
+          "right": float(right.sum() / n_handed) if n_handed else float("nan"),
+          "looks_with_handover": float(handed.any(-1).mean()) if looks.num else float("nan")}
+
+
+def steps_report(calibration: Calibration, looks: Looks, bins: int = BINS, confidence: float = CONFIDENCE) -> dict:
+  """The steps event's held-out scores: the fields of ``event_report``, ECE per bucket of m and the hand-over
+  at ``confidence`` (``handover_report``)."""
   from sats_jax.assist import metrics as M  # pylint: disable=g-import-not-at-top
   counted, truth = looks.steps_valid, looks.steps
   calibrated = calibration.step_map(looks.steps_raw)
@@ -599,4 +624,5 @@ def steps_report(calibration: Calibration, looks: Looks, bins: int = BINS) -> di
       "brier_raw": brier(p_raw, y), "brier": brier(p, y), "sharpness": float(np.std(p)) if p.size else float("nan"),
       "n": int(counted.sum()), "looks": looks.num, "base_rate": float(y.mean()) if y.size else float("nan"),
       "buckets": per_bucket, "bins_raw": M.reliability_bins(p_raw, y, bins), "bins": M.reliability_bins(p, y, bins),
+      "handover": handover_report(calibration, looks, confidence),
   }

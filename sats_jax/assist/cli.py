@@ -131,12 +131,16 @@ def _cmd_evaluate_calibration(args) -> int:
     else:
       calibration = calibration_for(checkpoint, args.dataset, needed="sats evaluate calibration")
       record = E.evaluate_calibration(predictor, calibration, args.dataset, args.episodes, seed, k=args.k,
-                                        levels=levels)
+                                        levels=levels, confidence=CAL.check_confidence(
+                                            CAL.CONFIDENCE if args.confidence is None else args.confidence))
       record = {**provenance.header(), "checkpoint": bundle.display_path(checkpoint), **record}
       for event in CAL.ALL_EVENTS:
         r = record["events"][event]
         print(f"{event:6s}: ECE {r['ece_raw']:.3f} -> {r['ece']:.3f}, Brier {r['brier_raw']:.3f} -> {r['brier']:.3f}, "
               f"sharpness {r['sharpness']:.3f}, n {r['n']}")
+      h = record["events"][CAL.STEP_EVENT]["handover"]
+      print(f"hand-over at {h['confidence']:g}: {h['handed_over']:.3f} of the rows hand over n* >= 1 steps "
+            f"(mean n* {h['mean_accept_steps']:.2f}); all n* right in {h['right']:.3f} of them")
       for key, c in record["coverage"].items():
         shown = c[c["event"]]
         print(f"coverage {key}: {c['event']} event, empirical {shown['empirical']:.3f}, mean list "
@@ -241,6 +245,7 @@ def add_assist_commands(subparsers) -> None:
                         "(>= 10000, default 10000)")
   cal.add_argument("--fit", action="store_true", help="fit the map and conformal scores, write calibration.json")
   _add_list_options(cal)
+  add_confidence(cal)   # the held-out hand-over: rows' n* at theta and how often all n* came true
   cal.add_argument("--json", default=None, help="also write the result as JSON here")
   ev.set_defaults(func=_cmd_evaluate)
 

@@ -292,12 +292,13 @@ def fit_calibration(predictor, dataset: str, episodes: int, seed: int = CAL.TRAI
 
 
 def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, episodes: int, seed: int, k: int = 5,
-                         levels=CAL.LEVELS) -> dict:
+                         levels=CAL.LEVELS, confidence: float = CAL.CONFIDENCE) -> dict:
   """Scores ``calibration`` on a held-out mission (``seed`` must not be one it was fitted on).
 
   Returns:
     A JSON-ready dict: ``events.whole`` and ``events.prefix`` (``event_report``), ``events.steps``
-    (``steps_report``: P(first m right) for every row and m, with ECE per bucket of m),
+    (``steps_report``: P(first m right) for every row and m, with ECE per bucket of m, and ``handover``:
+    how many steps rows hand over at ``confidence`` and how often all of them came true),
     ``coverage`` (per level: the conformal lists of both events; ``event`` names the one the assistant's
     ``coverage`` cuts to, the next move), and the mission's record.
   """
@@ -306,7 +307,7 @@ def evaluate_calibration(predictor, calibration: CAL.Calibration, dataset: str, 
                      f"training seeds are >= {CAL.TRAINING_SEED_BASE}): a held-out evaluation needs a fresh one")
   looks, record = collect_looks(predictor, dataset, episodes, seed, k=k)
   events = {e: CAL.event_report(calibration, looks, e, levels) for e in CAL.EVENTS}
-  events[CAL.STEP_EVENT] = CAL.steps_report(calibration, looks)
+  events[CAL.STEP_EVENT] = CAL.steps_report(calibration, looks, confidence=confidence)
   reference = next_move_reference(dataset, looks, levels, k)
   coverage = {}
   for level in levels:
