@@ -139,9 +139,10 @@ def test_the_watchdog_stops_a_motion_when_lines_stop_coming(board, homed):
     assert reader.line(2.0) == "900 ACK ms=5000"
     reply = reader.line(6.0)
     waited = time.monotonic() - t0
-  # 3000 ms of 5000 into a 25 mm move: x = 15.
+  # 3000 ms of 5000 into a 25 mm move: x = 15, on the board's own clock.  The simulation never runs ahead of
+  # the wall clock, so that took at least 3 s here too (a loaded host may take longer: no upper bound).
   assert reply == "900 ERR WATCHDOG x=15 z=0 h=0 r=0 mag=0 held=0"
-  assert 2.7 < waited < 3.6
+  assert waited >= 2.9
   assert _settled_pulse(board, "x") == pytest.approx(expected_us("x", 15), abs=10.0)
 
 
