@@ -127,7 +127,10 @@ def test_pulses_sweep_through_a_motion(board, homed):
   widths = [w for t, w in board.pulses("x") if t > start]
   assert widths[0] == pytest.approx(expected_us("x", 0), abs=10.0)
   assert _settled_pulse(board, "x") == pytest.approx(expected_us("x", 25), abs=10.0)
-  assert np.all(np.diff(widths) > -2.0)  # rises with the carriage (within the ISR's jitter)
+  # Rises with the carriage: each pulse within the 10 us tolerance of the one before (an edge can wait a few
+  # us behind another interrupt, Timer0's millis() or the UART's, as on the chip).
+  assert np.all(np.diff(widths) > -10.0)
+  assert widths[-1] - widths[0] > 20.0
   assert len(set(round(w) for w in widths)) > 10  # many steps between, not a jump
 
 
