@@ -31,3 +31,20 @@ def _approx_without_jax(expected, *args, **kwargs):
 
 
 pytest.approx = _approx_without_jax
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+  """After each test module, drop JAX's compiled programs (``jax.clear_caches``).
+
+  Each program XLA compiles for the CPU keeps a few memory mappings of its own; in one process running the
+  whole suite they added up past Linux's ``vm.max_map_count`` (65,530), and the next compile then died in
+  XLA with a segmentation fault, late in the run, in whichever test compiled then.  A module's programs
+  are of no use to the next module's tests.
+  """
+  yield
+  jax = sys.modules.get("jax")
+  if jax is not None:
+    jax.clear_caches()
+    import gc  # pylint: disable=g-import-not-at-top
+    gc.collect()
