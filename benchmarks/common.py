@@ -73,12 +73,13 @@ def cost_analysis(compiled, bandwidth_gbs: float | None = None) -> dict:
   return out
 
 
-def unrolled_decoder(k: int, fork_at: str):
-  """The one-robot decoder with every step inlined, jitted, for XLA's cost analysis (a loop body
-  counts once): ``fn(transitions, init_states, eps, threshold)``."""
+def unrolled_decoder(config, transitions_shape, init_states_shape):
+  """The one-robot decoder of ``config`` (a ``DecodeConfig``) with every step inlined, jitted, for XLA's cost
+  analysis (a loop body counts once): ``fn(transitions, init_states, eps, threshold)``."""
+  import dataclasses  # pylint: disable=g-import-not-at-top
   from sats_jax.decode import beam  # pylint: disable=g-import-not-at-top   (the world benchmarks need none of it)
-  return jax.jit(functools.partial(beam._decode, k=k, beam_per_state=k, fork_at=fork_at, unroll=True,  # pylint: disable=protected-access
-                                   stop_at=None))
+  static = beam.static_config(dataclasses.replace(config, unroll=True), transitions_shape, init_states_shape)
+  return jax.jit(functools.partial(beam._decode, config=static))  # pylint: disable=protected-access
 
 
 _SOLVER_SPEC = re.compile(r"^i(\d+)l(\d+)([pe])$")

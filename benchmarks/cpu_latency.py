@@ -129,6 +129,7 @@ def main(argv=None) -> int:
   args = parser.parse_args(argv)
 
   from sats_jax import decode as dec  # pylint: disable=g-import-not-at-top
+  from sats_jax import platform  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
@@ -158,18 +159,19 @@ def main(argv=None) -> int:
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
   def stream_step(unroll, split=None):
-    stream = streaming.RobotStream(predictor.params, config, k=rules.k, eps=rules.eps, unroll=unroll, split=split,
-                                   decode_config=rules)
+    stream = streaming.RobotStream(predictor.params, config, streaming.StreamOptions(decode=rules, unroll=unroll),
+                                   split=split)
     for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
       stream.step(frames[t], int(actions[t]), segs[t])
     return lambda: stream.step(frames[c], int(actions[c]), segs[c])
 
   # Every path called in turn, so that all see the same state of the host: the assistant's call; its
-  # parts, the decoder alone on the same prediction (this backend's formulation, default_plane_gather),
+  # parts, the decoder alone on the same prediction (this backend's formulation, platform.FASTEST),
   # the same robot through the vmapped program (what decode_batch compiles for two or more robots) and
   # the network alone; RobotStream's step with unroll 1 and 5, and the default unroll as two programs
-  # and as one (streaming's default_stream_unroll and default_stream_split pick among them).
-  unroll = streaming.default_stream_unroll()
+  # and as one (platform.FASTEST's stream_unroll and stream_split pick among them).
+  fastest = platform.fastest()
+  unroll = fastest.stream_unroll
   times = interleaved_calls({
       "assistant": assistant_call,
       "batch": lambda: dec.decode_batch(prediction.transitions, prediction.init_states, rules),
@@ -194,11 +196,11 @@ def main(argv=None) -> int:
       "model_p50_ms": model_p50,
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
       "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
-      "stream_unroll": unroll, "stream_split": streaming.default_stream_split(),
+      "stream_unroll": unroll, "stream_split": fastest.stream_split,
       "stream_split_p50_ms": percentiles(times["split"])[0],
       "stream_one_program_p50_ms": percentiles(times["one"])[0],
       "stream_unroll_p50_ms": {str(u): v for u, v in by_unroll.items()},
-      "plane_gather": dec.default_plane_gather(),
+      "plane_gather": fastest.plane_gather,
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
       "decode_bandwidth_bound_ms": traffic / (bandwidth * 1e9) * 1e3,
       "first_call_s_incl_compile": compile_s, "target_p50_ms": TARGET_P50_MS,
@@ -226,7 +228,7 @@ def main(argv=None) -> int:
   print(f"{size}x{size} on {os.cpu_count()} CPUs: assistant p50 {p50:.1f} ms (p99 {p99:.1f}), "
         f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), model alone {record['model_p50_ms']:.1f} ms, "
         f"decode alone {d50:.1f} ms (bound {record['decode_bandwidth_bound_ms']:.1f} ms at {bandwidth:.1f} GB/s, "
-        f"{dec.default_plane_gather()}); target {TARGET_P50_MS:.0f} ms")
+        f"{fastest.plane_gather}); target {TARGET_P50_MS:.0f} ms")
   if args.out or not args.quick:
     common.write_results(args.out or "benchmarks/results/cpu_latency.json", record)
   return 0

@@ -32,7 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import common  # noqa: E402
-from sats_jax.decode import FG_THRESHOLD, synthetic  # noqa: E402
+from sats_jax.decode import FG_THRESHOLD, DecodeConfig, synthetic  # noqa: E402
 from sats_jax.model import configs, incremental, network  # noqa: E402
 
 
@@ -42,7 +42,9 @@ def decoder_cost(height: int, width: int, length: int, k: int, bandwidth_gbs: fl
   args = (jnp.asarray(transitions), jnp.asarray(init), jnp.float32(0.1), jnp.float32(FG_THRESHOLD))
   out = {"transitions_bytes": int(transitions.astype(np.float32).nbytes)}
   for fork_at in ("centroid", "segment"):
-    cost = common.cost_analysis(common.unrolled_decoder(k, fork_at).lower(*args).compile(), bandwidth_gbs)
+    config = DecodeConfig(k=k, beam_per_state=k, fork_at=fork_at)
+    cost = common.cost_analysis(common.unrolled_decoder(config, transitions.shape, init.shape).lower(*args).compile(),
+                                bandwidth_gbs)
     cost["bytes_per_transition_byte"] = cost["bytes_accessed"] / out["transitions_bytes"]
     out[fork_at] = cost
   return out

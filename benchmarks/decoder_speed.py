@@ -7,10 +7,11 @@ and 1024 robots.
 
 Part ``e2e``: a prediction as a robot loop makes it, model forward + decode,
 with the ``paper`` network (64x64, c=10, L=20; random params, ``random_params``:
-the shapes are fixed, so the latency does not depend on the weights).  ``streaming.step``
-(push ONE new frame into the buffer of encoded features, LSTM over the c
-buffered steps, predict, decode; one jit) for one robot in float32 (the
-config's dtype: ``e2e_p50_ms``) and with bfloat16 compute; the push alone; the
+the shapes are fixed, so the latency does not depend on the weights).  ``RobotStream``
+with its defaults (push ONE new frame into the buffer of encoded features, the
+window's LSTM carry, predict, decode, with the assistant's rules) for one robot
+in float32 (the config's dtype: ``e2e_p50_ms``), beside ``streaming.step`` with
+the previous defaults (unroll 1) and ``RobotStream`` in bfloat16; the push alone; the
 same prediction without reuse (``predict_window_and_decode``: all c frames
 encoded, also one jit: ``e2e_full_p50_ms``); and ``step_batch`` (vmap over
 robots) for 64 and 1024 robots, in chunks of at most ``--chunk`` (256) robots
@@ -42,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -61,9 +63,9 @@ from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
 from sats_jax import provenance  # noqa: E402
 from sats_jax.assist import predictor, streaming  # noqa: E402
-from sats_jax.actions import ACTION_INDEX  # noqa: E402
+from sats_jax.assist.assistant import RULES  # noqa: E402
 from sats_jax.decode import (  # noqa: E402
-    FG_THRESHOLD, decode, decode_batch, decode_reference, default_plane_gather, synthetic)
+    FG_THRESHOLD, DecodeConfig, decode, decode_batch, decode_reference, default_plane_gather, synthetic)
 from sats_jax.model import configs, incremental, network  # noqa: E402
 
 PARTS = ("decoder", "e2e")
@@ -74,18 +76,20 @@ QUICK = dict(height=16, width=16, length=5, k=5, robots=(4, 16), model="small", 
                                   lstm_layers=2, lstm_features=32))   # fewer layers: fewer ops to compile
 POOL = 8    # distinct robots (or frames), tiled to the batch sizes on the device
 WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the 3rd call
-# run_decoder's batched rows ("default": decode_batch's defaults) and one-robot variants (name -> fork_at,
-# unroll, plane_gather; "auto": the library's default on this backend, decode.default_plane_gather)
-BATCHED_ROWS = ("default", "_assistant", "_take", "_assistant_take", "_unroll2")
-DECODER_VARIANTS = {
-    f"{fork_at}/unroll_{'all' if unroll is True else unroll}{'' if gather == 'auto' else '_' + gather}":
-        (fork_at, unroll, gather)
-    for fork_at, unroll, gather in [*itertools.product(("centroid", "segment"), (1, 5, True), ("auto",)),
-                                    *itertools.product(("centroid", "segment"), (1,), ("take",))]}
+# run_decoder's rows: the default formulation (DecodeConfig's, the impl's fastest: platform.FASTEST), beside at
+# most two alternatives, each named for what it tests.  Batched (name suffix -> decode_batch options):
+# "default" the paper's rule, "_assistant" the assistant's rules (assistant.RULES: the product's call),
+# "_unroll1" the paper's rule with the previous default unroll.  One robot (name -> options, on the paper's rule
+# and on the assistant's): "default", "unroll_1" (the previous default) and "take" (XLA's plane gathers, the
+# CPU's formulation, where the default is the Pallas step).  docs/benchmarks.md lists the variants removed.
+BATCHED_ROWS = ("default", "_assistant", "_unroll1")
+DECODER_VARIANTS = {"default": {}, "unroll_1": dict(unroll=1), "take": dict(plane_gather="take")}
+# The assistant's rules: every DecodeConfig field of assistant.RULES but k (its eps too, over --eps).
+ASSISTANT = {f.name: getattr(RULES, f.name) for f in dataclasses.fields(RULES) if f.name != "k"}
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
                 "speedup_p50", "jax_matches_reference", "batched", "robots_per_s_1024", "inputs", "repeats",
-                "reference_repeats", "variants", "variants_note", "best_variant", "best_jax_p50_ms",
-                "best_robots_per_s_1024", "cost_note")
+                "reference_repeats", "variants", "variants_note", "assistant_p50_ms", "decoder_cost", "cost_note",
+                "formulation")
 
 
 def _timed(fn, repeats: int, warmup: int = WARMUP) -> tuple[float, np.ndarray]:
@@ -133,7 +137,7 @@ def _timed_unless_kernel_fails(gather: str, label: str, *timed_args):
   try:
     return _timed(*timed_args), None
   except Exception as e:  # pylint: disable=broad-except
-    if (default_plane_gather() if gather == "auto" else gather) != "pallas":
+    if (default_plane_gather() if gather in ("auto", None) else gather) != "pallas":
       raise
     _progress(f"{label} failed: {str(e)[:200]}")
     return None, dict(error=str(e)[:400])
@@ -150,7 +154,12 @@ def _against(got, want) -> dict:
                                        for f in ("probs", "images", "waypoints")})
 
 
-def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, batched_unroll: bool = False,
+def _config(k: int, eps: float, options: dict) -> DecodeConfig:
+  """``DecodeConfig`` with ``k``, ``eps`` and then ``options`` (which may replace ``eps``)."""
+  return DecodeConfig.of(None, **{"k": k, "eps": eps, **options})
+
+
+def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float,
                 row_names: tuple[str, ...] | None = None, variant_names: tuple[str, ...] | None = None) -> dict:
   """The decoder alone: jitted vs reference on one robot, and batched."""
   rng = np.random.default_rng(0)
@@ -178,11 +187,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
   batches = {}
   # name suffix -> (decode_batch options, what the row is); "" is the default, the paper's rule
   rows = {"": ({}, "the paper's rule"),
-          "_assistant": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"]), "the assistant's rules"),
-          "_take": (dict(plane_gather="take"), "the paper's rule, plane_gather=take"),
-          "_assistant_take": (dict(fork_at="segment", stop_at=ACTION_INDEX["D"], plane_gather="take"),
-                              "the assistant's rules, plane_gather=take"),
-          "_unroll2": (dict(unroll=2), "the paper's rule, unroll=2")}
+          "_assistant": (ASSISTANT, "the assistant's rules"),
+          "_unroll1": (dict(unroll=1), "the paper's rule, unroll=1 (the previous default)")}
   assert tuple(suffix or "default" for suffix in rows) == BATCHED_ROWS
   if row_names is not None:   # --batched-rows: "default" is the "" row
     rows = {suffix: row for suffix, row in rows.items() if (suffix or "default") in row_names}
@@ -191,15 +197,15 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
     jax.block_until_ready((batch_t, batch_s))
     for suffix, (options, what) in rows.items():
       name = robots if not suffix else f"{robots}{suffix}"
-      run = lambda options=options: decode_batch(batch_t, batch_s, k=k, eps=eps, **options)  # noqa: E731
+      run = lambda options=options: decode_batch(batch_t, batch_s, _config(k, eps, options))  # noqa: E731
       try:
         first, times = _timed(run, max(3, repeats // 5))
         row = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
                    robots_per_s=robots / float(np.median(times)),
                    **({"options": {o: str(v) for o, v in options.items()}} if options else {}))
         if options.keys() & {"plane_gather", "unroll"}:   # compile options: the default's numbers, on this device too
-          rule = {o: v for o, v in options.items() if o in ("fork_at", "stop_at")}
-          row.update(_against(run(), decode_batch(batch_t, batch_s, k=k, eps=eps, **rule)))
+          rule = {o: v for o, v in options.items() if o not in ("plane_gather", "unroll")}
+          row.update(_against(run(), decode_batch(batch_t, batch_s, _config(k, eps, rule))))
       except Exception as e:  # pylint: disable=broad-except   # out of device memory, or a kernel this device's
         if not suffix or (not isinstance(e, jax.errors.JaxRuntimeError)):  # or a kernel Pallas cannot build
           raise
@@ -211,52 +217,41 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
           + (f" (equal to the default's: {row['equals_default']})" if "equals_default" in row else ""))
     del batch_t, batch_s
 
-  # The decoder's static options side by side on the same inputs (the result does not
-  # depend on ``unroll``; ``fork_at`` changes the rule, the assistant's is "segment").
+  # The decoder's compile options side by side on the same inputs (the result does not depend on them), on
+  # the paper's rule (fork at the centroid) and on the assistant's.
   variants = {}
-  for name, (fork_at, unroll, gather) in DECODER_VARIANTS.items():
-    if variant_names is not None and name not in variant_names:
-      continue
-    run = lambda: decode(transitions, init, k=k, eps=eps, fork_at=fork_at, unroll=unroll, plane_gather=gather)  # noqa: E731
-    timed, error = _timed_unless_kernel_fails(gather, f"decoder variant {name}", run, repeats)
-    if error:
-      variants[name] = error
-      continue
-    variants[name] = _latency(*timed)
-    if gather != "auto":
-      variants[name].update(_against(run(), decode(transitions, init, k=k, eps=eps, fork_at=fork_at)))
-    _progress(f"decoder variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if unroll is True and gather == "auto":   # every step inlined: the compiled module's cost analysis counts them all
-      variants[name].update(_cost(common.unrolled_decoder(k, fork_at), transitions, init, jnp.float32(eps),
-                                  jnp.float32(FG_THRESHOLD)))
-  best = min((v["p50_ms"], n) for n, v in variants.items() if n.startswith("centroid/") and "p50_ms" in v)[1]
-  best_batch = None
-  # The unrolled decoder batched too: opt-in.  It compiles, but for 1024 robots it asked an H100 for
-  # 31.3 GiB and ran out of memory.
-  if batched_unroll and 1024 in sizes["robots"]:
-    batch_t, batch_s = common.tile_batch(pool_t, 1024), common.tile_batch(pool_s, 1024)
-    try:
-      first, times = _timed(lambda: decode_batch(batch_t, batch_s, k=k, eps=eps, unroll=True), max(3, repeats // 5))
-    except jax.errors.JaxRuntimeError as e:   # out of device memory: recorded, the part's other results kept
-      print(f"decode_batch(unroll=True) for 1024 robots failed: {str(e)[:200]}", file=sys.stderr)
-      batches["1024_unroll_all"] = dict(error=str(e)[:400], robots_per_s=None)
-    else:
-      best_batch = 1024 / float(np.median(times))
-      batches["1024_unroll_all"] = dict(compile_s=first - float(np.median(times)), p50_ms=_ms(times, 50),
-                                        robots_per_s=best_batch)
-    del batch_t, batch_s
+  for rule, rule_options in (("paper", {}), ("assistant", ASSISTANT)):
+    for name, options in DECODER_VARIANTS.items():
+      if variant_names is not None and name not in variant_names:
+        continue
+      label = f"{rule}/{name}"
+      run = lambda o={**rule_options, **options}: decode(transitions, init, _config(k, eps, o))  # noqa: E731
+      timed, error = _timed_unless_kernel_fails(options.get("plane_gather"), f"decoder variant {label}", run, repeats)
+      if error:
+        variants[label] = error
+        continue
+      variants[label] = _latency(*timed)
+      if options:
+        variants[label].update(_against(run(), decode(transitions, init, _config(k, eps, rule_options))))
+      _progress(f"decoder variant {label}: {variants[label]['p50_ms']:.2f} ms p50")
+  # XLA's cost analysis of the default with every step inlined (a loop body counts once): the memory bound.
+  cost = {rule: _cost(common.unrolled_decoder(_config(k, eps, rule_options), transitions.shape, init.shape),
+                      transitions, init, jnp.float32(eps), jnp.float32(FG_THRESHOLD))
+          for rule, rule_options in (("paper", {}), ("assistant", ASSISTANT))}
+  formulation = DecodeConfig(k=k).resolved()
 
   return {
       "variants": variants,
-      "variants_note": ("decode(fork_at=..., unroll=...) for one robot; unroll_all inlines the L-1 steps (no loop); "
-                        "_take: plane_gather=take, the CPU's (without: the library's default on this "
-                        "backend, decode.default_plane_gather; equals_default etc.: against the default, the same rule)"),
-      "best_variant": best,
-      "best_jax_p50_ms": variants[best]["p50_ms"],
-      "best_robots_per_s_1024": (max(best_batch, batches[1024]["robots_per_s"])
-                                 if best_batch is not None and 1024 in batches else None),
-      "cost_note": ("bytes_accessed / flops: XLA's cost analysis of the compiled one-robot decoder with every step "
-                    "inlined (a loop body is counted once, so only unroll_all gives the whole); "
+      "variants_note": ("<rule>/<variant>: decode for one robot on the paper's rule (fork at the centroid) or the "
+                        "assistant's (assistant.RULES); default: DecodeConfig's defaults (the impl's fastest, "
+                        "formulation); unroll_1: the previous default unroll; take: plane_gather=take (XLA's "
+                        "gathers, the CPU's); equals_default etc.: against the default on the same rule"),
+      "assistant_p50_ms": (variants.get("assistant/default") or {}).get("p50_ms"),
+      "formulation": {"impl": formulation.impl, "unroll": formulation.unroll,
+                      "plane_gather": formulation.plane_gather},
+      "decoder_cost": cost,
+      "cost_note": ("decoder_cost: XLA's cost analysis of the compiled one-robot decoder (the default "
+                    "formulation) with every step inlined (a loop body is counted once); "
                     "memory_bound_robots_per_s = the device's HBM bandwidth (common.BANDWIDTH_GBS) / bytes_accessed; "
                     "bytes_accessed counts a gather's whole operand, so it can overstate the traffic and that "
                     "figure is then no bound"),
@@ -273,11 +268,9 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float, b
       "robots_per_s_1024": batches[1024]["robots_per_s"] if 1024 in batches else None,
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
-                       "<robots>_assistant: the assistant's rules (fork_at=segment, stop_at=D) on the same batch; "
-                       "<robots>_take / _assistant_take: either rule with plane_gather=take (the default: "
-                       "decode.default_plane_gather on this backend, pallas on a GPU); <robots>_unroll2: the paper's "
-                       "rule with unroll=2; "
-                       "equals_default etc. compare a row with the default plane_gather on the same rule"),
+                       "<robots>_assistant: the assistant's rules (assistant.RULES) on the same batch; "
+                       "<robots>_unroll1: the paper's rule with unroll=1, the previous default; "
+                       "equals_default etc. compare a row with the default formulation on the same rule"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
       "reference_repeats": reference_repeats,
@@ -316,6 +309,13 @@ def _robot_pool(config, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   return frames, actions, segs
 
 
+def _robot_step(robot, state, frame, action, seg):
+  """``RobotStream.step`` as ``_step_loop``'s ``step_fn``: the robot keeps its state (``state`` is its own)."""
+  del state
+  out = robot.step(frame, action, seg)
+  return robot.state, out
+
+
 def _step_loop(step_fn, state, inputs):
   """A no-argument call that feeds the next pool step to ``step_fn(state, *inputs[i])``, threading the state."""
   box = {"state": state}
@@ -332,44 +332,17 @@ def _unroll_tag(unroll) -> str:
   return "all" if unroll is True else str(unroll)
 
 
-# name -> (dtype, unroll of the LSTM scans and the decoder, the decoder's own unroll when it differs,
-# params cast once to the compute dtype (network.inference_params), streaming.step's window,
-# ModelConfig.vector_matmul_rows (None: the network's default), the decoder's plane_gather)
-E2E_VARIANTS = {
-    f"{dtype}/unroll_{_unroll_tag(unroll)}{f'_decode_{_unroll_tag(du)}' if du else ''}{'_cast' if cast else ''}"
-    f"{'_slots' if window == 'slots' else ''}{f'_rows{rows}' if rows else ''}{'_' + gather if gather != 'auto' else ''}":
-        (dtype, unroll, du, cast, window, rows, gather)
-    for dtype, unroll, du, cast, window, rows, gather in [(*v, "auto")[:7] for v in [
-        ("float32", 1, None, False, "auto", None), ("float32", True, None, False, "auto", None),
-        ("bfloat16", 1, None, False, "auto", None), ("bfloat16", True, None, False, "auto", None),
-        ("float32", 1, True, False, "auto", None), ("bfloat16", 1, True, False, "auto", None),
-        ("float32", 1, None, False, "slots", None), ("bfloat16", 1, None, True, "auto", None),
-        ("bfloat16", 1, None, True, "slots", None), ("bfloat16", True, None, True, "slots", None),
-        ("bfloat16", 1, True, True, "slots", None),
-        # partial unrolls: a loop iteration runs several steps (fewer trips, a body XLA still fuses per step)
-        ("bfloat16", 2, None, True, "slots", None), ("bfloat16", 4, None, True, "slots", None),
-        ("bfloat16", 5, None, True, "slots", None), ("bfloat16", 10, None, True, "slots", None),
-        ("bfloat16", 4, True, True, "slots", None), ("bfloat16", True, 4, True, "slots", None),
-        # ModelConfig.vector_matmul_rows forced: 2 (each LSTM cell's matvec kept a GEMM; the default for
-        # 16-bit compute) or 1 (the vector alone)
-        ("bfloat16", 1, None, True, "slots", 2), ("bfloat16", 5, None, True, "slots", 2),
-        ("bfloat16", True, None, True, "slots", 2), ("float32", 1, None, False, "auto", 2),
-        ("bfloat16", 1, None, True, "slots", 1), ("bfloat16", 5, None, True, "slots", 1),
-        ("bfloat16", 1, None, False, "auto", 1),
-        # the decoder's XLA gathers (plane_gather="take", the CPU's) instead of the backend's default
-        ("bfloat16", 5, None, True, "slots", None, "take"), ("float32", 1, None, False, "auto", None, "take")]]}
-
-
-E2E_VARIANTS_NOTE = ("one robot's streaming.step: <dtype>/unroll_<LSTM and decoder scans' unroll>; _decode_<u>: "
-                     "the decoder's scan's own unroll (all: inlined); _cast: network.inference_params (params cast "
-                     "once to the compute dtype, and each LSTM cell's "
-                     "gate kernels packed into one); _slots: window='slots' (the window's LSTM carry read from its "
-                     "slot, no lax.cond; the default 'auto' picks on the device). out_digest: a hash of the last "
-                     "call's suggestions, to compare one variant across XLA flags; _rows<n>: ModelConfig.vector_matmul_rows = n "
-                     "(each LSTM cell's matvec as a GEMM of n equal rows; 1: the vector alone); without it the "
-                     "network's default (2 rows in bfloat16, 1 in float32); _take: the decoder's "
-                     "plane_gather='take' (XLA gathers); without it the library's default on this backend "
-                     "(decode.default_plane_gather: pallas on a GPU)")
+# One robot's step end to end, name -> the compute dtype: "default" is RobotStream with its defaults, the
+# product's one-robot path (the impl's fastest unrolls, window chosen on the host, params cast once);
+# "previous_default" is streaming.step as its defaults were before (unroll 1, window "auto"); "bfloat16" is
+# RobotStream in bfloat16 compute, not the default while its accuracy and CAR are unmeasured.  All decode with
+# the assistant's rules (assistant.RULES).  docs/benchmarks.md lists the variants removed.
+E2E_VARIANTS = {"default": None, "previous_default": None, "bfloat16": "bfloat16"}
+E2E_VARIANTS_NOTE = ("one robot's step with the assistant's rules: default = streaming.RobotStream's defaults "
+                     "(platform.FASTEST: unroll, plane formulation, one program or two; window chosen on the host; "
+                     "params cast once); previous_default = streaming.step with unroll 1 and window 'auto' in the "
+                     "config's dtype; bfloat16 = RobotStream in bfloat16 compute. out_digest: a hash of the last "
+                     "call's suggestions, to compare one variant across XLA flags")
 
 
 def _digest(suggestions) -> str:
@@ -378,30 +351,32 @@ def _digest(suggestions) -> str:
                                  (host.actions, host.probs, host.images, host.waypoints, host.valid))).hexdigest()[:16]
 
 
-def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
+def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
             variant_names: tuple[str, ...] = tuple(E2E_VARIANTS)) -> dict:
   """Model forward + decode for one robot (with and without reuse, fp32 and bf16) and batched."""
   base = configs.get_config(sizes["model"], **sizes["model_overrides"]).model
   k, c, chunk = sizes["k"], base.c, sizes["chunk"]
+  options = streaming.StreamOptions(decode=DecodeConfig.of(RULES, k=k))
   start = time.perf_counter()
   params = jax.block_until_ready(random_params(base))
   init_s = time.perf_counter() - start
   frames, actions, segs = _robot_pool(base, np.random.default_rng(1))
-  eps_dev = jax.device_put(np.float32(eps))
   one = [tuple(jax.device_put(x) for x in step) for step in zip(frames, actions, segs)]
   jax.block_until_ready(one)
   warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
 
   single, variants, outputs = {}, {}, {}
   for name in variant_names:
-    dtype, unroll, decode_unroll, cast, window, rows, gather = E2E_VARIANTS[name]
-    cfg = dataclasses.replace(base, dtype=dtype, vector_matmul_rows=rows)
-    step_params = network.inference_params(params, cfg) if cast else params
-    call = _step_loop(lambda s, f, a, g, cfg=cfg, p=step_params, u=unroll, du=decode_unroll, w=window, pg=gather:
-        streaming.step(p, s, f, a, g, config=cfg, k=k, eps=eps_dev, unroll=u, decode_unroll=du, window=w,
-                       plane_gather=pg),
-        streaming.init_stream(cfg), one)
-    timed, error = _timed_unless_kernel_fails(gather, f"e2e variant {name}", call, repeats, warmup)
+    cfg = dataclasses.replace(base, dtype=E2E_VARIANTS[name] or base.dtype)
+    if name == "previous_default":
+      previous = streaming.StreamOptions(decode=DecodeConfig.of(options.decode, unroll=1), unroll=1)
+      call = _step_loop(lambda s, f, a, g, cfg=cfg, o=previous: streaming.step(params, s, f, a, g, config=cfg,
+                                                                               options=o),
+                        streaming.init_stream(cfg), one)
+    else:
+      robot = streaming.RobotStream(params, cfg, options)
+      call = _step_loop(functools.partial(_robot_step, robot), robot.state, one)
+    timed, error = _timed_unless_kernel_fails(None, f"e2e variant {name}", call, repeats, warmup)
     if error:
       variants[name] = error
       continue
@@ -411,9 +386,9 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     outputs[name] = call()[1]
     variants[name]["out_digest"] = _digest(outputs[name])
     _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if name == f"{dtype}/unroll_1":
-      single[dtype] = variants[name]
-    if name == f"{base.dtype}/unroll_1":
+    if name != "previous_default":
+      single[cfg.dtype] = variants[name]
+    if name == "default":
       last_state, last = call()   # for the check against the full window below
       pushed = int(last_state.count)
   best = min((v["p50_ms"], n) for n, v in variants.items() if "p50_ms" in v)[1]
@@ -421,11 +396,14 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
   model = dict(config=sizes["model"], overrides={k_: list(v) if isinstance(v, tuple) else v
                                                  for k_, v in sizes["model_overrides"].items()},
                dtype=base.dtype, image_size=list(base.image_size), c=c, L=base.L,
-               params=network.param_count(params), k=k, eps=eps)
+               params=network.param_count(params), k=k, eps=options.decode.eps,
+               formulation={"impl": options.resolved().decode.impl, "unroll": options.resolved().unroll,
+                            "plane_gather": options.resolved().decode.plane_gather})
   if single_only:
     return {"e2e_model": model, "e2e_variants": variants, "e2e_best_variant": best, "e2e_best_p50_ms": variants[best]["p50_ms"],
             "e2e_p50_ms": single.get(base.dtype, {}).get("p50_ms"), "e2e_p99_ms": single.get(base.dtype, {}).get("p99_ms"),
             "e2e_bf16_p50_ms": single.get("bfloat16", {}).get("p50_ms"),
+            "e2e_previous_default_p50_ms": variants.get("previous_default", {}).get("p50_ms"),
             "e2e_variants_note": E2E_VARIANTS_NOTE, "e2e_note": "--e2e-single-only: the step variants only"}
 
   # Where one robot's time goes: the model alone (the window's carry, predict, transition_probs,
@@ -443,7 +421,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
       breakdown["model_unroll_all"].update(_cost(model_fn, params, state, seg))
     transitions, init_states = jax.block_until_ready(model_fn(params, state, seg))
     breakdown[f"decode_unroll_{tag}"] = _latency(*_timed(lambda u=unroll: decode(
-        transitions, init_states, k=k, eps=eps_dev, fork_at="segment", stop_at=ACTION_INDEX["D"], unroll=u), repeats))
+        transitions, init_states, DecodeConfig.of(options.decode, unroll=u)), repeats))
     _progress(f"e2e breakdown, unroll {tag}: model {breakdown[f'model_unroll_{tag}']['p50_ms']:.2f} ms, "
               f"decode {breakdown[f'decode_unroll_{tag}']['p50_ms']:.2f} ms p50")
 
@@ -462,7 +440,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
 
   def full_call():
     return streaming.predict_window_and_decode(params, window_frames, window_actions, window_seg, config=base,
-                                               k=k, eps=eps_dev)
+                                               options=options)
 
   full = _latency(*_timed(full_call, repeats))
   _progress(f"e2e push {push['p50_ms']:.2f} ms, full window {full['p50_ms']:.2f} ms p50")
@@ -481,7 +459,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
     cfg = dataclasses.replace(base, dtype=dtype)
     name = str(robots) if dtype == base.dtype else f"{robots}_{dtype}"
     call = _step_loop(lambda s, f, a, g, ch=robot_chunk, cfg=cfg: streaming.step_batch(
-        params, s, f, a, g, config=cfg, k=k, eps=eps_dev, chunk=ch), streaming.init_stream_batch(cfg, robots), batch)
+        params, s, f, a, g, config=cfg, options=options, chunk=ch), streaming.init_stream_batch(cfg, robots), batch)
     try:
       first, times = _timed(call, max(3, repeats // 5), warmup)
     except jax.errors.JaxRuntimeError as e:   # out of device memory at this size: say so, keep the rest
@@ -512,6 +490,7 @@ def run_e2e(sizes: dict, repeats: int, eps: float, single_only: bool = False,
       "e2e_bf16_compile_s": single["bfloat16"]["compile_s"],
       "e2e_fp32_p50_ms": single["float32"]["p50_ms"],
       "e2e_fp32_p99_ms": single["float32"]["p99_ms"],
+      "e2e_previous_default_p50_ms": variants["previous_default"]["p50_ms"],
       "e2e_push_p50_ms": push["p50_ms"],
       "e2e_full_p50_ms": full["p50_ms"],
       "e2e_full_p99_ms": full["p99_ms"],
@@ -557,18 +536,15 @@ def main(argv=None) -> int:
   parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated subset of {', '.join(PARTS)}")
   parser.add_argument("--chunk", type=int, default=None, help="e2e batched: most robots in flight at once")
   parser.add_argument("--robots", default=None, help="batch sizes, comma-separated (default 64,1024)")
-  parser.add_argument("--batched-unroll", action="store_true",
-                      help="decoder: also decode_batch(unroll=True) for 1024 robots (its compile takes minutes on a GPU)")
   parser.add_argument("--batched-rows", default=None,
                       help=f"decoder: comma-separated batched rows (default all: {', '.join(BATCHED_ROWS)})")
   parser.add_argument("--decoder-variants", default=None,
-                      help=f"decoder: comma-separated one-robot variants (default all: {', '.join(DECODER_VARIANTS)}); "
-                           "best_variant needs a centroid one")
+                      help=f"decoder: comma-separated one-robot variants (default all: {', '.join(DECODER_VARIANTS)})")
   parser.add_argument("--e2e-single-only", action="store_true",
                       help="e2e: only the one-robot step variants (a quick run, e.g. under other XLA_FLAGS)")
   parser.add_argument("--e2e-variants", default=None,
                       help=f"e2e: comma-separated one-robot variants (default all: {', '.join(E2E_VARIANTS)}); "
-                           "the rest of the part needs float32/unroll_1 and bfloat16/unroll_1")
+                           "the rest of the part needs default, previous_default and bfloat16")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
   parser.add_argument("--quick", action="store_true", help="tiny sizes, small config: a smoke run on the CPU")
   args = parser.parse_args(argv)
@@ -588,8 +564,8 @@ def main(argv=None) -> int:
 
   variant_names = names("--e2e-variants", args.e2e_variants or None, E2E_VARIANTS) or tuple(E2E_VARIANTS)
   if args.e2e_variants:
-    if not args.e2e_single_only and not {"float32/unroll_1", "bfloat16/unroll_1"} <= set(variant_names):
-      parser.error("--e2e-variants without --e2e-single-only must include float32/unroll_1 and bfloat16/unroll_1")
+    if not args.e2e_single_only and set(variant_names) != set(E2E_VARIANTS):
+      parser.error("--e2e-variants without --e2e-single-only must name all of " + ", ".join(E2E_VARIANTS))
   sizes = dict(QUICK if args.quick else FULL)
   repeats = args.repeats or (20 if args.quick else 50)
   if args.chunk is not None:
@@ -612,13 +588,10 @@ def main(argv=None) -> int:
   results = {**_null_decoder(), **_null_e2e(), **previous}
   row_names = names("--batched-rows", args.batched_rows, BATCHED_ROWS)
   decoder_variants = names("--decoder-variants", args.decoder_variants, DECODER_VARIANTS)
-  if decoder_variants is not None and not any(v.startswith("centroid/") for v in decoder_variants):
-    parser.error("--decoder-variants must include a centroid/ variant (best_variant)")
   if "decoder" in parts:
-    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, batched_unroll=args.batched_unroll,
-                               row_names=row_names, variant_names=decoder_variants))
+    results.update(run_decoder(sizes, repeats, args.reference_repeats, args.eps, row_names=row_names, variant_names=decoder_variants))
   if "e2e" in parts:
-    results.update(run_e2e(sizes, repeats, args.eps, single_only=args.e2e_single_only, variant_names=variant_names))
+    results.update(run_e2e(sizes, repeats, single_only=args.e2e_single_only, variant_names=variant_names))
   provenance_of = dict(previous.get("part_provenance", {}))
   provenance_of.update({p: {key: header[key] for key in ("command", "git_commit", "date")} for p in parts})
   results = {**results, **header, "parts": sorted(provenance_of), "part_provenance": provenance_of}

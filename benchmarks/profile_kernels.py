@@ -32,35 +32,36 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import common  # noqa: E402
 from sats_jax import fileio  # noqa: E402
-from sats_jax.world import scene as S  # noqa: E402
 
-# decoder*: 1024 robots, decoder_one: one, with the backend's plane_gather (decode.default_plane_gather:
-# "pallas" on a GPU, the step's planes in one kernel, sats_jax/decode/fused.py); *_take: XLA's gathers.
-# e2e_one_fast: params cast, slots, unroll 1 (RobotStream unrolls by 5); e2e_one: streaming.step's defaults.
-TARGETS = ("decoder", "decoder_take", "decoder_segment", "decoder_segment_take", "decoder_one", "decoder_one_take",
-           "e2e_one", "e2e_one_fast", "physics")
+# decoder: 1024 robots on the paper's rule, decoder_segment: on the assistant's (assistant.RULES), decoder_one:
+# one robot on the assistant's; all in DecodeConfig's default formulation (platform.FASTEST: on a GPU the Pallas
+# step, sats_jax/decode/fused.py, unrolled by 2).  e2e_one_fast: RobotStream's program after c pushes (params cast
+# once, window "slots", its default unrolls); e2e_one: streaming.step with its defaults (window "auto").
+TARGETS = ("decoder", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast", "physics")
 
 
-def _decoder_target(robots: int, size: int, length: int, fork_at: str, plane_gather: str = "auto"):
-  from sats_jax.actions import ACTION_INDEX  # pylint: disable=g-import-not-at-top
+def _decoder_target(robots: int, size: int, length: int, assistant: bool):
+  from sats_jax.assist.assistant import RULES  # pylint: disable=g-import-not-at-top
   from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=length, height=size, width=size, fork_rate=0.5) for _ in range(8)]
   t = common.tile_batch(jnp.stack([p[0] for p in pool]), robots)
   s = common.tile_batch(jnp.stack([p[1] for p in pool]), robots)
-  options = dict(k=5, beam_per_state=5, fork_at=fork_at, unroll=1,
-                 stop_at=ACTION_INDEX["D"] if fork_at == "segment" else None, plane_gather=plane_gather)
-  config = beam.static_config(beam.DecodeConfig(**options), t.shape[1:], s.shape[1:])
-  fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(0.1), jnp.float32(FG_THRESHOLD),
+  config = beam.static_config(RULES if assistant else beam.DecodeConfig(k=5, eps=0.1), t.shape[1:], s.shape[1:])
+  eps = RULES.eps if assistant else 0.1
+  fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(eps), jnp.float32(FG_THRESHOLD),
                                               config=config))  # pylint: disable=protected-access
-  return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, **options,
-                              "plane_gather": config.plane_gather}
+  fields = ("k", "beam_per_state", "fork_at", "stop_at", "distinct_steps", "unroll", "plane_gather", "impl")
+  return fn, (t, s), robots, {"robots": robots, "image": size, "length": length, "eps": eps,
+                              "rules": "assistant.RULES" if assistant else "the paper's",
+                              **{f: getattr(config, f) for f in fields}}
 
 
 def _e2e_target(quick: bool, dtype: str, fast: bool = False):
-  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode); its target: 2 ms on one H100.
+  """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode) with its default options.
 
-  ``fast``: params cast once to the compute dtype and ``window="slots"`` (no cond).
+  ``fast``: as ``RobotStream`` runs it after ``c`` pushes: params cast once to the compute dtype and
+  ``window="slots"`` (no cond).
   """
   import dataclasses  # pylint: disable=g-import-not-at-top
   from benchmarks import decoder_speed as D  # pylint: disable=g-import-not-at-top
@@ -75,19 +76,24 @@ def _e2e_target(quick: bool, dtype: str, fast: bool = False):
   for i in range(config.c):   # a full buffer, as the benchmark's timed steps have
     state = streaming.incremental.push(params, state, frames[i % len(frames)], actions[i % len(frames)], config=config)
   window = "slots" if fast else "auto"
+  options = dataclasses.replace(streaming.StreamOptions(), window=window)
+  static, eps = options.resolved(), options.eps()
   step = jax.jit(lambda p, st, f, a, g: streaming._step(  # pylint: disable=protected-access
-      p, st, f, a, g, jnp.float32(0.1), config=config, k=5, beam_per_state=None, min_context=None, window=window))
+      p, st, f, a, g, eps, config=config, options=static))
   if fast:
     params = network.inference_params(params, config)
   args = (params, state, jnp.asarray(frames[0]), jnp.int32(actions[0]), jnp.asarray(segs[0]))
   return step, args, 1, {"robots": 1, "model": sizes["model"], "dtype": dtype, "c": config.c, "L": config.L,
-                          "image": list(config.image_size), "rules": "streaming.step: fork_at=segment, stop_at=D, k=5",
+                          "image": list(config.image_size), "rules": "assistant.RULES",
+                          "unroll": static.unroll, "decode_unroll": static.decode.unroll,
+                          "plane_gather": static.decode.plane_gather, "impl": static.decode.impl,
                           "inference_params": fast, "window": window}
 
 
 def _physics_target(batch: int, solver: str | None):
   from benchmarks import world_throughput as W  # pylint: disable=g-import-not-at-top
   from sats_jax import actions as A  # pylint: disable=g-import-not-at-top
+  from sats_jax.world import scene as S  # pylint: disable=g-import-not-at-top   (MuJoCo: the physics target only)
   from sats_jax.world.mjx_world import MjxWorld  # pylint: disable=g-import-not-at-top
   scene = common.solver_variant(S.make_scene("gm"), solver)
   world = MjxWorld(scene)
@@ -140,7 +146,8 @@ def main(argv=None) -> int:
   parser.add_argument("--robots", type=int, default=1024, help="decoder batch")
   parser.add_argument("--batch", type=int, default=65536, help="physics batch (worlds)")
   parser.add_argument("--solver", default=None, help="physics solver spec (see world_throughput --solvers)")
-  parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"), help="e2e_one's compute dtype")
+  parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"),
+                      help="e2e_one's compute dtype (default float32, the shipped models')")
   parser.add_argument("--calls", type=int, default=3)
   parser.add_argument("--top", type=int, default=25)
   parser.add_argument("--quick", action="store_true", help="CPU smoke run: 8 robots at 16x16, 16 worlds")
@@ -150,10 +157,12 @@ def main(argv=None) -> int:
   bad = [t for t in targets if t not in TARGETS]
   if bad:
     parser.error(f"unknown target(s) {', '.join(bad)}; choose from {', '.join(TARGETS)}")
-  try:
-    common.solver_variant(S.make_scene("gm"), args.solver)
-  except ValueError as e:
-    parser.error(str(e))
+  if "physics" in targets:
+    from sats_jax.world import scene as S  # pylint: disable=g-import-not-at-top
+    try:
+      common.solver_variant(S.make_scene("gm"), args.solver)
+    except ValueError as e:
+      parser.error(str(e))
   size, robots, batch = (16, 8, 16) if args.quick else (64, args.robots, args.batch)
   out = args.out or f"benchmarks/results/profile_kernels_{common.device_slug()}{'_quick' if args.quick else ''}.json"
   results = {**common.header(), "targets": {}}
@@ -166,10 +175,8 @@ def main(argv=None) -> int:
       fn, fargs, units, config = _e2e_target(args.quick, args.dtype, fast=name == "e2e_one_fast")
       unit = "robots"
     else:
-      fn, fargs, units, config = _decoder_target(1 if name.startswith("decoder_one") else robots, size, 20,
-                                                 "segment" if name.startswith(("decoder_segment", "decoder_one"))
-                                                 else "centroid",
-                                                 "take" if name.endswith("_take") else "auto")
+      fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
+                                                 assistant=name != "decoder")
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

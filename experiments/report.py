@@ -208,9 +208,7 @@ BENCHMARKS = tuple(
         Row("decoder batched, 1,024 robots, robots/s (target ≥ 10,000)", B + f"decoder_speed_{device}.json",
             lambda d: _gathers(d), "bash benchmarks/gpu_suite.sh decoder", fallbacks=(B + f"decoder_gather_{device}.json",)),
         Row("end to end, paper network + decode, one robot, p50 (target ≤ 2 ms)", B + f"decoder_e2e_{device}.json",
-            lambda d: (f"best `{d['e2e_best_variant']}` {d['e2e_best_p50_ms']:.2f} ms; "
-                       + _variants(d, ("float32/unroll_1", "bfloat16/unroll_1"))) if d.get("e2e_best_variant") else
-                      f"fp32 {d['e2e_p50_ms']:.2f} ms, bf16 {d['e2e_bf16_p50_ms']:.2f} ms",
+            lambda d: _e2e(d),
             "bash benchmarks/gpu_suite.sh decoder"),
         Row("paper network training samples/s", B + f"train_throughput_{device}.json",
             lambda d: _k(max(r.get("samples_per_s") or 0 for r in d.get("rows", [{}]))),
@@ -239,9 +237,25 @@ BENCHMARKS = tuple(
         "python benchmarks/world_throughput.py --parts physics --scenes gm --batches 65536 --solvers i4l4p,i2l2p"),
 )
 
+def _e2e(d: dict) -> str:
+  """One robot end to end: the default beside the previous default and bfloat16 (a file of the variant grid
+  that preceded them: its best and its unroll-1 rows)."""
+  got = d.get("e2e_variants") or {}
+  if "default" in got:
+    return _variants(d, ("default", "previous_default", "bfloat16"))
+  if d.get("e2e_best_variant"):
+    return (f"best `{d['e2e_best_variant']}` {d['e2e_best_p50_ms']:.2f} ms; "
+            + _variants(d, ("float32/unroll_1", "bfloat16/unroll_1")))
+  return f"fp32 {d['e2e_p50_ms']:.2f} ms, bf16 {d['e2e_bf16_p50_ms']:.2f} ms"
+
+
 def _gathers(d: dict) -> str | None:
   """The batched rows by plane_gather: the default (``pallas`` on a GPU) against ``take``; a file made while
   ``onehot`` was the GPU's default (``decoder_gather_<device>.json``) gives both of those; an older one ``take``."""
+  if "1024_unroll1" in (d.get("batched") or {}):
+    return (f"default {_k(d.get('robots_per_s_1024'))}, `unroll_1` (the previous default) "
+            f"{_k(d['batched']['1024_unroll1'].get('robots_per_s'))}, the assistant's rules "
+            f"{_k(d['batched'].get('1024_assistant', {}).get('robots_per_s'))}")
   if d.get("robots_per_s_1024_take") is not None:
     return f"default {_k(d.get('robots_per_s_1024'))}, `take` {_k(d['robots_per_s_1024_take'])}"
   if d.get("robots_per_s_1024_pallas") is not None:
@@ -317,6 +331,19 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   compiled `decode_batch` at each commit of a range: a backtrack that chased parent pointers through an
   unrolled chain of 19 dependent gathers after the loop. Each branch now carries its lineage through the
   scan.
+- *Which formulation should each entry point run by default?* The one each backend measured fastest,
+  chosen in one place (`sats_jax.platform.FASTEST`, set through `DecodeConfig.impl` / `ModelConfig.impl`).
+  The benchmark timed 28 one-robot end-to-end variants on an H100 (`decoder_e2e_nvidia_h100_80gb_hbm3.json`
+  at commit d1096eb, `git show d1096eb:benchmarks/results/decoder_e2e_nvidia_h100_80gb_hbm3.json`): the
+  fastest `bfloat16/unroll_5_cast_slots_pallas` 3.26 ms, then `_unroll_4` 3.57, `_unroll_all` 3.59,
+  `_unroll_2` 3.69, `_unroll_1` 3.71 and `_unroll_10` 4.31 ms; forcing the LSTM's matvec rows (`_rows1`,
+  `_rows2`) or inlining only the decoder (`_decode_all`) lost 0.1–1.6 ms; `float32/unroll_1`, then the
+  default, 4.62 ms. One robot's decoder alone on the paper's rule (`decoder_speed_nvidia_h100_80gb_hbm3.json`
+  at d1096eb): unroll 1 1.82 ms, all 2.03 ms; segment rule 2.05 and 2.09 ms. Kept: the default
+  (`RobotStream`: the impl's unrolls, the window chosen on the host, params cast once), the previous default
+  (`streaming.step` with unroll 1) and bfloat16; the decoder's default, unroll 1 and `take`. Removed with
+  their flags: the unroll grid, `_rows<n>`, `_decode_<u>`, `--batched-unroll` and the batched
+  `_take`/`_assistant_take`/`_unroll2` rows.
 - *Do XLA's launch flags help the end-to-end step?* No. On an H100, with the same variants:
   `--xla_gpu_enable_pdl=true` 2.43 ms against 2.52 ms by default, within the spread of two hosts
   (`benchmarks/results/decoder_e2e_nvidia_h100_80gb_hbm3_pdl.json`, `_single.json`); command buffers
@@ -437,7 +464,7 @@ def _bounds(root: Path) -> str:
     return "## What bounds each figure\n\nNot measured yet: `bash benchmarks/gpu_suite.sh profile` and `decoder`.\n"
   e2e = prof["e2e_one_fast"]
   e2e_line = next(iter(e2e["lines"].values()))
-  unrolled = speed["variants"]["centroid/unroll_all"]
+  unrolled = (speed.get("decoder_cost") or {}).get("paper") or speed["variants"]["centroid/unroll_all"]
   pallas = (_load(root / B / f"decoder_gather_{H100}.json") or {}).get("robots_per_s_1024_pallas") or float("nan")
   cpu = _load(root / B / "cpu_latency.json") or {}
   nan = float("nan")

@@ -17,6 +17,7 @@ import pytest
 
 from sats_jax.actions import ACTION_INDEX, FG_OFFSET, NUM_ACSS, NUM_ACTIONS, parse_actions
 from sats_jax import decode as dec
+from sats_jax import platform
 from sats_jax.decode import beam as beam_lib
 from sats_jax.decode import synthetic
 
@@ -344,6 +345,22 @@ def test_default_formulation_per_backend():
     dec.decode(t, s, k=3, plane_gather="onehot")
 
 
+def test_impl_is_set_where_the_config_is_made():
+  """``DecodeConfig.impl`` picks the formulation, not the backend the decode happens to run on: the GPU's
+  (gathers by jnp.take, unroll 2) run here with XLA's plane gathers decodes what the CPU's does (one-hot
+  matmul gathers, unroll 1); None is the default backend's; an unknown impl is refused where it is named."""
+  t, s = synthetic.moving_blob(np.random.default_rng(21), length=7, height=10, width=12, fork_rate=0.5)
+  options = dict(k=5, eps=0.05, fork_at="segment", stop_at=D, distinct_steps=3)
+  gpu = dec.DecodeConfig(**options, impl="gpu").resolved()
+  assert (gpu.unroll, gpu.plane_gather) == (2, "pallas")
+  cpu = dec.DecodeConfig(**options, impl="cpu").resolved()
+  assert (cpu.unroll, cpu.plane_gather) == (1, "take")
+  assert dec.DecodeConfig(**options).resolved() == dec.DecodeConfig(**options, impl=platform.default_impl()).resolved()
+  chex.assert_trees_all_equal(dec.decode(t, s, cpu), dec.decode(t, s, dataclasses.replace(gpu, plane_gather="take")))
+  with pytest.raises(ValueError, match="impl"):
+    dec.DecodeConfig(impl="tpu")
+
+
 @pytest.mark.parametrize("fork_at,stop_at", [("centroid", None), ("segment", D)])
 def test_propagate_equals_its_numpy_oracle(fork_at, stop_at):
   """``take``'s propagation against ``reference.py`` at its tolerances (the whole decoder)."""
@@ -449,19 +466,18 @@ def test_prefix_probs_equal_the_reference(seed, fork_at, stop_at, m):
 
 
 def test_gather_beams_is_take_bit_for_bit():
-  """On the CPU the planes' entry gathers are one-hot matmuls: the same floats as jnp.take (zeros, small
+  """The CPU's formulation of the planes' entry gathers, one-hot matmuls: the same floats as jnp.take (zeros, small
   normal values and repeated indices included); other axes and integer arrays go through jnp.take."""
   rng = np.random.default_rng(0)
   planes = np.maximum(rng.random((5, 7, 24), dtype=np.float32) ** 8, 1e-30).astype(np.float32)
   planes[0, 0, :4] = 0.0
   index = jnp.asarray(rng.integers(0, 24, size=24), jnp.int32).at[:3].set(5)
-  assert jax.default_backend() == "cpu"
-  np.testing.assert_array_equal(beam_lib.gather_beams(jnp.asarray(planes), index, axis=-1),
+  np.testing.assert_array_equal(beam_lib.gather_beams(jnp.asarray(planes), index, axis=-1, matmul=True),
                                 np.take(planes, np.asarray(index), axis=-1))
-  np.testing.assert_array_equal(beam_lib.gather_beams(jnp.asarray(planes), index[:5] % 5, axis=0),
+  np.testing.assert_array_equal(beam_lib.gather_beams(jnp.asarray(planes), index[:5] % 5, axis=0, matmul=True),
                                 np.take(planes, np.asarray(index[:5]) % 5, axis=0))
   lineage = jnp.arange(24 * 3, dtype=jnp.int32).reshape(3, 24)
-  np.testing.assert_array_equal(beam_lib.gather_beams(lineage, index, axis=-1),
+  np.testing.assert_array_equal(beam_lib.gather_beams(lineage, index, axis=-1, matmul=True),
                                 np.take(np.asarray(lineage), np.asarray(index), axis=-1))
 
 

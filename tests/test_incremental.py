@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from sats_jax import decode as dec
-from sats_jax.actions import ACTION_INDEX
+from sats_jax import platform
+from sats_jax.assist import assistant as AS
 from sats_jax.assist import predictor as PR
 from sats_jax.assist import streaming as ST
 from sats_jax.model import configs as C
@@ -36,6 +37,14 @@ TOL = dict(rtol=1e-5, atol=1e-5)
 @pytest.fixture(scope="module")
 def params():
   return N.init_params(TINY, jax.random.key(0))
+
+
+def _options(*, k=5, eps=0.1, beam_per_state=None, min_context=None, unroll=None, decode_unroll=None,
+             window="auto", plane_gather="auto") -> ST.StreamOptions:
+  """``StreamOptions`` with the assistant's rules at ``k`` and ``eps`` and the rest replaced."""
+  decode = dec.DecodeConfig.of(AS.RULES, k=k, eps=eps, beam_per_state=beam_per_state, unroll=decode_unroll,
+                               plane_gather=plane_gather)
+  return ST.StreamOptions(decode=decode, min_context=min_context, unroll=unroll, window=window)
 
 
 def _episode(seed: int, steps: int, config=TINY):
@@ -161,15 +170,14 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
   frames, actions, segs = _episode(3, 6)
   state = ST.init_stream(TINY)
   for frame, action, seg in zip(frames, actions, segs):
-    state, got = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1)
+    state, got = ST.step(params, state, frame, action, seg, config=TINY, options=_options())
   window = frames[None, -3:], actions[None, -3:], segs[None, -1]
-  prediction = PR.ModelPredictor(params, TINY).predict(*window)   # the assistant: predict, then decode_batch
-  want = jax.tree.map(lambda x: x[0], dec.decode_batch(prediction.transitions, prediction.init_states, k=5, eps=0.1,
-                                                       fork_at="segment", stop_at=ACTION_INDEX["D"]))   # the assistant's rules
+  rules = dec.DecodeConfig.of(AS.RULES, eps=0.1)
+  want = jax.tree.map(lambda x: x[0], AS.predict_and_decode(PR.ModelPredictor(params, TINY), *window, rules)[0])
   assert bool(got.valid.any())
   _assert_same_suggestions(got, want)
-  _assert_same_suggestions(ST.predict_and_decode(params, state, segs[-1], config=TINY, k=5, eps=0.1), want)
-  no_reuse = ST.predict_window_and_decode(params, frames[-3:], actions[-3:], segs[-1], config=TINY, k=5, eps=0.1)
+  _assert_same_suggestions(ST.predict_and_decode(params, state, segs[-1], config=TINY, options=_options()), want)
+  no_reuse = ST.predict_window_and_decode(params, frames[-3:], actions[-3:], segs[-1], config=TINY, options=_options())
   _assert_same_suggestions(no_reuse, want)
 
 
@@ -178,10 +186,10 @@ def test_unrolled_step_suggests_the_same(params):
   frames, actions, segs = _episode(6, 5)
   rolled, unrolled, decoder_only = ST.init_stream(TINY), ST.init_stream(TINY), ST.init_stream(TINY)
   for frame, action, seg in zip(frames, actions, segs):
-    rolled, want = ST.step(params, rolled, frame, action, seg, config=TINY, k=5, eps=0.1)
-    unrolled, got = ST.step(params, unrolled, frame, action, seg, config=TINY, k=5, eps=0.1, unroll=True)
-    decoder_only, inlined = ST.step(params, decoder_only, frame, action, seg, config=TINY, k=5, eps=0.1,
-                                    decode_unroll=True)   # the LSTM rolled, the decoder inlined
+    rolled, want = ST.step(params, rolled, frame, action, seg, config=TINY, options=_options())
+    unrolled, got = ST.step(params, unrolled, frame, action, seg, config=TINY, options=_options(unroll=True))
+    decoder_only, inlined = ST.step(params, decoder_only, frame, action, seg, config=TINY,
+        options=_options(decode_unroll=True))   # the LSTM rolled, the decoder inlined
   assert bool(want.valid.any())
   _assert_same_suggestions(got, want)
   _assert_same_suggestions(inlined, want)
@@ -189,33 +197,33 @@ def test_unrolled_step_suggests_the_same(params):
                   INC.window_logits(params, rolled, config=TINY)):
     np.testing.assert_allclose(a, b, **TOL)
   with pytest.raises(ValueError, match="unroll must be"):
-    ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, unroll=0)
+    ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, options=_options(unroll=0))
   with pytest.raises(ValueError, match="unroll must be"):
-    ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, decode_unroll=0)
+    ST.step(params, rolled, frames[0], actions[0], segs[0], config=TINY, options=_options(decode_unroll=0))
 
 
 def test_pallas_planes_suggest_the_same(params):
   """plane_gather="pallas" through step, step_batch and RobotStream: the suggestions of the default (take)."""
   frames, actions, segs = _episode(12, TINY.c + 1)
   state, pallas = ST.init_stream(TINY), ST.init_stream(TINY)
-  robot = ST.RobotStream(params, TINY, k=5, eps=0.1, min_context=1, plane_gather="pallas")
+  robot = ST.RobotStream(params, TINY, options=_options(min_context=1, plane_gather="pallas"))
   for frame, action, seg in zip(frames, actions, segs):
-    state, want = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1, min_context=1)
-    pallas, got = ST.step(params, pallas, frame, action, seg, config=TINY, k=5, eps=0.1, min_context=1,
-                          plane_gather="pallas")
+    state, want = ST.step(params, state, frame, action, seg, config=TINY, options=_options(min_context=1))
+    pallas, got = ST.step(params, pallas, frame, action, seg, config=TINY,
+        options=_options(min_context=1, plane_gather="pallas"))
     _assert_same_suggestions(got, want)
     _assert_same_suggestions(robot.step(frame, action, seg), want)
   assert bool(want.valid.any())
   states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
   pair = lambda x: np.stack([x, x])   # noqa: E731
-  batch = dict(config=TINY, k=5, eps=0.1)
+  batch = dict(config=TINY)
   copy = lambda tree: jax.tree.map(jnp.copy, tree)   # noqa: E731 (step_batch donates its states)
   _, want = ST.step_batch(params, copy(states), pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch)
   _, got = ST.step_batch(params, copy(states), pair(frames[0]), pair(actions[0]), pair(segs[0]), **batch,
-                         plane_gather="pallas")
+      options=_options(plane_gather="pallas"))
   _assert_same_suggestions(got, want)
   with pytest.raises(ValueError, match="plane_gather"):
-    ST.step(params, state, frames[0], actions[0], segs[0], config=TINY, plane_gather="gather")
+    ST.step(params, state, frames[0], actions[0], segs[0], config=TINY, options=_options(plane_gather="gather"))
 
 
 def test_window_chosen_on_the_host_suggests_the_same(params):
@@ -225,18 +233,19 @@ def test_window_chosen_on_the_host_suggests_the_same(params):
   for n, (frame, action, seg) in enumerate(zip(frames, actions, segs), start=1):
     got = {}
     for w in ST.WINDOWS:
-      states[w], got[w] = ST.step(params, states[w], frame, action, seg, config=TINY, k=5, eps=0.1, window=w,
-                                  min_context=1)
+      states[w], got[w] = ST.step(params, states[w], frame, action, seg, config=TINY,
+          options=_options(window=w, min_context=1))
     _assert_same_suggestions(got["buffer"], got["auto"])
     if n >= TINY.c:
       assert bool(got["auto"].valid.any())
       _assert_same_suggestions(got["slots"], got["auto"])
     else:
       assert bool(got["auto"].valid.any()) and not bool(got["slots"].valid.any())
-  _assert_same_suggestions(ST.predict_and_decode(params, states["slots"], segs[-1], config=TINY, window="slots"),
+  _assert_same_suggestions(ST.predict_and_decode(params, states["slots"], segs[-1], config=TINY,
+      options=_options(window="slots")),
                            ST.predict_and_decode(params, states["auto"], segs[-1], config=TINY))
   with pytest.raises(ValueError, match="window='slot'"):
-    ST.step(params, states["auto"], frames[0], actions[0], segs[0], config=TINY, window="slot")
+    ST.step(params, states["auto"], frames[0], actions[0], segs[0], config=TINY, options=_options(window="slot"))
 
 
 @pytest.mark.parametrize("split", [True, False])
@@ -245,29 +254,28 @@ def test_robot_stream_suggests_what_step_suggests(params, split):
   decoder's) = step at every count, through a reset."""
   frames, actions, segs = _episode(9, TINY.c + 2)
   config = dataclasses.replace(TINY, dtype="bfloat16")
-  robot = ST.RobotStream(params, config, k=5, eps=0.1, min_context=1, split=split)
+  robot = ST.RobotStream(params, config, split=split, options=_options(min_context=1))
   assert robot.split is split
   assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(robot.params))
   for _ in range(2):
     state = ST.init_stream(config)
     for frame, action, seg in zip(frames, actions, segs):
-      state, want = ST.step(params, state, frame, action, seg, config=config, k=5, eps=0.1, min_context=1)
+      state, want = ST.step(params, state, frame, action, seg, config=config, options=_options(min_context=1))
       got = robot.step(frame, action, seg)
       assert bool(want.valid.any())
       _assert_same_suggestions(got, want)
     assert robot.pushed == len(frames) and int(robot.state.count) == len(frames)
     robot.reset()
     assert robot.pushed == 0 and int(robot.state.count) == 0
-  # The default unroll is the backend's (a compile option: the same suggestions).
-  assert ST.default_stream_unroll("cpu") == 1 and ST.default_stream_unroll("gpu") == 5
-  assert robot._options["slots"].unroll == ST.default_stream_unroll()
-  assert ST.default_stream_split("cpu") and not ST.default_stream_split("gpu")
+  # Left unset, the unrolls are the impl's fastest (a compile option: the same suggestions).
+  assert robot.options.unroll == robot.options.decode.unroll == platform.fastest().stream_unroll
+  assert robot.options.decode.impl == platform.default_impl()
 
 
 @pytest.mark.parametrize("split", [True, False])
 def test_robot_stream_suggests_nothing_before_c_pushes(params, split):
   frames, actions, segs = _episode(5, TINY.c + 1)
-  robot = ST.RobotStream(params, TINY, k=5, eps=0.1, split=split)        # min_context: c
+  robot = ST.RobotStream(params, TINY, split=split, options=_options())        # min_context: c
   for n, (frame, action, seg) in enumerate(zip(frames, actions, segs), start=1):
     got = robot.step(frame, action, seg)
     assert bool(got.valid.any()) == (n >= TINY.c), n
@@ -280,14 +288,14 @@ def test_no_suggestions_before_min_context(params):
   frames, actions, segs = _episode(4, 2)
   state = ST.init_stream(TINY)
   for frame, action, seg in zip(frames, actions, segs):   # fewer than c = 3 pushes, min_context default c
-    state, got = ST.step(params, state, frame, action, seg, config=TINY, k=5, eps=0.1)
+    state, got = ST.step(params, state, frame, action, seg, config=TINY, options=_options())
     assert not bool(got.valid.any())
     np.testing.assert_array_equal(got.actions, dec.INVALID_ACTION)
     np.testing.assert_array_equal(got.probs, 0)
     np.testing.assert_array_equal(got.images, 0)
-  warm = ST.predict_and_decode(params, state, segs[-1], config=TINY, k=5, eps=0.1, min_context=1)
+  warm = ST.predict_and_decode(params, state, segs[-1], config=TINY, options=_options(min_context=1))
   padded_frames, padded_actions = _padded(frames, actions)
-  want = ST.predict_window_and_decode(params, padded_frames, padded_actions, segs[-1], config=TINY, k=5, eps=0.1)
+  want = ST.predict_window_and_decode(params, padded_frames, padded_actions, segs[-1], config=TINY, options=_options())
   assert bool(warm.valid.any())
   _assert_same_suggestions(warm, want)
 
@@ -301,11 +309,13 @@ def test_step_traces_once(params, monkeypatch):
   state = ST.init_stream(TINY)
   for i, eps in enumerate([0.1, 0.05, np.float64(0.2), np.float32(0.0), 0.1]):
     old = state
-    state, out = ST.step(params, state, frames[i], int(actions[i]), segs[i], config=TINY, k=3, eps=eps)
+    state, out = ST.step(params, state, frames[i], int(actions[i]), segs[i], config=TINY,
+        options=_options(k=3, eps=eps))
   jax.block_until_ready(out)
   assert old.features.is_deleted()   # donated: its buffers went to the new state
   with pytest.raises(AssertionError, match="traced > 1"):
-    ST.step(params, state, frames[0], int(actions[0]), segs[0], config=TINY, k=2)   # a new k: a second trace
+    ST.step(params, state, frames[0], int(actions[0]), segs[0], config=TINY,
+        options=_options(k=2))   # a new k: a second trace
 
 
 def test_vmap_over_robots_is_step_per_robot(params, monkeypatch):
@@ -323,12 +333,12 @@ def test_vmap_over_robots_is_step_per_robot(params, monkeypatch):
   monkeypatch.setattr(ST, "_step_batch_jit", jax.jit(counted_step_batch, static_argnames=("config", "options", "chunk"),
                                                      donate_argnums=(1,)))
   for t in range(frames.shape[0]):
-    outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, k=5, eps=0.1)
+    outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, options=_options())
             for r in range(robots)]
     singles = [o[0] for o in outs]
     for chunk in batched:
       batched[chunk], got = ST.step_batch(params, batched[chunk], frames[t], actions[t], segs[t], config=TINY,
-                                          k=5, eps=0.1, chunk=chunk)
+                                          chunk=chunk, options=_options())
       for r in range(robots):
         _assert_same_suggestions(jax.tree.map(lambda x: x[r], got), outs[r][1])
         np.testing.assert_allclose(batched[chunk].features[r], singles[r].features, rtol=1e-6, atol=1e-6)
@@ -348,14 +358,14 @@ def test_robots_at_different_counts_batch_as_they_step_alone(params):
       singles[1] = ST.init_stream(TINY)
       batched, slotted = (jax.tree.map(lambda b, x: b.at[1].set(x), b, ST.init_stream(TINY))
                           for b in (batched, slotted))
-    outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY, k=5, eps=0.1,
-                    min_context=1) for r in range(robots)]
+    outs = [ST.step(params, singles[r], frames[t, r], actions[t, r], segs[t, r], config=TINY,
+        options=_options(min_context=1)) for r in range(robots)]
     singles = [o[0] for o in outs]
-    batched, got = ST.step_batch(params, batched, frames[t], actions[t], segs[t], config=TINY, k=5, eps=0.1,
-                                 min_context=1)
+    batched, got = ST.step_batch(params, batched, frames[t], actions[t], segs[t], config=TINY,
+        options=_options(min_context=1))
     # window="slots" for the batch: the robots with c pushes suggest as they do alone, the others nothing.
-    slotted, from_slots = ST.step_batch(params, slotted, frames[t], actions[t], segs[t], config=TINY, k=5,
-                                        eps=0.1, min_context=1, window="slots")
+    slotted, from_slots = ST.step_batch(params, slotted, frames[t], actions[t], segs[t], config=TINY,
+        options=_options(min_context=1, window="slots"))
     for r in range(robots):
       _assert_same_suggestions(jax.tree.map(lambda x: x[r], got), outs[r][1])
       if int(singles[r].count) >= TINY.c:

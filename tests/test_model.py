@@ -167,8 +167,8 @@ def test_stride1_conv_is_lax_conv(kernel, padding, dtype):
   x = jax.random.normal(jax.random.key(0), (3, 6, 5, 4)).astype(dtype)
   k = jax.random.normal(jax.random.key(1), kernel + (4, 7)).astype(dtype)
   want = jax.lax.conv_general_dilated(x, k, (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
-  got = N.stride1_conv(x, k, padding)
-  assert jax.default_backend() == "cpu" and got.shape == want.shape and got.dtype == want.dtype
+  got = N.stride1_conv(x, k, padding, im2col=True)
+  assert got.shape == want.shape and got.dtype == want.dtype
   tol = 5e-2 if dtype == "bfloat16" else 1e-5
   np.testing.assert_allclose(np.asarray(got, np.float32), np.asarray(want, np.float32), rtol=tol, atol=tol)
 

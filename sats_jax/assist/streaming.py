@@ -20,7 +20,7 @@ in the assist layer, because the model must not import the decoder (data flows
 model -> decoder -> operator); ``predictor.py`` is this layer's other adapter
 to the model and ``assistant.py`` already imports both.
 
-* ``step(params, state, frame, action, seg, *, config, k, eps) -> (state,
+* ``step(params, state, frame, action, seg, *, config, options) -> (state,
   Suggestions)``: push + predict + decode, the call per new frame;
 * ``predict_and_decode(params, state, seg, ...) -> Suggestions``: the same on the
   buffer as it is (no push);
@@ -29,17 +29,18 @@ to the model and ``assistant.py`` already imports both.
 * ``predict_window_and_decode(params, frames, actions, seg, ...)``: the same
   prediction from a whole window without reuse (all ``c`` frames encoded), in
   one jit too: the baseline the benchmark compares with;
-* ``RobotStream(params, config, ...)``: one robot's loop around ``step``, the
-  fastest way to call it: params cast once (``network.inference_params``) and
-  the pushes counted on the host, so each call runs a program without the
+* ``RobotStream(params, config, options)``: one robot's loop around ``step``,
+  the fastest way to call it: params cast once (``network.inference_params``)
+  and the pushes counted on the host, so each call runs a program without the
   device-side cond (``window="buffer"`` before ``c`` pushes, ``"slots"``
-  after), with the scans unrolled as fast as measured on the backend
-  (``default_stream_unroll``: 5 on a GPU).  What it runs on a GPU after ``c``
-  pushes in bfloat16 is ``decoder_speed.py``'s ``bfloat16/unroll_5_cast_slots``
-  variant, against ``bfloat16/unroll_1`` for ``step`` with float32 params and
-  ``window="auto"`` (``benchmarks/results/decoder_e2e_<device>.json``).  On a
-  CPU it runs the step as two programs, the network's then the decoder's
-  (``default_stream_split``), which there take less than the one.
+  after).  On a CPU it runs the step as two programs, the network's then the
+  decoder's (``platform.FASTEST["cpu"].stream_split``), which there take less
+  than the one.
+
+Every option is a field of one frozen ``StreamOptions`` (the decoder's
+``DecodeConfig`` in it); left unset, the LSTM's and the decoder's unroll are
+the impl's fastest (``platform.FASTEST``: 5 on a GPU, 1 on a CPU), as is the
+decoder's plane formulation.
 
 ``seg`` is the segmentation (BG=0 RA=1 FG=2) of the frame pushed last, and the
 state the first transition starts from is ``acss(seg, last pushed action)``,
@@ -51,12 +52,11 @@ warm-start windows; 0 counts as 1 here, since a stream holds only pushed
 frames: a task's cold-start list comes from ``ModelPredictor``) every
 suggestion row is invalid (the contract's fill: ``valid`` False, ``probs``
 0, ``actions`` -1, zero images and waypoints).  Decoding uses the
-assistant's rules, ``fork_at="segment"`` and ``stop_at=D``.
+assistant's rules (``assistant.RULES``) unless the options say otherwise.
 
 Each jitted entry point compiles once per (network config, ``StreamOptions``,
-shapes): what it compiles in is one frozen ``StreamOptions`` (the decoder's
-``DecodeConfig``, ``min_context``, the LSTM's ``unroll`` and the ``window``),
-and ``eps`` travels as a float32 array, so a new value does not retrace.
+shapes): the options' ``eps`` (``decode.eps``) travels as a float32 array,
+so a new value does not retrace.
 ``step`` and ``step_batch`` donate the state they are given: use the state
 they return (the old one's buffers are reused for it).
 """
@@ -69,52 +69,65 @@ import jax
 import jax.numpy as jnp
 
 from sats_jax import decode as dec
-from sats_jax.actions import ACTION_INDEX
+from sats_jax import platform
+from sats_jax.assist.assistant import RULES
 from sats_jax.assist.predictor import init_states_from
 from sats_jax.model import incremental, network
 from sats_jax.model.configs import ModelConfig
 from sats_jax.model.incremental import StreamState, init_stream, is_ready  # noqa: F401 (re-exported)
 
 WINDOWS = ("auto", "slots", "buffer")
-# The assistant's rules (``Assistant(fork_at="segment", stop_at_drop=True)``, its distinct next moves).
-ASSISTANT_DECODE = dec.DecodeConfig(fork_at="segment", stop_at=ACTION_INDEX["D"], distinct_steps=dec.DecodeConfig().prefix_steps)
 
 
 @dataclasses.dataclass(frozen=True)
 class StreamOptions:
-  """What a streaming call compiles in besides the network's config: one static argument.
+  """Everything a streaming call takes besides the network's config: one static argument.
 
   Attributes:
-    decode: the decoder's options (``eps`` not among them: it is traced).
+    decode: the decoder's options (default ``assistant.RULES``, the assistant's); its ``eps`` is traced
+      (a new value does not retrace), its ``unroll`` None follows ``unroll`` below.
     min_context: suggest once this many pairs were pushed (None: ``c``).
-    unroll: the LSTM scans' unroll factor.
-    window: where the window's LSTM carry comes from (``predict_and_decode`` says).
+    unroll: the LSTM scans' unroll factor (an int >= 1 or True: all steps inlined; None: the impl's fastest,
+      ``platform.FASTEST[...].stream_unroll``).  The result does not depend on it.
+    window: where the window's LSTM carry comes from: ``"auto"`` picks on the
+      device (a ``lax.cond``: the slot once ``c`` pairs were pushed, else the
+      buffer); ``"slots"`` always reads the slot, with no cond, and every row
+      is invalid until ``c`` pairs were pushed (for a caller that counts its
+      pushes: switch to it after the c-th); ``"buffer"`` re-runs the LSTM over
+      the buffer on every call.  The suggestions are the same (up to float
+      rounding) wherever they are valid.
   """
-  decode: dec.DecodeConfig
+  decode: dec.DecodeConfig = RULES
   min_context: int | None = None
-  unroll: int | bool = 1
+  unroll: int | bool | None = None
   window: str = "auto"
 
   def __post_init__(self):
-    dec.check_unroll(self.unroll)
+    if not isinstance(self.decode, dec.DecodeConfig):
+      raise TypeError(f"StreamOptions.decode must be a DecodeConfig, got {type(self.decode).__name__}")
+    if self.unroll is not None:
+      dec.check_unroll(self.unroll)
     if self.window not in WINDOWS:
       raise ValueError(f"window={self.window!r}: expected one of {', '.join(WINDOWS)}")
 
+  def resolved(self) -> "StreamOptions":
+    """The options as a call compiles them: the impl, both unrolls and the plane formulation set
+    (``platform.FASTEST`` where left unset) and ``eps`` zeroed (it travels as an array)."""
+    impl = platform.resolve(self.decode.impl)
+    unroll = platform.FASTEST[impl].stream_unroll if self.unroll is None else self.unroll
+    decode = dataclasses.replace(self.decode, impl=impl, eps=0.0,
+                                 unroll=unroll if self.decode.unroll is None else self.decode.unroll).resolved()
+    return dataclasses.replace(self, decode=decode, unroll=unroll)
 
-def _stream_options(*, k=5, eps=0.1, beam_per_state=None, min_context=None, unroll=1, decode_unroll=None,
-                    window="auto", plane_gather="auto", decode_config: dec.DecodeConfig | None = None):
-  """The public functions' arguments -> ``(StreamOptions, eps as a float32 array)``.
+  def eps(self) -> jax.Array:
+    """The decoder's ``eps`` as the float32 array the jitted calls take."""
+    return jnp.asarray(self.decode.eps, jnp.float32)
 
-  ``decode_config`` (default ``ASSISTANT_DECODE``) with ``k``, ``beam_per_state``, ``plane_gather`` and
-  the decoder's unroll (``decode_unroll``, else ``unroll``) replaced.
-  """
-  decode = dec.DecodeConfig.of(ASSISTANT_DECODE if decode_config is None else decode_config, k=k, eps=eps,
-                               beam_per_state=beam_per_state, plane_gather=plane_gather,
-                               unroll=unroll if decode_unroll is None else decode_unroll)
-  # eps travels as an array (one dtype, whatever the caller passed): a new value never retraces.
-  eps = jnp.asarray(decode.eps, jnp.float32)
-  return StreamOptions(decode=dataclasses.replace(decode, eps=0.0), min_context=min_context, unroll=unroll,
-                       window=window), eps
+
+def _compiled(options: StreamOptions) -> tuple[StreamOptions, jax.Array]:
+  if not isinstance(options, StreamOptions):
+    raise TypeError(f"options must be a StreamOptions, got {type(options).__name__}")
+  return options.resolved(), options.eps()
 
 
 def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
@@ -202,12 +215,11 @@ _window_jit = jax.jit(_window, static_argnames=("config", "options"))
 _push_and_inputs_jit = jax.jit(_push_and_inputs, static_argnames=("config", "options"), donate_argnums=(1,))
 _decode_ready_jit = jax.jit(_decode_ready, static_argnames=("decode",))
 
+DEFAULT = StreamOptions()
 
-def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-                       beam_per_state: int | None = None, min_context: int | None = None,
-                       unroll: int | bool = 1, decode_unroll: int | bool | None = None,
-                       window: str = "auto", plane_gather: str = "auto",
-                       decode_config: dec.DecodeConfig | None = None) -> dec.Suggestions:
+
+def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig,
+                       options: StreamOptions = DEFAULT) -> dec.Suggestions:
   """Suggestions from the buffered window (jitted; no push).
 
   Args:
@@ -215,45 +227,19 @@ def predict_and_decode(params, state: StreamState, seg, *, config: ModelConfig, 
     state: the robot's ``StreamState``.
     seg: [H, W] uint8 segmentation of the frame pushed last.
     config: the network's ``ModelConfig`` (static).
-    k: suggestions (static).
-    eps: the decoder's fork threshold (traced: a new value does not retrace).
-    beam_per_state: the decoder's branches per FG state (static; default k).
-    min_context: suggest once this many pairs were pushed (static; default c).
-    unroll: the unroll factor of the LSTM scans and of the decoder's step
-      scan (static; True: every step inlined, fewer kernel launches on a
-      GPU, a longer compile; the result does not depend on it).
-    decode_unroll: the decoder's step scan's own unroll factor (static;
-      None: ``unroll``), e.g. the decoder inlined and the LSTM rolled.
-    window: where the window's LSTM carry comes from (static): ``"auto"``
-      picks on the device (a ``lax.cond``: the slot once ``c`` pairs were
-      pushed, else the buffer); ``"slots"`` always reads the slot, with no
-      cond, and every row is invalid until ``c`` pairs were pushed (for a
-      caller that counts its pushes: switch to it after the c-th); ``"buffer"``
-      re-runs the LSTM over the buffer on every call.  The suggestions are
-      the same (up to float rounding) wherever they are valid.
-    plane_gather: the decoder's ``plane_gather`` (static; ``DecodeConfig``
-      says what each does): a compile option, the same suggestions up to
-      float rounding.
-    decode_config: the decoder's other options (default ``ASSISTANT_DECODE``,
-      the assistant's rules); ``k``, ``eps``, ``beam_per_state``,
-      ``plane_gather`` and the unroll above replace its own.
+    options: ``StreamOptions`` (static but for ``decode.eps``).
 
   Returns:
     ``Suggestions`` (``actions [k, L]``, ``probs [k]``, ``images [k, L, H, W]``,
-    ``waypoints [k, L, 2]``, ``valid [k]``); all invalid until
-    ``is_ready(state, min_context)``.
+    ``waypoints [k, L, 2]``, ``valid [k]``, ``prefix_probs [k]``, ``step_probs [k, L]``); all invalid
+    until ``is_ready(state, options.min_context)``.
   """
-  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
-                                  unroll=unroll, decode_unroll=decode_unroll, window=window,
-                                  plane_gather=plane_gather, decode_config=decode_config)
+  options, eps = _compiled(options)
   return _predict_jit(params, state, jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
-def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-         beam_per_state: int | None = None, min_context: int | None = None,
-         unroll: int | bool = 1, decode_unroll: int | bool | None = None,
-         window: str = "auto", plane_gather: str = "auto",
-         decode_config: dec.DecodeConfig | None = None) -> tuple[StreamState, dec.Suggestions]:
+def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
+         options: StreamOptions = DEFAULT) -> tuple[StreamState, dec.Suggestions]:
   """The call per new frame: push (encode one frame) + predict + decode, one jit.
 
   Args:
@@ -262,38 +248,30 @@ def step(params, state: StreamState, frame, action, seg, *, config: ModelConfig,
     frame: [H, W, 3] uint8, the frame shown when ``action`` was issued.
     action: [] int, that action.
     seg: [H, W] uint8 segmentation of ``frame``.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather, decode_config: as
-      for ``predict_and_decode`` (``window="slots"`` once this push makes ``c``).
+    config, options: as for ``predict_and_decode`` (``window="slots"`` once this push makes ``c``).
 
   Returns:
     ``(new state, Suggestions)``; the suggestions are those of
     ``predict_and_decode`` on the new state.
   """
-  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
-                                  unroll=unroll, decode_unroll=decode_unroll, window=window,
-                                  plane_gather=plane_gather, decode_config=decode_config)
+  options, eps = _compiled(options)
   return _step_jit(params, state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
                    jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
-def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig, k: int = 5, eps=0.1,
-               beam_per_state: int | None = None, min_context: int | None = None,
-               chunk: int | None = None, unroll: int | bool = 1,
-               decode_unroll: int | bool | None = None, window: str = "auto",
-               plane_gather: str = "auto",
-               decode_config: dec.DecodeConfig | None = None) -> tuple[StreamState, dec.Suggestions]:
+def step_batch(params, states: StreamState, frames, actions, segs, *, config: ModelConfig,
+               options: StreamOptions = DEFAULT, chunk: int | None = None) -> tuple[StreamState, dec.Suggestions]:
   """``step`` for B robots in one jitted call (``jax.vmap`` over robots).
 
   Args:
     params: the network's params, shared by the robots.
-    states: ``StreamState`` with a leading [B] (``jax.vmap(lambda _: init_stream(config))``
-      or a stack of single states); donated: use the ones returned.
+    states: ``StreamState`` with a leading [B] (``init_stream_batch`` or a stack of single states);
+      donated: use the ones returned.
     frames: [B, H, W, 3] uint8.
     actions: [B] int.
     segs: [B, H, W] uint8.
-    config, k, eps, beam_per_state, min_context, unroll, decode_unroll, window, plane_gather, decode_config: as
-      for ``step``, shared by the batch (``"auto"`` decides for the whole batch at once: the slots when every
-      robot has ``c`` pushes).
+    config, options: as for ``step``, shared by the batch (``window="auto"`` decides for the whole batch
+      at once: the slots when every robot has ``c`` pushes).
     chunk: at most this many robots in flight at once (static; None: all B).
       The chunks run one after the other inside the same call, which bounds
       the memory of the [chunk, L, H, W, S, S] transitions.
@@ -301,9 +279,7 @@ def step_batch(params, states: StreamState, frames, actions, segs, *, config: Mo
   Returns:
     ``(new states, Suggestions)``, each with a leading [B].
   """
-  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
-                                  unroll=unroll, decode_unroll=decode_unroll, window=window,
-                                  plane_gather=plane_gather, decode_config=decode_config)
+  options, eps = _compiled(options)
   return _step_batch_jit(params, states, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                          jnp.asarray(segs, jnp.uint8), eps, config=config, options=options, chunk=chunk)
 
@@ -313,8 +289,8 @@ def init_stream_batch(config: ModelConfig, robots: int) -> StreamState:
   return jax.tree.map(lambda x: jnp.broadcast_to(x, (robots,) + x.shape), init_stream(config))
 
 
-def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConfig, k: int = 5, eps=0.1,
-                              beam_per_state: int | None = None, unroll: int | bool = 1) -> dec.Suggestions:
+def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConfig,
+                              options: StreamOptions = DEFAULT) -> dec.Suggestions:
   """The same prediction from a whole window, without reuse: all c frames encoded (one jit).
 
   Args:
@@ -322,32 +298,14 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
     frames: [c, H, W, 3] uint8, the window ``f[t-c .. t-1]``, oldest first.
     actions: [c] int, ``a[t-c .. t-1]``.
     seg: [H, W] uint8 segmentation of ``frames[-1]``.
-    config, k, eps, beam_per_state, unroll: as for ``predict_and_decode``.
+    config, options: as for ``predict_and_decode`` (``min_context`` and ``window`` do not apply).
 
   Returns:
     ``Suggestions``.
   """
-  options, eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, unroll=unroll)
+  options, eps = _compiled(options)
   return _window_jit(params, jnp.asarray(frames, jnp.uint8), jnp.asarray(actions, jnp.int32),
                      jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
-
-
-def default_stream_unroll(backend: str | None = None) -> int:
-  """``RobotStream``'s scan unroll on ``backend`` (default: JAX's): the fastest measured there.
-
-  On an H100 in bfloat16, of the unrolls 1, 2, 4, 5, 10 and all, 4 and 5 were the fastest and all the
-  slowest (``benchmarks/results/decoder_e2e_<device>.json``); on a 2-core CPU, 64x64, 1 against 5
-  (``benchmarks/cpu_latency.py``'s ``stream_unroll_p50_ms``).
-  """
-  return 1 if (backend or jax.default_backend()) == "cpu" else 5
-
-
-def default_stream_split(backend: str | None = None) -> bool:
-  """Whether ``RobotStream`` runs its step as two programs on ``backend`` (default: JAX's): the network's
-  (push, window, transitions) then the decoder's.  On a 2-core CPU at 64x64 the two take less than the
-  one (``benchmarks/cpu_latency.py``: ``stream_p50_ms`` against ``stream_one_program_p50_ms``); on a
-  GPU the one program is ``decoder_e2e``'s measured step."""
-  return (backend or jax.default_backend()) == "cpu"
 
 
 class RobotStream:
@@ -362,23 +320,17 @@ class RobotStream:
   Args:
     params: the network's params (float32; cast here once to the compute dtype).
     config: the network's ``ModelConfig``.
-    k, eps, beam_per_state, min_context, unroll, decode_unroll, plane_gather, decode_config: as for ``step``;
-      ``unroll`` defaults to ``default_stream_unroll()``, the fastest measured on the backend.
-    split: run each step as two programs, the network's then the decoder's (default
-      ``default_stream_split()``, the faster on the backend); the same suggestions.
+    options: as for ``step`` (its ``window`` is chosen here).
+    split: run each step as two programs, the network's then the decoder's (None: the impl's fastest,
+      ``platform.FASTEST[...].stream_split``); the same suggestions.
   """
 
-  def __init__(self, params, config: ModelConfig, *, k: int = 5, eps=0.1, beam_per_state: int | None = None,
-               min_context: int | None = None, unroll: int | bool | None = None,
-               decode_unroll: int | bool | None = None, plane_gather: str = "auto",
-               decode_config: dec.DecodeConfig | None = None, split: bool | None = None):
-    unroll = default_stream_unroll() if unroll is None else unroll
-    self.split = default_stream_split() if split is None else bool(split)
+  def __init__(self, params, config: ModelConfig, options: StreamOptions = DEFAULT, *, split: bool | None = None):
+    options, self._eps = _compiled(options)
+    self.split = platform.FASTEST[options.decode.impl].stream_split if split is None else bool(split)
     self.config = config
+    self.options = options
     self.params = network.inference_params(params, config)
-    options, self._eps = _stream_options(k=k, eps=eps, beam_per_state=beam_per_state, min_context=min_context,
-                                          unroll=unroll, decode_unroll=decode_unroll, plane_gather=plane_gather,
-                                          decode_config=decode_config)
     self._options = {w: dataclasses.replace(options, window=w) for w in ("buffer", "slots")}
     self.reset()
 

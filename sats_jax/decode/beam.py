@@ -27,6 +27,7 @@ from flax import struct
 import jax
 import jax.numpy as jnp
 
+from sats_jax import platform
 from sats_jax.decode import fused
 from sats_jax.decode.suggestions import (  # noqa: F401 (FORK_AT, PLANE_GATHERS, check_unroll: re-exported)
     ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, FORK_AT, INVALID_ACTION, NUM_ACTIONS, PLANE_GATHERS, PREFIX_STEPS,
@@ -58,20 +59,21 @@ class StepTrace:
   probs: jax.Array      # [E] float32 sequence probability of each entry so far (its forks' product)
 
 
-def gather_beams(x: jax.Array, index: jax.Array, axis: int) -> jax.Array:
+def gather_beams(x: jax.Array, index: jax.Array, axis: int, *, matmul: bool = False) -> jax.Array:
   """Entries ``index`` of ``x`` along its beam ``axis`` (indices always in range).
 
-  On the CPU a float gather along the last axis (the ``[H, W, E]`` planes'
-  entries, the transitions' rows read by parent state) is a matmul with the
-  one-hot of ``index``: XLA's CPU gather along the minor axis moves one
-  element at a time, which made the gathers most of a 64x64 decode's time
-  there (``benchmarks/cpu_latency.py``'s ``decode_p50_ms`` measures it).  It
-  is exact: each output is one input times 1 plus zeros (the planes and
+  With ``matmul`` (``platform.FASTEST["cpu"].gather_matmul``) a float gather
+  along the last axis (the ``[H, W, E]`` planes' entries, the transitions'
+  rows read by parent state) is a matmul with the one-hot of ``index``: XLA's
+  CPU gather along the minor axis moves one element at a time, which made
+  the gathers most of a 64x64 decode's time there
+  (``benchmarks/cpu_latency.py``'s ``decode_p50_ms`` measures it).  It is
+  exact: each output is one input times 1 plus zeros (the planes and
   transitions are finite), except that the CPU's matmul reads a subnormal
-  (below 1.2e-38) as 0.  Elsewhere, ``jnp.take``.
+  (below 1.2e-38) as 0.  Otherwise (and for other axes and dtypes),
+  ``jnp.take``.
   """
-  if (jax.default_backend() == "cpu" and axis in (-1, x.ndim - 1) and x.ndim > 1
-      and jnp.issubdtype(x.dtype, jnp.floating)):
+  if matmul and axis in (-1, x.ndim - 1) and x.ndim > 1 and jnp.issubdtype(x.dtype, jnp.floating):
     one_hot = jax.nn.one_hot(index, x.shape[-1], dtype=x.dtype, axis=0)      # [n, len(index)]
     return jnp.dot(x, one_hot, precision=jax.lax.Precision.HIGHEST)
   return jnp.take(x, index, axis=axis, mode="clip")
@@ -333,7 +335,7 @@ def _root(transitions0, init_states, eps, threshold, beam_per_state: int, fork_a
   return beam, StepTrace(images=beam.fg, waypoints=beam.centroid, probs=beam.probs)
 
 
-def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int):
+def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int, *, matmul: bool = False):
   """The kept children's planes one step on: their parents' planes through ``transitions_j``, conditioned.
 
   Rows BG, RA, FG-<parent state> to columns BG, RA, FG-<child state>.  Entry
@@ -349,6 +351,7 @@ def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int):
     parent: [E] int the entry each kept child extends.
     transitions_j: [H, W, S, S] this step's transitions.
     beam_per_state: entries per FG state.
+    matmul: ``gather_beams``' (the CPU's formulation of the gathers).
 
   Returns:
     The children's ``(bg, ra, fg)`` planes, each [H, W, E].
@@ -361,10 +364,11 @@ def propagate(p_bg, p_ra, p_fg, parent, transitions_j, beam_per_state: int):
   height, width = transitions_j.shape[:2]
   parent_state = parent // beam_per_state
   fg_rows = transitions_j[:, :, FG_OFFSET:, :]
-  from_bg = gather_beams(fg_rows[..., ACSS_BG], parent_state, axis=-1)
-  from_ra = gather_beams(fg_rows[..., ACSS_RA], parent_state, axis=-1)
+  from_bg = gather_beams(fg_rows[..., ACSS_BG], parent_state, axis=-1, matmul=matmul)
+  from_ra = gather_beams(fg_rows[..., ACSS_RA], parent_state, axis=-1, matmul=matmul)
   from_child = gather_beams(fg_rows[..., FG_OFFSET:].reshape(height, width, NUM_ACTIONS * NUM_ACTIONS),
-                            parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state, axis=-1)
+                            parent_state * NUM_ACTIONS + jnp.arange(num_entries) // beam_per_state, axis=-1,
+                            matmul=matmul)
 
   def column(to, from_fg):  # propagated P(state ``to``) of each kept child, [H, W, E]
     if to == "child":
@@ -382,11 +386,15 @@ def _extend_lineage(lineage: jax.Array, j) -> jax.Array:
 
 
 def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_at: str = "centroid",
-          stop_at: int | None = None, plane_gather: str = "take", *, j, transitions=None, groups: bool = False):
+          stop_at: int | None = None, plane_gather: str = "take", *, j, transitions=None, groups: bool = False,
+          impl: str = "cpu"):
   """Step ``j`` of the future: fork every branch at its centroid (or segment), keep the best per state, propagate.
 
   ``groups``: the entries are prefix groups (``select_per_group`` with ``beam_per_state`` groups).
+  ``impl``: the formulation (``platform``): how the planes are gathered, and whether the Pallas step is
+  compiled (``"gpu"``) or interpreted.
   """
+  matmul = platform.FASTEST[impl].gather_matmul
   height, width = beam.fg.shape[:2]
   num_entries = beam.probs.shape[0]
   state = jnp.arange(num_entries) // beam_per_state
@@ -412,12 +420,13 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     # and with the segment rule the next step's segment sums too
     bg, ra, fg, mass, moments, seg_sums = fused.step_planes(
         beam.bg, beam.ra, beam.fg, parent, transitions, j, threshold, beam_per_state,
-        next_segment_sums=fork_at == "segment")
+        next_segment_sums=fork_at == "segment", interpret=impl != "gpu")
     centroid = mean_over_mass(moments, mass, previous)
   else:
     def take(x):
-      return gather_beams(x, parent, axis=-1)
-    bg, ra, fg = propagate(take(beam.bg), take(beam.ra), take(beam.fg), parent, transitions_j, beam_per_state)
+      return gather_beams(x, parent, axis=-1, matmul=matmul)
+    bg, ra, fg = propagate(take(beam.bg), take(beam.ra), take(beam.fg), parent, transitions_j, beam_per_state,
+                           matmul=matmul)
     centroid, mass = segment_centroid(fg, previous, threshold, with_mass=True)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass, seg_sums=seg_sums,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
@@ -445,7 +454,7 @@ def _best_per_group(beam: Beam, groups: int, k: int):
   return index[:k]
 
 
-def _regroup(beam: Beam, groups: int) -> Beam:
+def _regroup(beam: Beam, groups: int, matmul: bool = False) -> Beam:
   """The prefix groups of ``DecodeConfig.distinct_steps``: the ``groups`` best entries, one group each.
 
   Entry ``a * groups + g`` of the result is the g-th best entry of ``beam`` where
@@ -458,7 +467,7 @@ def _regroup(beam: Beam, groups: int) -> Beam:
   state_of = lambda e: e // (beam.probs.shape[0] // NUM_ACTIONS)             # noqa: E731
   state = jnp.arange(num_entries) // groups
   valid = gather_beams(beam.valid, source, axis=0) & (state_of(source) == state)
-  take = lambda x: gather_beams(x, source, axis=-1)                          # noqa: E731
+  take = lambda x: gather_beams(x, source, axis=-1, matmul=matmul)           # noqa: E731
   take0 = lambda x: None if x is None else gather_beams(x, source, axis=0)   # noqa: E731
   lex = jnp.where(valid, gather_beams(beam.lex_rank, source, axis=0), beam.probs.shape[0] + jnp.arange(num_entries))
   return Beam(bg=take(beam.bg), ra=take(beam.ra), fg=take(beam.fg),
@@ -514,6 +523,7 @@ def _past_end(actions, stop_at: int | None):
 def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -> Suggestions:
   """Decodes one robot (traced; see ``decode``): ``config`` is ``static_config``'s, ``eps`` and ``threshold`` arrays."""
   beam_per_state, fork_at, plane_gather = config.beam_per_state, config.fork_at, config.plane_gather
+  matmul = platform.FASTEST[config.impl].gather_matmul   # _regroup's; each step reads config.impl itself
   length = transitions.shape[0]
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, length=length)
   if plane_gather == "pallas" and fork_at == "segment":
@@ -528,7 +538,7 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
       # would first copy all of them (33 GB for 1024 robots at 64x64, L=20).
       transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
       return _step(beam, transitions_j, eps, threshold, per_state, fork_at, config.stop_at, plane_gather, j=j,
-                   transitions=transitions, groups=groups)
+                   transitions=transitions, groups=groups, impl=config.impl)
     return jax.lax.scan(step, beam, jnp.arange(start, stop), unroll=config.unroll)
 
   distinct = config.distinct_steps is not None and config.distinct_steps < length
@@ -536,7 +546,7 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
   beam, steps = scan(beam, 1, split, beam_per_state)
   segments, per_state = _stacked(root, steps), [beam_per_state] * (1 + (split > 1))
   if distinct:   # one entry per (prefix, state) from step ``split`` on; one row per prefix group
-    beam, more = scan(_regroup(beam, config.k), split, length, config.k, groups=True)
+    beam, more = scan(_regroup(beam, config.k, matmul), split, length, config.k, groups=True)
     segments, per_state = segments + [more], per_state + [config.k]
     index = _best_per_group(beam, config.k, config.k)
   else:
@@ -569,27 +579,27 @@ def _decode_many(transitions, init_states, eps, threshold, *, config: DecodeConf
   return jax.vmap(one, in_axes=(0, 0, None, None))(transitions, init_states, eps, threshold)
 
 
-def default_plane_gather(backend: str | None = None) -> str:
-  """The fastest measured formulation on ``backend`` (default: JAX's default backend).
+def default_plane_gather(impl: str | None = None) -> str:
+  """The fastest measured formulation of ``impl`` (``platform``; None: the default backend's).
 
   ``"take"`` on a CPU (XLA's gathers; the Pallas kernel only runs interpreted there), ``"pallas"``
-  elsewhere: on an H100, 1,024 robots, it decodes 9,788 robots/s against 8,043 for the one-hot
+  on a GPU: on an H100, 1,024 robots, it decodes 9,788 robots/s against 8,043 for the one-hot
   formulation it replaced, and one robot's end-to-end step takes 3.26 against 3.68 ms
   (``benchmarks/results/decoder_gather_nvidia_h100_80gb_hbm3.json``,
   ``decoder_e2e_nvidia_h100_80gb_hbm3.json``).
   """
-  return "take" if (backend or jax.default_backend()) == "cpu" else "pallas"
+  return platform.fastest(impl).plane_gather
 
 
 def static_config(config: DecodeConfig, transitions_shape, init_states_shape) -> DecodeConfig:
   """``config`` as the jitted decoder compiles it, checked against the shapes.
 
-  ``beam_per_state`` and ``plane_gather`` resolved (``k``'s and the backend's), and ``eps`` and
-  ``fg_threshold`` zeroed: they travel as arrays, so that a new value does not retrace.
+  ``beam_per_state`` resolved (``k``'s), ``impl``, ``unroll`` and ``plane_gather`` too
+  (``DecodeConfig.resolved``), and ``eps`` and ``fg_threshold`` zeroed: they travel as arrays, so that a new
+  value does not retrace.
   """
   beam = check_inputs(transitions_shape, init_states_shape, config.k, config.beam_per_state)
-  gather = default_plane_gather() if config.plane_gather == "auto" else config.plane_gather
-  return dataclasses.replace(config, beam_per_state=beam, plane_gather=gather, eps=0.0, fg_threshold=0.0)
+  return dataclasses.replace(config.resolved(), beam_per_state=beam, eps=0.0, fg_threshold=0.0)
 
 
 def decode_traced(transitions, init_states, config: DecodeConfig, eps) -> Suggestions:

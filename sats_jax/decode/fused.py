@@ -13,9 +13,8 @@ is the default on a GPU (``beam.default_plane_gather``).
 
 On a GPU it is lowered by Pallas' Triton backend; elsewhere it runs in
 Pallas' interpreter (the tests' path: the same program, slowly), so
-``decode``'s CPU default is ``"take"``.  Which one is picked from
-``jax.default_backend()`` at trace time: a decode placed on the CPU of a GPU
-host is not supported.  The numbers are those of the XLA path up to the
+``decode``'s CPU default is ``"take"``.  Which one is the decoder's
+``DecodeConfig.impl`` (``platform``): ``"gpu"`` compiles it.  The numbers are those of the XLA path up to the
 order of float additions (the moments are summed per tile, then over tiles),
 products fused into FMAs, and Triton's float32 division (``div.full.f32``,
 within 2 ulp): the tests compare it with the reference at the reference's
@@ -87,13 +86,8 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, 
       seg_ref[0][tile_index, a, lane] = (weight * t_ref[j_next, pix, child_fg, FG_OFFSET + a]).sum(0)
 
 
-def on_gpu() -> bool:
-  """Whether ``step_planes`` compiles the kernel (a GPU backend) rather than interpreting it."""
-  return jax.default_backend() == "gpu"
-
-
 def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: int, *,
-                next_segment_sums: bool = False, interpret: bool | None = None, tile: int | None = None,
+                next_segment_sums: bool = False, interpret: bool = True, tile: int | None = None,
                 num_warps: int | None = None):
   """The kept children's planes and their FG segments' sums, in one kernel.
 
@@ -106,7 +100,8 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     beam_per_state: entries per FG state.
     next_segment_sums: also sum ``beam.segment_sums`` of the children's segments with step ``j + 1``'s
       transitions (what the segment rule reads at the next step), in the same pass.
-    interpret: run Pallas' interpreter (default: unless on a GPU).
+    interpret: run Pallas' interpreter (False: compile it with Triton, on a GPU; the decoder passes
+      ``impl != "gpu"``).
     tile, num_warps: pixels per program (a power of 2) and warps per program on a GPU (defaults ``TILE``,
       ``NUM_WARPS``).
 
@@ -123,7 +118,6 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
   if tile < 1 or tile & (tile - 1):
     raise ValueError(f"tile must be a power of 2, got {tile}")
   tiles = pl.cdiv(num_pixels, tile)
-  interpret = (not on_gpu()) if interpret is None else interpret
   kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=tile)
   plane = jax.ShapeDtypeStruct((num_pixels, num_entries), jnp.float32)
   lanes = _lanes(num_entries)

@@ -16,6 +16,7 @@ import math
 from flax import struct
 import numpy as np
 
+from sats_jax import platform
 from sats_jax.actions import ACSS_STATES, FG_OFFSET, NUM_ACSS, NUM_ACTIONS
 
 ACSS_BG = ACSS_STATES.index("BG")
@@ -70,8 +71,8 @@ class DecodeConfig:
       probability 1 from then on (its later actions read D) and its
       probability is that of its actions up to the drop.
     unroll: the step scan's unroll factor (an int >= 1; True: all L - 1 steps
-      inlined: fewer launches per step on a GPU, a longer compile).  The
-      result does not depend on it.
+      inlined: fewer launches per step on a GPU, a longer compile; None: the
+      impl's fastest, ``platform.FASTEST``).  The result does not depend on it.
     prefix_steps: m of ``Suggestions.prefix_probs`` (clipped to L): the
       probability that a suggestion's first m actions come true.
     distinct_steps: None (default: the k most probable sequences) or m: the
@@ -84,12 +85,16 @@ class DecodeConfig:
       same number of entries: after step m - 1 it holds one entry per
       (prefix, FG state) instead of ``beam_per_state`` per FG state.
     plane_gather: how a kept branch reads its parent's planes and transition
-      rows: ``"auto"`` (the fastest measured on the backend that runs it,
-      ``beam.default_plane_gather``: "take" on a CPU, "pallas" elsewhere),
+      rows: ``"auto"`` (the impl's fastest, ``platform.FASTEST``: "take" on
+      a CPU, "pallas" on a GPU),
       ``"take"`` (XLA gathers, ``beam.propagate``) or ``"pallas"``
       (``fused.step_planes``: a step's plane work in one Pallas kernel;
       Triton on a GPU, Pallas' interpreter elsewhere, which is slow).  A compile option, like
       ``unroll``: the same suggestions up to float rounding.
+    impl: which formulation the decoder compiles (``platform``): ``"cpu"``,
+      ``"gpu"``, or None, the default backend's, resolved when a decode is
+      traced.  It picks the defaults of ``unroll`` and ``plane_gather`` and how
+      the beam's gathers are computed; the suggestions are the same.
   """
   k: int = 5
   eps: float = 0.1
@@ -97,10 +102,11 @@ class DecodeConfig:
   fg_threshold: float = FG_THRESHOLD
   fork_at: str = "centroid"
   stop_at: int | None = None
-  unroll: int | bool = 1
+  unroll: int | bool | None = None
   prefix_steps: int = PREFIX_STEPS
   distinct_steps: int | None = None
   plane_gather: str = "auto"
+  impl: str | None = None
 
   def __post_init__(self):
     def bad(name, want):
@@ -121,7 +127,10 @@ class DecodeConfig:
       bad("fork_at", "one of " + ", ".join(FORK_AT))
     if self.stop_at is not None and (not _is_int(self.stop_at) or not 0 <= self.stop_at < NUM_ACTIONS):
       bad("stop_at", f"None or an action index 0..{NUM_ACTIONS - 1}")
-    check_unroll(self.unroll)
+    if self.unroll is not None:
+      check_unroll(self.unroll)
+    if self.impl is not None and self.impl not in platform.IMPLS:
+      bad("impl", "None or one of " + ", ".join(platform.IMPLS))
     if not _is_int(self.prefix_steps) or self.prefix_steps < 1:
       bad("prefix_steps", "an int >= 1")
     if self.distinct_steps is not None and (not _is_int(self.distinct_steps) or self.distinct_steps < 1):
@@ -134,6 +143,14 @@ class DecodeConfig:
         object.__setattr__(self, name, int(getattr(self, name)))
     for name in ("eps", "fg_threshold"):
       object.__setattr__(self, name, float(getattr(self, name)))
+
+  def resolved(self) -> "DecodeConfig":
+    """This config with ``impl`` set (the default backend's where None) and ``unroll`` and ``plane_gather``
+    set from it where they are left to it: what a decode compiles."""
+    impl = platform.resolve(self.impl)
+    fast = platform.FASTEST[impl]
+    return dataclasses.replace(self, impl=impl, unroll=fast.decode_unroll if self.unroll is None else self.unroll,
+                               plane_gather=fast.plane_gather if self.plane_gather == "auto" else self.plane_gather)
 
   @classmethod
   def of(cls, config: "DecodeConfig | None" = None, **options) -> "DecodeConfig":

@@ -38,10 +38,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from sats_jax import platform
 from sats_jax.actions import NUM_ACSS, NUM_ACTIONS
 
 DTYPES = ("float32", "bfloat16")
-COMPUTE_OPTIONS = ("dtype", "vector_matmul_rows")   # ModelConfig fields that change how, not what, it computes
+COMPUTE_OPTIONS = ("dtype", "vector_matmul_rows", "impl")   # ModelConfig fields that change how, not what, it computes
 POOLINGS = 3  # conv + 2x2/2 max-pool layers: H and W must be multiples of 2**3
 
 
@@ -65,6 +66,9 @@ class ModelConfig:
       kernel (``network.vector_matmul``): None, 2 rows in a 16-bit dtype and
       the vector alone otherwise; n >= 1, as n equal rows.  Like ``dtype``, a
       compute option, not part of the architecture.
+    impl: which formulation the network compiles (``sats_jax.platform``):
+      ``"cpu"``, ``"gpu"``, or None, the default backend's, resolved when it
+      is traced.  A compute option too: the same numbers up to float rounding.
   """
   image_size: tuple[int, int] = (64, 64)
   c: int = 10
@@ -77,6 +81,7 @@ class ModelConfig:
   lstm_features: int = 512
   dtype: str = "float32"
   vector_matmul_rows: int | None = None
+  impl: str | None = None
 
   @property
   def num_actions(self) -> int:
@@ -102,6 +107,7 @@ class ModelConfig:
     rows = self.vector_matmul_rows
     if rows is not None and (not isinstance(rows, int) or isinstance(rows, bool) or rows < 1):
       raise ValueError(f"model config vector_matmul_rows must be None or a positive int, got {rows!r}")
+    platform.check_impl(self.impl, "model config impl")
     return self
 
 

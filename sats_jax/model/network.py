@@ -67,6 +67,7 @@ import numpy as np
 from flax.linen.dtypes import promote_dtype
 from flax.linen.recurrent import DenseParams
 
+from sats_jax import platform
 from sats_jax.data import windows as W
 from sats_jax.model.configs import POOLINGS, ModelConfig
 
@@ -217,11 +218,11 @@ def subpixel_taps(kernel_size: int) -> tuple[np.ndarray, int]:
   return taps, -d_lo
 
 
-def stride1_conv(x: jax.Array, kernel: jax.Array, padding) -> jax.Array:
+def stride1_conv(x: jax.Array, kernel: jax.Array, padding, im2col: bool = False) -> jax.Array:
   """A stride-1 NHWC x HWIO correlation with explicit ``padding`` ``((lo_h, hi_h), (lo_w, hi_w))``.
 
-  On a GPU, ``lax.conv_general_dilated`` (cuDNN).  On the CPU, the same as one
-  matmul: the kh x kw shifted copies of the padded input side by side
+  ``lax.conv_general_dilated`` (cuDNN on a GPU), or with ``im2col``
+  (``platform.FASTEST["cpu"].conv_im2col``) the same as one matmul: the kh x kw shifted copies of the padded input side by side
   (im2col, [N, H, W, kh * kw * in]) times the kernel flattened to
   [kh * kw * in, out].  XLA's CPU convolution runs the operator decoder's
   last layer (20 rows of 32 x 32 x 16 -> 400, 2 x 2 taps) far below the
@@ -230,9 +231,9 @@ def stride1_conv(x: jax.Array, kernel: jax.Array, padding) -> jax.Array:
   prediction it is part of).  The copies cost kh * kw times
   the input's memory, which a GPU training the ``paper`` network's 5 x 5,
   128-channel layers at batch 64 should not spend, so the GPU keeps the
-  convolution.  The choice is made at trace time (``jax.default_backend()``).
+  convolution (``ModelConfig.impl`` picks).
   """
-  if jax.default_backend() != "cpu":
+  if not im2col:
     return jax.lax.conv_general_dilated(x, kernel, (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
   (lo_h, hi_h), (lo_w, hi_w) = padding
   kh, kw, cin, cout = kernel.shape
@@ -259,6 +260,7 @@ class SubpixelConvTranspose(nn.Module):
   kernel_size: tuple[int, int]
   dtype: Any = None
   param_dtype: Any = jnp.float32
+  im2col: bool = False   # stride1_conv's
 
   @nn.compact
   def __call__(self, x):
@@ -274,7 +276,7 @@ class SubpixelConvTranspose(nn.Module):
     phases = padded[taps_h[:, None, :, None], taps_w[None, :, None, :]]  # [Dh, Dw, 2, 2, in, out]
     dh, dw, _, _, cin, cout = phases.shape
     phases = phases.transpose(0, 1, 4, 2, 3, 5).reshape(dh, dw, cin, 4 * cout)
-    y = stride1_conv(x, phases, ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w)))
+    y = stride1_conv(x, phases, ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w)), self.im2col)
     n, h, w, _ = y.shape
     y = y.reshape(n, h, w, 2, 2, cout).transpose(0, 1, 3, 2, 4, 5).reshape(n, 2 * h, 2 * w, cout)
     y = y + bias
@@ -333,8 +335,9 @@ class TransitionDecoder(nn.Module):
     x = nn.leaky_relu(nn.Dense(h0 * w0 * cfg.conv_features, dtype=dtype, name="to_map")(x), LEAK)
     x = x.reshape(x.shape[:-1] + (h0, w0, cfg.conv_features))
     features = (cfg.conv_features,) * (POOLINGS - 1) + (s * s,)
+    im2col = platform.fastest(cfg.impl).conv_im2col
     for i, n in enumerate(features):
-      x = SubpixelConvTranspose(n, k, dtype=dtype, name=f"deconv{i}")(x)
+      x = SubpixelConvTranspose(n, k, dtype=dtype, im2col=im2col, name=f"deconv{i}")(x)
       if i < POOLINGS - 1:
         x = nn.leaky_relu(x, LEAK)
     return x.reshape(x.shape[:-1] + (s, s))

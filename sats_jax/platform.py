@@ -1,0 +1,81 @@
+"""Which formulation of the network and the decoder each backend runs: chosen here, once.
+
+The library computes the same numbers two ways where the two kinds of hardware
+want different programs (a CPU's XLA runs some gathers and convolutions far
+below its matmul rate; a GPU pays per kernel launch).  Which way is an
+``impl`` field of the config that is compiled in, as MJX's ``put_model(...,
+impl=...)`` does: ``DecodeConfig.impl`` for the decoder, ``ModelConfig.impl``
+for the network.  ``None`` there means "the default backend's", resolved by
+``resolve`` when an entry point (``decode``, ``decode_batch``, a streaming
+call, a network apply) is traced; a caller that places work on another device
+than the default one sets the impl it wants (``impl="cpu"`` decodes on a GPU
+host's CPU).  Nothing else in ``sats_jax`` asks JAX which backend it runs on.
+
+``FASTEST[impl]`` holds what was measured fastest on each: the defaults every
+entry point takes when its config leaves the field unset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+
+IMPLS = ("cpu", "gpu")
+
+
+@dataclasses.dataclass(frozen=True)
+class Formulation:
+  """What one impl runs by default (``benchmarks/`` measured each against its alternatives).
+
+  Attributes:
+    decode_unroll: the decoder's step scan's unroll (``DecodeConfig.unroll``): 2 on a GPU, where the
+      batched decoder is faster with it and its outputs the same (``decoder_speed.py``'s ``unroll_1`` row
+      beside the default); 1 on a CPU, where a loop trip costs nothing.
+    plane_gather: how a kept branch reads its parent's planes (``DecodeConfig.plane_gather``): XLA's
+      gathers on a CPU, the fused Pallas step (``decode.fused``) on a GPU.
+    gather_matmul: the decoder's gathers along the beam axis as a one-hot matmul (``beam.gather_beams``):
+      XLA's CPU gather along the minor axis moves one element at a time.
+    conv_im2col: the network's stride-1 convs as one im2col matmul (``network.stride1_conv``): XLA's CPU
+      convolution runs the decoder's last layer far below the matmul rate; a GPU keeps cuDNN's conv.
+    stream_unroll: the LSTM's and the decoder's scans' unroll in ``RobotStream`` (one robot, per frame):
+      4 and 5 the fastest of 1, 2, 4, 5, 10 and all on an H100; 1 on a 2-core CPU.
+    stream_split: ``RobotStream`` runs its step as two programs, the network's then the decoder's (faster
+      on a 2-core CPU; one program on a GPU).
+  """
+  decode_unroll: int
+  plane_gather: str
+  gather_matmul: bool
+  conv_im2col: bool
+  stream_unroll: int
+  stream_split: bool
+
+
+FASTEST = {
+    "cpu": Formulation(decode_unroll=1, plane_gather="take", gather_matmul=True, conv_im2col=True,
+                       stream_unroll=1, stream_split=True),
+    "gpu": Formulation(decode_unroll=2, plane_gather="pallas", gather_matmul=False, conv_im2col=False,
+                       stream_unroll=5, stream_split=False),
+}
+
+
+def default_impl() -> str:
+  """The impl of JAX's default backend: ``"cpu"`` on a CPU, ``"gpu"`` on anything else."""
+  return "cpu" if jax.default_backend() == "cpu" else "gpu"
+
+
+def check_impl(impl, where: str = "impl") -> str | None:
+  """``impl`` if it is None or one of ``IMPLS``; else a ValueError naming ``where``."""
+  if impl is not None and impl not in IMPLS:
+    raise ValueError(f"{where} must be None (the default backend's) or one of {', '.join(IMPLS)}, got {impl!r}")
+  return impl
+
+
+def resolve(impl: str | None) -> str:
+  """``impl``, or the default backend's when it is None."""
+  return default_impl() if check_impl(impl) is None else impl
+
+
+def fastest(impl: str | None = None) -> Formulation:
+  """``FASTEST`` of ``impl`` (None: the default backend's)."""
+  return FASTEST[resolve(impl)]
