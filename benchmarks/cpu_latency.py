@@ -126,10 +126,14 @@ def main(argv=None) -> int:
   parser.add_argument("--checkpoint", default=None, help="a bundle or `sats train` workdir (default: the shipped gm)")
   parser.add_argument("--repeats", type=int, default=60, help="timed calls of each path")
   parser.add_argument("--quick", action="store_true", help="5 calls each; written only with --out")
+  parser.add_argument("--allocator", choices=("kept", "default"), default="kept",
+                      help="kept (default): freed host memory stays in the process, as `sats` runs "
+                           "(platform.keep_host_memory); default: glibc's own settings")
   args = parser.parse_args(argv)
+  from sats_jax import platform as formulations  # pylint: disable=g-import-not-at-top   (not the stdlib's)
+  kept = formulations.keep_host_memory() if args.allocator == "kept" else False
 
   from sats_jax import decode as dec  # pylint: disable=g-import-not-at-top
-  from sats_jax import platform  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
@@ -170,7 +174,7 @@ def main(argv=None) -> int:
   # the same robot through the vmapped program (what decode_batch compiles for two or more robots) and
   # the network alone; RobotStream's step with unroll 1 and 5, and the default unroll as two programs
   # and as one (platform.FASTEST's stream_unroll and stream_split pick among them).
-  fastest = platform.fastest()
+  fastest = formulations.fastest()
   unroll = fastest.stream_unroll
   times = interleaved_calls({
       "assistant": assistant_call,
@@ -190,7 +194,7 @@ def main(argv=None) -> int:
       "config": info.get("config"), "trained_steps": info.get("step"),
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(), **host_cpu(),
       "host_matmul_gflop_s": matmul_gflop_s(),
-      "repeats": repeats, "quick": args.quick,
+      "repeats": repeats, "quick": args.quick, "host_memory_kept": kept,
       "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
       "decode_vmapped_p50_ms": v50,
       "model_p50_ms": model_p50,
@@ -219,6 +223,8 @@ def main(argv=None) -> int:
                 "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
                                "model_gflop_per_s: model_gflop over model_p50_ms, against host_matmul_gflop_s "
                                "(a 1024 x 1024 float32 matmul through XLA: this host's compute roof)",
+                "host_memory_kept": "whether freed host memory stayed in the process (platform.keep_host_memory, "
+                                    "as `sats` runs; --allocator default: glibc's own trimming and mmap)",
                 "cpu_model": "the host's CPU (cpu_vector_isa: its widest vector extension); the times depend "
                              "on it",
                 "decode_bandwidth_bound_ms": "decode_traffic_mb (decode_traffic_bytes: the transitions and "

@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from sats_jax import actions as A
+from sats_jax import platform
 from sats_jax import xla_cache
 
 
@@ -163,6 +164,7 @@ def _plugins():
 
 def main(argv=None) -> int:
   xla_cache.enable()   # before anything compiles: programs kept on disk (SATS_XLA_CACHE; "off" turns it off)
+  platform.keep_host_memory()   # freed host buffers stay in the process: a CPU prediction is not re-faulted in
   parser = build_parser()
   args = parser.parse_args(argv)
   try:

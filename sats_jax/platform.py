@@ -17,7 +17,10 @@ entry point takes when its config leaves the field unset.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
+import sys
 
 import jax
 
@@ -79,3 +82,33 @@ def resolve(impl: str | None) -> str:
 def fastest(impl: str | None = None) -> Formulation:
   """``FASTEST`` of ``impl`` (None: the default backend's)."""
   return FASTEST[resolve(impl)]
+
+
+# glibc's mallopt parameters (malloc.h) and the values ``keep_host_memory`` sets.
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
+KEPT_TRIM_BYTES = 1 << 30      # free memory at the heap's top handed back to the OS only beyond 1 GiB
+KEPT_TOP_PAD_BYTES = 1 << 28   # the heap grows by 256 MiB more than asked
+KEPT_MMAP_BYTES = 32 << 20     # blocks up to 32 MiB (glibc's largest setting) from the heap, not mmap
+
+
+def keep_host_memory() -> bool:
+  """Keeps freed host memory in the process (glibc's allocator), so XLA's CPU buffers are not faulted in anew.
+
+  A 64x64 prediction on the CPU allocates and frees tens of MB per call (the transitions alone are 31 MiB).
+  glibc serves such blocks by mmap and hands freed memory at the heap's top back to the OS, so every call
+  page-faults its buffers in again; with the network and the decoder called in turn, that was a third of
+  the prediction's time on a 2-core host (``benchmarks/cpu_latency.py --allocator``).  This sets glibc's trim
+  threshold, top pad and mmap threshold so that the memory stays: the process keeps up to 1 GiB it no longer
+  uses.  Process-wide, so the entry points call it (``sats``, ``benchmarks/cpu_latency.py``), not the
+  library.  Returns whether it was applied (False off glibc, e.g. on macOS).
+  """
+  if not sys.platform.startswith("linux"):
+    return False
+  try:
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    mallopt = libc.mallopt
+  except (OSError, AttributeError):
+    return False
+  mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+  return all(mallopt(param, value) == 1 for param, value in (
+      (_M_TRIM_THRESHOLD, KEPT_TRIM_BYTES), (_M_TOP_PAD, KEPT_TOP_PAD_BYTES), (_M_MMAP_THRESHOLD, KEPT_MMAP_BYTES)))

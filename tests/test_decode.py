@@ -347,8 +347,9 @@ def test_default_formulation_per_backend():
 
 def test_impl_is_set_where_the_config_is_made():
   """``DecodeConfig.impl`` picks the formulation, not the backend the decode happens to run on: the GPU's
-  (gathers by jnp.take, unroll 2) run here with XLA's plane gathers decodes what the CPU's does (one-hot
-  matmul gathers, unroll 1); None is the default backend's; an unknown impl is refused where it is named."""
+  (gathers by jnp.take, products-and-sums, unroll 2) run here with XLA's plane gathers decodes what the
+  CPU's does (one-hot matmul gathers and segment sums, unroll 1); None is the default backend's; an unknown
+  impl is refused where it is named."""
   t, s = synthetic.moving_blob(np.random.default_rng(21), length=7, height=10, width=12, fork_rate=0.5)
   options = dict(k=5, eps=0.05, fork_at="segment", stop_at=D, distinct_steps=3)
   gpu = dec.DecodeConfig(**options, impl="gpu").resolved()
@@ -356,7 +357,12 @@ def test_impl_is_set_where_the_config_is_made():
   cpu = dec.DecodeConfig(**options, impl="cpu").resolved()
   assert (cpu.unroll, cpu.plane_gather) == (1, "take")
   assert dec.DecodeConfig(**options).resolved() == dec.DecodeConfig(**options, impl=platform.default_impl()).resolved()
-  chex.assert_trees_all_equal(dec.decode(t, s, cpu), dec.decode(t, s, dataclasses.replace(gpu, plane_gather="take")))
+  got, want = dec.decode(t, s, dataclasses.replace(gpu, plane_gather="take")), dec.decode(t, s, cpu)
+  # The same rows; the numbers up to the order of float additions (the CPU's segment sums are one matmul).
+  np.testing.assert_array_equal(got.actions, want.actions)
+  np.testing.assert_array_equal(got.valid, want.valid)
+  for name in ("probs", "step_probs", "images", "waypoints"):
+    np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-5, atol=1e-6)
   with pytest.raises(ValueError, match="impl"):
     dec.DecodeConfig(impl="tpu")
 
@@ -549,3 +555,14 @@ def test_distinct_prefixes_cover_more_next_moves():
   np.testing.assert_array_equal(distinct.actions[0], plain.actions[0])
   with pytest.raises(ValueError, match="distinct_steps"):
     dec.DecodeConfig(distinct_steps=0)
+
+
+def test_keep_host_memory_sets_glibc_and_changes_no_number():
+  """On glibc it is applied (a Linux CI host), and a decode after it is the decode before it, bit for bit."""
+  import sys
+  t, s = synthetic.moving_blob(np.random.default_rng(22), length=5, height=10, width=12, fork_rate=0.5)
+  before = dec.decode(t, s, k=3, fork_at="segment", stop_at=D)
+  applied = platform.keep_host_memory()
+  if sys.platform.startswith("linux"):
+    assert applied, "mallopt refused a setting"
+  chex.assert_trees_all_equal(dec.decode(t, s, k=3, fork_at="segment", stop_at=D), before)

@@ -177,7 +177,8 @@ def test_step_suggests_what_the_assistant_path_suggests(params):
   assert bool(got.valid.any())
   _assert_same_suggestions(got, want)
   _assert_same_suggestions(ST.predict_and_decode(params, state, segs[-1], config=TINY, options=_options()), want)
-  no_reuse = ST.predict_window_and_decode(params, frames[-3:], actions[-3:], segs[-1], config=TINY, options=_options())
+  no_reuse = ST.predict_window_and_decode(params, frames[-3:], actions[-3:], segs[-1], config=TINY,
+                                          options=_options())
   _assert_same_suggestions(no_reuse, want)
 
 
@@ -241,9 +242,9 @@ def test_window_chosen_on_the_host_suggests_the_same(params):
       _assert_same_suggestions(got["slots"], got["auto"])
     else:
       assert bool(got["auto"].valid.any()) and not bool(got["slots"].valid.any())
-  _assert_same_suggestions(ST.predict_and_decode(params, states["slots"], segs[-1], config=TINY,
-      options=_options(window="slots")),
-                           ST.predict_and_decode(params, states["auto"], segs[-1], config=TINY))
+  _assert_same_suggestions(
+      ST.predict_and_decode(params, states["slots"], segs[-1], config=TINY, options=_options(window="slots")),
+      ST.predict_and_decode(params, states["auto"], segs[-1], config=TINY, options=_options()))
   with pytest.raises(ValueError, match="window='slot'"):
     ST.step(params, states["auto"], frames[0], actions[0], segs[0], config=TINY, options=_options(window="slot"))
 
@@ -295,7 +296,8 @@ def test_no_suggestions_before_min_context(params):
     np.testing.assert_array_equal(got.images, 0)
   warm = ST.predict_and_decode(params, state, segs[-1], config=TINY, options=_options(min_context=1))
   padded_frames, padded_actions = _padded(frames, actions)
-  want = ST.predict_window_and_decode(params, padded_frames, padded_actions, segs[-1], config=TINY, options=_options())
+  want = ST.predict_window_and_decode(params, padded_frames, padded_actions, segs[-1], config=TINY,
+                                      options=_options())
   assert bool(warm.valid.any())
   _assert_same_suggestions(warm, want)
 

@@ -167,12 +167,22 @@ def segment_rows(fg: jax.Array, threshold, fallback: jax.Array, weighted_sum, ma
   return mean_over_mass(weighted_sum(weight), mass, fallback)
 
 
-def segment_sums(weight: jax.Array, transitions_j, beam_per_state: int) -> jax.Array:
+def segment_sums(weight: jax.Array, transitions_j, beam_per_state: int, matmul: bool = False) -> jax.Array:
   """Each entry's FG row of ``transitions_j`` (its state's) summed over pixels weighted by ``weight``: [E, A].
 
-  Entry e is in state e // beam_per_state: grouped by state, no [H, W, E, A] gather.
+  Entry e is in state e // beam_per_state: grouped by state, no [H, W, E, A] gather.  With ``matmul``
+  (``platform.FASTEST["cpu"].gather_matmul``) the sums are one matmul over the pixels, of every entry with
+  every state's rows, of which each entry keeps its own state's (float32 at full precision; 8 times the
+  products, but XLA's CPU backend runs the products-and-sums form slower); otherwise
+  products and ``sum_pixels`` (``segment_rows`` says why a GPU keeps them).
   """
   height, width, num_entries = weight.shape
+  if matmul:   # every (entry, state's row) pair, [E, A * A], then each entry's own state's block
+    pairs = jax.lax.dot_general(weight.reshape(height * width, num_entries),
+                                transitions_j[:, :, FG_OFFSET:, FG_OFFSET:].reshape(height * width, -1),
+                                (((0,), (0,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
+    state = jnp.arange(NUM_ACTIONS)
+    return pairs.reshape(NUM_ACTIONS, beam_per_state, NUM_ACTIONS, -1)[state, :, state].reshape(num_entries, -1)
   return sum_pixels(weight.reshape(height, width, NUM_ACTIONS, beam_per_state, 1)
                     * transitions_j[:, :, FG_OFFSET:, None, FG_OFFSET:]).reshape(num_entries, -1)
 
@@ -404,7 +414,7 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   if fork_at == "segment" and beam.seg_sums is not None:   # summed by the step before (the Pallas kernel)
     row = mean_over_mass(beam.seg_sums, beam.mass, row)
   elif fork_at == "segment":
-    row = segment_rows(beam.fg, threshold, row, lambda w: segment_sums(w, transitions_j, beam_per_state),
+    row = segment_rows(beam.fg, threshold, row, lambda w: segment_sums(w, transitions_j, beam_per_state, matmul),
                        mass=beam.mass)
   fork = fork_distribution(row)
   if stop_at is not None:   # a branch that took stop_at has ended: it stays there with probability 1
