@@ -303,7 +303,7 @@ CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/re
   {vmapped:.0f} ms; `decode_batch` runs a batch of one as the unbatched `decode`. RobotStream (one frame
   encoded) takes {stream:.0f} ms against the assistant's {p50:.0f} ms (all c frames encoded); it runs the
   network and the decoder as two programs on a CPU, which take {split:.0f} ms where one program of both
-  takes {one:.0f} ms. These times depend on the host's CPU, which the file names.
+  takes {one:.0f} ms. These times depend on the host's CPU, which the file names.{kept}
 """
 
 FINDINGS = """\
@@ -477,6 +477,9 @@ def _bounds(root: Path) -> str:
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"],
       vmapped=cpu.get("decode_vmapped_p50_ms", nan), stream=cpu["stream_p50_ms"], p50=cpu["p50_ms"],
       split=cpu.get("stream_split_p50_ms", nan), one=cpu.get("stream_one_program_p50_ms", nan),
+      kept=(" Freed host memory stays in the process (`platform.keep_host_memory`, as `sats` runs it): with "
+            "glibc's defaults each call faults its tens of MB of XLA buffers in again "
+            "(`cpu_latency.py --allocator default` measures that)." if cpu.get("host_memory_kept") else ""),
   ) if "decode_bandwidth_bound_ms" in cpu else ""
   return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
