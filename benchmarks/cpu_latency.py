@@ -3,16 +3,19 @@
   python benchmarks/cpu_latency.py [--out FILE] [--repeats N] [--checkpoint DIR]
   python benchmarks/cpu_latency.py --quick            # a smoke run (few repeats, not written by default)
 
-What an operator waits for after each command: the assistant's call (the
-window of the last c frames through the network, then ``decode_batch`` with
-the assistant's rule: k = 5, fork at the segment, stop at D) and, beside it,
-``RobotStream``'s incremental step (one frame through the encoder and the LSTM,
-the L future rows and their decode).  Frames come from a rendered ``gm`` task
+What an operator waits for after each command: the assistant's call
+(``assistant.steady_call``, what ``Assistant.refresh`` runs: the new frame
+pushed through the encoder and the LSTM of ``streaming.StreamInference``, the
+L future rows and their decode with the assistant's rule: k = 5, fork at the
+segment, stop at D) and, beside it, the window path (``WindowInference``, for
+any ``Predictor``: the last c frames through the network, then
+``decode_batch``) with its parts.  Frames come from a rendered ``gm`` task
 (the default camera, the carried block moving).  Each call's wall time, after
 two warm-up calls, gives ``p50_ms`` / ``p99_ms`` (the assistant's call, the
-headline) and ``stream_p50_ms`` / ``stream_p99_ms``; ``decode_p50_ms`` is the
-decoder alone on the same prediction (``decode_vmapped_p50_ms``: through the
-vmapped program of a batch, beside it).  Target: <= 50 ms p50 on 2 cores.
+headline), ``stream_p50_ms`` (the same stream timed apart, beside its unroll
+and split alternatives) and ``window_p50_ms``; ``decode_p50_ms`` is the
+decoder alone on the window's prediction (``decode_vmapped_p50_ms``: through
+the vmapped program of a batch, beside it).  Target: <= 50 ms p50 on 2 cores.
 
 Writes ``benchmarks/results/cpu_latency.json`` (``image_size``, ``cpu_count``,
 the command, commit, device and date).  The time does not depend on the
@@ -147,46 +150,52 @@ def main(argv=None) -> int:
   frames, segs, actions = rendered_task(size, c + 2)
 
   rules = AS.RULES
-
-  def assistant_call():
-    return AS.predict_and_decode(predictor, frames[None, :c], actions[None, :c], segs[None, c - 1], rules)
+  assistant_call = AS.steady_call(predictor, frames[None, :c + 1], actions[None, :c + 1], segs[None, c], rules)
+  window = (jax.numpy.asarray(frames[None, 1:c + 1]), jax.numpy.asarray(actions[None, 1:c + 1]),
+            jax.numpy.asarray(segs[None, c]))
 
   t0 = time.perf_counter()
-  _, prediction = assistant_call()
+  jax.block_until_ready(assistant_call())
   compile_s = time.perf_counter() - t0
+  _, prediction = AS.predict_and_decode(predictor, *window, rules)
   eps = jax.numpy.float32(rules.eps)
   vmapped = jax.jit(jax.vmap(lambda t, s: dec.decode_traced(t, s, rules, eps)))
-  window = (jax.numpy.asarray(frames[None, :c]), jax.numpy.asarray(actions[None, :c]),
-            jax.numpy.asarray(segs[None, c - 1]))
   model_cost = common.cost_analysis(jax.jit(predictor._forward.fn).lower(predictor.params, *window).compile())
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
-  def stream_step(unroll, split=None):
-    stream = streaming.RobotStream(predictor.params, config, streaming.StreamOptions(decode=rules, unroll=unroll),
-                                   split=split)
-    for t in range(c):   # fill the window: the timed steps are the steady state's ("slots")
-      stream.step(frames[t], int(actions[t]), segs[t])
-    return lambda: stream.step(frames[c], int(actions[c]), segs[c])
+  def stream_call(unroll, split=None):
+    stream = streaming.StreamInference(predictor.params, config, 1, rules, min_context=predictor.min_context,
+                                       unroll=unroll, split=split)
+    for t in range(c):   # fill the window: the timed calls are the steady state's (the LSTM carry in the slots)
+      stream.push(0, frames[t], int(actions[t]))
 
-  # Every path called in turn, so that all see the same state of the host: the assistant's call; its
-  # parts, the decoder alone on the same prediction (this backend's formulation, platform.FASTEST),
-  # the same robot through the vmapped program (what decode_batch compiles for two or more robots) and
-  # the network alone; RobotStream's step with unroll 1 and 5, and the default unroll as two programs
-  # and as one (platform.FASTEST's stream_unroll and stream_split pick among them).
+    def call():
+      stream.push(0, frames[c], int(actions[c]))
+      return stream.suggest([0], frames[None, c], segs[None, c])
+    return call
+
+  # Every path called in turn, so that all see the same state of the host: the assistant's call (what
+  # Assistant.refresh runs after a step: StreamInference, one frame encoded, at this impl's fastest unroll
+  # and split, platform.FASTEST); the window path (WindowInference's: all c frames encoded, then
+  # decode_batch) and its parts: the decoder alone on the same prediction, the same robot through the
+  # vmapped program (what decode_batch compiles for two or more robots) and the network alone; the stream
+  # with unroll 1 and 5, and the default unroll as two programs and as one.
   fastest = formulations.fastest()
   unroll = fastest.stream_unroll
   times = interleaved_calls({
       "assistant": assistant_call,
+      "window": lambda: AS.predict_and_decode(predictor, *window, rules),
       "batch": lambda: dec.decode_batch(prediction.transitions, prediction.init_states, rules),
       "vmapped": lambda: vmapped(prediction.transitions, prediction.init_states),
       "model": lambda: predictor.predict(*window),
-      **{u: stream_step(u) for u in (1, 5)}, "split": stream_step(unroll, True),
-      "one": stream_step(unroll, False)}, repeats)
+      **{u: stream_call(u) for u in (1, 5)}, "split": stream_call(unroll, True),
+      "one": stream_call(unroll, False)}, repeats)
   d50, v50, model_p50 = (percentiles(times[name])[0] for name in ("batch", "vmapped", "model"))
   by_unroll = {u: percentiles(times[u])[0] for u in (1, 5)}
   p50, p99 = percentiles(times["assistant"])
-  s50, s99 = percentiles(times[unroll])
+  s50, s99 = percentiles(times[unroll] if unroll in (1, 5) else times["split" if fastest.stream_split else "one"])
+  w50, w99 = percentiles(times["window"])
   info = bundle.bundled_info(path) if bundle.is_bundle(path) else {}
   record = {
       **common.header(),
@@ -195,7 +204,8 @@ def main(argv=None) -> int:
       "image_size": size, "context": c, "horizon": int(config.L), "cpu_count": os.cpu_count(), **host_cpu(),
       "host_matmul_gflop_s": matmul_gflop_s(),
       "repeats": repeats, "quick": args.quick, "host_memory_kept": kept,
-      "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99, "decode_p50_ms": d50,
+      "p50_ms": p50, "p99_ms": p99, "stream_p50_ms": s50, "stream_p99_ms": s99,
+      "window_p50_ms": w50, "window_p99_ms": w99, "decode_p50_ms": d50,
       "decode_vmapped_p50_ms": v50,
       "model_p50_ms": model_p50,
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
@@ -208,18 +218,22 @@ def main(argv=None) -> int:
       "host_copy_gb_s": bandwidth, "decode_traffic_mb": traffic / 1e6,
       "decode_bandwidth_bound_ms": traffic / (bandwidth * 1e9) * 1e3,
       "first_call_s_incl_compile": compile_s, "target_p50_ms": TARGET_P50_MS,
-      "meets_target": min(p50, s50) <= TARGET_P50_MS,
-      "paths": {"p50_ms": "the assistant's call: predictor.predict on the c-frame window + decode_batch "
-                          "(k 5, fork at the segment, stop at D)",
-                "stream_p50_ms": "RobotStream.step: one frame in, the L rows predicted and decoded (its "
-                                 "default unroll, stream_unroll, and split, stream_split; stream_unroll_p50_ms: "
-                                 "with unroll 1 and 5; stream_split_p50_ms / stream_one_program_p50_ms: the "
-                                 "default unroll as two programs, the network's then the decoder's, and as one)",
-                "decode_p50_ms": "decode_batch alone on the assistant call's prediction (plane_gather: the "
+      "meets_target": p50 <= TARGET_P50_MS,
+      "paths": {"p50_ms": "the assistant's call after a step (assistant.steady_call: what Assistant.refresh "
+                          "runs, streaming.StreamInference for a ModelPredictor): one frame pushed and encoded, "
+                          "the L rows predicted and decoded (k 5, fork at the segment, stop at D), at the "
+                          "impl's stream_unroll and stream_split",
+                "stream_p50_ms": "StreamInference's call at its default unroll and split, timed apart from "
+                                 "the assistant's (stream_unroll_p50_ms: with unroll 1 and 5; "
+                                 "stream_split_p50_ms / stream_one_program_p50_ms: the default unroll as two "
+                                 "programs, the network's then the decoder's, and as one)",
+                "window_p50_ms": "the window path (WindowInference, any Predictor): predictor.predict on the "
+                                 "c-frame window (all c frames encoded) + decode_batch with the same rules",
+                "decode_p50_ms": "decode_batch alone on the window path's prediction (plane_gather: the "
                                  "default on this backend; for one robot it runs the unbatched program)",
                 "decode_vmapped_p50_ms": "the same robot through jax.vmap of the decoder, the program "
                                          "decode_batch runs for two or more robots",
-                "model_p50_ms": "predictor.predict alone (the network on the window and transition_probs)",
+                "model_p50_ms": "predictor.predict alone (the network on the c-frame window and transition_probs)",
                 "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
                                "model_gflop_per_s: model_gflop over model_p50_ms, against host_matmul_gflop_s "
                                "(a 1024 x 1024 float32 matmul through XLA: this host's compute roof)",
@@ -232,7 +246,7 @@ def main(argv=None) -> int:
                                              "large NumPy copy): the decode's memory bound on this host"},
   }
   print(f"{size}x{size} on {os.cpu_count()} CPUs: assistant p50 {p50:.1f} ms (p99 {p99:.1f}), "
-        f"RobotStream p50 {s50:.1f} ms (p99 {s99:.1f}), model alone {record['model_p50_ms']:.1f} ms, "
+        f"stream p50 {s50:.1f} ms (p99 {s99:.1f}), window path {w50:.1f} ms, model alone {record['model_p50_ms']:.1f} ms, "
         f"decode alone {d50:.1f} ms (bound {record['decode_bandwidth_bound_ms']:.1f} ms at {bandwidth:.1f} GB/s, "
         f"{fastest.plane_gather}); target {TARGET_P50_MS:.0f} ms")
   if args.out or not args.quick:

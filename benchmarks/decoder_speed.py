@@ -7,11 +7,12 @@ and 1024 robots.
 
 Part ``e2e``: a prediction as a robot loop makes it, model forward + decode,
 with the ``paper`` network (64x64, c=10, L=20; random params, ``random_params``:
-the shapes are fixed, so the latency does not depend on the weights).  ``RobotStream``
-with its defaults (push ONE new frame into the buffer of encoded features, the
-window's LSTM carry, predict, decode, with the assistant's rules) for one robot
-in float32 (the config's dtype: ``e2e_p50_ms``), beside ``streaming.step`` with
-the previous defaults (unroll 1) and ``RobotStream`` in bfloat16; the push alone; the
+the shapes are fixed, so the latency does not depend on the weights).
+``StreamInference`` with its defaults, the assistant's call (push ONE new host
+frame into the buffer of encoded features, the window's LSTM carry, predict,
+decode, with the assistant's rules) for one robot in float32 (the config's
+dtype: ``e2e_p50_ms``), beside ``streaming.step`` with the previous defaults
+(unroll 1) and ``StreamInference`` in bfloat16; the push alone; the
 same prediction without reuse (``predict_window_and_decode``: all c frames
 encoded, also one jit: ``e2e_full_p50_ms``); and ``step_batch`` (vmap over
 robots) for 64 and 1024 robots, in chunks of at most ``--chunk`` (256) robots
@@ -309,11 +310,13 @@ def _robot_pool(config, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   return frames, actions, segs
 
 
-def _robot_step(robot, state, frame, action, seg):
-  """``RobotStream.step`` as ``_step_loop``'s ``step_fn``: the robot keeps its state (``state`` is its own)."""
+def _inference_step(inference, state, frame, action, seg):
+  """One robot's ``StreamInference`` call after a step (``push`` then ``suggest``, what ``Assistant.refresh``
+  runs) as ``_step_loop``'s ``step_fn``: host inputs, as from a camera; the inference keeps its state."""
   del state
-  out = robot.step(frame, action, seg)
-  return robot.state, out
+  inference.push(0, frame, action)
+  suggestions, _ = inference.suggest([0], frame[None], seg[None])
+  return inference.states, suggestions
 
 
 def _step_loop(step_fn, state, inputs):
@@ -332,16 +335,18 @@ def _unroll_tag(unroll) -> str:
   return "all" if unroll is True else str(unroll)
 
 
-# One robot's step end to end, name -> the compute dtype: "default" is RobotStream with its defaults, the
-# product's one-robot path (the impl's fastest unrolls, window chosen on the host, params cast once);
-# "previous_default" is streaming.step as its defaults were before (unroll 1, window "auto"); "bfloat16" is
-# RobotStream in bfloat16 compute, not the default while its accuracy and CAR are unmeasured.  All decode with
-# the assistant's rules (assistant.RULES).  docs/benchmarks.md lists the variants removed.
+# One robot's step end to end, name -> the compute dtype: "default" is StreamInference with its defaults, the
+# assistant's call (the impl's fastest unrolls and split, window chosen on the host, params cast once, host
+# inputs); "previous_default" is streaming.step as its defaults were before (unroll 1, window "auto", device
+# inputs); "bfloat16" is StreamInference in bfloat16 compute, not the default while its accuracy and CAR are
+# unmeasured.  All decode with the assistant's rules (assistant.RULES).  docs/benchmarks.md lists the variants
+# removed.
 E2E_VARIANTS = {"default": None, "previous_default": None, "bfloat16": "bfloat16"}
-E2E_VARIANTS_NOTE = ("one robot's step with the assistant's rules: default = streaming.RobotStream's defaults "
-                     "(platform.FASTEST: unroll, plane formulation, one program or two; window chosen on the host; "
-                     "params cast once); previous_default = streaming.step with unroll 1 and window 'auto' in the "
-                     "config's dtype; bfloat16 = RobotStream in bfloat16 compute. out_digest: a hash of the last "
+E2E_VARIANTS_NOTE = ("one robot's step with the assistant's rules: default = streaming.StreamInference's "
+                     "defaults, the assistant's call (push then suggest from host frames; platform.FASTEST: "
+                     "unroll, plane formulation, one program or two; window chosen on the host; params cast "
+                     "once); previous_default = streaming.step with unroll 1 and window 'auto' in the "
+                     "config's dtype, device inputs; bfloat16 = StreamInference in bfloat16 compute. out_digest: a hash of the last "
                      "call's suggestions, to compare one variant across XLA flags")
 
 
@@ -361,6 +366,7 @@ def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
   params = jax.block_until_ready(random_params(base))
   init_s = time.perf_counter() - start
   frames, actions, segs = _robot_pool(base, np.random.default_rng(1))
+  host = [(f, int(a), g) for f, a, g in zip(frames, actions, segs)]   # the assistant's inputs: host arrays
   one = [tuple(jax.device_put(x) for x in step) for step in zip(frames, actions, segs)]
   jax.block_until_ready(one)
   warmup = max(WARMUP, c)   # the step loop's buffer is full before timing
@@ -374,8 +380,8 @@ def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
                                                                                options=o),
                         streaming.init_stream(cfg), one)
     else:
-      robot = streaming.RobotStream(params, cfg, options)
-      call = _step_loop(functools.partial(_robot_step, robot), robot.state, one)
+      inference = streaming.StreamInference(params, cfg, 1, options.decode, min_context=0)
+      call = _step_loop(functools.partial(_inference_step, inference), inference.states, host)
     timed, error = _timed_unless_kernel_fails(None, f"e2e variant {name}", call, repeats, warmup)
     if error:
       variants[name] = error
@@ -389,7 +395,8 @@ def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
     if name != "previous_default":
       single[cfg.dtype] = variants[name]
     if name == "default":
-      last_state, last = call()   # for the check against the full window below
+      last_state, last = call()   # for the check against the full window below (robot 0 of a batch of 1)
+      last_state, last = jax.tree.map(lambda x: x[0], (last_state, last))
       pushed = int(last_state.count)
   best = min((v["p50_ms"], n) for n, v in variants.items() if "p50_ms" in v)[1]
   del outputs

@@ -35,8 +35,8 @@ from sats_jax import fileio  # noqa: E402
 
 # decoder: 1024 robots on the paper's rule, decoder_segment: on the assistant's (assistant.RULES), decoder_one:
 # one robot on the assistant's; all in DecodeConfig's default formulation (platform.FASTEST: on a GPU the Pallas
-# step, sats_jax/decode/fused.py, unrolled by 2).  e2e_one_fast: RobotStream's program after c pushes (params cast
-# once, window "slots", its default unrolls); e2e_one: streaming.step with its defaults (window "auto").
+# step, sats_jax/decode/fused.py, unrolled by 2).  e2e_one_fast: StreamInference's program after c pushes (params cast
+# once, window "slots", its default unrolls; one program, as on a GPU); e2e_one: streaming.step with its defaults (window "auto").
 TARGETS = ("decoder", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast", "physics")
 
 
@@ -60,7 +60,7 @@ def _decoder_target(robots: int, size: int, length: int, assistant: bool):
 def _e2e_target(quick: bool, dtype: str, fast: bool = False):
   """One robot's ``streaming.step`` (push + the LSTM slots' step, predict, decode) with its default options.
 
-  ``fast``: as ``RobotStream`` runs it after ``c`` pushes: params cast once to the compute dtype and
+  ``fast``: as ``StreamInference`` runs it after ``c`` pushes: params cast once to the compute dtype and
   ``window="slots"`` (no cond).
   """
   import dataclasses  # pylint: disable=g-import-not-at-top

@@ -217,9 +217,9 @@ BENCHMARKS = tuple(
     Row("MuJoCo C backend, one world: gm physics steps/s", B + f"world_render_{H100}.json",
         lambda d: _k(next(r["physics_steps_per_s"] for r in d["cpu_backend"] if r["scene"] == "gm")),
         "python benchmarks/world_throughput.py --parts cpu"),
-    Row("one robot's prediction + decode on the CPU, 2 cores: the assistant's call / RobotStream, p50 "
+    Row("one robot's prediction + decode on the CPU, 2 cores: the assistant's call / the window path, p50 "
         "(target ≤ 50 ms)", B + "cpu_latency.json",
-        lambda d: (f"{d['p50_ms']:.0f} / {d['stream_p50_ms']:.0f} ms at {d['image_size']}×{d['image_size']} "
+        lambda d: (f"{d['p50_ms']:.0f} / {d['window_p50_ms']:.0f} ms at {d['image_size']}×{d['image_size']} "
                    f"({d['checkpoint']}; decode alone {d['decode_p50_ms']:.0f} ms"
                    + _host_cpu(d, "; ") + ")"),
         "python benchmarks/cpu_latency.py"),
@@ -293,17 +293,17 @@ BOUNDS = """\
 {cpu}"""
 
 CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/results/cpu_latency.json), {size}×{size},
-  {cpus} cores{host}): the network alone takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s,
+  {cpus} cores{host}): the window path's network alone (all c frames) takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s,
   against {roof} for one large float32 matmul on the same host). Most of those FLOPs are the last transposed
   conv (one im2col matmul on a CPU), which writes L × H × W × 100 logits that `transition_probs` then
   exponentiates. The decode takes {decode:.0f} ms. It must move {traffic:.0f} MB ({bound:.1f} ms at the
   {bandwidth:.0f} GB/s of one large copy), so it runs at {ratio:.0f}× its memory bound: 19 dependent steps of
   small fused loops, each reading its kept children's transition rows by one-hot matmuls (XLA's CPU gathers
   along the minor axis move one element at a time). The same robot through the vmapped program takes
-  {vmapped:.0f} ms; `decode_batch` runs a batch of one as the unbatched `decode`. RobotStream (one frame
-  encoded) takes {stream:.0f} ms against the assistant's {p50:.0f} ms (all c frames encoded); it runs the
-  network and the decoder as two programs on a CPU, which take {split:.0f} ms where one program of both
-  takes {one:.0f} ms. These times depend on the host's CPU, which the file names.{kept}
+  {vmapped:.0f} ms; `decode_batch` runs a batch of one as the unbatched `decode`. The assistant's call
+  (`StreamInference`: one frame encoded) takes {p50:.0f} ms against {window:.0f} ms for the window path
+  (all c frames encoded, then `decode_batch`); it runs the network and the decoder as two programs on a
+  CPU, which take {split:.0f} ms where one program of both takes {one:.0f} ms. These times depend on the host's CPU, which the file names.{kept}
 """
 
 FINDINGS = """\
@@ -340,7 +340,8 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   `_rows2`) or inlining only the decoder (`_decode_all`) lost 0.1–1.6 ms; `float32/unroll_1`, then the
   default, 4.62 ms. One robot's decoder alone on the paper's rule (`decoder_speed_nvidia_h100_80gb_hbm3.json`
   at d1096eb): unroll 1 1.82 ms, all 2.03 ms; segment rule 2.05 and 2.09 ms. Kept: the default
-  (`RobotStream`: the impl's unrolls, the window chosen on the host, params cast once), the previous default
+  (then `RobotStream`, now `StreamInference`: the impl's unrolls, the window chosen on the host, params
+  cast once), the previous default
   (`streaming.step` with unroll 1) and bfloat16; the decoder's default, unroll 1 and `take`. Removed with
   their flags: the unroll grid, `_rows<n>`, `_decode_<u>`, `--batched-unroll` and the batched
   `_take`/`_assistant_take`/`_unroll2` rows.
@@ -387,7 +388,7 @@ README_BENCHMARKS = ("gm physics steps/s (MJX, target ≥ 5M on one H100)",
                      "decoder, one robot, 64×64, L=20, k=5: p50 vs the reference (target ≥ 100×)",
                      "decoder batched, 1,024 robots, robots/s (target ≥ 10,000)",
                      "end to end, paper network + decode, one robot, p50 (target ≤ 2 ms)",
-                     "one robot's prediction + decode on the CPU, 2 cores: the assistant's call / RobotStream, p50 "
+                     "one robot's prediction + decode on the CPU, 2 cores: the assistant's call / the window path, p50 "
                      "(target ≤ 50 ms)")
 
 
@@ -475,7 +476,7 @@ def _bounds(root: Path) -> str:
       gflop=cpu.get("model_gflop", nan), rate=cpu.get("model_gflop_per_s", nan),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"],
-      vmapped=cpu.get("decode_vmapped_p50_ms", nan), stream=cpu["stream_p50_ms"], p50=cpu["p50_ms"],
+      vmapped=cpu.get("decode_vmapped_p50_ms", nan), window=cpu.get("window_p50_ms", nan), p50=cpu["p50_ms"],
       split=cpu.get("stream_split_p50_ms", nan), one=cpu.get("stream_one_program_p50_ms", nan),
       kept=(" Freed host memory stays in the process (`platform.keep_host_memory`, as `sats` runs it): with "
             "glibc's defaults each call faults its tens of MB of XLA buffers in again "

@@ -64,18 +64,17 @@ def time_to(curve, threshold: float) -> float | None:
 
 
 def prediction_latency(predictor, dataset, repeats: int) -> dict:
-  """p50 / p99 of one robot's network forward + decode on held-out frames (third call on)."""
+  """p50 / p99 of one robot's assistant call after a step (``assistant.steady_call``) on held-out frames
+  (third call on)."""
   import jax  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
   c = predictor.context
   ep = dataset.episode(int(np.argmax(dataset.lengths)))
-  t = min(c, len(ep["actions"]) - 1)
-  frames = ep["rgb"][t - c:t][None] if t >= c else np.repeat(ep["rgb"][:1], c, 0)[None]
-  actions = ep["actions"][t - c:t][None].astype(np.int32) if t >= c else np.zeros((1, c), np.int32)
+  t = min(c + 1, len(ep["actions"]))    # c + 1 steps: c fill the window, the last is pushed at each call
+  frames = ep["rgb"][:t][None] if t > c else np.repeat(ep["rgb"][:1], c + 1, 0)[None]
+  actions = ep["actions"][:t][None].astype(np.int32) if t > c else np.zeros((1, c + 1), np.int32)
   seg = ep["seg"][t - 1][None]
-
-  def once():
-    return AS.predict_and_decode(predictor, frames, actions, seg)[0]
+  once = AS.steady_call(predictor, frames, actions, seg)
 
   jax.block_until_ready(once())
   jax.block_until_ready(once())

@@ -46,17 +46,17 @@ PAPER = {"ot_increase_3_robots": 0.9205}
 
 
 def prediction_time(predictor, robots: int, repeats: int = 5) -> dict:
-  """Seconds of one batched predict + decode (compile apart, median of repeats)."""
+  """Seconds of the assistant's call for ``robots`` robots after a step (``assistant.steady_call``: one push
+  each, then the batch's predictions and decode; compile apart, median of repeats)."""
   import jax  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
   h, w = predictor.image_size
   rng = np.random.default_rng(0)
-  frames = rng.integers(0, 256, (robots, predictor.context, h, w, 3), dtype=np.uint8)
-  actions = rng.integers(0, 8, (robots, predictor.context)).astype(np.int32)
+  frames = rng.integers(0, 256, (robots, predictor.context + 1, h, w, 3), dtype=np.uint8)
+  actions = rng.integers(0, 8, (robots, predictor.context + 1)).astype(np.int32)
   segs = rng.integers(0, 3, (robots, h, w)).astype(np.uint8)
 
-  def once():
-    return AS.predict_and_decode(predictor, frames, actions, segs)[0]
+  once = AS.steady_call(predictor, frames, actions, segs)
 
   t0 = time.perf_counter()
   jax.block_until_ready(once())

@@ -41,9 +41,9 @@ class Formulation:
       XLA's CPU gather along the minor axis moves one element at a time.
     conv_im2col: the network's stride-1 convs as one im2col matmul (``network.stride1_conv``): XLA's CPU
       convolution runs the decoder's last layer far below the matmul rate; a GPU keeps cuDNN's conv.
-    stream_unroll: the LSTM's and the decoder's scans' unroll in ``RobotStream`` (one robot, per frame):
+    stream_unroll: the LSTM's and the decoder's scans' unroll in ``StreamInference`` (the assistant's call):
       4 and 5 the fastest of 1, 2, 4, 5, 10 and all on an H100; 1 on a 2-core CPU.
-    stream_split: ``RobotStream`` runs its step as two programs, the network's then the decoder's (faster
+    stream_split: ``StreamInference`` runs its call as two programs, the network's then the decoder's (faster
       on a 2-core CPU; one program on a GPU).
   """
   decode_unroll: int

@@ -1,10 +1,13 @@
 """One assistant call: what the product shows is what the benchmarks time and the experiments measure.
 
-``assistant.predict_and_decode`` with ``assistant.RULES`` is the call; the
-assistant, the console's warm-up, ``sats suggest``, ``cpu_latency.py``,
-``throughput.py`` and ``scalability.py`` make it instead of rebuilding the
-prediction and the decoder's options by hand (which had left ``stop_at=D`` and
-the distinct next moves out of two of them).
+The assistant predicts through one inference object (``assistant.open_inference``:
+``StreamInference`` for a model, else ``WindowInference``, whose window call is
+``assistant.predict_and_decode``) with ``assistant.RULES``; the console's
+warm-up compiles that object, ``cpu_latency.py``, ``throughput.py`` and
+``scalability.py`` time it (``assistant.steady_call``), and ``sats suggest``
+(one window read from a dataset) makes the window call, instead of rebuilding
+the prediction and the decoder's options by hand (which had left ``stop_at=D``
+and the distinct next moves out of two of them).
 """
 
 import re
@@ -18,8 +21,10 @@ from sats_jax.assist import assistant as AS
 from test_robot_mission import PersistPredictor
 
 ROOT = Path(__file__).resolve().parent.parent
-CALLERS = ("sats_jax/assist/assistant.py", "sats_jax/console/session.py", "sats_jax/assist/suggest.py",
-           "benchmarks/cpu_latency.py", "experiments/throughput.py", "experiments/scalability.py")
+# each caller and the name of the call it makes
+CALLERS = {"sats_jax/assist/assistant.py": "open_inference(", "sats_jax/console/session.py": "assistant.warm_up()",
+           "sats_jax/assist/suggest.py": "predict_and_decode(", "benchmarks/cpu_latency.py": "steady_call(",
+           "experiments/throughput.py": "steady_call(", "experiments/scalability.py": "steady_call("}
 
 
 def test_the_rules_are_the_assistants_defaults():
@@ -46,8 +51,8 @@ def test_predict_and_decode_is_the_prediction_then_its_decode():
 
 def test_no_caller_rebuilds_the_call_by_hand():
   hand_built = re.compile(r"decode_batch\([^)]*\b(k|eps|fork_at|stop_at|distinct_steps)=")
-  for path in CALLERS:
+  for path, call in CALLERS.items():
     text = (ROOT / path).read_text()
-    assert "predict_and_decode" in text, f"{path} does not make the assistant's call"
+    assert call in text, f"{path} does not make the assistant's call ({call})"
     assert not hand_built.search(text), f"{path} decodes with options of its own, not the assistant's rules"
   assert "eps=0.1" not in (ROOT / "benchmarks/cpu_latency.py").read_text()

@@ -204,16 +204,17 @@ def test_unrolled_step_suggests_the_same(params):
 
 
 def test_pallas_planes_suggest_the_same(params):
-  """plane_gather="pallas" through step, step_batch and RobotStream: the suggestions of the default (take)."""
+  """plane_gather="pallas" through step, step_batch and StreamInference: the suggestions of the default (take)."""
   frames, actions, segs = _episode(12, TINY.c + 1)
   state, pallas = ST.init_stream(TINY), ST.init_stream(TINY)
-  robot = ST.RobotStream(params, TINY, options=_options(min_context=1, plane_gather="pallas"))
+  robot = ST.StreamInference(params, TINY, 1, _options(plane_gather="pallas").decode, min_context=1)
   for frame, action, seg in zip(frames, actions, segs):
     state, want = ST.step(params, state, frame, action, seg, config=TINY, options=_options(min_context=1))
     pallas, got = ST.step(params, pallas, frame, action, seg, config=TINY,
         options=_options(min_context=1, plane_gather="pallas"))
     _assert_same_suggestions(got, want)
-    _assert_same_suggestions(robot.step(frame, action, seg), want)
+    robot.push(0, frame, int(action))
+    _assert_same_suggestions(jax.tree.map(lambda x: x[0], robot.suggest([0], frame[None], seg[None])[0]), want)
   assert bool(want.valid.any())
   states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
   pair = lambda x: np.stack([x, x])   # noqa: E731
@@ -250,39 +251,28 @@ def test_window_chosen_on_the_host_suggests_the_same(params):
 
 
 @pytest.mark.parametrize("split", [True, False])
-def test_robot_stream_suggests_what_step_suggests(params, split):
-  """RobotStream (params cast once, the window chosen on the host; one program or the network's and the
-  decoder's) = step at every count, through a reset."""
+def test_stream_inference_suggests_what_step_suggests(params, split):
+  """StreamInference (params cast once, the window chosen on the host; one program or the network's and the
+  decoder's) = step at every count, through a reset, in bfloat16 compute."""
   frames, actions, segs = _episode(9, TINY.c + 2)
   config = dataclasses.replace(TINY, dtype="bfloat16")
-  robot = ST.RobotStream(params, config, split=split, options=_options(min_context=1))
+  robot = ST.StreamInference(params, config, 1, _options().decode, min_context=1, split=split)
   assert robot.split is split
   assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(robot.params))
   for _ in range(2):
     state = ST.init_stream(config)
     for frame, action, seg in zip(frames, actions, segs):
       state, want = ST.step(params, state, frame, action, seg, config=config, options=_options(min_context=1))
-      got = robot.step(frame, action, seg)
+      robot.push(0, frame, int(action))
+      got = jax.tree.map(lambda x: x[0], robot.suggest([0], frame[None], seg[None])[0])
       assert bool(want.valid.any())
       _assert_same_suggestions(got, want)
-    assert robot.pushed == len(frames) and int(robot.state.count) == len(frames)
-    robot.reset()
-    assert robot.pushed == 0 and int(robot.state.count) == 0
+    assert robot.pushed[0] == len(frames) and int(robot.states.count[0]) == len(frames)
+    robot.reset(0)
+    assert robot.pushed[0] == 0
   # Left unset, the unrolls are the impl's fastest (a compile option: the same suggestions).
-  assert robot.options.unroll == robot.options.decode.unroll == platform.fastest().stream_unroll
-  assert robot.options.decode.impl == platform.default_impl()
-
-
-@pytest.mark.parametrize("split", [True, False])
-def test_robot_stream_suggests_nothing_before_c_pushes(params, split):
-  frames, actions, segs = _episode(5, TINY.c + 1)
-  robot = ST.RobotStream(params, TINY, split=split, options=_options())        # min_context: c
-  for n, (frame, action, seg) in enumerate(zip(frames, actions, segs), start=1):
-    got = robot.step(frame, action, seg)
-    assert bool(got.valid.any()) == (n >= TINY.c), n
-    if n < TINY.c:
-      np.testing.assert_array_equal(got.actions, dec.INVALID_ACTION)
-      np.testing.assert_array_equal(got.images, 0)
+  assert robot.unroll == robot.decode.unroll == platform.fastest().stream_unroll
+  assert robot.decode.impl == platform.default_impl()
 
 
 def test_no_suggestions_before_min_context(params):

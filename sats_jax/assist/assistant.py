@@ -13,9 +13,11 @@ Every command to a robot goes through the ``Assistant``, so it sees every
    windows, c for one trained on full windows only; a shorter window is padded
    as in training, ``predictor.pad_window``), and after every new step, the
    robot's suggestions are stale; ``refresh()`` recomputes the
-   stale ones of ALL robots in one batched ``Predictor.predict`` and one
-   ``decode_batch`` call (the batch is always the number of robots, padded,
-   so the jitted functions trace once).  With ``eager=True`` that happens
+   stale ones of ALL robots in one call of the assistant's inference object
+   (``open_inference``: for a ``ModelPredictor`` ``streaming.StreamInference``,
+   which encodes each frame once, on device; for any other ``Predictor``
+   ``WindowInference``, one batched ``predict_and_decode`` on the windows; the
+   batch is always the number of robots, so the jitted functions trace once).  With ``eager=True`` that happens
    after every step (always in the loop); otherwise on the first
    ``suggestions(i)`` after a step (the same result, computed later).
 3. Choice (Fig. 9c).  ``accept(i, index)`` queues the suggestion's actions for
@@ -65,21 +67,12 @@ import numpy as np
 from sats_jax import decode as dec
 from sats_jax.actions import ACTION_INDEX, ACTIONS, NUM_ACTIONS
 from sats_jax.assist import calibration as CAL
-from sats_jax.assist.predictor import pad_window
+from sats_jax.assist import streaming
+from sats_jax.assist.predictor import ModelPredictor, pad_window
+from sats_jax.assist.rules import DISTINCT_STEPS, DROP, LIST_EPS, RULES  # noqa: F401 (the assistant's rules)
 
 MANUAL, AUTONOMOUS = "manual", "autonomous"
-# The list's rows are the k most probable distinct next-three-action prefixes (``DecodeConfig.distinct_steps``),
-# each with its most probable continuation: rows that only repeat the top row's first steps with another run
-# length give way to other next moves.
-DISTINCT_STEPS = CAL.PREFIX_STEPS
-# The list's fork threshold: below the paper's 0.1, so that the less likely next moves (a run that ends one step
-# sooner or later) survive to compete for the distinct rows (calibration.json's prefix coverage measures it).
-LIST_EPS = 0.02
-DROP = ACTION_INDEX["D"]
 TURNS = (ACTION_INDEX["P"], ACTION_INDEX["N"])
-# The assistant's decoding rules: every list a user sees is decoded with these (``Assistant``'s defaults), and
-# what the benchmarks time and the experiments measure is ``predict_and_decode`` with them.
-RULES = dec.DecodeConfig(k=5, eps=LIST_EPS, fork_at="segment", stop_at=DROP, distinct_steps=DISTINCT_STEPS)
 
 
 def predict_and_decode(predictor, frames, actions, segs, rules: dec.DecodeConfig = RULES):
@@ -97,6 +90,99 @@ def predict_and_decode(predictor, frames, actions, segs, rules: dec.DecodeConfig
   """
   prediction = predictor.predict(frames, actions, segs)
   return dec.decode_batch(prediction.transitions, prediction.init_states, rules), prediction
+
+
+class WindowInference:
+  """The assistant's predictions for B robots from any ``Predictor``: each robot's window, re-read.
+
+  ``Assistant`` predicts through one inference object (``open_inference``): for a ``ModelPredictor``
+  ``streaming.StreamInference``, each frame encoded once, else this one,
+  which keeps each robot's last ``c`` (frame, action) pairs on the host and calls ``predict_and_decode`` on
+  the padded windows (``pad_window``; a cold start: the current frame in every slot).  Both have
+  ``reset(i)``, ``push(i, frame, action)`` and ``suggest(rows, frames, segs) -> (Suggestions,
+  action_probs)`` with a leading axis of ``len(rows)`` (``StreamInference``'s docstring); the batch is
+  padded to B robots, so the jitted functions trace once.
+  """
+
+  def __init__(self, predictor, robots: int, decode: dec.DecodeConfig = RULES):
+    self.predictor, self.robots, self.decode = predictor, int(robots), decode
+    context = int(predictor.context)
+    self._frames = [collections.deque(maxlen=context) for _ in range(self.robots)]
+    self._actions = [collections.deque(maxlen=context) for _ in range(self.robots)]
+
+  def reset(self, i: int) -> None:
+    self._frames[i].clear()
+    self._actions[i].clear()
+
+  def push(self, i: int, frame, action: int) -> None:
+    self._frames[i].append(np.asarray(frame, np.uint8))
+    self._actions[i].append(int(action))
+
+  def suggest(self, rows, frames, segs):
+    rows = [int(i) for i in rows]
+    windows = [self._window(i, frame) for i, frame in zip(rows, frames)]
+    windows += windows[:1] * (self.robots - len(rows))        # padding: a fixed batch (one trace)
+    segs = list(segs) + list(segs[:1]) * (self.robots - len(rows))
+    decoded, prediction = predict_and_decode(self.predictor, np.stack([w[0] for w in windows]),
+                                             np.stack([w[1] for w in windows]),
+                                             np.stack(segs).astype(np.uint8), self.decode)
+    n = len(rows)
+    return jax.tree.map(lambda x: x[:n], decoded), prediction.action_probs[:n]
+
+  def warm_up(self) -> None:
+    """Compiles the prediction and the decoder for this batch (on blank windows; nothing is kept)."""
+    n, c, (h, w) = self.robots, self.predictor.context, self.predictor.image_size
+    jax.block_until_ready(predict_and_decode(self.predictor, np.zeros((n, c, h, w, 3), np.uint8),
+                                             np.zeros((n, c), np.int32), np.zeros((n, h, w), np.uint8),
+                                             self.decode)[0])
+
+  def _window(self, i: int, frame):
+    if self._actions[i]:
+      return pad_window(np.stack(self._frames[i]), list(self._actions[i]), self.predictor.context)
+    return pad_window(None, [], self.predictor.context, first_frame=frame)
+
+
+def open_inference(predictor, robots: int, decode: dec.DecodeConfig = RULES):
+  """The object the assistant predicts through for ``robots`` robots: ``streaming.StreamInference`` on a
+  ``ModelPredictor``'s network (each frame encoded once, on device), else ``WindowInference``."""
+  if isinstance(predictor, ModelPredictor):
+    return streaming.StreamInference(predictor.params, predictor.model_config, robots, decode,
+                                     min_context=predictor.min_context)
+  return WindowInference(predictor, robots, decode)
+
+
+def steady_call(predictor, frames, actions, segs, decode: dec.DecodeConfig = RULES) -> Callable:
+  """The assistant's call after a step, for timing: what ``Assistant.refresh`` runs for B robots.
+
+  Opens the assistant's inference (``open_inference``) for B robots, pushes each robot's first
+  n - 1 (frame, action) pairs, and returns ``call()``: every robot pushes its last pair again and
+  the B robots' suggestions come back (``(Suggestions, action_probs)``, device arrays), the steady
+  state of a task once ``c`` steps are in.
+
+  Args:
+    predictor: any ``Predictor``.
+    frames: [B, n, H, W, 3] uint8, n >= 1.
+    actions: [B, n] int.
+    segs: [B, H, W] uint8, the segmentation of each robot's last frame.
+    decode: the decoder's options (default the assistant's ``RULES``).
+  """
+  frames, actions = np.asarray(frames, np.uint8), np.asarray(actions, np.int32)
+  if frames.ndim != 5 or actions.shape != frames.shape[:2] or frames.shape[1] < 1:
+    raise ValueError(f"frames must be [B, n, H, W, 3] and actions [B, n] with n >= 1, got {frames.shape} "
+                     f"and {actions.shape}")
+  robots = frames.shape[0]
+  inference = open_inference(predictor, robots, decode)
+  for i in range(robots):
+    for frame, action in zip(frames[i, :-1], actions[i, :-1]):
+      inference.push(i, frame, int(action))
+  rows = list(range(robots))
+
+  def call():
+    for i in rows:
+      inference.push(i, frames[i, -1], int(actions[i, -1]))
+    return inference.suggest(rows, frames[:, -1], segs)
+
+  return call
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,11 +270,9 @@ def executable_actions(actions: np.ndarray, dof: int = 4) -> np.ndarray:
 class _Slot:
   """One robot's runtime state on the host (it holds the robot, so it is not a pytree)."""
 
-  def __init__(self, robot, context: int):
+  def __init__(self, robot):
     self.robot = robot
-    self.frames = collections.deque(maxlen=context)   # [H, W, 3] uint8 frame when each action was issued
-    self.actions = collections.deque(maxlen=context)  # int
-    self.last_seg = None       # [H, W] labels of frames[-1]
+    self.last_seg = None       # [H, W] labels of the frame of the last action
     self.obs = None            # the latest Observation
     self.steps = 0             # actions done in the current task
     self.mode = MANUAL
@@ -262,7 +346,8 @@ class Assistant:
       if calibration is None:
         raise ValueError("coverage needs a calibration (fit one with `sats evaluate calibration --fit`)")
       calibration.threshold(self.coverage)   # a level outside (0, 1) is refused here, not at the first list
-    self._slots = [_Slot(r, self.context) for r in self.robots]
+    self._slots = [_Slot(r) for r in self.robots]
+    self.inference = open_inference(predictor, len(self._slots), self.decode_config)
     self.events: list[Event] = []
     self.predict_calls = 0
 
@@ -285,8 +370,7 @@ class Assistant:
     """
     slot = self._slots[i]
     obs = slot.robot.reset(**reset_kwargs)
-    slot.frames.clear()
-    slot.actions.clear()
+    self.inference.reset(i)
     slot.last_seg, slot.obs, slot.steps = None, obs, 0
     self._to_manual(slot)
     slot.stale, slot.shown = True, None
@@ -384,12 +468,12 @@ class Assistant:
     return self._slots[i].obs
 
   def window_full(self, i: int) -> bool:
-    return len(self._slots[i].actions) == self.context
+    return self._slots[i].steps >= self.context
 
   def ready(self, i: int) -> bool:
     """Whether robot ``i`` has seen enough steps of its task for suggestions (the predictor's ``min_context``)."""
     slot = self._slots[i]
-    return slot.obs is not None and len(slot.actions) >= self.min_context
+    return slot.obs is not None and slot.steps >= self.min_context
 
   def suggestions(self, i: int) -> ShownSuggestions | None:
     """Robot ``i``'s current suggestions (recomputed if stale), or None before ``min_context`` steps."""
@@ -409,16 +493,11 @@ class Assistant:
     todo = [i for i, s in enumerate(self._slots) if s.stale and self.ready(i)]
     if not todo:
       return []
-    rows = [todo[0]] * self.num_robots          # padding: a fixed batch (one trace)
-    for n, i in enumerate(todo):
-      rows[n] = i
-    windows = [self._window(i) for i in rows]
-    frames = np.stack([w[0] for w in windows])
-    actions = np.stack([w[1] for w in windows])
-    segs = np.stack([w[2] for w in windows]).astype(np.uint8)
-    decoded, prediction = predict_and_decode(self.predictor, frames, actions, segs, self.decode_config)
+    segs = [self._slots[i].last_seg if self._slots[i].steps else self._segmentation(self._slots[i].obs)
+            for i in todo]
+    decoded, action_probs = self.inference.suggest(todo, [self._slots[i].obs.frame for i in todo], segs)
     self.predict_calls += 1
-    decoded, action_probs = jax.device_get((decoded, prediction.action_probs))
+    decoded, action_probs = jax.device_get((decoded, action_probs))
     for n, i in enumerate(todo):
       slot = self._slots[i]
       row = jax.tree.map(lambda x: np.asarray(x[n]), decoded)
@@ -449,18 +528,9 @@ class Assistant:
   def _to_manual(self, slot: _Slot) -> None:
     slot.mode, slot.queue, slot.accepted = MANUAL, collections.deque(), -1
 
-  def _window(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Robot ``i``'s padded window and the labels of its current state's frame.
-
-    With no step yet (a cold start, min_context = 0) the window is the task's
-    first frame in every slot and the labels are that frame's.
-    """
-    slot = self._slots[i]
-    if slot.actions:
-      frames, actions = pad_window(np.stack(slot.frames), list(slot.actions), self.context)
-      return frames, actions, slot.last_seg
-    frames, actions = pad_window(None, [], self.context, first_frame=slot.obs.frame)
-    return frames, actions, self._segmentation(slot.obs)
+  def warm_up(self) -> None:
+    """Compiles the inference's programs for this batch, so the first list comes at once (no state changes)."""
+    self.inference.warm_up()
 
   def segmentation(self, obs) -> np.ndarray:
     """[H, W] uint8 labels of an observation's frame: its ``seg``, else ``segment_fn(frame)``."""
@@ -480,8 +550,7 @@ class Assistant:
       raise ValueError(f"robot {i} was never reset: call reset({i}) first")
     frame, seg = slot.obs.frame, self._segmentation(slot.obs)
     result = slot.robot.act(action, tau)
-    slot.frames.append(np.asarray(frame, np.uint8))
-    slot.actions.append(action)
+    self.inference.push(i, frame, action)
     slot.last_seg = seg
     slot.obs = result.observation
     (slot.manual if source == MANUAL else slot.autonomous)[action] += 1

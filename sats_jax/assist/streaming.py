@@ -29,12 +29,14 @@ to the model and ``assistant.py`` already imports both.
 * ``predict_window_and_decode(params, frames, actions, seg, ...)``: the same
   prediction from a whole window without reuse (all ``c`` frames encoded), in
   one jit too: the baseline the benchmark compares with;
-* ``RobotStream(params, config, options)``: one robot's loop around ``step``,
-  the fastest way to call it: params cast once (``network.inference_params``)
-  and the pushes counted on the host, so each call runs a program without the
-  device-side cond (``window="buffer"`` before ``c`` pushes, ``"slots"``
-  after).  On a CPU it runs the step as two programs, the network's then the
-  decoder's (``platform.FASTEST["cpu"].stream_split``), which there take less
+* ``StreamInference(params, config, robots, decode)``: the assistant's
+  inference for B robots (``Assistant`` predicts through it for a
+  ``ModelPredictor``), the fastest way to run the stream: params cast once
+  (``network.inference_params``), pushes queued and counted on the host, so
+  each call runs a program without the device-side cond (the window's LSTM
+  re-run over the buffers, or read from the slots once every robot asked for
+  has ``c`` pushes).  On a CPU it runs the network and the decoder as two
+  programs (``platform.FASTEST["cpu"].stream_split``), which there take less
   than the one.
 
 Every option is a field of one frozen ``StreamOptions`` (the decoder's
@@ -67,10 +69,11 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sats_jax import decode as dec
 from sats_jax import platform
-from sats_jax.assist.assistant import RULES
+from sats_jax.assist.rules import RULES
 from sats_jax.assist.predictor import init_states_from
 from sats_jax.model import incremental, network
 from sats_jax.model.configs import ModelConfig
@@ -170,14 +173,6 @@ def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_ful
                        _ready(state, config, options), decode=options.decode)
 
 
-def _push_and_inputs(params, state, frame, action, seg, *, config, options: StreamOptions):
-  """``_step`` up to the decoder: ``(state, transitions, init_states, ready)`` (``RobotStream``'s split)."""
-  state = incremental.push(params, state, frame, action, config=config)
-  transitions, init_states = _decoder_inputs(_window_logits(params, state, config=config, options=options),
-                                             seg, state.actions[-1])
-  return state, transitions, init_states, _ready(state, config, options)
-
-
 def _decode_ready(transitions, init_states, eps, ready, *, decode: dec.DecodeConfig):
   return mask_unready(dec.decode_traced(transitions, init_states, decode, eps), ready)
 
@@ -212,8 +207,6 @@ _predict_jit = jax.jit(_predict, static_argnames=("config", "options", "all_full
 _step_jit = jax.jit(_step, static_argnames=("config", "options", "all_full"), donate_argnums=(1,))
 _step_batch_jit = jax.jit(_step_batch, static_argnames=("config", "options", "chunk"), donate_argnums=(1,))
 _window_jit = jax.jit(_window, static_argnames=("config", "options"))
-_push_and_inputs_jit = jax.jit(_push_and_inputs, static_argnames=("config", "options"), donate_argnums=(1,))
-_decode_ready_jit = jax.jit(_decode_ready, static_argnames=("decode",))
 
 DEFAULT = StreamOptions()
 
@@ -308,47 +301,174 @@ def predict_window_and_decode(params, frames, actions, seg, *, config: ModelConf
                      jnp.asarray(seg, jnp.uint8), eps, config=config, options=options)
 
 
-class RobotStream:
-  """One robot's stream of predictions: ``step`` with params cast once and the window chosen on the host.
+def _decode_rows(transitions, init_states, eps, *, decode: dec.DecodeConfig) -> dec.Suggestions:
+  """``decode_batch`` inside a trace: one robot's unbatched program for B = 1 (its numbers), else a vmap."""
+  if transitions.shape[0] == 1:
+    return jax.tree.map(lambda x: x[None], dec.decode_traced(transitions[0], init_states[0], decode, eps))
+  return jax.vmap(lambda t, s: dec.decode_traced(t, s, decode, eps))(transitions, init_states)
 
-  ``step(frame, action, seg) -> Suggestions`` is ``streaming.step`` on the
-  robot's state; the suggestions are the same (up to float rounding) as
-  ``step``'s with ``window="auto"``.  Two programs are compiled, one for the
-  first ``c - 1`` pushes (``window="buffer"``) and one for the rest
-  (``"slots"``); ``reset()`` starts a new task.
+
+def _select(mask, new, old):
+  """Per robot (a leading [B] on every leaf): ``new`` where ``mask``, else ``old``."""
+  return jax.tree.map(lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+def _advance(params, states, fresh, push, prime, frames, actions, *, config):
+  """One round of ``StreamInference``'s updates for B robots: the rows of ``fresh`` restart
+  (``init_stream``), then the rows of ``push`` push ``(frames, actions)`` and the rows of ``prime``
+  fill their buffer with the encoding of ``frames`` (a cold start; nothing pushed)."""
+  states = _select(fresh, init_stream_batch(config, fresh.shape[0]), states)
+  features = jax.vmap(lambda f: incremental.encode_frame(params, f, config=config))(frames)
+  pushed = jax.vmap(lambda s, f, a: incremental.push_features(params, s, f, a, config=config))(
+      states, features, actions)
+  primed = states._replace(features=jnp.broadcast_to(features[:, None], states.features.shape).astype(
+      states.features.dtype))
+  return _select(push, pushed, _select(prime, primed, states))
+
+
+def _advance_and_inputs(params, states, fresh, push, prime, frames, actions, segs, *, config, unroll, all_full):
+  """``_advance``, then every robot's window: ``(states, transitions, init_states, action_probs)``."""
+  states = _advance(params, states, fresh, push, prime, frames, actions, config=config)
+  action_logits, transition_logits = jax.vmap(lambda s: incremental.window_logits(
+      params, s, config=config, unroll=unroll, all_full=all_full))(states)
+  return (states, network.transition_probs(transition_logits), init_states_from(segs, states.actions[:, -1]),
+          jax.nn.softmax(action_logits.astype(jnp.float32), axis=-1))
+
+
+def _advance_and_decode(params, states, fresh, push, prime, frames, actions, segs, eps, *, config, unroll,
+                        all_full, decode):
+  states, transitions, init_states, action_probs = _advance_and_inputs(
+      params, states, fresh, push, prime, frames, actions, segs, config=config, unroll=unroll, all_full=all_full)
+  return states, _decode_rows(transitions, init_states, eps, decode=decode), action_probs
+
+
+_advance_jit = jax.jit(_advance, static_argnames=("config",), donate_argnums=(1,))
+_advance_and_inputs_jit = jax.jit(_advance_and_inputs, static_argnames=("config", "unroll", "all_full"),
+                                  donate_argnums=(1,))
+_advance_and_decode_jit = jax.jit(_advance_and_decode, static_argnames=("config", "unroll", "all_full", "decode"),
+                                  donate_argnums=(1,))
+_decode_rows_jit = jax.jit(_decode_rows, static_argnames=("decode",))
+
+
+class StreamInference:
+  """The assistant's predictions for B robots from their streams: each frame is encoded once, on device.
+
+  What ``Assistant`` predicts through for a ``ModelPredictor`` (``ModelPredictor.inference``), with
+  the interface of ``assistant.WindowInference``, its reference for any ``Predictor``:
+
+  * ``reset(i)``: robot ``i`` starts a task (nothing pushed);
+  * ``push(i, frame, action)``: robot ``i`` issued ``action`` at ``frame``; queued on the host and
+    pushed (encoded, ``incremental.push``) on the next ``suggest``;
+  * ``suggest(rows, frames, segs) -> (Suggestions, action_probs)``: the suggestions of the robots
+    ``rows`` (a leading axis of ``len(rows)``, device arrays), decoded with ``decode``;
+    ``frames[n]`` is robot ``rows[n]``'s current frame and ``segs[n]`` the segmentation of the
+    frame it pushed last (of the current frame before its first push).
+
+  A robot with nothing pushed yet (a cold start: the model's ``min_context`` is 0) predicts from
+  its current frame in every slot with ``NO_ACTION``, as ``predictor.pad_window`` pads such a
+  window: its buffer is primed with that frame's encoding, which the task's first push (of the
+  same frame) then writes again.  Every call runs the whole batch of B robots (one trace; the
+  rows not asked for are computed and dropped, as the window path pads its batch), the window's
+  LSTM carry read from the slots when every robot asked for has ``c`` pushes, else re-run over
+  the buffers (two programs, chosen on the host).  On a CPU the network and the decoder run as
+  two programs (``platform.FASTEST[...].stream_split``), on a GPU as one.  The suggestions are
+  ``WindowInference``'s on the same windows, up to float rounding.
 
   Args:
-    params: the network's params (float32; cast here once to the compute dtype).
+    params: the network's params (float32; cast once, ``network.inference_params``).
     config: the network's ``ModelConfig``.
-    options: as for ``step`` (its ``window`` is chosen here).
-    split: run each step as two programs, the network's then the decoder's (None: the impl's fastest,
-      ``platform.FASTEST[...].stream_split``); the same suggestions.
+    robots: B.
+    decode: the decoder's options (default ``assistant.RULES``); its ``eps`` travels as an array.
+    min_context: the fewest pushes a robot is asked for (checked in ``suggest``; None: ``c``).
+    unroll: the LSTM scans' unroll (None: the impl's fastest, ``platform.FASTEST[...].stream_unroll``).
+    split: the network's and the decoder's programs apart (None: the impl's fastest).
   """
 
-  def __init__(self, params, config: ModelConfig, options: StreamOptions = DEFAULT, *, split: bool | None = None):
-    options, self._eps = _compiled(options)
-    self.split = platform.FASTEST[options.decode.impl].stream_split if split is None else bool(split)
-    self.config = config
-    self.options = options
+  def __init__(self, params, config: ModelConfig, robots: int, decode: dec.DecodeConfig = RULES, *,
+               min_context: int | None = None, unroll: int | bool | None = None, split: bool | None = None):
+    if robots < 1:
+      raise ValueError(f"StreamInference needs at least one robot, got {robots}")
+    options = StreamOptions(decode=decode, min_context=min_context, unroll=unroll).resolved()
+    self.config, self.robots, self.decode = config, int(robots), options.decode
+    self.unroll = options.unroll
+    self.min_context = config.c if min_context is None else int(min_context)
+    self.split = platform.FASTEST[self.decode.impl].stream_split if split is None else bool(split)
+    self._eps = jnp.asarray(decode.eps, jnp.float32)
     self.params = network.inference_params(params, config)
-    self._options = {w: dataclasses.replace(options, window=w) for w in ("buffer", "slots")}
-    self.reset()
+    h, w = config.image_size
+    self._blank = (np.zeros((self.robots, h, w, 3), np.uint8), np.zeros((self.robots, h, w), np.uint8))
+    self.states = init_stream_batch(config, self.robots)
+    self.pushed = np.zeros(self.robots, np.int64)     # pushes of each robot's task, queued ones included
+    self._fresh = np.zeros(self.robots, bool)         # reset since the last call
+    self._queue: list[list] = [[] for _ in range(self.robots)]
 
-  def reset(self) -> None:
-    """A new task: nothing pushed."""
-    self.state = init_stream(self.config)
-    self.pushed = 0
+  def reset(self, i: int) -> None:
+    self._queue[i], self.pushed[i], self._fresh[i] = [], 0, True
 
-  def step(self, frame, action, seg) -> dec.Suggestions:
-    """Pushes (frame, action) and returns the suggestions; ``seg`` is ``frame``'s segmentation."""
-    options = self._options["slots" if self.pushed + 1 >= self.config.c else "buffer"]
-    inputs = (self.params, self.state, jnp.asarray(frame, jnp.uint8), jnp.asarray(action, jnp.int32),
-              jnp.asarray(seg, jnp.uint8))
+  def push(self, i: int, frame, action: int) -> None:
+    self._queue[i].append((np.asarray(frame, np.uint8), int(action)))
+    self.pushed[i] += 1
+
+  def suggest(self, rows, frames, segs) -> tuple[dec.Suggestions, jax.Array]:
+    rows = [int(i) for i in rows]
+    if not rows:
+      raise ValueError("suggest needs at least one robot")
+    short = [i for i in rows if self.pushed[i] < self.min_context]
+    if short:
+      raise ValueError(f"robots {short} have fewer than min_context={self.min_context} pushes")
+    # The queued pushes, oldest first, in rounds aligned to the last: every robot's last push goes into the
+    # round that also predicts; a cold start (nothing pushed, nothing queued) is primed there too.
+    rounds = max(len(q) for q in self._queue)
+    for r in range(rounds - 1):
+      self.states = _advance_jit(self.params, self.states, *self._round(r - rounds + 1, ()), config=self.config)
+    fresh, push, prime, frame_in, action_in = self._round(0, rows, frames)
+    seg_in = self._blank[1].copy()
+    seg_in[rows] = np.asarray(segs, np.uint8)
+    all_full = bool(np.all(self.pushed[rows] >= self.config.c))
+    inputs = (self.params, self.states, fresh, push, prime, frame_in, action_in, seg_in)
     if self.split:
-      self.state, transitions, init_states, ready = _push_and_inputs_jit(*inputs, config=self.config,
-                                                                         options=options)
-      suggestions = _decode_ready_jit(transitions, init_states, self._eps, ready, decode=options.decode)
+      self.states, transitions, init_states, action_probs = _advance_and_inputs_jit(
+          *inputs, config=self.config, unroll=self.unroll, all_full=all_full)
+      suggestions = _decode_rows_jit(transitions, init_states, self._eps, decode=self.decode)
     else:
-      self.state, suggestions = _step_jit(*inputs, self._eps, config=self.config, options=options)
-    self.pushed += 1
-    return suggestions
+      self.states, suggestions, action_probs = _advance_and_decode_jit(
+          *inputs, self._eps, config=self.config, unroll=self.unroll, all_full=all_full, decode=self.decode)
+    self._queue = [[] for _ in range(self.robots)]
+    if rows == list(range(self.robots)):
+      return suggestions, action_probs
+    index = jnp.asarray(rows)
+    return jax.tree.map(lambda x: x[index], suggestions), action_probs[index]
+
+  def warm_up(self) -> None:
+    """Compiles every program ``suggest`` can run (both windows), on a copy: no robot's state changes."""
+    frames, segs = self._blank
+    none = np.zeros(self.robots, bool)
+    inputs = (none, none, none, frames, np.zeros(self.robots, np.int32))
+    copy = lambda: jax.tree.map(jnp.copy, self.states)
+    outputs = [_advance_jit(self.params, copy(), *inputs, config=self.config)]
+    for all_full in (False, True):
+      if self.split:
+        out = _advance_and_inputs_jit(self.params, copy(), *inputs, segs, config=self.config, unroll=self.unroll,
+                                      all_full=all_full)
+        outputs.append(_decode_rows_jit(*out[1:3], self._eps, decode=self.decode))
+      else:
+        outputs.append(_advance_and_decode_jit(self.params, copy(), *inputs, segs, self._eps, config=self.config,
+                                               unroll=self.unroll, all_full=all_full, decode=self.decode))
+    jax.block_until_ready(outputs)
+
+  def _round(self, offset: int, rows, frames=None):
+    """One round's host inputs: the queued pair ``offset`` from each queue's end (0: its last), and the
+    primes of the cold ``rows`` (``frames`` their current frames); ``_fresh`` is spent by the first round."""
+    frame_in, _ = self._blank
+    frame_in, action_in = frame_in.copy(), np.zeros(self.robots, np.int32)
+    push = np.zeros(self.robots, bool)
+    for i, queue in enumerate(self._queue):
+      if len(queue) >= 1 - offset:
+        frame_in[i], action_in[i] = queue[len(queue) - 1 + offset]
+        push[i] = True
+    prime = np.zeros(self.robots, bool)
+    for n, i in enumerate(rows):
+      if self.pushed[i] == 0:
+        frame_in[i], prime[i] = frames[n], True
+    fresh, self._fresh = self._fresh, np.zeros(self.robots, bool)
+    return fresh, push, prime, frame_in, action_in

@@ -144,14 +144,8 @@ class Session:
     Returns:
       The seconds it took.
     """
-    import jax  # pylint: disable=g-import-not-at-top
-    from sats_jax.assist import assistant as AS  # pylint: disable=g-import-not-at-top
     t0 = time.perf_counter()
-    a = self.assistant
-    n, c, (h, w) = a.num_robots, a.context, a.predictor.image_size
-    decoded, _ = AS.predict_and_decode(a.predictor, np.zeros((n, c, h, w, 3), np.uint8), np.zeros((n, c), np.int32),
-                                       np.zeros((n, h, w), np.uint8), a.decode_config)
-    jax.block_until_ready(decoded)
+    self.assistant.warm_up()
     return time.perf_counter() - t0
 
   def close(self) -> list[int]:
