@@ -6,7 +6,9 @@ workdir or ``--init``, 1 training failed: a non-finite loss).  Errors are
 printed as ``sats train: error: <cause>`` on stderr.
 
 ``--data`` may be repeated (the folders are mixed, ``--weights`` gives each
-one's share of an epoch); ``--init BUNDLE_OR_WORKDIR`` fine-tunes a shipped
+one's share of an epoch); ``--stream DATASET`` trains on fresh episodes
+generated on the device as the run goes (``sats_jax.data.stream``), with
+``--data`` as the held-out evaluation; ``--init BUNDLE_OR_WORKDIR`` fine-tunes a shipped
 bundle or an earlier run, and without ``--config`` the run takes that
 model's config (architecture and training settings; the flags override the
 latter).
@@ -60,13 +62,28 @@ def _cmd_train(args) -> int:
     if getattr(args, name) is not None:
       overrides[name] = getattr(args, name)
   try:
-    if args.weights is not None and len(args.weights) != len(args.data):
-      raise ValueError(f"{len(args.data)} --data folders but {len(args.weights)} --weights: give one per folder")
+    weights, stream = args.weights, None
+    if args.stream is not None:
+      from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
+      share = 1.0
+      if weights is not None:
+        if len(weights) != len(args.data) + 1:
+          raise ValueError(f"with --stream, --weights takes one weight per --data folder and one for the stream "
+                           f"(last): {len(args.data) + 1}, got {len(weights)}")
+        if sum(weights) <= 0 or weights[-1] <= 0:
+          raise ValueError(f"with --stream, the stream's weight (the last of --weights) must be > 0, got {weights}")
+        share = weights[-1] / sum(weights)
+        weights = weights[:-1] if sum(weights[:-1]) > 0 else None
+      stream = S.StreamConfig(dataset=args.stream, instances=args.stream_instances, refresh_steps=args.stream_refresh,
+                              share=share, backend=args.stream_backend).validate()
+    elif weights is not None and len(weights) != len(args.data):
+      raise ValueError(f"{len(args.data)} --data folders but {len(weights)} --weights: give one per folder")
     config = configs.get_config(_base_config(args), **overrides)
     result = train.train_and_evaluate(config, args.data, args.workdir, steps=args.steps,
                                       batch_size=args.batch_size, seed=args.seed,
                                       distributed=args.distributed, progress=not args.quiet,
-                                      time_limit_s=args.time_limit, init=args.init, data_weights=args.weights)
+                                      time_limit_s=args.time_limit, init=args.init, data_weights=weights,
+                                      stream=stream)
   except (ValueError, store.DatasetError, FileNotFoundError, NotADirectoryError, PermissionError) as e:
     return _fail(str(e), 2)
   except train.TrainingError as e:
@@ -83,7 +100,18 @@ def add_model_commands(subparsers) -> None:
   p.add_argument("--data", required=True, action="append", metavar="DIR",
                  help="dataset folder (sats generate --out, or a recording: sats console --record); repeat to mix")
   p.add_argument("--weights", type=_weights, default=None, metavar="W1,W2,...",
-                 help="each --data folder's share of an epoch, in order (default: equal)")
+                 help="each --data folder's share of an epoch, in order (default: equal); with --stream, one more "
+                      "last: the stream's share of each batch")
+  p.add_argument("--stream", default=None, choices=("real", "gm", "wb", "pb"), metavar="DATASET",
+                 help="train on fresh episodes of this dataset's generator, rolled out on the device as the run "
+                      "goes (never stored, never repeated); --data is then the held-out evaluation, and its "
+                      "training split joins the batches only with --weights (one per --data, the stream's last)")
+  p.add_argument("--stream-instances", type=positive_int, default=8, metavar="N",
+                 help="with --stream: episodes per sequence type in each pool (default 8)")
+  p.add_argument("--stream-refresh", type=positive_int, default=100, metavar="STEPS",
+                 help="with --stream: train steps on one pool before the next (default 100)")
+  p.add_argument("--stream-backend", default="mjx", choices=("mjx", "cpu"),
+                 help="with --stream: the MJX world on the device (default) or MuJoCo C on the host")
   p.add_argument("--config", default=None, choices=("paper", "small"),
                  help="the architecture and training settings (default with --init: the --init model's)")
   p.add_argument("--init", default=None, metavar="BUNDLE_OR_WORKDIR",

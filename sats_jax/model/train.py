@@ -45,6 +45,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import json
 import math
 import time
 from pathlib import Path
@@ -57,6 +58,7 @@ import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from sats_jax import fileio
 from sats_jax.model import checkpoints as ckpt
 from sats_jax.model import evaluate as E
 from sats_jax.model import input_pipeline as I
@@ -258,6 +260,74 @@ def _fetchers(gather: Callable, size: int, batch_size: int, shardings: Shardings
           jax.jit(fetch_ids, out_shardings=shardings.batch))
 
 
+class _StreamFeed:
+  """The train batches of a run on a stream (``sats_jax.data.stream``): pool ``k`` feeds steps
+  ``k R .. (k + 1) R - 1`` (R = ``refresh_steps``) while pool ``k + 1`` is dispatched behind them; with a
+  ``share`` below 1 each batch also takes ``B - round(B share)`` windows of the data's training split.
+
+  The first two pools are generated before the first step and timed apart (the first with its compile):
+  ``generate_s_per_pool``, beside the step time, gives the stream's share of the run's device time.
+  """
+
+  def __init__(self, stream, config: Config, shardings: Shardings, data_src, data_key, start: int, workdir: Path):
+    from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
+    self.S, self.config = S, stream.validate()
+    tc, n_dev = config.train, shardings.mesh.size
+    self.n_stream = tc.batch_size if stream.share == 1 else int(round(tc.batch_size * stream.share / n_dev)) * n_dev
+    self.n_data = tc.batch_size - self.n_stream
+    if self.n_stream < n_dev or (self.n_data and self.n_data < n_dev):
+      raise ValueError(f"a stream share of {stream.share} splits the batch of {tc.batch_size} into "
+                       f"{self.n_stream} stream and {self.n_data} data windows: each must be a multiple of the "
+                       f"{n_dev} devices (at least one each); use another share or batch size")
+    self.data_src, self.data_key, self.refresh = data_src, data_key, stream.refresh_steps
+    self.stream = S.EpisodeStream(stream, config.model.image_size, config.model.c, tc.min_context)
+    sample = functools.partial(S.batch, batch_size=self.n_stream, context=config.model.c, future=config.model.L)
+    self._sample = jax.jit(lambda arrays, key, step: sample(arrays, jax.random.fold_in(key, step)),
+                           out_shardings=shardings.batch)
+    if self.n_data:
+      self._data_arrays = replicate(data_src.arrays, shardings)
+      self._fetch_data, _ = make_fetchers(data_src, self.n_data, shardings)
+      self._join = jax.jit(lambda a, b: {k: jnp.concatenate([a[k], b[k]]) for k in a},
+                           out_shardings=shardings.batch)
+    k = start // self.refresh
+    self.started = t0 = time.perf_counter()   # the run's clock starts here: the pools' generation counts
+    self.current = jax.block_until_ready(self.stream.pool(k))
+    self.first_pool_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    self.next = jax.block_until_ready(self.stream.pool(k + 1))
+    self.pool_s = time.perf_counter() - t0
+    previous = workdir / S.STREAM_FILE      # a resumed run: its pools began earlier
+    self.first_index = min(k, json.loads(previous.read_text())["pools"][0]) if previous.exists() else k
+    self.stream_key = jax.random.fold_in(data_key, 0x5EED)
+
+  def description(self) -> str:
+    c = self.config
+    return (f"stream {c.dataset} ({c.backend}): {self.current.episodes} fresh episodes, {self.current.windows} "
+            f"windows a pool, a new pool every {self.refresh} steps ({self.pool_s:.2f} s to generate one; the "
+            f"first {self.first_pool_s:.1f} s with its compile), {self.n_stream} of each batch"
+            + (f"; {self.n_data} from {self.data_src.description}" if self.n_data else ""))
+
+  def batch(self, step: int):
+    if step // self.refresh != self.current.index:     # the next pool, and the one after it dispatched
+      self.current, self.next = self.next, self.stream.pool(self.next.index + 1)
+    out = self._sample(self.current.arrays, self.stream_key, jnp.int32(step))
+    if not self.n_data:
+      return out
+    data = self._fetch_data(self._data_arrays, self.data_key, *epoch_offset(step, self.n_data, self.data_src.size))
+    return self._join(out, data)
+
+  def record(self, step_s: float | None) -> dict:
+    """What ``stream.json`` holds: the config, the pools (and their plan seeds) used so far, the timings."""
+    last = self.current.index
+    cycled = self.config.pools is not None      # pools k mod P: the seeds of pools 0 .. P - 1
+    lo, hi = (0, min(self.config.pools, last + 1) - 1) if cycled else (self.first_index, last)
+    share = None if step_s is None else self.pool_s / (self.pool_s + self.refresh * step_s)
+    return {"stream": self.config.to_dict(), "pools": [self.first_index, last],
+            "plan_seeds": [self.S.pool_seed(lo), self.S.pool_seed(hi)],   # the range of every pool's plan seed
+            "episodes_per_pool": self.current.episodes, "generate_s_first_pool": self.first_pool_s,
+            "generate_s_per_pool": self.pool_s, "step_s": step_s, "generate_share_of_step_time": share}
+
+
 # --- the loop -----------------------------------------------------------------------------------
 
 class TrainResult(NamedTuple):
@@ -303,7 +373,7 @@ def _finite_or_raise(metrics: dict, step: int) -> None:
 def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | None = None,
                        batch_size: int | None = None, seed: int = 0, *, eval_data: Mapping | None = None,
                        distributed: bool = False, progress: bool = True, time_limit_s: float | None = None,
-                       init=None, data_weights=None, **train_overrides) -> TrainResult:
+                       init=None, data_weights=None, stream=None, **train_overrides) -> TrainResult:
   """Trains N, evaluating and checkpointing on the way; resumes from ``workdir`` by itself.
 
   Args:
@@ -325,6 +395,9 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
     init: a model bundle or a workdir whose params a fresh run starts from
       (fine-tuning); ignored when ``workdir`` already holds a checkpoint (it resumes).
     data_weights: one weight per folder of ``data`` (default all 1).
+    stream: a ``sats_jax.data.stream.StreamConfig``: train on fresh episodes generated as the run goes
+      (``_StreamFeed``), ``data``'s held-out split still the evaluation; its ``share`` of each batch,
+      the rest from ``data``'s training split.  The pools used go to ``<workdir>/stream.json``.
     **train_overrides: other ``TrainConfig`` fields (``eval_every=10``, ...).
 
   Returns:
@@ -368,14 +441,21 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
     ckpt.write_config(workdir, config)
     report.truncate_metrics(workdir, start)
 
+  feed = None if stream is None else _StreamFeed(stream, config, shardings, train_src, data_key, start,
+                                                     workdir)
   bar = report.Progress(tc.steps, enabled=progress and is_main)
   bar.message(f"sats train: config {config.name}, {n_dev} {jax.devices()[0].platform} device(s), batch "
-              f"{tc.batch_size}; {train_src.description}; "
+              f"{tc.batch_size}; {train_src.description if feed is None else feed.description()}; "
               f"{test_src.description if test_src else 'nothing held out'}; "
               + (f"resuming at step {start}" if start else
                  f"starting at step 0 from {init}" if init_params is not None else "starting at step 0"))
-  train_arrays = replicate(train_src.arrays, shardings)
-  fetch_train, _ = make_fetchers(train_src, tc.batch_size, shardings)
+  if feed is None:
+    train_arrays = replicate(train_src.arrays, shardings)
+    fetch_train, _ = make_fetchers(train_src, tc.batch_size, shardings)
+    next_batch = lambda step: fetch_train(train_arrays, data_key, *epoch_offset(step, tc.batch_size,  # noqa: E731
+                                                                                   train_src.size))
+  else:
+    next_batch = feed.batch
   compiled = jitted_steps(config, shardings)
   step_fn, eval_step = compiled.train_step, compiled.eval_step
   evaluator = None
@@ -388,11 +468,11 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
   train_record, eval_record = {}, {}
   # samples/s counts step time only: evaluations and checkpoints in a window are subtracted.
   pending, window_start, window_steps, paused = [], time.perf_counter(), 0, 0.0
-  run_start = window_start
+  run_start = window_start if feed is None else feed.started
   last_metrics = None
   try:
     for step in range(start, tc.steps):
-      batch = fetch_train(train_arrays, data_key, *epoch_offset(step, tc.batch_size, train_src.size))
+      batch = next_batch(step)
       state, last_metrics = step_fn(state, batch, step_key)
       pending.append(last_metrics)
       window_steps += 1
@@ -433,6 +513,9 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
         t0 = time.perf_counter()
         _finite_or_raise(jax.device_get(last_metrics), done)
         ckpt.save(mngr, done, state, config)
+        if feed is not None and is_main:
+          rate = train_record.get("samples_per_s")
+          fileio.write_json(workdir / feed.S.STREAM_FILE, feed.record(tc.batch_size / rate if rate else None))
         paused += time.perf_counter() - t0
       if last:
         break
