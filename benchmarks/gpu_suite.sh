@@ -9,6 +9,7 @@
 #                                             # step goes, per kernel (the optimized HLO goes to $OUT/hlo/)
 #   bash benchmarks/gpu_suite.sh train        # the paper network on gm against the clock, its CAR and the HMM
 #   bash benchmarks/gpu_suite.sh bundles      # the shipped 64x64 models (gm, wb, pb), trained at once
+#   bash benchmarks/gpu_suite.sh scaling      # what bounds accuracy: one data_scaling.py condition (SCALING_CONDITION)
 #   bash benchmarks/gpu_suite.sh unseen       # the 64x64 gm model of experiments/unseen.py (yaws 0, 10, 20)
 #   bash benchmarks/gpu_suite.sh scalability  # 3-DoF against 4-DoF: the operator network at 64x64 on each, timed
 #
@@ -20,10 +21,12 @@
 # (sats_jax.provenance).  Knobs: TRAIN_SECONDS (train, default 450), BUNDLE_SECONDS (bundles,
 # default 330), BUNDLE_DATASETS (bundles, default "gm wb pb"; on one 80 GB H100, gm at 64x64 runs out of
 # memory beside the other two: run BUNDLE_DATASETS="wb pb", then BUNDLE_DATASETS=gm), SCALABILITY_SECONDS
-# (scalability, per world, default 180; at most 190 within one 10-minute command), QUICK=1 (train,
-# bundles, unseen and scalability as --quick CPU smoke runs: how the suite is tested).
+# (scalability, per world, default 180; at most 190 within one 10-minute command), SCALING_CONDITION (scaling:
+# fixed, 1x, 5x, 25x, stream or stream_fg5; default stream), SCALING_SECONDS (scaling, default 450: with the
+# held-out set's generation it fits one 10-minute command), QUICK=1 (train, bundles, unseen, scalability and
+# scaling as --quick CPU smoke runs: how the suite is tested).
 set -u
-suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles|unseen|scalability}"
+suite="${1:?usage: gpu_suite.sh world|generation|decoder|profile|train|bundles|unseen|scalability|scaling}"
 OUT="${OUT:-out/gpu_suite}"
 mkdir -p "$OUT"
 export PYTHONPATH="${PYTHONPATH:-}:$PWD"
@@ -100,6 +103,10 @@ case "$suite" in
     step $((2 * s + 220)) scalability python experiments/scalability.py --config operator --image-size 64 \
       --backend mjx --instances 100 --batch-size 64 --train-seconds "$s" --eval-every 500 \
       --threshold 0.75 --repeats 50 $quick
+    ;;
+  scaling)   # one condition of experiments/data_scaling.py, merged into data_scaling.json (+ its figure)
+    step 590 "scaling_${SCALING_CONDITION:-stream}" python experiments/data_scaling.py \
+      --condition "${SCALING_CONDITION:-stream}" --time-limit "${SCALING_SECONDS:-450}" $quick
     ;;
   bundles)   # one process per dataset on the one GPU (the operator network leaves it mostly idle)
     for d in ${BUNDLE_DATASETS:-gm wb pb}; do bundle "$d" "$d" & done

@@ -1,0 +1,170 @@
+"""What bounds held-out accuracy on ``gm``: the data, or something else?  One training run per condition.
+
+  python experiments/data_scaling.py --condition stream   # one GPU, 450 s: one 10-minute command
+  JAX_PLATFORMS=cpu python experiments/data_scaling.py --condition 5x --quick   # the runner on the CPU
+
+Set-up (every condition): the ``paper`` network on ``gm`` at 64x64, bf16
+compute, batch 64, lr 3e-4 (``train_gm_paper.py``'s GPU recipe), one device,
+``--time-limit`` seconds on the training clock (compile and stream generation
+included), evaluated every ``--eval-every`` steps on the held-out 20 % of the
+paper-size ``gm`` dataset (seed 0: the same windows as ``train_gm_paper.json``).
+
+Conditions (``CONDITIONS``):
+
+- ``fixed``: the stored dataset's 80 % training split, 1,760 episodes (the
+  path every earlier run took).
+- ``1x``, ``5x``, ``25x``: a stream (``sats train --stream``) whose pools
+  cycle over 10, 50 or 250 pools of 176 episodes: 1, 5 or 25 times the
+  training split's 1,760 distinct episodes, at the stream's compute (each pool
+  rolled out anew), so that only the number of distinct episodes differs from
+  ``stream``.
+- ``stream``: every pool fresh; no episode is seen in two pools.
+- ``stream_fg5``: ``stream`` with ``fg_weight`` 5 instead of 20: the loss
+  weighting, the other suspect.
+
+Each run merges its record into ``data_scaling.json`` (``runs[condition]``,
+each with its own command, commit, device and date) and redraws
+``data_scaling.png`` (held-out future-action accuracy against the training
+clock, one line a run, the 0.838 ceiling drawn) from every run in the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import common  # noqa: E402
+from experiments import train_gm_paper as TGP  # noqa: E402
+
+NAME = "data_scaling"
+TRAIN_EPISODES = 1760          # the paper-size gm dataset's 80 % training split
+# condition: (stream pools: None = fresh, 0 = no stream (the stored set); train config overrides)
+CONDITIONS = {"fixed": (0, {}), "1x": (10, {}), "5x": (50, {}), "25x": (250, {}), "stream": (None, {}),
+              "stream_fg5": (None, {"fg_weight": 5.0})}
+
+
+def _stream_config(pools, quick: bool):
+  from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
+  if quick:   # 16x16, two episodes a type, the C backend
+    return S.StreamConfig(dataset="gm", instances=1, refresh_steps=2, backend="cpu", length_multiple=16,
+                          pools=None if pools is None else max(1, pools // 10))
+  return S.StreamConfig(dataset="gm", pools=pools)
+
+
+def distinct_episodes(stream_record: dict | None, stream_pools, dataset, config) -> int:
+  """Distinct training episodes the run saw: the stored training split's, or the stream's pools up to the cycle."""
+  if stream_record is None:
+    from sats_jax.data import windows as W  # pylint: disable=g-import-not-at-top
+    return len(W.split_episodes(dataset.meta, test_fraction=config.train.test_fraction, seed=0)[0])
+  first, last = stream_record["pools"]
+  used = last - first + 1
+  return stream_record["episodes_per_pool"] * (used if stream_pools is None else min(used, stream_pools))
+
+
+def figure(runs: dict, ceiling):
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  fig, ax = plt.subplots(figsize=(7, 4.2))
+  for cond in (c for c in CONDITIONS if c in runs):
+    evals = runs[cond]["evaluations"]
+    ax.plot([e["elapsed_s"] for e in evals], [e["action_accuracy"] for e in evals], marker=".",
+            label=f"{cond} ({runs[cond]['distinct_episodes']:,} episodes)")
+  if ceiling:
+    ax.axhline(ceiling, color="k", ls="--", lw=1, label=f"ceiling {ceiling:.3f} (exact Bayes)")
+  ax.set_xlabel("training clock (s, compile and generation included)")
+  ax.set_ylabel("held-out future-action accuracy")
+  ax.set_title("paper network on gm, 64x64: accuracy against distinct training episodes")
+  ax.grid(alpha=0.3)
+  ax.legend(fontsize=8, loc="lower right")
+  return fig
+
+
+def markdown(record: dict) -> str:
+  f = common.fmt
+  lines = ["# What bounds held-out accuracy on gm", "",
+           "The paper network at 64x64, one run a condition (`experiments/data_scaling.py --condition C`), each "
+           "with the same held-out windows and time limit. `1x`/`5x`/`25x` cycle over that many times the "
+           "stored training split's 1,760 episodes at the stream's compute; `stream` never repeats one.", "",
+           "| condition | device | distinct episodes | steps | held-out accuracy | s to 0.78 | s to 0.80 | s to 0.82 "
+           "| generation share of step time |", "|---|---|---|---|---|---|---|---|---|"]
+  for cond in (c for c in CONDITIONS if c in record["runs"]):
+    r = record["runs"][cond]
+    s = r["seconds_to_target"]
+    share = (r.get("stream") or {}).get("generate_share_of_step_time")
+    lines.append(f"| {cond} | {r['device_kind']} | {r['distinct_episodes']:,} | {r['final_step']} | "
+                 f"{f(r['heldout_future_action_accuracy'])} | {f(s.get('0.78'), 0)} | {f(s.get('0.80'), 0)} | "
+                 f"{f(s.get('0.82'), 0)} | {f(share, 3)} |")
+  if record.get("ceiling"):
+    lines += ["", f"Ceiling of the metric (exact Bayes rules over the generator): {f(record['ceiling'])}."]
+  return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--condition", required=True, choices=tuple(CONDITIONS))
+  parser.add_argument("--data", default="out/data/gm_paper", help="the paper-size gm dataset (generated if missing)")
+  parser.add_argument("--workdir", default=None, help="default out/runs/data_scaling_<condition>")
+  parser.add_argument("--time-limit", type=float, default=450.0,
+                      help="training seconds, compile and generation included (default 450: with the held-out set's "
+                           "generation, one 10-minute command)")
+  parser.add_argument("--eval-every", type=int, default=500)
+  parser.add_argument("--eval-examples", type=int, default=2048)
+  parser.add_argument("--quick", action="store_true", help="the small config, 16x16, the C backend (CPU)")
+  parser.add_argument("--out-dir", default=None)
+  args = parser.parse_args(argv)
+
+  from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import configs as C  # pylint: disable=g-import-not-at-top
+  from sats_jax.model import train as T  # pylint: disable=g-import-not-at-top
+
+  pools, extra = CONDITIONS[args.condition]
+  name, size, instances = ("small", 16, 2) if args.quick else ("paper", 64, None)
+  overrides = {"image_size": size, "eval_every": 2 if args.quick else args.eval_every,
+               "eval_examples": 64 if args.quick else args.eval_examples, "checkpoint_every": 10**9,
+               "learning_rate": 3e-4, **extra}
+  if not args.quick:
+    overrides["dtype"] = "bfloat16"
+  config = C.get_config(name, **overrides)
+  data = Path("out/data/gm_quick16" if args.quick else args.data)
+  dataset, generated_s = common.dataset_or_generate(
+      data, G.GenerateConfig(dataset="gm", instances=instances, image_size=size, backend="cpu" if args.quick else "mjx"))
+  stream = None if pools == 0 else _stream_config(pools, args.quick)
+
+  workdir = Path(args.workdir or f"out/runs/{NAME}_{args.condition}" + ("_quick" if args.quick else ""))
+  if workdir.exists():
+    shutil.rmtree(workdir)   # a fresh run: the clock starts at step 0
+  T.train_and_evaluate(config, str(data), str(workdir), steps=6 if args.quick else 10**6, batch_size=64,
+                       time_limit_s=args.time_limit, progress=True, stream=stream)
+
+  stream_record = json.loads((workdir / S.STREAM_FILE).read_text()) if stream is not None else None
+  run = {**common.header(args.quick), "condition": args.condition, "config": name, "dtype": config.model.dtype,
+         "batch_size": 64, "learning_rate": config.train.learning_rate, "fg_weight": config.train.fg_weight,
+         "time_limit_s": args.time_limit, "stream_pools": pools,
+         "heldout": {"dataset": "gm", "dir": str(data), "generated_s": generated_s,
+                     "sequences": dataset.stats().get("sequences")},
+         "stream": stream_record, "distinct_episodes": distinct_episodes(stream_record, pools, dataset, config),
+         **TGP.summarize(workdir, 64), "peak_memory_gb": TGP.peak_memory_gb()}
+  folder = Path(args.out_dir) if args.out_dir else (common.QUICK_RESULTS if args.quick else common.RESULTS)
+  previous = folder / f"{NAME}.json"
+  record = json.loads(previous.read_text()) if previous.is_file() else {}
+  runs = {**record.get("runs", {}), args.condition: run}
+  ceiling_file = common.RESULTS / "accuracy_ceiling_gm.json"
+  ceiling = (json.loads(ceiling_file.read_text()).get("oracle_upper_bound_accuracy")
+             if ceiling_file.is_file() else None)
+  record = {"question": "does held-out accuracy on gm grow with the number of distinct training episodes?",
+            "ceiling": ceiling, "runs": {c: runs[c] for c in CONDITIONS if c in runs}}
+  common.write_with_figures(NAME, record, markdown(record), {f"{NAME}.png": figure(record["runs"], ceiling)},
+                            args.quick, args.out_dir)
+  return 0 if math.isfinite(run["heldout_future_action_accuracy"] or float("nan")) else 1
+
+
+if __name__ == "__main__":
+  sys.exit(main())
