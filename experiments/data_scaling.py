@@ -68,10 +68,10 @@ def distinct_episodes(stream_record: dict | None, stream_pools, dataset, config)
 
 
 def figure(runs: dict, ceiling):
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
-  fig, ax = plt.subplots(figsize=(7, 4.2))
+  """Held-out accuracy against the training clock, one line a run (a matplotlib Figure, no pyplot)."""
+  from sats_jax import plots  # pylint: disable=g-import-not-at-top
+  fig, axes = plots.grid(1, 1, size=(7.0, 4.2))
+  ax = axes[0, 0]
   for cond in (c for c in CONDITIONS if c in runs):
     evals = runs[cond]["evaluations"]
     ax.plot([e["elapsed_s"] for e in evals], [e["action_accuracy"] for e in evals], marker=".",
