@@ -1,5 +1,8 @@
 """Dataset generation time: the full ``gm`` dataset (22 types x 100 instances) at 64x64, written.
 
+``--instances 500`` (11,000 sequences, five times the paper's) asks whether the rate holds as the
+dataset grows (the target: 200 episodes/s sustained on one GPU).
+
 First ``sats generate`` in fresh processes (``cli_runs``): with an empty
 persistent compilation cache (``cli_cold_cache_s``: what the first run on a
 machine costs, compile included), with the cache it filled
@@ -52,7 +55,8 @@ def cli_runs(args, tmp) -> dict:
   the writes) to its exit.  A failed process is recorded with its exit code and stderr's tail.
   """
   command = [sys.executable, "-m", "sats_jax.cli", "generate", "--dataset", "gm", "--backend", "mjx",
-             "--instances", str(args.instances), "--batch-size", str(args.batch_size), "--shard-size", "256"]
+             "--instances", str(args.instances), "--batch-size", str(args.batch_size),
+             "--shard-size", str(args.shard_size)]
   path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
   out = {}
   for name, cache in (("cold_cache", "xla_cache"), ("warm_cache", "xla_cache"), ("cold_cache_again", "xla_cache_2")):
@@ -78,8 +82,12 @@ def cli_runs(args, tmp) -> dict:
 
 def main():
   parser = argparse.ArgumentParser()
-  parser.add_argument("--instances", type=int, default=100, help="per sequence type (paper: 100)")
-  parser.add_argument("--batch-size", type=int, default=2200)
+  parser.add_argument("--instances", type=int, default=100, help="per sequence type (paper: 100; 500: 11,000 "
+                                                                    "sequences, the sustained-rate question)")
+  parser.add_argument("--batch-size", type=int, default=G.GenerateConfig.batch_size,
+                      help="episodes per device call (default: what sats generate runs)")
+  parser.add_argument("--shard-size", type=int, default=G.GenerateConfig.shard_size,
+                      help="episodes per shard (default: what sats generate runs)")
   parser.add_argument("--cpu-instances", type=int, default=1)
   parser.add_argument("--out", default=None)
   parser.add_argument("--no-cli", action="store_true", help="skip the two `sats generate` processes")
@@ -88,7 +96,7 @@ def main():
   try:
     cli = {} if args.no_cli else cli_runs(args, tmp)
     cfg = G.GenerateConfig(dataset="gm", instances=args.instances, backend="mjx", batch_size=args.batch_size,
-                           shard_size=256)
+                           shard_size=args.shard_size)
     first_s, _, first_parts = timed_generate(cfg, f"{tmp}/first")
     steady_s, stats, steady_parts = timed_generate(cfg, f"{tmp}/second")
     size_mb = sum(p.stat().st_size for p in Path(f"{tmp}/second").iterdir()) / 1e6
@@ -102,24 +110,25 @@ def main():
       **common.header(),
       "dataset": "gm", "sequences": stats["sequences"], "actions_total": stats["actions_total"],
       "frames": frames, "image_size": stats["image_size"], "bytes_on_disk_mb": round(size_mb, 1),
-      "mjx_batch_size": args.batch_size,
+      "mjx_batch_size": args.batch_size, "shard_size": args.shard_size,
       "mjx_first_run_s_incl_compile": round(first_s, 2), "mjx_steady_s": round(steady_s, 2),
-      "mjx_frames_per_s": frames / steady_s,
+      "mjx_frames_per_s": frames / steady_s, "mjx_episodes_per_s": stats["sequences"] / steady_s,
       "mjx_first_run_parts_s": first_parts, "mjx_steady_parts_s": steady_parts,
-      "parts_note": ("generate()'s own clock: rollout_s = the batched device rollout and its copy to the host "
-                     "(the first run's includes the compile), store_s = the host's checks and the shard "
-                     "writes (deflate on a thread pool of min(16, CPUs)) the rollout did not hide"),
+      "parts_note": ("generate()'s own clock: rollout_s = dispatching the batched device rollouts and waiting "
+                     "for each and its copy to the host (the first run's includes the compile; batch k + 1 rolls "
+                     "out while batch k is stored), store_s = the host's checks and the shard writes (deflate on "
+                     "a thread pool of min(16, CPUs)) the rollout did not hide"),
       "host_cpus": os.cpu_count(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
       "cpu_backend_sequences": cpu_stats["sequences"], "cpu_backend_s": round(cpu_s, 2),
       "cpu_backend_s_per_sequence": per_ep_cpu,
       "cpu_backend_full_gm_s_extrapolated": per_ep_cpu * stats["sequences"],
       **cli,
-      "target_h100_s": 30,
+      "target_h100_s": 30, "target_episodes_per_s_at_11000": 200,
   }
   out = args.out or f"benchmarks/results/dataset_generation_{common.device_slug()}.json"
   common.write_results(out, results)
   print({k: results.get(k) for k in ("cli_cold_cache_s", "cli_warm_cache_s", "cli_cold_cache_again_s",
-                                     "mjx_first_run_s_incl_compile",
+                                     "mjx_first_run_s_incl_compile", "mjx_episodes_per_s",
                                      "mjx_steady_s", "mjx_frames_per_s", "cpu_backend_full_gm_s_extrapolated")})
 
 

@@ -2,7 +2,7 @@
 # The GPU measurements and trainings, one suite per question; each fits one 10-minute command.
 #
 #   bash benchmarks/gpu_suite.sh world        # MJX gm physics and rendering at 131072 worlds
-#   bash benchmarks/gpu_suite.sh generation   # a paper-size gm dataset, generated on the device
+#   bash benchmarks/gpu_suite.sh generation   # a paper-size gm dataset, then 11,000 sequences, generated on the device
 #   bash benchmarks/gpu_suite.sh decoder      # the decoder against its reference (one robot, batched), then
 #                                             # one robot's prediction + decode end to end
 #   bash benchmarks/gpu_suite.sh profile      # where the device time of the batched decoder and of one robot's
@@ -77,6 +77,8 @@ case "$suite" in
   generation)
     step 200 dataset_generation python benchmarks/dataset_generation.py \
       --out "benchmarks/results/dataset_generation_$(slug).json"
+    step 300 dataset_generation_11000 python benchmarks/dataset_generation.py --instances 500 --no-cli \
+      --out "benchmarks/results/dataset_generation_11000_$(slug).json"
     ;;
   decoder)
     step 300 decoder_speed python benchmarks/decoder_speed.py --parts decoder \

@@ -58,7 +58,8 @@ def _cmd_generate(args) -> int:
     raise UsageError(f"--instances must be positive, got {args.instances}")
   if args.image_size < 8:
     raise UsageError(f"--image-size must be at least 8, got {args.image_size}")
-  if args.batch_size < 1 or args.shard_size < 1:
+  sizes = {k: v for k, v in (("batch_size", args.batch_size), ("shard_size", args.shard_size)) if v is not None}
+  if any(v < 1 for v in sizes.values()):
     raise UsageError("--batch-size and --shard-size must be positive")
   try:
     yaws = tuple(float(y) for y in args.yaws.split(","))
@@ -66,7 +67,7 @@ def _cmd_generate(args) -> int:
     raise UsageError(f"--yaws must be comma-separated degrees, got {args.yaws!r}") from e
   config = G.GenerateConfig(dataset=args.dataset, instances=args.instances, seed=args.seed, backend=args.backend,
                             image_size=args.image_size, unseen=args.unseen, yaws=yaws, fixed_yaw=args.fixed_yaw,
-                            batch_size=args.batch_size, shard_size=args.shard_size)
+                            **sizes)
   try:
     stats = G.generate(config, args.out)
   except (ValueError, store.DatasetError) as e:
@@ -120,8 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
   gen.add_argument("--seed", type=int, default=0)
   gen.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   gen.add_argument("--image-size", type=int, default=64)
-  gen.add_argument("--batch-size", type=int, default=256, help="episodes per device call (mjx)")
-  gen.add_argument("--shard-size", type=int, default=64, help="episodes per shard (the unit of resume)")
+  gen.add_argument("--batch-size", type=int, default=None,
+                   help="episodes per device call (mjx; default GenerateConfig's, 1024: the next call rolls out "
+                        "while the host stores this one)")
+  gen.add_argument("--shard-size", type=int, default=None,
+                   help="episodes per shard (the unit of resume; default GenerateConfig's, 64)")
   gen.add_argument("--out", required=True)
   gen.set_defaults(func=_cmd_generate)
 

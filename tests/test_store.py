@@ -122,6 +122,27 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
   assert_same_dataset(resumed, whole)
 
 
+def test_commits_encode_each_entry_once_and_summarize_at_the_end(tmp_path, monkeypatch):
+  """A commit after every shard costs its own entries, not all of them again (quadratic in a long run)."""
+  encoded, summaries = [], []
+  dumps, summarize = S.json.dumps, S.summarize
+  monkeypatch.setattr(S.json, "dumps", lambda obj, *a, **k: (encoded.append(obj), dumps(obj, *a, **k))[1])
+  monkeypatch.setattr(S, "summarize", lambda *a, **k: (summaries.append(1), summarize(*a, **k))[1])
+  out = tmp_path / "ds"
+  with S.DatasetWriter(out, "gm", (H, W), shard_size=1) as writer:
+    for k, (letters, meta) in enumerate(JOBS):
+      writer.add(make_episode(letters, seed=k), meta)
+      partial = json.loads((out / "manifest.json").read_text())
+      assert len(partial["episodes"]) == k + 1 and partial["stats"] is None and not partial["complete"]
+  entries = [o for o in encoded if isinstance(o, dict) and "key" in o]
+  assert sorted(tuple(e["key"]) for e in entries) == sorted(S.episode_key(m) for _, m in JOBS)   # once each
+  assert len(summaries) == 1                                                                     # at close
+  monkeypatch.undo()
+  whole = S.load_dataset(write_all(tmp_path / "whole", shard_size=1))
+  assert_same_dataset(S.load_dataset(out), whole)
+  assert json.loads((out / "manifest.json").read_text())["stats"] == whole.manifest["stats"] != None  # noqa: E711
+
+
 def test_writer_exception_keeps_queued_episodes(tmp_path):
   out = tmp_path / "ds"
   with pytest.raises(RuntimeError):

@@ -244,12 +244,21 @@ def make_rollout(world, cam: K.CameraConfig) -> Rollout:
   return Rollout(world, cam)
 
 
+def dispatch_batch(world, cam, batch: list[Instance], length: int):
+  """Starts rolling out and filming ``batch`` on the MJX world; returns its device arrays at once
+  (``collect_batch`` waits for them), so the host can store the previous batch meanwhile."""
+  return make_rollout(world, cam)(pad_batch(batch, length, scene_positions(world.sm)))
+
+
+def collect_batch(batch: list[Instance], outputs) -> list[dict]:
+  """The episode dicts of a ``dispatch_batch``'s ``outputs`` (copied to the host)."""
+  rgb, seg, poses = jax.device_get(outputs)
+  return [_episode(inst, rgb[k], seg[k], poses[k]) for k, inst in enumerate(batch)]
+
+
 def rollout_batch(world, cam, batch: list[Instance], length: int):
   """Rolls out and films ``batch`` on the MJX world.  Returns a list of episode dicts."""
-  ep = pad_batch(batch, length, scene_positions(world.sm))
-  fn = make_rollout(world, cam)
-  rgb, seg, poses = jax.device_get(fn(ep))
-  return [_episode(inst, rgb[k], seg[k], poses[k]) for k, inst in enumerate(batch)]
+  return collect_batch(batch, dispatch_batch(world, cam, batch, length))
 
 
 def rollout_cpu(world, cam, inst: Instance):

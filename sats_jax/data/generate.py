@@ -32,7 +32,7 @@ class GenerateConfig:
   unseen: bool = False
   yaws: tuple[float, ...] = (0.0,)
   fixed_yaw: float | None = None      # every episode at this yaw (plan_instances' fixed_yaw)
-  batch_size: int = 256               # MJX episodes per device call
+  batch_size: int = 1024              # MJX episodes per device call (one padded shape, compiled once)
   shard_size: int = 64
 
 
@@ -64,10 +64,11 @@ def generate(config: GenerateConfig, out, progress: bool = True, timings: dict |
     config: what to generate.
     out: the dataset folder (a partial one is resumed).
     progress: a progress bar on stderr.
-    timings: if given, filled with wall seconds: ``rollout_s`` (device rollouts,
-      the first one's compile included, and the copies to the host),
-      ``store_s`` (the host: checking, queueing, and the shard writes the
-      rollouts did not hide) and ``total_s``.
+    timings: if given, filled with wall seconds: ``rollout_s`` (dispatching the
+      device rollouts, the first one's compile included, and waiting for each
+      and its copy to the host: the device time the storing of the batch
+      before it did not hide), ``store_s`` (the host: checking, queueing, and
+      the shard writes the rollouts did not hide) and ``total_s``.
 
   Returns:
     The dataset's summary statistics.
@@ -98,18 +99,27 @@ def generate(config: GenerateConfig, out, progress: bool = True, timings: dict |
     clock[key] += time.perf_counter() - t0
     return result
 
+  def store_batch(batch, outputs):   # waits for a dispatched batch, then queues its episodes
+    episodes = timed("rollout_s", AP.collect_batch, batch, outputs)
+    for inst, ep in zip(batch, episodes):
+      timed("store_s", writer.add, ep, inst.meta())
+    if bar:
+      bar.update(len(batch), sum(len(e["rgb"]) for e in episodes))
+
   with writer:
     if config.backend == "mjx":
       length = max(len(i.actions) for i in instances)   # one padded length: one compile
       size = max(1, min(config.batch_size, len(todo)))
-      for s in range(0, len(todo), size):
+      previous = None
+      for s in range(0, len(todo), size):   # batch k + 1 rolls out on the device while batch k is stored
         batch = todo[s:s + size]
         batch_padded = batch + [batch[-1]] * (size - len(batch))   # same shapes: no recompile
-        episodes = timed("rollout_s", AP.rollout_batch, world, cam, batch_padded, length)[:len(batch)]
-        for inst, ep in zip(batch, episodes):
-          timed("store_s", writer.add, ep, inst.meta())
-        if bar:
-          bar.update(len(batch), sum(len(e["rgb"]) for e in episodes))
+        outputs = timed("rollout_s", AP.dispatch_batch, world, cam, batch_padded, length)
+        if previous is not None:
+          store_batch(*previous)
+        previous = (batch, outputs)   # collect_batch keeps the first len(batch) episodes of the padded ones
+      if previous is not None:
+        store_batch(*previous)
     else:
       for inst in todo:
         ep = timed("rollout_s", AP.rollout_cpu, world, cam, inst)

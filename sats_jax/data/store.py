@@ -15,7 +15,12 @@ it open or after it was killed), ``shards`` (``file``, ``episodes``,
 order they were added: ``key`` [sequence_type, instance], ``shard``,
 ``index`` in that shard, ``T``, ``actions`` as a letter string,
 ``subseq_start``, ``duration_s``, and ``meta``: the autopilot's metadata) and
-``stats`` (``summarize`` of the episodes).
+``stats`` (``summarize`` of the episodes; null while the dataset is
+incomplete: ``Dataset.stats()`` computes it for any).  It is compact JSON,
+``episodes`` last: a writer commits it after every shard, so each commit
+costs the bytes written, with every entry encoded once and every summary
+left to the end (re-encoding and re-summarizing all entries at each commit
+made a run slower the longer it went: quadratic in its episodes).
 
 A shard is a plain npz file (``np.load`` reads it; deflate level
 ``compresslevel``, 3 by default: faster than ``np.savez_compressed``'s 6, and
@@ -287,7 +292,7 @@ def _new_manifest(name: str, image_size: tuple[int, int]) -> dict:
       "complete": False,
       "shards": [],
       "episodes": [],
-      "stats": summarize([], image_size),
+      "stats": None,
   }
 
 
@@ -328,9 +333,18 @@ def _read_manifest(root: Path) -> dict:
   return manifest
 
 
-def _commit(root: Path, manifest: dict) -> None:
-  manifest["stats"] = summarize(manifest["episodes"], manifest["image_size"])
-  fileio.write_json(root / MANIFEST, manifest)
+def _commit(root: Path, manifest: dict, entry_json: list[str] | None = None) -> None:
+  """Writes ``manifest`` atomically, ``stats`` summarized only when it is complete.
+
+  ``entry_json``: each episode entry's JSON (``json.dumps``), kept by a writer so that no entry is encoded
+  twice; None: encoded here.
+  """
+  manifest["stats"] = summarize(manifest["episodes"], manifest["image_size"]) if manifest["complete"] else None
+  texts = entry_json if entry_json is not None else [json.dumps(e) for e in manifest["episodes"]]
+  if len(texts) != len(manifest["episodes"]):
+    raise AssertionError(f"{len(texts)} encoded entries for {len(manifest['episodes'])} episodes")
+  head = json.dumps({k: v for k, v in manifest.items() if k != "episodes"})   # a non-empty dict: ends in "}"
+  fileio.write_bytes(root / MANIFEST, f'{head[:-1]}, "episodes": [{", ".join(texts)}]}}\n'.encode())
 
 
 # --- shards ----------------------------------------------------------------------------
@@ -515,7 +529,8 @@ class DatasetWriter:
       self.manifest = _new_manifest(dataset_name, self.image_size)
       self._remove_debris()
     self.manifest["complete"] = False
-    _commit(self.root, self.manifest)
+    self._entry_json = [json.dumps(e) for e in self.manifest["episodes"]]   # grows with the manifest's entries
+    _commit(self.root, self.manifest, self._entry_json)
     self._done = {tuple(e["key"]) for e in self.manifest["episodes"]}
     self._queued: set[tuple[str, int]] = set()   # added, not yet committed (pending or on the pool)
     self._pool = futures.ThreadPoolExecutor(workers, thread_name_prefix="shard") if workers > 1 else None
@@ -595,8 +610,9 @@ class DatasetWriter:
     entries = [{**_entry(arrays, meta), "shard": file, "index": i} for i, (arrays, meta) in enumerate(pending)]
     manifest = {**self.manifest, "shards": self.manifest["shards"] + [shard],
                 "episodes": self.manifest["episodes"] + entries}
-    _commit(self.root, manifest)  # the commit point; before it the shard is debris
-    self.manifest = manifest
+    entry_json = self._entry_json + [json.dumps(e) for e in entries]
+    _commit(self.root, manifest, entry_json)  # the commit point; before it the shard is debris
+    self.manifest, self._entry_json = manifest, entry_json
     keys = {episode_key(m) for _, m in pending}
     self._done.update(keys)
     self._queued.difference_update(keys)
@@ -610,7 +626,7 @@ class DatasetWriter:
     try:
       self.flush(wait=True)
       self.manifest["complete"] = True
-      _commit(self.root, self.manifest)
+      _commit(self.root, self.manifest, self._entry_json)
     finally:
       self._shutdown()
 
