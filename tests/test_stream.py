@@ -123,6 +123,9 @@ def test_sats_train_on_a_stream_records_its_pools_and_resumes(tmp_path):
                                  checkpoint_every=2, stream=CONFIG)
   assert resumed.start_step == 4 and int(resumed.state.step) == 6
   assert json.loads((work / S.STREAM_FILE).read_text())["pools"] == [0, 2]   # steps 4-5: pool 2, a fresh one
+  from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
+  info = json.loads((bundle.export_bundle(work, tmp_path / "bundle") / bundle.INFO_FILE).read_text())
+  assert info["stream"]["plan_seeds"] == [S.pool_seed(0), S.pool_seed(2)]   # the bundle says what it learnt from
   with pytest.raises(ValueError, match="multiple of the 1 devices|at least one each"):
     T.train_and_evaluate(TINY, held_out, tmp_path / "bad", steps=1, progress=False,
                          stream=S.StreamConfig(dataset="real", instances=1, backend="cpu", share=0.01))

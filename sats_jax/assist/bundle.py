@@ -7,7 +7,8 @@ needs, so it is small enough to ship inside the wheel (issue #6: <= 20 MB):
 * ``config.json``: the ``Config`` of the run (``configs.Config.to_dict``);
 * ``params.msgpack``: the params (``flax.serialization.to_bytes``, float32);
 * ``bundle.json``: provenance (the command that trained it, git commit,
-  device kind, date, training step, held-out metrics) and the params' SHA-256,
+  device kind, date, training step, held-out metrics; a run on a stream: its
+  pools and their plan seeds, ``stream``) and the params' SHA-256,
   checked on load so a truncated or edited file is an error, not a bad model.
 
 ``export_bundle(workdir, out)`` writes one (staged, then renamed: never half
@@ -72,12 +73,16 @@ def export_bundle(workdir, out, info: dict | None = None, step: int | None = Non
   import jax  # pylint: disable=g-import-not-at-top
   from sats_jax import provenance  # pylint: disable=g-import-not-at-top
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
   predictor = P.load_predictor(workdir, step)
   config_text = (Path(workdir) / CONFIG_FILE).read_text()
   params = jax.device_get(predictor.params)
   blob = serialization.to_bytes(params)
   record = {**provenance.header(), **(info or {}), "params_sha256": hashlib.sha256(blob).hexdigest(),
             "params_bytes": len(blob), "min_context": predictor.min_context}
+  stream = Path(workdir) / S.STREAM_FILE     # a run on a stream: its pools and their plan seeds
+  if stream.is_file():
+    record["stream"] = json.loads(stream.read_text())
   with fileio.staged_dir(out, force=True) as tmp:
     tmp = Path(tmp)
     (tmp / CONFIG_FILE).write_text(config_text)
