@@ -4,7 +4,8 @@ Runs in a subprocess, because ``--xla_force_host_platform_device_count`` must be
 set before JAX starts.  Same initial state, same batches (the data order does not
 depend on the device count), three steps; then the whole loop
 (``train_and_evaluate`` resuming from a checkpoint of that state) on the
-4-device mesh.
+4-device mesh.  The same for a run on a stream (``sats train --stream``): each device rolls out its
+share of every pool, and the batches, the loss and the params are those of one device.
 """
 
 from __future__ import annotations
@@ -72,10 +73,66 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_four_devices_equal_one():
+STREAM_SCRIPT = textwrap.dedent("""
+    import json, os, tempfile
+    from pathlib import Path
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    import jax, numpy as np
+    from sats_jax.data import stream as S
+    from sats_jax.model import configs as C, input_pipeline as I, toy, train as T
+
+    assert jax.device_count() == 4, jax.devices()
+    cfg = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
+                       lstm_layers=2, lstm_features=32, batch_size=8, log_every=1, eval_every=1000,
+                       checkpoint_every=1000, eval_examples=8, learning_rate=3e-3, min_context=1)
+    stream = S.StreamConfig(dataset="real", instances=1, refresh_steps=2, backend="cpu", length_multiple=8)
+    examples = toy.toy_examples(8, size=16, context=3, future=4, seed=0)
+    train_src, _ = I.array_sources(examples, cfg.model)
+    init = jax.device_get(T.init_state(cfg, jax.random.key(0), T.make_mesh(jax.devices()[:1])))
+    runs = {}
+    for n in (1, 4):
+      sh = T.make_mesh(jax.devices()[:n])
+      step = T.jitted_steps(cfg, sh).train_step
+      state = T.replicate(init, sh)
+      key = jax.device_put(jax.random.key(1), sh.replicated)
+      feed = T._StreamFeed(stream, cfg, sh, train_src, key, 0, Path(tempfile.mkdtemp()))
+      rgb = feed.current.arrays[0].rgb
+      assert len(rgb.sharding.device_set) == n and rgb.shape[0] % n == 0, rgb.sharding   # the pool, split
+      assert feed.current.episodes == 6 and feed.record(None)["devices"] == n
+      batches = []
+      for s in range(3):                      # steps 0, 1 on pool 0; step 2 on pool 1
+        batch = feed.batch(s)
+        assert len(batch["obs_frames"].sharding.device_set) == n
+        batches.append(jax.device_get(batch))
+        state, metrics = step(state, batch, key)
+      runs[n] = (jax.device_get(state.params), jax.device_get(metrics), batches)
+    (p1, m1, b1), (p4, m4, b4) = runs[1], runs[4]
+    for x, y in zip(jax.tree.leaves(b1), jax.tree.leaves(b4)):
+      np.testing.assert_array_equal(x, y)
+    np.testing.assert_allclose(m1["loss"], m4["loss"], rtol=1e-5)
+    for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p4)):
+      np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+    work = tempfile.mkdtemp()                  # the whole loop on all 4 devices, with no flag
+    result = T.train_and_evaluate(cfg, examples, work, steps=2, progress=False, stream=stream)
+    assert int(result.state.step) == 2 and json.loads(open(os.path.join(work, S.STREAM_FILE)).read())["devices"] == 4
+    print("OK", float(m1["loss"]), float(m4["loss"]))
+""")
+
+
+def _run(script: str) -> None:
+  """Runs ``script`` in a fresh interpreter (4 CPU devices); it must end by printing OK."""
   root = Path(__file__).resolve().parents[1]
   env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-  proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, cwd=root,
+  proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=root,
                         timeout=300)
   assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-  assert proc.stdout.strip().splitlines()[-1].startswith("OK")
+  assert proc.stdout.strip().splitlines()[-1].startswith("OK"), proc.stdout[-3000:]
+
+
+def test_four_devices_equal_one():
+  _run(SCRIPT)
+
+
+def test_four_devices_equal_one_on_a_stream():
+  _run(STREAM_SCRIPT)

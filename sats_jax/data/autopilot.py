@@ -219,7 +219,8 @@ class Rollout:
   def _compile(self, ep):
     """Both programs for ``ep``'s shapes, compiled concurrently (cached per shapes)."""
     key = (str(jax.tree_util.tree_structure(ep)),
-           tuple((np.shape(x), np.asarray(x).dtype.str) for x in jax.tree.leaves(ep)))
+           tuple((np.shape(x), np.dtype(x.dtype).str, str(getattr(x, "sharding", None)))
+                 for x in jax.tree.leaves(ep)))
     if key not in self._compiled:
       traced = jax.jit(self._physics).trace(ep)
       with futures.ThreadPoolExecutor(1) as pool:

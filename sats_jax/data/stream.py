@@ -31,6 +31,7 @@ padded length.  A pool is ``PackedEpisodes`` with episode ``e`` at slots
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -128,18 +129,26 @@ class EpisodeStream:
     """The ``k``-th pool's planned episodes (host; no rollout)."""
     return AP.plan_instances(self.config.dataset, self.config.instances, seed=self.seed(k), yaws=self.config.yaws)
 
-  def pool(self, k: int) -> Pool:
-    """Pool ``k``, rolled out and packed on the device (dispatched: nothing waits for it here but a compile)."""
-    insts = self.instances(k)
+  def pool(self, k: int, sharding=None) -> Pool:
+    """Pool ``k``, rolled out and packed on the device (dispatched: nothing waits for it here but a compile).
+
+    ``sharding``: a ``NamedSharding`` splitting the leading axis over a mesh (the trainer's batch sharding):
+    the episodes are rolled out split over its devices, each device filming its share (the pool is padded
+    to a multiple of the devices with copies of its last episode, which no window reads).  None: the
+    default device.
+    """
+    real = self.instances(k)
+    devices = 1 if sharding is None else sharding.mesh.size
+    insts = real + real[-1:] * (-len(real) % devices)
     lengths = np.array([len(i.actions) for i in insts], np.int32)
     length = _padded_length(lengths, self.config.length_multiple)
-    rgb, seg = self._rollout(insts, length)                      # [B, T + 1, ...] on the device
+    rgb, seg = self._rollout(insts, length, sharding)            # [B, T + 1, ...] on the device(s)
     b, slots = len(insts), length + 1
     actions = np.zeros((b, slots), np.int32)
     for e, inst in enumerate(insts):                               # past the end: the last action repeated
       actions[e, :lengths[e]] = inst.actions
       actions[e, lengths[e]:] = inst.actions[-1]
-    table = W.window_index(lengths, context=self.context, min_context=self.min_context)
+    table = W.window_index(lengths[:len(real)], context=self.context, min_context=self.min_context)
     if not len(table):
       raise ValueError(f"stream pool {k}: no window (every episode has at most {self.min_context} actions)")
     padded = np.zeros((b * length, 2), np.int32)
@@ -148,20 +157,20 @@ class EpisodeStream:
         actions=jnp.asarray(actions.reshape(-1)), rgb=rgb.reshape((b * slots,) + rgb.shape[2:]),
         seg=seg.reshape((b * slots,) + seg.shape[2:]), start=jnp.arange(b, dtype=jnp.int32) * slots,
         length=jnp.asarray(lengths), episode_id=jnp.arange(b, dtype=jnp.int32))
-    return Pool((packed, jnp.asarray(padded), jnp.int32(len(table))), k, self.seed(k), b, len(table))
+    return Pool((packed, jnp.asarray(padded), jnp.int32(len(table))), k, self.seed(k), len(real), len(table))
 
-  def _rollout(self, insts, length: int):
-    if self.config.backend == "mjx":
-      rgb, seg, _ = AP.make_rollout(self.world, self.cam)(AP.pad_batch(insts, length,
-                                                                       AP.scene_positions(self.world.sm)))
+  def _rollout(self, insts, length: int, sharding):
+    place = jnp.asarray if sharding is None else functools.partial(jax.device_put, device=sharding)
+    if self.config.backend == "mjx":   # the rollout's program is partitioned as its inputs are placed
+      ep = AP.pad_batch(insts, length, AP.scene_positions(self.world.sm))
+      rgb, seg, _ = AP.make_rollout(self.world, self.cam)(jax.tree.map(place, ep))
       return rgb, seg
     frames = [AP.rollout_cpu(self.world, self.cam, inst) for inst in insts]   # the C backend: tests
 
     def pad(x):   # [T_e + 1, ...] -> [T + 1, ...], the last frame repeated (never read)
       return np.concatenate([x, np.repeat(x[-1:], length + 1 - len(x), axis=0)])
 
-    return (jnp.asarray(np.stack([pad(ep["rgb"]) for ep in frames])),
-            jnp.asarray(np.stack([pad(ep["seg"]) for ep in frames])))
+    return (place(np.stack([pad(ep["rgb"]) for ep in frames])), place(np.stack([pad(ep["seg"]) for ep in frames])))
 
 
 def batch(arrays, key, *, batch_size: int, context: int, future: int) -> dict:

@@ -267,6 +267,8 @@ class _StreamFeed:
 
   The first two pools are generated before the first step and timed apart (the first with its compile):
   ``generate_s_per_pool``, beside the step time, gives the stream's share of the run's device time.
+  On several devices each rolls out its share of every pool (``EpisodeStream.pool``'s sharding), as
+  each computes its share of every batch.
   """
 
   def __init__(self, stream, config: Config, shardings: Shardings, data_src, data_key, start: int, workdir: Path):
@@ -291,10 +293,11 @@ class _StreamFeed:
                            out_shardings=shardings.batch)
     k = start // self.refresh
     self.started = t0 = time.perf_counter()   # the run's clock starts here: the pools' generation counts
-    self.current = jax.block_until_ready(self.stream.pool(k))
+    self.pool_sharding = shardings.batch     # each device rolls out its share of a pool's episodes
+    self.current = jax.block_until_ready(self.stream.pool(k, self.pool_sharding))
     self.first_pool_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    self.next = jax.block_until_ready(self.stream.pool(k + 1))
+    self.next = jax.block_until_ready(self.stream.pool(k + 1, self.pool_sharding))
     self.pool_s = time.perf_counter() - t0
     previous = workdir / S.STREAM_FILE      # a resumed run: its pools began earlier
     self.first_index = min(k, json.loads(previous.read_text())["pools"][0]) if previous.exists() else k
@@ -309,7 +312,7 @@ class _StreamFeed:
 
   def batch(self, step: int):
     if step // self.refresh != self.current.index:     # the next pool, and the one after it dispatched
-      self.current, self.next = self.next, self.stream.pool(self.next.index + 1)
+      self.current, self.next = self.next, self.stream.pool(self.next.index + 1, self.pool_sharding)
     out = self._sample(self.current.arrays, self.stream_key, jnp.int32(step))
     if not self.n_data:
       return out
@@ -324,7 +327,8 @@ class _StreamFeed:
     share = None if step_s is None else self.pool_s / (self.pool_s + self.refresh * step_s)
     return {"stream": self.config.to_dict(), "pools": [self.first_index, last],
             "plan_seeds": [self.S.pool_seed(lo), self.S.pool_seed(hi)],   # the range of every pool's plan seed
-            "episodes_per_pool": self.current.episodes, "generate_s_first_pool": self.first_pool_s,
+            "episodes_per_pool": self.current.episodes, "devices": self.pool_sharding.mesh.size,
+            "generate_s_first_pool": self.first_pool_s,
             "generate_s_per_pool": self.pool_s, "step_s": step_s, "generate_share_of_step_time": share}
 
 
