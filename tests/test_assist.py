@@ -130,6 +130,18 @@ def _ready(assistant, letters="GRR", i=0):
     assistant.command(i, a)
 
 
+def test_the_assistants_options_are_one_config():
+  config = AS.AssistConfig(k=3, stop_at_drop=False, eager=True)
+  a = AS.Assistant([FakeRobot()], RowsPredictor(fixed("FDRR")), config)
+  b = AS.Assistant([FakeRobot()], RowsPredictor(fixed("FDRR")), k=3, stop_at_drop=False, eager=True)
+  assert a.config == b.config == config and a.decode_config == b.decode_config == config.decode_config()
+  assert a.decode_config.k == 3 and a.decode_config.stop_at is None and a.eager
+  assert AS.AssistConfig.of(config, k=4) == AS.AssistConfig(k=4, stop_at_drop=False, eager=True)   # options win
+  assert AS.AssistConfig().decode_config().stop_at == AS.DROP
+  with pytest.raises(ValueError, match="unknown assistant option.*kk.*AssistConfig has"):
+    AS.Assistant([FakeRobot()], RowsPredictor(fixed("FDRR")), kk=3)
+
+
 def test_accepting_runs_exactly_the_suggestion_up_to_its_drop():
   robot = FakeRobot()
   assistant = AS.Assistant([robot], RowsPredictor(fixed("FDRR")))

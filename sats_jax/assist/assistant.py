@@ -284,43 +284,78 @@ class _Slot:
     self.autonomous = np.zeros(NUM_ACTIONS, np.int64)
 
 
+@dataclasses.dataclass(frozen=True)
+class AssistConfig:
+  """How the assistant suggests and executes: one frozen value (``Assistant(robots, predictor, config)``).
+
+  Attributes:
+    k: suggestions per list (the paper shows 5).
+    eps: the decoder's fork threshold (default ``LIST_EPS``; paper: 0.1).
+    beam_per_state: the decoder's beam per FG state (None: k).
+    fork_at: where the decoder reads a branch's fork row (``decode.decode``):
+      ``"segment"`` (default; beyond the paper: the mean row over the FG
+      segment, robust when several objects are FG and the centroid falls
+      between them) or ``"centroid"`` (the paper's rule).
+    stop_at_drop: decode with ``stop_at=D`` (default; beyond the paper): a
+      suggestion runs up to its first drop, so a branch ends there and is
+      ranked by the probability of what it would run, not by that times the
+      forks of the next task; False: the paper's ranking of whole L-step
+      sequences (a drop then rarely makes the top 5 when the next task is
+      uncertain).
+    eager: recompute suggestions after every step (else lazily, on demand).
+    autonomous_tau: seconds per autonomous action (the paper's tau = 1 s).
+    coverage: show the fewest rows that hold the operator's next intended
+      sequence with this probability (needs a calibration); None: all k.
+    confidence: theta of each row's accept length n* (``ShownSuggestions.accept_steps``):
+      the largest m whose shown P(first m actions right) >= theta.
+  """
+  k: int = 5
+  eps: float = LIST_EPS
+  beam_per_state: int | None = None
+  fork_at: str = "segment"
+  stop_at_drop: bool = True
+  eager: bool = False
+  autonomous_tau: float = 1.0
+  coverage: float | None = None
+  confidence: float = CAL.CONFIDENCE
+
+  @classmethod
+  def of(cls, config: "AssistConfig | None" = None, **options) -> "AssistConfig":
+    """``config`` (default ``AssistConfig()``) with ``options`` replacing its fields; a ValueError names an
+    unknown one."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(options) - names)
+    if unknown:
+      raise ValueError(f"unknown assistant option(s) {', '.join(unknown)}; AssistConfig has {', '.join(sorted(names))}")
+    return dataclasses.replace(cls() if config is None else config, **options)
+
+  def decode_config(self) -> dec.DecodeConfig:
+    """The decoder's options of these lists (``RULES`` with k, eps, the beam, fork_at and stop_at)."""
+    return dec.DecodeConfig.of(RULES, k=int(self.k), eps=float(self.eps), beam_per_state=self.beam_per_state,
+                               fork_at=self.fork_at, stop_at=DROP if self.stop_at_drop else None)
+
+
 class Assistant:
   """SATS for several robots at once (see the module docstring)."""
 
-  def __init__(self, robots: Sequence, predictor, *, k: int = 5, eps: float = LIST_EPS,
-               beam_per_state: int | None = None, eager: bool = False, autonomous_tau: float = 1.0,
-               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None, fork_at: str = "segment",
-               stop_at_drop: bool = True, calibration=None, coverage: float | None = None,
-               confidence: float = CAL.CONFIDENCE):
+  def __init__(self, robots: Sequence, predictor, config: "AssistConfig | None" = None, *,
+               segment_fn: Callable[[np.ndarray], np.ndarray] | None = None, calibration=None, **options):
     """Puts the assistant between an operator and ``robots``.
 
     Args:
       robots: the ``Robot`` implementations, one slot each (index = robot id).
       predictor: a ``predictor.Predictor``.
-      k: suggestions per list (the paper shows 5).
-      eps: the decoder's fork threshold (default ``LIST_EPS``; paper: 0.1).
-      beam_per_state: the decoder's beam per FG state (default k).
-      eager: recompute suggestions after every step (else lazily, on demand).
-      autonomous_tau: seconds per autonomous action (the paper's tau = 1 s).
+      config: how it suggests and executes (``AssistConfig``; default ``AssistConfig()``).
       segment_fn: frame [H, W, 3] -> labels [H, W], for robots whose
         observations carry no ``seg``.
-      fork_at: where the decoder reads a branch's fork row (``decode.decode``):
-        ``"segment"`` (default; beyond the paper: the mean row over the FG
-        segment, robust when several objects are FG and the centroid falls
-        between them) or ``"centroid"`` (the paper's rule).
-      stop_at_drop: decode with ``stop_at=D`` (default; beyond the paper): a
-        suggestion runs up to its first drop, so a branch ends there and is
-        ranked by the probability of what it would run, not by that times the
-        forks of the next task; False: the paper's ranking of whole L-step
-        sequences (a drop then rarely makes the top 5 when the next task is
-        uncertain).
       calibration: an ``assist.calibration.Calibration`` (or None: the raw
         probabilities are shown).
-      coverage: show the fewest rows that hold the operator's next intended
-        sequence with this probability (needs ``calibration``); None: all k.
-      confidence: theta of each row's accept length n* (``ShownSuggestions.accept_steps``):
-        the largest m whose shown P(first m actions right) >= theta.
+      **options: ``AssistConfig`` fields that replace ``config``'s (``k=3``, ``stop_at_drop=False``, ...).
+
+    Raises:
+      ValueError: no robot, a bad option, or ``coverage`` without a calibration.
     """
+    self.config = config = AssistConfig.of(config, **options)
     if not robots:
       raise ValueError("the assistant needs at least one robot")
     self.robots = list(robots)
@@ -328,20 +363,19 @@ class Assistant:
     self.context = int(predictor.context)
     self.min_context = int(getattr(predictor, "min_context", self.context))
     self.horizon = int(predictor.horizon)
-    self.k, self.eps, self.beam_per_state = int(k), float(eps), beam_per_state
-    self.fork_at = fork_at
-    self.stop_at_drop = bool(stop_at_drop)
+    self.k, self.eps, self.beam_per_state = int(config.k), float(config.eps), config.beam_per_state
+    self.fork_at = config.fork_at
+    self.stop_at_drop = bool(config.stop_at_drop)
     # The decoder's options, checked here rather than at the first list.
-    self.decode_config = dec.DecodeConfig.of(RULES, k=self.k, eps=self.eps, beam_per_state=beam_per_state,
-                                             fork_at=fork_at, stop_at=DROP if self.stop_at_drop else None)
-    self.confidence = CAL.check_confidence(confidence)
-    self.eager = eager
-    self.autonomous_tau = float(autonomous_tau)
+    self.decode_config = config.decode_config()
+    self.confidence = CAL.check_confidence(config.confidence)
+    self.eager = config.eager
+    self.autonomous_tau = float(config.autonomous_tau)
     self.segment_fn = segment_fn
     self.calibration = calibration
     if calibration is not None:
       calibration.check_k(self.k)
-    self.coverage = None if coverage is None else float(coverage)
+    self.coverage = None if config.coverage is None else float(config.coverage)
     if self.coverage is not None:
       if calibration is None:
         raise ValueError("coverage needs a calibration (fit one with `sats evaluate calibration --fit`)")

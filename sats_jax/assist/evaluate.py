@@ -32,7 +32,7 @@ from sats_jax.assist import hmm as H
 from sats_jax.assist import metrics
 from sats_jax.assist import mission as M
 from sats_jax.assist import operators as O
-from sats_jax.assist.assistant import Assistant
+from sats_jax.assist.assistant import AssistConfig, Assistant
 from sats_jax.assist.sim_robot import SimRobot, SimRobotConfig
 from sats_jax.actions import FG
 
@@ -137,8 +137,9 @@ def evaluate_car(predictor, dataset: str = "gm", episodes: int = 20, seed: int =
                                   background=tasks[0].background))
   if confidence is None:
     confidence = CAL.CONFIDENCE if operator.trust_theta is None else operator.trust_theta
-  assistant = Assistant([robot], predictor, fork_at=fork_at, stop_at_drop=stop_at_drop, k=k, calibration=calibration,
-                        coverage=coverage, confidence=confidence)
+  assistant = Assistant([robot], predictor, AssistConfig(k=k, fork_at=fork_at, stop_at_drop=stop_at_drop,
+                                                        coverage=coverage, confidence=confidence),
+                        calibration=calibration)
   tracker = _SegmentTracker(assistant)
 
   def events(event):

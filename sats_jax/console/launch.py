@@ -210,7 +210,7 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
     RobotError: a crane of ``links`` or a camera cannot be reached (tried before any model is loaded).
   """
   from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
-  from sats_jax.assist.assistant import Assistant  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist.assistant import AssistConfig, Assistant  # pylint: disable=g-import-not-at-top
   from sats_jax.console.session import Session  # pylint: disable=g-import-not-at-top
   palette, roi = camera_setup(cameras, links, camera_file)
   clients = connect_links(links, token, fetch_frames=not cameras) if links else []
@@ -243,8 +243,8 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
     for client in clients:
       client.close()
     raise
-  assistant = Assistant(robot_list, predictor, segment_fn=segment_fn, calibration=calibration, coverage=coverage,
-                        **({} if confidence is None else {"confidence": confidence}))
+  config = AssistConfig.of(coverage=coverage, **({} if confidence is None else {"confidence": confidence}))
+  assistant = Assistant(robot_list, predictor, config, segment_fn=segment_fn, calibration=calibration)
   session = Session(assistant, links=descriptions, pace_s=pace_s, log=log, recorder=recorder)
   if warm_up:
     log(f"model: compiling the prediction and the decoder for {len(robot_list)} robot(s)...")
