@@ -18,7 +18,7 @@ Conditions (``CONDITIONS``):
   training split's 1,760 distinct episodes, at the stream's compute (each pool
   rolled out anew), so that only the number of distinct episodes differs from
   ``stream``.
-- ``stream``: every pool fresh; no episode is seen in two pools.
+- ``stream``: every pool fresh, planned at a seed of its own.
 - ``stream_fg5``: ``stream`` with ``fg_weight`` 5 instead of 20: the loss
   weighting, the other suspect.
 
@@ -91,7 +91,7 @@ def markdown(record: dict) -> str:
   lines = ["# What bounds held-out accuracy on gm", "",
            "The paper network at 64x64, one run a condition (`experiments/data_scaling.py --condition C`), each "
            "with the same held-out windows and time limit. `1x`/`5x`/`25x` cycle over that many times the "
-           "stored training split's 1,760 episodes at the stream's compute; `stream` never repeats one.", "",
+           "stored training split's 1,760 episodes at the stream's compute; `stream` plans every pool anew.", "",
            "| condition | device | distinct episodes | steps | held-out accuracy | s to 0.78 | s to 0.80 | s to 0.82 "
            "| generation share of step time |", "|---|---|---|---|---|---|---|---|---|"]
   for cond in (c for c in CONDITIONS if c in record["runs"]):

@@ -131,20 +131,26 @@ def test_mjx_batch_matches_cpu_rollout():
 
 
 @pytest.mark.slow
-def test_mjx_generate_stores_each_batch_while_the_next_rolls_out(tmp_path):
-  """Six episodes in device calls of four (the last padded): batch k + 1 is dispatched before batch k is
-  stored, and the dataset holds each episode as its own batch's rollout films it."""
+def test_mjx_generate_stores_each_batch_while_the_next_rolls_out(tmp_path, monkeypatch):
+  """Six episodes in balanced device calls of at most four (two of three): batch k + 1 is dispatched
+  before batch k is stored, and the dataset holds each episode as its own batch's rollout films it."""
   from sats_jax.world.mjx_world import MjxWorld  # pylint: disable=g-import-not-at-top
+  order, dispatch, collect = [], AP.dispatch_batch, AP.collect_batch
+  monkeypatch.setattr(AP, "dispatch_batch", lambda w, c, batch, n: (order.append(("dispatch", len(batch))),
+                                                                     dispatch(w, c, batch, n))[1])
+  monkeypatch.setattr(AP, "collect_batch", lambda batch, out: (order.append(("store", len(batch))),
+                                                               collect(batch, out))[1])
   cfg = G.GenerateConfig(dataset="real", instances=1, backend="mjx", image_size=16, batch_size=4, shard_size=4)
   timings = {}
   stats = G.generate(cfg, tmp_path / "ds", progress=False, timings=timings)
+  assert order == [("dispatch", 3), ("dispatch", 3), ("store", 3), ("store", 3)]
   assert stats["sequences"] == 6 and timings["rollout_s"] > 0 and timings["store_s"] > 0
+  monkeypatch.undo()
   insts = AP.plan_instances("real", 1, seed=0)
   length = max(len(i.actions) for i in insts)
   world, cam = G._world("real", "mjx"), K.CameraConfig(height=16, width=16)  # pylint: disable=protected-access
   assert isinstance(world, MjxWorld)
-  want = AP.rollout_batch(world, cam, insts[:4], length) + AP.rollout_batch(world, cam, insts[4:] + insts[-1:] * 2,
-                                                                            length)[:2]
+  want = AP.rollout_batch(world, cam, insts[:3], length) + AP.rollout_batch(world, cam, insts[3:], length)
   ds = store.load_dataset(tmp_path / "ds")
   assert ds.keys == [(i.sequence_type, i.instance) for i in insts]
   for k, ep in enumerate(want):

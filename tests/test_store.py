@@ -143,6 +143,24 @@ def test_commits_encode_each_entry_once_and_summarize_at_the_end(tmp_path, monke
   assert json.loads((out / "manifest.json").read_text())["stats"] == whole.manifest["stats"] != None  # noqa: E711
 
 
+def test_a_partial_dataset_of_the_indented_manifest_resumes(tmp_path):
+  """A run killed under the writer that wrote indented JSON with stats at every commit goes on as before."""
+  whole = S.load_dataset(write_all(tmp_path / "whole"))
+  out = tmp_path / "old"
+  writer = S.DatasetWriter(out, "gm", (H, W), shard_size=2)
+  for k, (letters, meta) in enumerate(JOBS[:2]):
+    writer.add(make_episode(letters, seed=k), meta)
+  del writer                                                  # killed after one shard
+  manifest = json.loads((out / "manifest.json").read_text())
+  manifest["stats"] = S.summarize(manifest["episodes"], manifest["image_size"])
+  (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")   # as the earlier writer left it
+  with S.DatasetWriter(out, "gm", (H, W), shard_size=2) as writer:
+    assert writer.done_keys() == {S.episode_key(m) for _, m in JOBS[:2]}
+    for k, (letters, meta) in enumerate(JOBS[2:], start=2):
+      writer.add(make_episode(letters, seed=k), meta)
+  assert_same_dataset(S.load_dataset(out), whole)
+
+
 def test_writer_exception_keeps_queued_episodes(tmp_path):
   out = tmp_path / "ds"
   with pytest.raises(RuntimeError):

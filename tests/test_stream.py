@@ -117,12 +117,17 @@ def test_sats_train_on_a_stream_records_its_pools_and_resumes(tmp_path):
   record = json.loads((work / S.STREAM_FILE).read_text())
   assert record["pools"] == [0, 1] and record["plan_seeds"] == [S.pool_seed(0), S.pool_seed(1)]
   assert record["stream"]["dataset"] == "real" and record["episodes_per_pool"] == 6
-  assert record["generate_s_per_pool"] > 0 and 0 < record["generate_share_of_step_time"] < 1
+  assert record["generate_s_per_pool"] > 0 and record["refresh_periods_timed"] == 1   # steps 0-1, then pool 1
+  assert record["generate_share_of_step_time"] == pytest.approx(
+      min(1.0, record["generate_s_per_pool"] / record["refresh_period_s"]))
   assert "action_accuracy" in result.eval_metrics           # evaluated on the held-out data
   resumed = T.train_and_evaluate(TINY, held_out, work, steps=6, seed=0, progress=False, eval_every=6,
                                  checkpoint_every=2, stream=CONFIG)
   assert resumed.start_step == 4 and int(resumed.state.step) == 6
   assert json.loads((work / S.STREAM_FILE).read_text())["pools"] == [0, 2]   # steps 4-5: pool 2, a fresh one
+  changed = S.StreamConfig(**{**CONFIG.to_dict(), "yaws": CONFIG.yaws, "refresh_steps": 3})
+  with pytest.raises(ValueError, match="other refresh_steps .*refresh_steps=2"):   # pools would be mixed up
+    T.train_and_evaluate(TINY, held_out, work, steps=8, seed=0, progress=False, stream=changed)
   from sats_jax.assist import bundle  # pylint: disable=g-import-not-at-top
   info = json.loads((bundle.export_bundle(work, tmp_path / "bundle") / bundle.INFO_FILE).read_text())
   assert info["stream"]["plan_seeds"] == [S.pool_seed(0), S.pool_seed(2)]   # the bundle says what it learnt from
@@ -156,3 +161,5 @@ def test_a_share_below_one_joins_the_datas_training_windows(tmp_path):
   for k in I.BATCH_FIELDS:
     np.testing.assert_array_equal(got[k], np.concatenate([np.asarray(stream[k]), np.asarray(data[k])]), err_msg=k)
   assert "2 from" not in feed.description() and "4 from train" in feed.description()
+  feed.batch(9)                                                               # a jump: step 9's pools
+  assert (feed.current.index, feed.next.index) == (4, 5) and feed.current.seed == S.pool_seed(4)

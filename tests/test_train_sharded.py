@@ -16,6 +16,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 SCRIPT = textwrap.dedent("""
     import os, sys, tempfile
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
@@ -97,9 +99,12 @@ STREAM_SCRIPT = textwrap.dedent("""
       state = T.replicate(init, sh)
       key = jax.device_put(jax.random.key(1), sh.replicated)
       feed = T._StreamFeed(stream, cfg, sh, train_src, key, 0, Path(tempfile.mkdtemp()))
-      rgb = feed.current.arrays[0].rgb
-      assert len(rgb.sharding.device_set) == n and rgb.shape[0] % n == 0, rgb.sharding   # the pool, split
+      rgb = feed.current.arrays[0].rgb         # every device holds the whole pool ...
+      assert len(rgb.sharding.device_set) == n and rgb.sharding.is_fully_replicated, rgb.sharding
       assert feed.current.episodes == 6 and feed.record(None)["devices"] == n
+      insts = feed.stream.instances(0)          # ... which each rolled out a share of
+      frames, _ = feed.stream._rollout(insts + insts[-1:] * (-len(insts) % n), feed.stream.length, sh.batch)
+      assert len(frames.sharding.device_set) == n and (n == 1 or not frames.sharding.is_fully_replicated)
       batches = []
       for s in range(3):                      # steps 0, 1 on pool 0; step 2 on pool 1
         batch = feed.batch(s)
@@ -118,6 +123,39 @@ STREAM_SCRIPT = textwrap.dedent("""
     assert int(result.state.step) == 2 and json.loads(open(os.path.join(work, S.STREAM_FILE)).read())["devices"] == 4
     print("OK", float(m1["loss"]), float(m4["loss"]))
 """)
+
+
+MJX_SCRIPT = textwrap.dedent("""
+    import os
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    import jax, numpy as np
+    from sats_jax.data import autopilot as AP, stream as S
+    from sats_jax.model import train as T
+    from sats_jax.world.c_world import CWorld
+
+    sh = T.make_mesh()
+    stream = S.EpisodeStream(S.StreamConfig(dataset="real", instances=1, backend="mjx", length_multiple=8),
+                             (16, 16), 3, 1)
+    insts = stream.instances(0)
+    padded = insts + insts[-1:] * 2                      # 6 episodes -> 8, two a device
+    rgb, seg = stream._rollout(padded, max(len(i.actions) for i in padded), sh.batch)
+    assert len(rgb.sharding.device_set) == 4 and not rgb.sharding.is_fully_replicated, rgb.sharding
+    pool = stream.pool(0, sh.batch)
+    assert pool.arrays[0].rgb.sharding.is_fully_replicated and pool.episodes == 6
+    cw = CWorld("real")
+    seg = np.asarray(seg)
+    for e, inst in enumerate(insts):                    # each device filmed its own episodes
+      ref = AP.rollout_cpu(cw, stream.cam, inst)
+      n = len(ref["seg"])
+      assert (seg[e, :n] == ref["seg"]).mean() > 0.99, e
+    print("OK")
+""")
+
+
+@pytest.mark.slow
+def test_four_devices_roll_out_a_stream_pool_with_mjx():
+  _run(MJX_SCRIPT)
 
 
 def _run(script: str) -> None:

@@ -109,7 +109,10 @@ def generate(config: GenerateConfig, out, progress: bool = True, timings: dict |
   with writer:
     if config.backend == "mjx":
       length = max(len(i.actions) for i in instances)   # one padded length: one compile
-      size = max(1, min(config.batch_size, len(todo)))
+      # Balanced calls of at most batch_size (2,200 in calls of 1024: three of 734, not 1024 + 1024 + 152
+      # padded to 1024).
+      calls = -(-len(todo) // config.batch_size) if todo else 1
+      size = max(1, -(-len(todo) // calls))
       previous = None
       for s in range(0, len(todo), size):   # batch k + 1 rolls out on the device while batch k is stored
         batch = todo[s:s + size]

@@ -23,8 +23,8 @@ The pools a run used are written to its workdir (``stream.json``) with every
 checkpoint; a resumed run goes on with the next pool.
 
 Shapes.  A pool's episodes are padded to a multiple of ``length_multiple``
-actions, so one program (rollout, window gather) serves every pool of that
-padded length.  A pool is ``PackedEpisodes`` with episode ``e`` at slots
+actions, and never to less than an earlier pool's, so one program (rollout,
+window gather) serves every pool after the longest so far.  A pool is ``PackedEpisodes`` with episode ``e`` at slots
 ``e * (T + 1) ...`` and a window table ``[B * T, 2]`` (its first ``size`` rows real).
 """
 
@@ -120,6 +120,7 @@ class EpisodeStream:
     h, w = (int(v) for v in image_size)
     self.cam = K.CameraConfig(height=h, width=w)
     self.world = G._world(AP.SCENE_OF[config.dataset], config.backend)  # pylint: disable=protected-access
+    self.length = 0   # the padded length of the pools so far (actions)
 
   def seed(self, k: int) -> int:
     """The plan seed of the ``k``-th pool a run trains on (``pool_seed(k mod pools)`` with ``pools``)."""
@@ -141,8 +142,10 @@ class EpisodeStream:
     devices = 1 if sharding is None else sharding.mesh.size
     insts = real + real[-1:] * (-len(real) % devices)
     lengths = np.array([len(i.actions) for i in insts], np.int32)
-    length = _padded_length(lengths, self.config.length_multiple)
-    rgb, seg = self._rollout(insts, length, sharding)            # [B, T + 1, ...] on the device(s)
+    # One length for every pool but the longest-yet's: the rollout and the window gather compile once per
+    # length, and the length only grows.
+    self.length = length = max(self.length, _padded_length(lengths, self.config.length_multiple))
+    rgb, seg = self._rollout(insts, length, sharding)            # [B, T + 1, ...] split over the devices
     b, slots = len(insts), length + 1
     actions = np.zeros((b, slots), np.int32)
     for e, inst in enumerate(insts):                               # past the end: the last action repeated
@@ -157,7 +160,10 @@ class EpisodeStream:
         actions=jnp.asarray(actions.reshape(-1)), rgb=rgb.reshape((b * slots,) + rgb.shape[2:]),
         seg=seg.reshape((b * slots,) + seg.shape[2:]), start=jnp.arange(b, dtype=jnp.int32) * slots,
         length=jnp.asarray(lengths), episode_id=jnp.arange(b, dtype=jnp.int32))
-    return Pool((packed, jnp.asarray(padded), jnp.int32(len(table))), k, self.seed(k), len(real), len(table))
+    arrays = (packed, jnp.asarray(padded), jnp.int32(len(table)))
+    if sharding is not None:   # every device holds the whole pool: a step's windows are read where it runs
+      arrays = jax.device_put(arrays, jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec()))
+    return Pool(arrays, k, self.seed(k), len(real), len(table))
 
   def _rollout(self, insts, length: int, sharding):
     place = jnp.asarray if sharding is None else functools.partial(jax.device_put, device=sharding)

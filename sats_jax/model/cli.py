@@ -104,7 +104,7 @@ def add_model_commands(subparsers) -> None:
                       "last: the stream's share of each batch")
   p.add_argument("--stream", default=None, choices=("real", "gm", "wb", "pb"), metavar="DATASET",
                  help="train on fresh episodes of this dataset's generator, rolled out on the device as the run "
-                      "goes (never stored, never repeated); --data is then the held-out evaluation, and its "
+                      "goes (never stored; each pool planned at a seed of its own); --data is then the held-out evaluation, and its "
                       "training split joins the batches only with --weights (one per --data, the stream's last)")
   p.add_argument("--stream-instances", type=positive_int, default=8, metavar="N",
                  help="with --stream: episodes per sequence type in each pool (default 8)")

@@ -260,27 +260,57 @@ def _fetchers(gather: Callable, size: int, batch_size: int, shardings: Shardings
           jax.jit(fetch_ids, out_shardings=shardings.batch))
 
 
+def _stream_split(stream, batch_size: int, n_dev: int) -> tuple[int, int]:
+  """``(stream windows, data windows)`` of each batch for ``stream.share``; a ValueError if either is not a
+  positive multiple of the devices (checked before a run writes anything)."""
+  n_stream = batch_size if stream.share == 1 else int(round(batch_size * stream.share / n_dev)) * n_dev
+  n_data = batch_size - n_stream
+  if n_stream < n_dev or (n_data and n_data < n_dev):
+    raise ValueError(f"a stream share of {stream.share} splits the batch of {batch_size} into {n_stream} stream "
+                     f"and {n_data} data windows: each must be a multiple of the {n_dev} devices (at least one "
+                     "each); use another share or batch size")
+  return n_stream, n_data
+
+
+_STREAM_FIXED = ("dataset", "instances", "refresh_steps", "yaws", "pools")   # what a resumed run must keep
+
+
+def _previous_stream(stream, workdir: Path) -> dict | None:
+  """The ``stream.json`` of the run ``workdir`` holds, or None; a ValueError if it streamed other pools."""
+  from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
+  path = workdir / S.STREAM_FILE
+  if not path.is_file():
+    return None
+  previous = json.loads(path.read_text())
+  now = stream.to_dict()
+  changed = [k for k in _STREAM_FIXED if previous["stream"].get(k) != now[k]]
+  if changed:
+    before = ", ".join(f"{k}={previous['stream'].get(k)!r}" for k in changed)
+    raise ValueError(f"{workdir} was trained on a stream with other {', '.join(changed)} ({before}): resuming "
+                     "would mix its pools up; give those settings again or start another --workdir")
+  return previous
+
+
 class _StreamFeed:
   """The train batches of a run on a stream (``sats_jax.data.stream``): pool ``k`` feeds steps
   ``k R .. (k + 1) R - 1`` (R = ``refresh_steps``) while pool ``k + 1`` is dispatched behind them; with a
   ``share`` below 1 each batch also takes ``B - round(B share)`` windows of the data's training split.
 
   The first two pools are generated before the first step and timed apart (the first with its compile):
-  ``generate_s_per_pool``, beside the step time, gives the stream's share of the run's device time.
-  On several devices each rolls out its share of every pool (``EpisodeStream.pool``'s sharding), as
-  each computes its share of every batch.
+  ``generate_s_per_pool``.  The loop's wall time between pool switches (``refresh_period_s``, the median
+  over the run) holds R steps and one pool's generation on the same device, so
+  ``generate_share_of_step_time`` = ``generate_s_per_pool / refresh_period_s`` is the share of the run's
+  device time the stream costs.  On several devices each rolls out its share of every pool
+  (``EpisodeStream.pool``'s sharding), as each computes its share of every batch, and then holds the
+  whole pool, so that a step's windows are read without crossing devices.
   """
 
   def __init__(self, stream, config: Config, shardings: Shardings, data_src, data_key, start: int, workdir: Path):
     from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
     self.S, self.config = S, stream.validate()
-    tc, n_dev = config.train, shardings.mesh.size
-    self.n_stream = tc.batch_size if stream.share == 1 else int(round(tc.batch_size * stream.share / n_dev)) * n_dev
-    self.n_data = tc.batch_size - self.n_stream
-    if self.n_stream < n_dev or (self.n_data and self.n_data < n_dev):
-      raise ValueError(f"a stream share of {stream.share} splits the batch of {tc.batch_size} into "
-                       f"{self.n_stream} stream and {self.n_data} data windows: each must be a multiple of the "
-                       f"{n_dev} devices (at least one each); use another share or batch size")
+    tc = config.train
+    self.n_stream, self.n_data = _stream_split(stream, tc.batch_size, shardings.mesh.size)
+    previous = _previous_stream(stream, workdir)   # a resumed run: its pools began earlier
     self.data_src, self.data_key, self.refresh = data_src, data_key, stream.refresh_steps
     self.stream = S.EpisodeStream(stream, config.model.image_size, config.model.c, tc.min_context)
     sample = functools.partial(S.batch, batch_size=self.n_stream, context=config.model.c, future=config.model.L)
@@ -292,16 +322,16 @@ class _StreamFeed:
       self._join = jax.jit(lambda a, b: {k: jnp.concatenate([a[k], b[k]]) for k in a},
                            out_shardings=shardings.batch)
     k = start // self.refresh
-    self.started = t0 = time.perf_counter()   # the run's clock starts here: the pools' generation counts
     self.pool_sharding = shardings.batch     # each device rolls out its share of a pool's episodes
+    self.started = t0 = time.perf_counter()   # the run's clock starts here: the pools' generation counts
     self.current = jax.block_until_ready(self.stream.pool(k, self.pool_sharding))
     self.first_pool_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     self.next = jax.block_until_ready(self.stream.pool(k + 1, self.pool_sharding))
     self.pool_s = time.perf_counter() - t0
-    previous = workdir / S.STREAM_FILE      # a resumed run: its pools began earlier
-    self.first_index = min(k, json.loads(previous.read_text())["pools"][0]) if previous.exists() else k
+    self.first_index = k if previous is None else min(k, previous["pools"][0])
     self.stream_key = jax.random.fold_in(data_key, 0x5EED)
+    self._switched, self.periods = None, []
 
   def description(self) -> str:
     c = self.config
@@ -311,8 +341,17 @@ class _StreamFeed:
             + (f"; {self.n_data} from {self.data_src.description}" if self.n_data else ""))
 
   def batch(self, step: int):
-    if step // self.refresh != self.current.index:     # the next pool, and the one after it dispatched
-      self.current, self.next = self.next, self.stream.pool(self.next.index + 1, self.pool_sharding)
+    k = step // self.refresh
+    if self._switched is None:                # the first period starts at the first step
+      self._switched = time.perf_counter()
+    if k != self.current.index:
+      now = time.perf_counter()
+      self.periods.append(now - self._switched)
+      self._switched = now
+      if k == self.next.index:                # the next pool, and the one after it dispatched
+        self.current, self.next = self.next, self.stream.pool(k + 1, self.pool_sharding)
+      else:                                   # not the step after the last one: that step's pools
+        self.current, self.next = self.stream.pool(k, self.pool_sharding), self.stream.pool(k + 1, self.pool_sharding)
     out = self._sample(self.current.arrays, self.stream_key, jnp.int32(step))
     if not self.n_data:
       return out
@@ -324,12 +363,13 @@ class _StreamFeed:
     last = self.current.index
     cycled = self.config.pools is not None      # pools k mod P: the seeds of pools 0 .. P - 1
     lo, hi = (0, min(self.config.pools, last + 1) - 1) if cycled else (self.first_index, last)
-    share = None if step_s is None else self.pool_s / (self.pool_s + self.refresh * step_s)
+    period = float(np.median(self.periods)) if self.periods else None
     return {"stream": self.config.to_dict(), "pools": [self.first_index, last],
             "plan_seeds": [self.S.pool_seed(lo), self.S.pool_seed(hi)],   # the range of every pool's plan seed
             "episodes_per_pool": self.current.episodes, "devices": self.pool_sharding.mesh.size,
-            "generate_s_first_pool": self.first_pool_s,
-            "generate_s_per_pool": self.pool_s, "step_s": step_s, "generate_share_of_step_time": share}
+            "generate_s_first_pool": self.first_pool_s, "generate_s_per_pool": self.pool_s, "step_s": step_s,
+            "refresh_period_s": period, "refresh_periods_timed": len(self.periods),
+            "generate_share_of_step_time": None if period is None else min(1.0, self.pool_s / period)}
 
 
 # --- the loop -----------------------------------------------------------------------------------
@@ -441,25 +481,33 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
       state = state.replace(params=replicate(init_params, shardings))
   else:
     state = ckpt.restore(mngr, start, abstract_state(config, shardings))
+  if stream is not None:   # refused before anything is written
+    _stream_split(stream.validate(), tc.batch_size, n_dev)
+    _previous_stream(stream, workdir)
   if is_main:
     ckpt.write_config(workdir, config)
     report.truncate_metrics(workdir, start)
 
-  feed = None if stream is None else _StreamFeed(stream, config, shardings, train_src, data_key, start,
-                                                     workdir)
+  feed = None
+  if stream is not None and start < tc.steps:
+    try:
+      feed = _StreamFeed(stream, config, shardings, train_src, data_key, start, workdir)
+    except BaseException:
+      mngr.close()
+      raise
   bar = report.Progress(tc.steps, enabled=progress and is_main)
   bar.message(f"sats train: config {config.name}, {n_dev} {jax.devices()[0].platform} device(s), batch "
               f"{tc.batch_size}; {train_src.description if feed is None else feed.description()}; "
               f"{test_src.description if test_src else 'nothing held out'}; "
               + (f"resuming at step {start}" if start else
                  f"starting at step 0 from {init}" if init_params is not None else "starting at step 0"))
-  if feed is None:
+  if stream is not None:
+    next_batch = None if feed is None else feed.batch
+  else:
     train_arrays = replicate(train_src.arrays, shardings)
     fetch_train, _ = make_fetchers(train_src, tc.batch_size, shardings)
     next_batch = lambda step: fetch_train(train_arrays, data_key, *epoch_offset(step, tc.batch_size,  # noqa: E731
                                                                                    train_src.size))
-  else:
-    next_batch = feed.batch
   compiled = jitted_steps(config, shardings)
   step_fn, eval_step = compiled.train_step, compiled.eval_step
   evaluator = None
