@@ -98,13 +98,18 @@ def test_round_trip(tmp_path):
   assert ds.stats() == {**manifest["stats"], "shards": 3, "complete": True}
 
 
+def _killed_after(out, n: int):
+  """A writer (shards of 2) killed after adding the first ``n`` jobs: whole shards committed, the rest lost."""
+  writer = S.DatasetWriter(out, "gm", (H, W), shard_size=2)
+  for k, (letters, meta) in enumerate(JOBS[:n]):
+    writer.add(make_episode(letters, seed=k), meta)
+  del writer
+
+
 def test_resume_after_kill_equals_uninterrupted(tmp_path):
   whole = S.load_dataset(write_all(tmp_path / "whole"))
   out = tmp_path / "killed"
-  writer = S.DatasetWriter(out, "gm", (H, W), shard_size=2)
-  for k, (letters, meta) in enumerate(JOBS[:3]):
-    writer.add(make_episode(letters, seed=k), meta)
-  del writer  # killed: episode 2 was only queued, never committed
+  _killed_after(out, 3)  # episode 2 was only queued, never committed
   (out / ".shard_00001.npz.x1y2.tmp").write_bytes(b"half a shard")
   (out / "shard_00001.npz").write_bytes(b"renamed but never committed")
   partial = S.load_dataset(out)
@@ -147,10 +152,7 @@ def test_a_partial_dataset_of_the_indented_manifest_resumes(tmp_path):
   """A run killed under the writer that wrote indented JSON with stats at every commit goes on as before."""
   whole = S.load_dataset(write_all(tmp_path / "whole"))
   out = tmp_path / "old"
-  writer = S.DatasetWriter(out, "gm", (H, W), shard_size=2)
-  for k, (letters, meta) in enumerate(JOBS[:2]):
-    writer.add(make_episode(letters, seed=k), meta)
-  del writer                                                  # killed after one shard
+  _killed_after(out, 2)                                       # one shard
   manifest = json.loads((out / "manifest.json").read_text())
   manifest["stats"] = S.summarize(manifest["episodes"], manifest["image_size"])
   (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")   # as the earlier writer left it

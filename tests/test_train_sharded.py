@@ -18,18 +18,23 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = textwrap.dedent("""
-    import os, sys, tempfile
+PRELUDE = textwrap.dedent("""
+    import json, os, sys, tempfile
+    from pathlib import Path
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
     os.environ["JAX_PLATFORMS"] = "cpu"
     import jax, numpy as np
     from jax.sharding import PartitionSpec as P
+    from sats_jax.data import stream as S
     from sats_jax.model import configs as C, input_pipeline as I, toy, train as T
 
     assert jax.device_count() == 4, jax.devices()
     cfg = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
                        lstm_layers=2, lstm_features=32, batch_size=8, log_every=1, eval_every=1000,
                        checkpoint_every=1000, eval_examples=8, learning_rate=3e-3)
+""")
+
+SCRIPT = PRELUDE + textwrap.dedent("""
     examples = toy.toy_examples(8, size=16, context=3, future=4, seed=0)
     train_src, _ = I.array_sources(examples, cfg.model)
     runs = {}
@@ -75,19 +80,8 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-STREAM_SCRIPT = textwrap.dedent("""
-    import json, os, tempfile
-    from pathlib import Path
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
-    os.environ["JAX_PLATFORMS"] = "cpu"
-    import jax, numpy as np
-    from sats_jax.data import stream as S
-    from sats_jax.model import configs as C, input_pipeline as I, toy, train as T
-
-    assert jax.device_count() == 4, jax.devices()
-    cfg = C.get_config("small", image_size=16, c=3, L=4, conv_features=8, mlp_features=32, visual_features=16,
-                       lstm_layers=2, lstm_features=32, batch_size=8, log_every=1, eval_every=1000,
-                       checkpoint_every=1000, eval_examples=8, learning_rate=3e-3, min_context=1)
+STREAM_SCRIPT = PRELUDE + textwrap.dedent("""
+    cfg = C.get_config(cfg, min_context=1)
     stream = S.StreamConfig(dataset="real", instances=1, refresh_steps=2, backend="cpu", length_multiple=8)
     examples = toy.toy_examples(8, size=16, context=3, future=4, seed=0)
     train_src, _ = I.array_sources(examples, cfg.model)
@@ -125,13 +119,8 @@ STREAM_SCRIPT = textwrap.dedent("""
 """)
 
 
-MJX_SCRIPT = textwrap.dedent("""
-    import os
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
-    os.environ["JAX_PLATFORMS"] = "cpu"
-    import jax, numpy as np
-    from sats_jax.data import autopilot as AP, stream as S
-    from sats_jax.model import train as T
+MJX_SCRIPT = PRELUDE + textwrap.dedent("""
+    from sats_jax.data import autopilot as AP
     from sats_jax.world.c_world import CWorld
 
     sh = T.make_mesh()
