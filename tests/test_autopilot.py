@@ -114,14 +114,22 @@ def test_cpu_generate_then_resume(tmp_path):
   np.testing.assert_array_equal(again["rgb"], ep["rgb"])
 
 
+# The MJX tests below roll out three `real` episodes of one padded length at 16x16 on the world `generate`
+# caches: one compile serves them all.
+MJX_CAM = K.CameraConfig(height=16, width=16)
+
+
+def _mjx_length() -> int:
+  return max(len(i.actions) for i in AP.plan_instances("real", 1, seed=0))
+
+
 @pytest.mark.slow
 def test_mjx_batch_matches_cpu_rollout():
   from sats_jax.world.c_world import CWorld      # pylint: disable=g-import-not-at-top
-  from sats_jax.world.mjx_world import MjxWorld  # pylint: disable=g-import-not-at-top
-  insts = [i for i in AP.plan_instances("real", 1, seed=3) if i.sequence_type in ("b0", "b3")]
-  cam = K.CameraConfig(height=16, width=16)
-  length = max(len(i.actions) for i in insts) + 2
-  batch = AP.rollout_batch(MjxWorld("real"), cam, insts, length)
+  insts = [i for i in AP.plan_instances("real", 1, seed=3) if i.sequence_type in ("b0", "b3", "b5")]
+  cam = MJX_CAM
+  length = max(_mjx_length(), max(len(i.actions) for i in insts))
+  batch = AP.rollout_batch(G._world("real", "mjx"), cam, insts, length)  # pylint: disable=protected-access
   cw = CWorld("real")
   for inst, ep in zip(insts, batch):
     ref = AP.rollout_cpu(cw, cam, inst)
@@ -147,8 +155,8 @@ def test_mjx_generate_stores_each_batch_while_the_next_rolls_out(tmp_path, monke
   assert stats["sequences"] == 6 and timings["rollout_s"] > 0 and timings["store_s"] > 0
   monkeypatch.undo()
   insts = AP.plan_instances("real", 1, seed=0)
-  length = max(len(i.actions) for i in insts)
-  world, cam = G._world("real", "mjx"), K.CameraConfig(height=16, width=16)  # pylint: disable=protected-access
+  length = _mjx_length()
+  world, cam = G._world("real", "mjx"), MJX_CAM  # pylint: disable=protected-access
   assert isinstance(world, MjxWorld)
   want = AP.rollout_batch(world, cam, insts[:3], length) + AP.rollout_batch(world, cam, insts[3:], length)
   ds = store.load_dataset(tmp_path / "ds")

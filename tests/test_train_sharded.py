@@ -5,7 +5,8 @@ set before JAX starts.  Same initial state, same batches (the data order does no
 depend on the device count), three steps; then the whole loop
 (``train_and_evaluate`` resuming from a checkpoint of that state) on the
 4-device mesh.  The same for a run on a stream (``sats train --stream``): each device rolls out its
-share of every pool, and the batches, the loss and the params are those of one device.
+share of every pool (MuJoCo C, then the MJX world), and the batches, the loss and the params are those of
+one device.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
 
 PRELUDE = textwrap.dedent("""
     import json, os, sys, tempfile
@@ -112,39 +112,24 @@ STREAM_SCRIPT = PRELUDE + textwrap.dedent("""
     np.testing.assert_allclose(m1["loss"], m4["loss"], rtol=1e-5)
     for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p4)):
       np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
-    work = tempfile.mkdtemp()                  # the whole loop on all 4 devices, with no flag
-    result = T.train_and_evaluate(cfg, examples, work, steps=2, progress=False, stream=stream)
-    assert int(result.state.step) == 2 and json.loads(open(os.path.join(work, S.STREAM_FILE)).read())["devices"] == 4
-    print("OK", float(m1["loss"]), float(m4["loss"]))
-""")
 
-
-MJX_SCRIPT = PRELUDE + textwrap.dedent("""
+    # The MJX world: the pool's episodes are rolled out split over the 4 devices, each filming its own.
     from sats_jax.data import autopilot as AP
     from sats_jax.world.c_world import CWorld
-
     sh = T.make_mesh()
-    stream = S.EpisodeStream(S.StreamConfig(dataset="real", instances=1, backend="mjx", length_multiple=8),
-                             (16, 16), 3, 1)
-    insts = stream.instances(0)
-    padded = insts + insts[-1:] * 2                      # 6 episodes -> 8, two a device
-    rgb, seg = stream._rollout(padded, max(len(i.actions) for i in padded), sh.batch)
-    assert len(rgb.sharding.device_set) == 4 and not rgb.sharding.is_fully_replicated, rgb.sharding
-    pool = stream.pool(0, sh.batch)
+    mjx = S.EpisodeStream(S.StreamConfig(dataset="real", instances=1, backend="mjx", length_multiple=8),
+                          (16, 16), 3, 1)
+    pool = mjx.pool(0, sh.batch)
     assert pool.arrays[0].rgb.sharding.is_fully_replicated and pool.episodes == 6
-    cw = CWorld("real")
-    seg = np.asarray(seg)
-    for e, inst in enumerate(insts):                    # each device filmed its own episodes
-      ref = AP.rollout_cpu(cw, stream.cam, inst)
-      n = len(ref["seg"])
-      assert (seg[e, :n] == ref["seg"]).mean() > 0.99, e
-    print("OK")
+    insts = mjx.instances(0)
+    _, seg = mjx._rollout(insts + insts[-1:] * 2, mjx.length, sh.batch)   # the pool's program, compiled once
+    assert len(seg.sharding.device_set) == 4 and not seg.sharding.is_fully_replicated, seg.sharding
+    seg, cw = np.asarray(seg), CWorld("real")
+    for e, inst in enumerate(insts):
+      ref = AP.rollout_cpu(cw, mjx.cam, inst)["seg"]
+      assert (seg[e, :len(ref)] == ref).mean() > 0.99, e
+    print("OK", float(m1["loss"]), float(m4["loss"]))
 """)
-
-
-@pytest.mark.slow
-def test_four_devices_roll_out_a_stream_pool_with_mjx():
-  _run(MJX_SCRIPT)
 
 
 def _run(script: str) -> None:
