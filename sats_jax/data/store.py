@@ -333,18 +333,17 @@ def _read_manifest(root: Path) -> dict:
   return manifest
 
 
-def _commit(root: Path, manifest: dict, entry_json: list[str] | None = None) -> None:
+def _commit(root: Path, manifest: dict, entry_json: list[str]) -> None:
   """Writes ``manifest`` atomically, ``stats`` summarized only when it is complete.
 
-  ``entry_json``: each episode entry's JSON (``json.dumps``), kept by a writer so that no entry is encoded
-  twice; None: encoded here.
+  ``entry_json``: each episode entry's JSON (``json.dumps``), kept by the writer so that no entry is encoded
+  twice.
   """
   manifest["stats"] = summarize(manifest["episodes"], manifest["image_size"]) if manifest["complete"] else None
-  texts = entry_json if entry_json is not None else [json.dumps(e) for e in manifest["episodes"]]
-  if len(texts) != len(manifest["episodes"]):
-    raise AssertionError(f"{len(texts)} encoded entries for {len(manifest['episodes'])} episodes")
+  if len(entry_json) != len(manifest["episodes"]):
+    raise AssertionError(f"{len(entry_json)} encoded entries for {len(manifest['episodes'])} episodes")
   head = json.dumps({k: v for k, v in manifest.items() if k != "episodes"})   # a non-empty dict: ends in "}"
-  fileio.write_bytes(root / MANIFEST, f'{head[:-1]}, "episodes": [{", ".join(texts)}]}}\n'.encode())
+  fileio.write_bytes(root / MANIFEST, f'{head[:-1]}, "episodes": [{", ".join(entry_json)}]}}\n'.encode())
 
 
 # --- shards ----------------------------------------------------------------------------

@@ -182,7 +182,7 @@ class EpisodeStream:
 def batch(arrays, key, *, batch_size: int, context: int, future: int) -> dict:
   """``batch_size`` windows drawn uniformly, with replacement, from a pool's ``arrays`` (traceable).
 
-  Returns the batch dict (``input_pipeline.BATCH_FIELDS``: the ``Windows`` fields but ``episode`` and ``t``).
+  Returns the batch dict (``windows.BATCH_FIELDS``).
   """
   packed, table, size = arrays
   rows = table[jax.random.randint(key, (batch_size,), 0, size)]
@@ -190,4 +190,4 @@ def batch(arrays, key, *, batch_size: int, context: int, future: int) -> dict:
   return {k: getattr(windows, k) for k in BATCH_FIELDS}
 
 
-BATCH_FIELDS = tuple(f for f in W.Windows._fields if f not in ("episode", "t"))
+BATCH_FIELDS = W.BATCH_FIELDS   # a stream's batches hold what a stored dataset's do

@@ -67,6 +67,10 @@ class Windows(NamedTuple):
   t: Any               # [] int32 the current time
 
 
+# What a training batch holds: the ``Windows`` fields the train step reads (not ``episode`` and ``t``).
+BATCH_FIELDS = ("obs_actions", "obs_frames", "future_actions", "future_valid", "init_state", "future_states")
+
+
 class PackedEpisodes(NamedTuple):
   """Episodes on one time axis: episode e's slot i is ``start[e] + i``, i = 0 .. T_e."""
   actions: Any     # [N] int32, N = sum_e (T_e + 1); slot T_e (no action) repeats a[T_e - 1]

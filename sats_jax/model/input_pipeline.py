@@ -42,7 +42,7 @@ from sats_jax.actions import NUM_ACSS, NUM_ACTIONS
 from sats_jax.data import windows as W
 from sats_jax.model.configs import ModelConfig
 
-BATCH_FIELDS = ("obs_actions", "obs_frames", "future_actions", "future_valid", "init_state", "future_states")
+BATCH_FIELDS = W.BATCH_FIELDS
 _DTYPES = {"obs_actions": np.int32, "obs_frames": np.uint8, "future_actions": np.int32,
            "future_valid": np.bool_, "init_state": np.int32, "future_states": np.int32}
 

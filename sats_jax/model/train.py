@@ -481,20 +481,16 @@ def train_and_evaluate(config: Config | str, data, workdir: str, steps: int | No
       state = state.replace(params=replicate(init_params, shardings))
   else:
     state = ckpt.restore(mngr, start, abstract_state(config, shardings))
-  if stream is not None:   # refused before anything is written
-    _stream_split(stream.validate(), tc.batch_size, n_dev)
-    _previous_stream(stream, workdir)
-  if is_main:
-    ckpt.write_config(workdir, config)
-    report.truncate_metrics(workdir, start)
-
   feed = None
-  if stream is not None and start < tc.steps:
+  if stream is not None and start < tc.steps:   # a bad share or stream is refused before anything is written
     try:
       feed = _StreamFeed(stream, config, shardings, train_src, data_key, start, workdir)
     except BaseException:
       mngr.close()
       raise
+  if is_main:
+    ckpt.write_config(workdir, config)
+    report.truncate_metrics(workdir, start)
   bar = report.Progress(tc.steps, enabled=progress and is_main)
   bar.message(f"sats train: config {config.name}, {n_dev} {jax.devices()[0].platform} device(s), batch "
               f"{tc.batch_size}; {train_src.description if feed is None else feed.description()}; "
