@@ -106,7 +106,8 @@ case "$suite" in
       --backend mjx --instances 100 --batch-size 64 --train-seconds "$s" --eval-every 500 \
       --threshold 0.75 --repeats 50 $quick
     ;;
-  scaling)   # one condition of experiments/data_scaling.py, merged into data_scaling.json (+ its figure)
+  scaling)   # one condition of experiments/data_scaling.py, merged into data_scaling.json (+ its figure); runs from
+             # separate machines: python experiments/data_scaling.py --merge <each results.tgz's data_scaling.json>
     step 590 "scaling_${SCALING_CONDITION:-stream}" python experiments/data_scaling.py \
       --condition "${SCALING_CONDITION:-stream}" --time-limit "${SCALING_SECONDS:-450}" $quick
     ;;

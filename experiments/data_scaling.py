@@ -25,7 +25,17 @@ Conditions (``CONDITIONS``):
 Each run merges its record into ``data_scaling.json`` (``runs[condition]``,
 each with its own command, commit, device and date) and redraws
 ``data_scaling.png`` (held-out future-action accuracy against the training
-clock, one line a run, the 0.838 ceiling drawn) from every run in the file.
+clock, one line a run) from every run in the file.  Runs made on separate
+machines are joined with ``--merge``:
+
+  python experiments/data_scaling.py --merge a/data_scaling.json b/data_scaling.json
+
+The figure and the table draw the exact Bayes ceilings of
+``accuracy_ceiling_gm.json`` for three information sets: the whole past with
+the type (the upper bound, 0.838), perfect perception of the ``c`` frames and
+actions the network reads (``perception``) and the background with the last
+``c`` actions (achievable).  ``bound`` in the JSON compares each run's plateau
+(the mean held-out accuracy over the second half of its clock) with them.
 """
 
 from __future__ import annotations
@@ -67,22 +77,56 @@ def distinct_episodes(stream_record: dict | None, stream_pools, dataset, config)
   return stream_record["episodes_per_pool"] * (used if stream_pools is None else min(used, stream_pools))
 
 
-def figure(runs: dict, ceiling):
+# accuracy_ceiling_gm.json's information sets drawn beside the runs: (rule, label, line style)
+CEILINGS = (("type_past", "type + whole past: upper bound", "--"),
+            ("perception", "perfect perception of the c frames + actions", "-."),
+            ("background_last_c", "background + last c actions: achievable", ":"))
+
+
+def ceilings() -> dict:
+  """The exact Bayes accuracies of ``CEILINGS`` on gm (``accuracy_ceiling_gm.json``), with its window c."""
+  path = common.RESULTS / "accuracy_ceiling_gm.json"
+  if not path.is_file():
+    return {}
+  d = json.loads(path.read_text())
+  return {"context": d["context"], **{rule: d["exact"]["accuracy"][rule] for rule, _, _ in CEILINGS}}
+
+
+def plateau(run: dict) -> float | None:
+  """The mean held-out accuracy over the evaluations in the second half of a run's clock."""
+  late = [e["action_accuracy"] for e in run["evaluations"] if e["elapsed_s"] >= run["time_limit_s"] / 2]
+  return sum(late) / len(late) if late else None
+
+
+def bound(runs: dict, ceil: dict) -> dict:
+  """Each run's plateau, their spread, and each plateau as a fraction of the information ceilings."""
+  plateaus = {c: plateau(r) for c, r in runs.items()}
+  known = [p for p in plateaus.values() if p is not None]
+  out = {"plateau": plateaus, "plateau_spread": max(known) - min(known) if known else None}
+  if ceil and known:
+    out["fraction_of_perception"] = {c: p / ceil["perception"] for c, p in plateaus.items() if p is not None}
+    out["fraction_of_upper_bound"] = {c: p / ceil["type_past"] for c, p in plateaus.items() if p is not None}
+  return out
+
+
+def figure(runs: dict, ceil: dict):
   """Held-out accuracy against the training clock, one line a run (a matplotlib Figure, no pyplot)."""
   from sats_jax import plots  # pylint: disable=g-import-not-at-top
-  fig, axes = plots.grid(1, 1, size=(7.0, 4.2))
+  fig, axes = plots.grid(1, 1, size=(7.5, 5.4))
   ax = axes[0, 0]
   for cond in (c for c in CONDITIONS if c in runs):
     evals = runs[cond]["evaluations"]
     ax.plot([e["elapsed_s"] for e in evals], [e["action_accuracy"] for e in evals], marker=".",
             label=f"{cond} ({runs[cond]['distinct_episodes']:,} episodes)")
-  if ceiling:
-    ax.axhline(ceiling, color="k", ls="--", lw=1, label=f"ceiling {ceiling:.3f} (exact Bayes)")
+  for rule, label, style in CEILINGS:
+    if rule in ceil:
+      text = label.replace(" c ", f" {ceil['context']} ")
+      ax.axhline(ceil[rule], color="k", ls=style, lw=1, label=f"{ceil[rule]:.3f} {text} (exact Bayes)")
   ax.set_xlabel("training clock (s, compile and generation included)")
   ax.set_ylabel("held-out future-action accuracy")
   ax.set_title("paper network on gm, 64x64: accuracy against distinct training episodes")
   ax.grid(alpha=0.3)
-  ax.legend(fontsize=8, loc="lower right")
+  ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)   # below: no line hidden
   return fig
 
 
@@ -101,14 +145,22 @@ def markdown(record: dict) -> str:
     lines.append(f"| {cond} | {r['device_kind']} | {r['distinct_episodes']:,} | {r['final_step']} | "
                  f"{f(r['heldout_future_action_accuracy'])} | {f(s.get('0.78'), 0)} | {f(s.get('0.80'), 0)} | "
                  f"{f(s.get('0.82'), 0)} | {f(share, 3)} |")
-  if record.get("ceiling"):
-    lines += ["", f"Ceiling of the metric (exact Bayes rules over the generator): {f(record['ceiling'])}."]
+  ceil, b = record.get("ceilings") or {}, record.get("bound") or {}
+  if b.get("plateau"):
+    lines += ["", "Plateau (mean held-out accuracy over the second half of the clock): "
+              + ", ".join(f"{c} {f(p)}" for c, p in b["plateau"].items()) + f"; spread {f(b['plateau_spread'])}."]
+  if ceil:
+    lines += ["", f"Exact Bayes ceilings of the metric on gm's generator (`accuracy_ceiling_gm.json`, c = "
+              f"{ceil['context']}): " + "; ".join(f"{label} {f(ceil[rule])}" for rule, label, _ in CEILINGS) + "."]
   return "\n".join(lines)
 
 
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--condition", required=True, choices=tuple(CONDITIONS))
+  parser.add_argument("--condition", choices=tuple(CONDITIONS), help="the condition to train (or --merge)")
+  parser.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                      help="join the runs of these data_scaling.json files (made elsewhere) into the results, "
+                           "a later file's run replacing an earlier one of its condition; trains nothing")
   parser.add_argument("--data", default="out/data/gm_paper", help="the paper-size gm dataset (generated if missing)")
   parser.add_argument("--workdir", default=None, help="default out/runs/data_scaling_<condition>")
   parser.add_argument("--time-limit", type=float, default=450.0,
@@ -119,6 +171,18 @@ def main(argv=None) -> int:
   parser.add_argument("--quick", action="store_true", help="the small config, 16x16, the C backend (CPU)")
   parser.add_argument("--out-dir", default=None)
   args = parser.parse_args(argv)
+  if (args.condition is None) == (args.merge is None):
+    parser.error("give one of --condition (train a run) or --merge (join runs made elsewhere)")
+  folder = Path(args.out_dir) if args.out_dir else (common.QUICK_RESULTS if args.quick else common.RESULTS)
+  if args.merge:
+    runs = {}
+    for path in args.merge:
+      try:
+        runs.update(json.loads(Path(path).read_text())["runs"])
+      except (OSError, ValueError, KeyError, TypeError) as e:
+        parser.error(f"--merge {path}: not a data_scaling.json with runs ({e}); nothing was written")
+    _write(folder, runs, args)
+    return 0
 
   from sats_jax.data import generate as G  # pylint: disable=g-import-not-at-top
   from sats_jax.data import stream as S  # pylint: disable=g-import-not-at-top
@@ -152,18 +216,24 @@ def main(argv=None) -> int:
                      "sequences": dataset.stats().get("sequences")},
          "stream": stream_record, "distinct_episodes": distinct_episodes(stream_record, pools, dataset, config),
          **TGP.summarize(workdir, 64), "peak_memory_gb": TGP.peak_memory_gb()}
-  folder = Path(args.out_dir) if args.out_dir else (common.QUICK_RESULTS if args.quick else common.RESULTS)
+  _write(folder, {args.condition: run}, args)
+  return 0 if math.isfinite(run["heldout_future_action_accuracy"] or float("nan")) else 1
+
+
+def _write(folder: Path, new_runs: dict, args) -> None:
+  """Merge ``new_runs`` into ``folder``'s data_scaling.json and redraw its table and figure."""
   previous = folder / f"{NAME}.json"
   record = json.loads(previous.read_text()) if previous.is_file() else {}
-  runs = {**record.get("runs", {}), args.condition: run}
-  ceiling_file = common.RESULTS / "accuracy_ceiling_gm.json"
-  ceiling = (json.loads(ceiling_file.read_text()).get("oracle_upper_bound_accuracy")
-             if ceiling_file.is_file() else None)
+  runs = {**record.get("runs", {}), **new_runs}
+  unknown = sorted(set(runs) - set(CONDITIONS))
+  if unknown:
+    raise SystemExit(f"data_scaling: unknown condition(s) {unknown} (known: {list(CONDITIONS)}); nothing was written")
+  runs = {c: runs[c] for c in CONDITIONS if c in runs}
+  ceil = ceilings()
   record = {"question": "does held-out accuracy on gm grow with the number of distinct training episodes?",
-            "ceiling": ceiling, "runs": {c: runs[c] for c in CONDITIONS if c in runs}}
-  common.write_with_figures(NAME, record, markdown(record), {f"{NAME}.png": figure(record["runs"], ceiling)},
+            "ceiling": ceil.get("type_past"), "ceilings": ceil, "bound": bound(runs, ceil), "runs": runs}
+  common.write_with_figures(NAME, record, markdown(record), {f"{NAME}.png": figure(runs, ceil)},
                             args.quick, args.out_dir)
-  return 0 if math.isfinite(run["heldout_future_action_accuracy"] or float("nan")) else 1
 
 
 if __name__ == "__main__":

@@ -116,6 +116,15 @@ def _trust(d: dict) -> str | None:
   return "; ".join(out)
 
 
+def _scaling(d: dict) -> str:
+  plateau, ceil = d["bound"]["plateau"], d["ceilings"]
+  runs = " / ".join(f"{plateau[c]:.3f}" for c in ("fixed", "stream", "stream_fg5") if c in plateau)
+  text = f"{runs} vs {ceil['perception']:.3f} (c = {ceil['context']}; upper bound {ceil['type_past']:.3f})"
+  if d["bound"]["plateau_spread"] <= 0.01 and max(plateau.values()) < ceil["perception"]:
+    text += ": within 0.01 of each other, all below what the window's information allows"
+  return text
+
+
 def _fastest(d: dict) -> str:
   best = min(d["ours"], key=lambda r: r["ms"])
   return f"{best['ms']:.2f} on {best.get('device_kind')}"
@@ -143,6 +152,10 @@ RESULTS = (
     Row("paper network trained on `gm` against the clock: held-out accuracy", E + "train_gm_paper.json",
         lambda d: f"{d['heldout_future_action_accuracy']:.3f} after {d['train_seconds']:.0f} s",
         "bash benchmarks/gpu_suite.sh train", "~0.95 after 30–35 h"),
+    Row("what bounds that accuracy: plateau per condition (fixed split / fresh stream / stream, fg_weight 5) vs "
+        "the Bayes rule of perfect perception of the c frames + actions", E + "data_scaling.json", _scaling,
+        "bash benchmarks/gpu_suite.sh scaling (SCALING_CONDITION=fixed, stream, stream_fg5), then "
+        "python experiments/data_scaling.py --merge ..."),
     Row("... its CAR", E + "car_gm_paper.json", lambda d: f"{d['car']:.3f} ({d['tasks_completed']} tasks)",
         "bash benchmarks/gpu_suite.sh train"),
     Row("whole wall / whole pyramid / pyramid from a wrong start: CAR", E + "builders.json",
@@ -200,6 +213,9 @@ BENCHMARKS = tuple(
         Row("full `gm` dataset (2,200 sequences) in one process: compiled / with the compile (s; target ≤ 30)",
             B + f"dataset_generation_{device}.json",
             lambda d: f"{d['mjx_steady_s']:.1f} / {d['mjx_first_run_s_incl_compile']:.1f}",
+            "bash benchmarks/gpu_suite.sh generation"),
+        Row("11,000 `gm` sequences (5× the paper's) through the store: episodes/s, steady (target ≥ 200)",
+            B + f"dataset_generation_11000_{device}.json", lambda d: f"{d['mjx_episodes_per_s']:.0f}",
             "bash benchmarks/gpu_suite.sh generation"),
         Row("decoder, one robot, 64×64, L=20, k=5: p50 vs the reference (target ≥ 100×)",
             B + f"decoder_speed_{device}.json",
@@ -489,6 +505,33 @@ def _bounds(root: Path) -> str:
                        frac=100 * pallas / unrolled["memory_bound_robots_per_s"])
 
 
+def _accuracy_bound(root: Path) -> str:
+  """What bounds held-out accuracy on gm, in words, from data_scaling.json (empty where it is absent)."""
+  d = _load(root / E / "data_scaling.json")
+  if not d or not d.get("ceilings") or not d.get("bound"):
+    return ""
+  runs, ceil, plateau = d["runs"], d["ceilings"], d["bound"]["plateau"]
+  c, frac = ceil["context"], list(d["bound"]["fraction_of_perception"].values())
+  rows = "; ".join(f"`{k}` {runs[k]['distinct_episodes']:,} distinct episodes, {runs[k]['final_step']:,} steps, "
+                   f"plateau {plateau[k]:.3f}" for k in runs)
+  device = ", ".join(sorted({r["device_kind"] for r in runs.values()}))
+  return f"""## What bounds held-out accuracy on `gm`
+
+[`data_scaling.json`](../experiments/results/data_scaling.json) trains the paper network at 64×64 for
+{max(r['time_limit_s'] for r in runs.values()):.0f} s per condition ({device}, one run each, the same held-out
+windows): {rows}. The plateau is the mean held-out accuracy over the second half of the clock; the spread between
+the conditions is {d['bound']['plateau_spread']:.3f}. The exact Bayes rule of perfect perception of the network's
+input, the last c = {c} frames and actions (background, built state, carriage position, rotation), reaches
+{ceil['perception']:.3f} ([`accuracy_ceiling_gm.json`](../experiments/results/accuracy_ceiling_gm.json)); the
+whole past with the sequence type reaches {ceil['type_past']:.3f}, and the type with only the last {c} actions
+{_load(root / E / 'accuracy_ceiling_gm.json')['exact']['accuracy']['type_last_c']:.3f}. The runs' plateaus are
+{100 * min(frac):.1f}–{100 * max(frac):.1f} % of the window's bound: more distinct episodes and the loss weighting
+leave them where they are, and no model that reads only what those {c} frames and actions show can pass
+{ceil['perception']:.3f}, so the 0.82 target is out of reach of this input. What is missing is the information before the window (which type of
+sequence runs, how long its runs have been): a longer context or a state carried through the episode.
+"""
+
+
 def render(root: Path = ROOT) -> dict[str, str]:
   """{relative path: text} of the two generated documents."""
   note = "<!-- Written by `python experiments/report.py` from the JSONs it links; edit the script, not this file. -->"
@@ -498,7 +541,7 @@ def render(root: Path = ROOT) -> dict[str, str]:
       "operators are simulated (`sats_jax.assist.operators`), so CAR and throughput depend on their "
       "written-down rules and timings. The paper column quotes A. Akay and Y. S. Akgul, \"An End-to-End "
       "Stochastic Action and Visual Estimation System Towards Autonomous Teleoperation\", IEEE Access, 2022.", "",
-      *table(RESULTS, root, with_paper=True), ""]
+      *table(RESULTS, root, with_paper=True), "", _accuracy_bound(root)]
   benchmarks = [
       "# Benchmarks", "", note, "",
       "One row per question and device; each number links its JSON (command, commit, device, date). "

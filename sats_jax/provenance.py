@@ -47,16 +47,34 @@ def git_commit() -> str:
     return "unknown"
 
 
+def _portable(arg: str) -> str:
+  """An argument without this machine's paths: an absolute path inside the repo made relative, outside it its name.
+
+  ``--flag=/abs/path`` is treated as its value; anything else is returned as it is.
+  """
+  flag, sep, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+  if not value.startswith("/"):
+    return arg
+  path = Path(value)
+  try:
+    value = str(path.resolve().relative_to(ROOT))
+  except (OSError, ValueError):
+    value = path.name or value
+  return flag + sep + value
+
+
 def command() -> str:
-  """The command line without this machine's paths: ``sats ...`` for the entry point, scripts relative to the repo."""
+  """The command line without this machine's paths: ``sats ...`` for the entry point, scripts relative to the repo,
+  absolute path arguments relative to the repo or, outside it, their file names (``_portable``)."""
   program = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("python")
+  args = [_portable(a) for a in sys.argv[1:]]
   if program.name == "sats":
-    return " ".join(["sats"] + sys.argv[1:])
+    return " ".join(["sats"] + args)
   try:
     program = program.resolve().relative_to(ROOT)
   except (OSError, ValueError):
     pass
-  return " ".join(["python", str(program)] + sys.argv[1:])
+  return " ".join(["python", str(program)] + args)
 
 
 def header() -> dict:
