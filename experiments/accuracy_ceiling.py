@@ -3,6 +3,7 @@
   python experiments/accuracy_ceiling.py --dataset gm                 # paper size: 100 instances per type
   python experiments/accuracy_ceiling.py --dataset real --instances 50
   python experiments/accuracy_ceiling.py --dataset wb --samples 2000 --out /tmp/ceiling_wb.json
+  python experiments/accuracy_ceiling.py --dataset gm --memory 64    # the "last c" rules see the whole past
 
 ``sats_jax.data.ceiling`` enumerates every run-length vector of every type
 (the sampler's own pmf and rails test) and every window ``t in [c, T-1]``, and
@@ -11,6 +12,11 @@ with ``sats_jax.model.evaluate``'s weighting (every window, every valid future
 step once).  ``type_past`` (type + the whole past: more than any model sees)
 is the UPPER bound; ``background_last_c`` (what the network surely has) is an
 ACHIEVABLE accuracy, so the ceiling of a model lies between the two.
+``--memory M`` lets the three "last c" rules see M past actions instead (all of
+them before the M-th), on the same windows ``t >= c``: with M at least the
+longest episode, ``perception`` is the ceiling of any predictor that watches
+the whole episode but does not know its type (the operator's intent); it
+writes ``accuracy_ceiling_<dataset>_memory<M>.json``.
 
 Besides the exact numbers, the rules are scored on the dataset's own
 instances (``plan_instances(dataset, N, seed)``, all of them and the held-out
@@ -65,7 +71,10 @@ def markdown(r: dict) -> str:
   ex, ds, ho, mc = r["exact"], r["dataset_instances"], r["held_out_split"], r["sampler_monte_carlo"]
   lines = [
       f"# Future-action accuracy ceiling: {r['dataset']}", "",
-      f"c={r['context']}, L={r['future']}, {len(r['types'])} types, run lengths max(1, round(N(mu, sigma))) "
+      f"c={r['context']}, L={r['future']}, "
+      + (f"the 'last c' rules seeing the last {r['memory']} actions (all of them before the {r['memory']}th), "
+         if r.get("memory", r["context"]) != r["context"] else "")
+      + f"{len(r['types'])} types, run lengths max(1, round(N(mu, sigma))) "
       f"(sequences.sample_instance, rails rejection included). Exact expectation over the generator: "
       f"{ex['windows_per_episode']:.2f} windows and {ex['valid_steps_per_episode']:.1f} valid future steps per "
       f"episode, weighted as `sats_jax.model.evaluate` does. Target: {r['target']:.3f}, "
@@ -106,13 +115,18 @@ def main(argv=None) -> int:
   parser.add_argument("--seed", type=int, default=0, help="the dataset plan's seed (sats generate --seed)")
   parser.add_argument("--context", type=int, default=W.CONTEXT)
   parser.add_argument("--future", type=int, default=W.FUTURE)
+  parser.add_argument("--memory", type=int, default=None,
+                      help="past actions the 'last c' rules see (default c; all of them before the M-th)")
   parser.add_argument("--out", default=None, help="JSON path (default experiments/results/accuracy_ceiling_<dataset>.json)")
   args = parser.parse_args(argv)
   from sats_jax.data import autopilot as AP  # pylint: disable=g-import-not-at-top
 
   types = Q.SEQUENCE_TYPES[args.dataset]
   n = PAPER_INSTANCES[args.dataset] if args.instances is None else args.instances
-  ceiling = CL.compute(types, args.context, args.future)
+  memory = args.context if args.memory is None else args.memory
+  if not args.context <= memory <= 255:
+    parser.error(f"--memory {memory}: must be in [--context = {args.context}, 255] past actions")
+  ceiling = CL.compute(types, args.context, args.future, memory=memory)
 
   instances = AP.plan_instances(args.dataset, n, args.seed)
   episodes = [(i.sequence_type, CL.instance_lengths(i.actions, i.subseq_start)) for i in instances]
@@ -135,6 +149,7 @@ def main(argv=None) -> int:
       **common.header(False),
       "dataset": args.dataset,
       "context": args.context,
+      "memory": memory,
       "future": args.future,
       "instances_per_type": n,
       "seed": args.seed,
@@ -172,7 +187,8 @@ def main(argv=None) -> int:
                  "Bayes rule per information key and future step = argmax of the valid-continuation mass; "
                  "accuracy = expected hits / expected valid steps (evaluate's pooled weighting); types equally likely"),
   }
-  out = Path(args.out) if args.out else common.RESULTS / f"accuracy_ceiling_{args.dataset}.json"
+  suffix = "" if memory == args.context else f"_memory{memory}"
+  out = Path(args.out) if args.out else common.RESULTS / f"accuracy_ceiling_{args.dataset}{suffix}.json"
   common.write(out.stem, record, markdown(record), False, str(out.parent))
   print(f"{args.dataset}: upper bound {record['oracle_upper_bound_accuracy']:.4f}, achievable "
         f"{record['achievable_lower_bound_accuracy']:.4f}, perception {ceiling.accuracy('perception'):.4f}, "

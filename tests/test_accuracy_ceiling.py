@@ -62,8 +62,9 @@ def test_single_random_run_by_hand():
   assert c.accuracy("persistence") == pytest.approx(1 / 9)         # only (n = 2, t = 2) step 0
 
 
-def _brute_force(types, context, future):
+def _brute_force(types, context, future, memory=None):
   """Expected accuracy of each Bayes rule, from dicts keyed by the information itself."""
+  memory = context if memory is None else memory
   tables = {o: {} for o in CL.ORACLES}
   valid = 0.0
   for seq in types:
@@ -74,7 +75,7 @@ def _brute_force(types, context, future):
         x = sum(Q._MOVES.get(A.ACTIONS[a], (0, 0))[0] for a in acts[:t])   # pylint: disable=protected-access
         z = sum(Q._MOVES.get(A.ACTIONS[a], (0, 0))[1] for a in acts[:t])   # pylint: disable=protected-access
         rot = (acts[:t].count(A.ACTION_INDEX["P"]) - acts[:t].count(A.ACTION_INDEX["N"])) % 4
-        last = tuple(acts[t - context:t])
+        last = tuple(acts[max(0, t - memory):t])
         info = {"type_past": (seq.name, tuple(acts[:t])), "type_last_c": (seq.name, last),
                 "perception": (seq.background, seq.slot, x, z, rot, last), "background_last_c": (seq.background, last)}
         for j in range(future):
@@ -97,6 +98,25 @@ def test_small_library_matches_brute_force_and_orders():
   assert acc["background_last_c"] <= acc["perception"] <= acc["type_past"] + 1e-12
   assert acc["persistence"] < acc["background_last_c"]
   assert acc["type_past"] < 1.0
+
+
+def test_a_longer_memory_matches_brute_force_and_the_whole_past_leaves_only_the_type_unknown():
+  three = CL.compute(SMALL, context=3, future=5)
+  for memory in (5, 40):   # 40: longer than every episode, so the "last" rules see the whole past
+    c = CL.compute(SMALL, context=3, future=5, memory=memory)
+    brute = _brute_force(SMALL, 3, 5, memory)
+    for o in CL.ORACLES:
+      assert c.accuracy(o) == pytest.approx(float(brute[o]), abs=1e-12), (memory, o)
+      assert c.accuracy(o) >= three.accuracy(o) - 1e-12, (memory, o)   # more of the past never hurts
+    assert c.windows == three.windows and np.allclose(c.valid, three.valid)   # the same windows t >= c
+  whole = CL.compute(SMALL, context=3, future=5, memory=40)
+  assert whole.accuracy("type_last_c") == pytest.approx(whole.accuracy("type_past"), abs=1e-12)
+  assert whole.accuracy("perception") == pytest.approx(whole.accuracy("background_last_c"), abs=1e-12)
+  assert whole.accuracy("perception") < whole.accuracy("type_past")   # s0 and s1 share their past until they part
+  s = CL.score(whole, SMALL, [("s1", np.array([1, 3, 2, 4, 1])), ("s0", np.array([1, 9, 9, 1]))])
+  assert s.unseen["perception"] > 0   # R^9 is outside the enumerated support: a past the rules never saw
+  with pytest.raises(ValueError, match="memory must be"):
+    CL.compute(SMALL, context=3, future=5, memory=2)
 
 
 def test_length_law_matches_the_sampler_with_rejection():

@@ -46,6 +46,12 @@ Information sets (``ORACLES``), each a function of the type and the past:
   available to the network: an ACHIEVABLE accuracy, a LOWER bound of the
   ceiling of a model that sees the frames and the actions.
 
+The three "last c" sets take ``memory`` (default c) past actions instead: at a
+window ``t < memory`` the predictor sees all ``t`` of them, as a warm-started
+network fed the whole episode so far does.  The windows scored stay those of
+``context`` (``t >= c``), so every memory is measured on the same metric as
+the c-frame network: how much a longer input would buy.
+
 ``persistence`` (predict ``a[t-1]`` at every step) is a plain baseline, not a
 Bayes rule.  ``score`` applies the Bayes rules to concrete instances (the
 dataset's own, or fresh draws from ``sample_instance``) with the same window
@@ -190,9 +196,11 @@ def _layout(seq: Q.SequenceType, lengths: np.ndarray, future: int) -> _Layout:
   return _Layout(acts, T, run, lengths, cum(_MOVE_DX), cum(_MOVE_DZ), np.mod(cum(_ROT), 4))
 
 
-def _check_sizes(context: int, future: int, n_types: int, seq: Q.SequenceType, lay: _Layout):
+def _check_sizes(context: int, future: int, n_types: int, seq: Q.SequenceType, lay: _Layout, memory: int):
   if not 1 <= context <= 10:
     raise ValueError(f"context must be in [1, 10] (3 bits per action in the keys), got {context}")
+  if not context <= memory <= 255:
+    raise ValueError(f"memory must be in [context = {context}, 255] past actions, got {memory}")
   if not 1 <= future <= 32:
     raise ValueError(f"future must be in [1, 32], got {future}")
   if n_types > 63 or len(seq.letters) > 8 or lay.lengths.max() > 63 or lay.T.max() > 255:
@@ -201,12 +209,47 @@ def _check_sizes(context: int, future: int, n_types: int, seq: Q.SequenceType, l
     raise ValueError("carriage position out of the key's range")
 
 
-def _keys(seq: Q.SequenceType, type_id: int, lay: _Layout, rows: np.ndarray, t: int, context: int) -> dict:
-  """The information key of every predictor for windows ``(rows, t)`` (int64 [n] each)."""
-  past = lay.acts[rows, t - context:t]
-  code = np.zeros(len(rows), np.int64)
-  for i in range(context):
-    code |= past[:, i] << (3 * i)                                       # last c actions: 30 bits
+class Pasts:
+  """Dense ids (< 2**30, in first-seen order) of the past-action windows longer than c, for the keys' code field.
+
+  One instance per ``Ceiling``: ``score`` reuses it, so a window the rules saw gets the id they were built with,
+  and one they never saw a new id no rule holds (an unseen key).
+  """
+
+  def __init__(self):
+    self.ids: dict[bytes, int] = {}
+
+  def code(self, past: np.ndarray) -> np.ndarray:
+    """int64 [n] ids of the rows of ``past`` ([n, m] action indices, -1 before the episode's start)."""
+    words = []
+    for lo in range(0, past.shape[1], 15):                              # 4 bits an action, 15 a word
+      word = np.zeros(len(past), np.int64)
+      for i, col in enumerate(range(lo, min(lo + 15, past.shape[1]))):
+        word |= (past[:, col] + 1) << (4 * i)
+      words.append(word)
+    uniq, inverse = np.unique(np.stack(words, 1), axis=0, return_inverse=True)
+    ids = np.array([self.ids.setdefault(row.tobytes(), len(self.ids)) for row in uniq], np.int64)
+    if len(self.ids) >= 1 << 30:
+      raise ValueError("more than 2**30 distinct past windows: too many for the keys' 30-bit code")
+    return ids[inverse.reshape(-1)]
+
+
+def _keys(seq: Q.SequenceType, type_id: int, lay: _Layout, rows: np.ndarray, t: int, context: int,
+          memory: int | None = None, pasts: Pasts | None = None) -> dict:
+  """The information key of every predictor for windows ``(rows, t)`` (int64 [n] each).
+
+  ``memory`` (> c, with ``pasts``): the "last c" sets see that many past actions, all of them before it.
+  """
+  if memory is None or memory == context:
+    past = lay.acts[rows, t - context:t]
+    code = np.zeros(len(rows), np.int64)
+    for i in range(context):
+      code |= past[:, i] << (3 * i)                                     # last c actions: 30 bits
+  else:
+    past = np.full((len(rows), memory), -1, np.int64)
+    seen = min(t, memory)
+    past[:, memory - seen:] = lay.acts[rows, t - seen:t]
+    code = pasts.code(past)                                             # a dense id: 30 bits
   bg = np.int64(0 if seq.background == "a" else 1)
   k = lay.run[rows, t - 1]                                               # current subsequence
   done = np.where(np.arange(lay.lengths.shape[1])[None, :] < k[:, None], lay.lengths[rows], 0)
@@ -298,6 +341,8 @@ class Ceiling:
   accept: dict          # type -> prior acceptance probability of the rails test
   combinations: int     # length vectors enumerated
   laws: dict            # type -> LengthLaw
+  memory: int = 0       # past actions the "last c" rules saw (0: c)
+  pasts: Pasts | None = None   # their windows' ids (memory > c)
 
   def accuracy(self, oracle: str) -> float:
     return float(self.hits[oracle].sum() / self.valid.sum())
@@ -307,12 +352,13 @@ class Ceiling:
 
 
 def compute(types: Sequence[Q.SequenceType], context: int = 10, future: int = 20,
-            width: float = 6.0, floor: float = 1e-12) -> Ceiling:
+            width: float = 6.0, floor: float = 1e-12, memory: int | None = None) -> Ceiling:
   """The exact expected accuracy of each Bayes rule in ``ORACLES`` on a type library.
 
   Args:
     types: the library (``sequences.SEQUENCE_TYPES[dataset]``); equally likely.
     context, future: c and L of the windows.
+    memory: past actions the "last c" rules see (default c; more: all of them at ``t < memory``).
     width: the enumerated run-length support, in sigmas around mu.
     floor: the smallest prior probability of a length vector kept (``length_law``).
 
@@ -320,6 +366,8 @@ def compute(types: Sequence[Q.SequenceType], context: int = 10, future: int = 20
     A ``Ceiling``.
   """
   types = tuple(types)
+  memory = context if memory is None else memory
+  pasts = Pasts()
   hits = {o: np.zeros(future) for o in ORACLES + (BASELINE,)}
   valid = np.zeros(future)
   windows = 0.0
@@ -330,7 +378,7 @@ def compute(types: Sequence[Q.SequenceType], context: int = 10, future: int = 20
     law = laws[seq.name] = length_law(seq, width, floor)
     accept[seq.name], dropped, combos = law.accept, max(dropped, law.dropped), combos + len(law.prob)
     lay = _layout(seq, law.lengths, future)
-    _check_sizes(context, future, len(types), seq, lay)
+    _check_sizes(context, future, len(types), seq, lay, memory)
     weight = law.prob / len(types)
     windows += float(np.sum(weight * np.maximum(lay.T - context, 0)))
     per_type = []
@@ -340,7 +388,7 @@ def compute(types: Sequence[Q.SequenceType], context: int = 10, future: int = 20
       w = weight[rows]
       valid += (w[:, None] * (fut >= 0)).sum(0)
       hits[BASELINE] += (w[:, None] * (fut == lay.acts[rows, t - 1][:, None])).sum(0)
-      keys = _keys(seq, type_id, lay, rows, t, context)
+      keys = _keys(seq, type_id, lay, rows, t, context, memory, pasts)
       # type_past keys hold (type, t): each (type, t) block is final on its own.
       h, _, rule = _finalize(*_sparse(keys["type_past"], fut, w), future)
       hits["type_past"] += h
@@ -359,7 +407,7 @@ def compute(types: Sequence[Q.SequenceType], context: int = 10, future: int = 20
     hits[o], v, rules[o] = _finalize(*_merge(parts[o]), future)
     assert np.allclose(v, valid), (o, v, valid)
   return Ceiling(context, future, hits, valid, windows, rules, tuple(t.name for t in types), dropped, accept,
-                 combos, laws)
+                 combos, laws, memory, pasts)
 
 
 # --- scoring concrete instances ------------------------------------------------------------
@@ -426,7 +474,7 @@ def score(ceiling: Ceiling, types: Sequence[Q.SequenceType], episodes: Iterable[
       ok = fut >= 0
       valid += ok.sum(0)
       np.add.at(ep_valid, ids[rows], ok.sum(1))
-      keys = _keys(seq, index[name], lay, rows, t, c)
+      keys = _keys(seq, index[name], lay, rows, t, c, ceiling.memory or c, ceiling.pasts)
       preds = {o: ceiling.rules[o].predict(keys[o], L) for o in ORACLES}
       preds[BASELINE] = np.broadcast_to(lay.acts[rows, t - 1][:, None], fut.shape)
       for o, pred in preds.items():
