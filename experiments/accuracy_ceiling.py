@@ -83,6 +83,9 @@ def markdown(r: dict) -> str:
       f"last c actions): {r['achievable_lower_bound_accuracy']:.4f}.** "
       + ("A 95 % accuracy (the paper's figure is its CAR) is above the upper bound: no predictor reaches it "
          "on this metric." if r["oracle_upper_bound_accuracy"] < 0.95 else "A 95 % accuracy is below the upper bound.")
+      + (f" The type is the operator's intent: with the whole past ({r['memory']} actions) and perfect perception but "
+         f"without it (`perception`), the ceiling of any predictor that watches the robot is "
+         f"{ex['accuracy']['perception']:.4f}." if r.get("memory", r["context"]) != r["context"] else "")
       + (" Run lengths are exact here (builders): only the slot and the path order are unknown, so a model that "
          "reads the built state and the carriage position from the frames can be perfect (`perception`); "
          "from the actions alone it cannot (`background_last_c`)." if r["fixed_lengths"] else ""), "",

@@ -31,10 +31,12 @@ machines are joined with ``--merge``:
   python experiments/data_scaling.py --merge a/data_scaling.json b/data_scaling.json
 
 The figure and the table draw the exact Bayes ceilings of
-``accuracy_ceiling_gm.json`` for three information sets: the whole past with
-the type (the upper bound, 0.838), perfect perception of the ``c`` frames and
-actions the network reads (``perception``) and the background with the last
-``c`` actions (achievable).  ``bound`` in the JSON compares each run's plateau
+``accuracy_ceiling_gm.json`` for four information sets: the whole past with
+the type, i.e. the operator's intent (the upper bound, 0.838); perfect
+perception of the whole episode without the type (``--memory 64``: any
+observer's ceiling); perfect perception of the ``c`` frames and actions the
+network reads (``perception``); the background with the last ``c`` actions
+(achievable).  ``bound`` in the JSON compares each run's plateau
 (the mean held-out accuracy over the second half of its clock) with them.
 """
 
@@ -77,19 +79,29 @@ def distinct_episodes(stream_record: dict | None, stream_pools, dataset, config)
   return stream_record["episodes_per_pool"] * (used if stream_pools is None else min(used, stream_pools))
 
 
-# accuracy_ceiling_gm.json's information sets drawn beside the runs: (rule, label, line style)
-CEILINGS = (("type_past", "type + whole past: upper bound", "--"),
-            ("perception", "perfect perception of the c frames + actions", "-."),
+# The exact Bayes ceilings drawn beside the runs: (key, label, line style).  ``whole_episode`` is
+# ``perception`` with the whole past (accuracy_ceiling_gm_memory<M>.json, M at least the longest episode).
+CEILINGS = (("type_past", "type (intent) + whole past: upper bound", "--"),
+            ("whole_episode", "whole episode seen, no type: any observer", "-"),
+            ("perception", "last c frames + actions seen perfectly", "-."),
             ("background_last_c", "background + last c actions: achievable", ":"))
+# Past actions in accuracy_ceiling_gm_memory64.json: the whole past but in windows t > 64, 1e-10 of the windows'
+# mass (the enumerated gm episodes have at most 68 actions).
+WHOLE_MEMORY = 64
 
 
 def ceilings() -> dict:
-  """The exact Bayes accuracies of ``CEILINGS`` on gm (``accuracy_ceiling_gm.json``), with its window c."""
+  """The exact Bayes accuracies of ``CEILINGS`` on gm (``accuracy_ceiling_gm*.json``), with the window c."""
   path = common.RESULTS / "accuracy_ceiling_gm.json"
+  whole = common.RESULTS / f"accuracy_ceiling_gm_memory{WHOLE_MEMORY}.json"
   if not path.is_file():
     return {}
   d = json.loads(path.read_text())
-  return {"context": d["context"], **{rule: d["exact"]["accuracy"][rule] for rule, _, _ in CEILINGS}}
+  out = {"context": d["context"], **{rule: d["exact"]["accuracy"][rule] for rule, _, _ in CEILINGS
+                                      if rule in d["exact"]["accuracy"]}}
+  if whole.is_file():
+    out["whole_episode"] = json.loads(whole.read_text())["exact"]["accuracy"]["perception"]
+  return out
 
 
 def plateau(run: dict) -> float | None:
@@ -105,6 +117,8 @@ def bound(runs: dict, ceil: dict) -> dict:
   out = {"plateau": plateaus, "plateau_spread": max(known) - min(known) if known else None}
   if ceil and known:
     out["fraction_of_perception"] = {c: p / ceil["perception"] for c, p in plateaus.items() if p is not None}
+    if "whole_episode" in ceil:
+      out["fraction_of_whole_episode"] = {c: p / ceil["whole_episode"] for c, p in plateaus.items() if p is not None}
     out["fraction_of_upper_bound"] = {c: p / ceil["type_past"] for c, p in plateaus.items() if p is not None}
   return out
 
@@ -112,7 +126,7 @@ def bound(runs: dict, ceil: dict) -> dict:
 def figure(runs: dict, ceil: dict):
   """Held-out accuracy against the training clock, one line a run (a matplotlib Figure, no pyplot)."""
   from sats_jax import plots  # pylint: disable=g-import-not-at-top
-  fig, axes = plots.grid(1, 1, size=(7.5, 5.4))
+  fig, axes = plots.grid(1, 1, size=(8.0, 5.6))
   ax = axes[0, 0]
   for cond in (c for c in CONDITIONS if c in runs):
     evals = runs[cond]["evaluations"]
@@ -121,10 +135,10 @@ def figure(runs: dict, ceil: dict):
   for rule, label, style in CEILINGS:
     if rule in ceil:
       text = label.replace(" c ", f" {ceil['context']} ")
-      ax.axhline(ceil[rule], color="k", ls=style, lw=1, label=f"{ceil[rule]:.3f} {text} (exact Bayes)")
+      ax.axhline(ceil[rule], color="k", ls=style, lw=1, label=f"{ceil[rule]:.3f} {text}")
   ax.set_xlabel("training clock (s, compile and generation included)")
   ax.set_ylabel("held-out future-action accuracy")
-  ax.set_title("paper network on gm, 64x64: accuracy against distinct training episodes")
+  ax.set_title("paper network on gm, 64x64, one run a condition; black: exact Bayes ceilings", fontsize=10)
   ax.grid(alpha=0.3)
   ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)   # below: no line hidden
   return fig
@@ -150,8 +164,9 @@ def markdown(record: dict) -> str:
     lines += ["", "Plateau (mean held-out accuracy over the second half of the clock): "
               + ", ".join(f"{c} {f(p)}" for c, p in b["plateau"].items()) + f"; spread {f(b['plateau_spread'])}."]
   if ceil:
-    lines += ["", f"Exact Bayes ceilings of the metric on gm's generator (`accuracy_ceiling_gm.json`, c = "
-              f"{ceil['context']}): " + "; ".join(f"{label} {f(ceil[rule])}" for rule, label, _ in CEILINGS) + "."]
+    lines += ["", f"Exact Bayes ceilings of the metric on gm's generator (`accuracy_ceiling_gm*.json`, c = "
+              f"{ceil['context']}): " + "; ".join(f"{label} {f(ceil[rule])}" for rule, label, _ in CEILINGS
+                                                   if rule in ceil) + "."]
   return "\n".join(lines)
 
 

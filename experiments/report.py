@@ -119,7 +119,9 @@ def _trust(d: dict) -> str | None:
 def _scaling(d: dict) -> str:
   plateau, ceil = d["bound"]["plateau"], d["ceilings"]
   runs = " / ".join(f"{plateau[c]:.3f}" for c in ("fixed", "stream", "stream_fg5") if c in plateau)
-  text = f"{runs} vs {ceil['perception']:.3f} (c = {ceil['context']}; upper bound {ceil['type_past']:.3f})"
+  whole = ceil.get("whole_episode")
+  text = (f"{runs} vs {ceil['perception']:.3f} (c = {ceil['context']}) and "
+          f"{'not measured' if whole is None else f'{whole:.3f}'} (knowing the type: {ceil['type_past']:.3f})")
   if d["bound"]["plateau_spread"] <= 0.01 and max(plateau.values()) < ceil["perception"]:
     text += ": within 0.01 of each other, all below what the window's information allows"
   return text
@@ -134,10 +136,13 @@ E = "experiments/results/"
 B = "benchmarks/results/"
 
 RESULTS = (
-    Row("best future-action accuracy any predictor can reach on `gm` (upper bound / with only the background "
-        "and last c actions)", E + "accuracy_ceiling_gm.json",
+    Row("best future-action accuracy on `gm` knowing the sequence type (the operator's intent) / with only the "
+        "background and last c actions", E + "accuracy_ceiling_gm.json",
         lambda d: f"{d['oracle_upper_bound_accuracy']:.3f} / {d['achievable_lower_bound_accuracy']:.3f}",
         "python experiments/accuracy_ceiling.py --dataset gm"),
+    Row("... without the type, watching the whole episode (perfect perception, all past actions): any observer's "
+        "ceiling", E + "accuracy_ceiling_gm_memory64.json", lambda d: _f(d["exact"]["accuracy"]["perception"]),
+        "python experiments/accuracy_ceiling.py --dataset gm --memory 64"),
     Row("held-out future-action accuracy, `gm`, shipped 64×64 model", "sats_jax/assets/gm/bundle.json",
         lambda d: _f(d["heldout_future_action_accuracy"]),
         "python experiments/train_bundled.py --dataset gm", "~0.95"),
@@ -153,7 +158,8 @@ RESULTS = (
         lambda d: f"{d['heldout_future_action_accuracy']:.3f} after {d['train_seconds']:.0f} s",
         "bash benchmarks/gpu_suite.sh train", "~0.95 after 30–35 h"),
     Row("what bounds that accuracy: plateau per condition (fixed split / fresh stream / stream, fg_weight 5) vs "
-        "the Bayes rule of perfect perception of the c frames + actions", E + "data_scaling.json", _scaling,
+        "the Bayes rules of perfect perception of the c frames + actions and of the whole episode",
+        E + "data_scaling.json", _scaling,
         "bash benchmarks/gpu_suite.sh scaling (SCALING_CONDITION=fixed, stream, stream_fg5), then "
         "python experiments/data_scaling.py --merge ..."),
     Row("... its CAR", E + "car_gm_paper.json", lambda d: f"{d['car']:.3f} ({d['tasks_completed']} tasks)",
@@ -508,27 +514,40 @@ def _bounds(root: Path) -> str:
 def _accuracy_bound(root: Path) -> str:
   """What bounds held-out accuracy on gm, in words, from data_scaling.json (empty where it is absent)."""
   d = _load(root / E / "data_scaling.json")
-  if not d or not d.get("ceilings") or not d.get("bound"):
+  if not d or not d.get("ceilings") or not d.get("bound") or "whole_episode" not in d["ceilings"]:
     return ""
-  runs, ceil, plateau = d["runs"], d["ceilings"], d["bound"]["plateau"]
-  c, frac = ceil["context"], list(d["bound"]["fraction_of_perception"].values())
+  runs, ceil, b = d["runs"], d["ceilings"], d["bound"]
+  c, plateau = ceil["context"], b["plateau"]
+  window, whole = list(b["fraction_of_perception"].values()), list(b["fraction_of_whole_episode"].values())
   rows = "; ".join(f"`{k}` {runs[k]['distinct_episodes']:,} distinct episodes, {runs[k]['final_step']:,} steps, "
                    f"plateau {plateau[k]:.3f}" for k in runs)
   device = ", ".join(sorted({r["device_kind"] for r in runs.values()}))
+  type_last_c = (_load(root / E / "accuracy_ceiling_gm.json") or {})["exact"]["accuracy"]["type_last_c"]
   return f"""## What bounds held-out accuracy on `gm`
 
 [`data_scaling.json`](../experiments/results/data_scaling.json) trains the paper network at 64×64 for
 {max(r['time_limit_s'] for r in runs.values()):.0f} s per condition ({device}, one run each, the same held-out
-windows): {rows}. The plateau is the mean held-out accuracy over the second half of the clock; the spread between
-the conditions is {d['bound']['plateau_spread']:.3f}. The exact Bayes rule of perfect perception of the network's
-input, the last c = {c} frames and actions (background, built state, carriage position, rotation), reaches
-{ceil['perception']:.3f} ([`accuracy_ceiling_gm.json`](../experiments/results/accuracy_ceiling_gm.json)); the
-whole past with the sequence type reaches {ceil['type_past']:.3f}, and the type with only the last {c} actions
-{_load(root / E / 'accuracy_ceiling_gm.json')['exact']['accuracy']['type_last_c']:.3f}. The runs' plateaus are
-{100 * min(frac):.1f}–{100 * max(frac):.1f} % of the window's bound: more distinct episodes and the loss weighting
-leave them where they are, and no model that reads only what those {c} frames and actions show can pass
-{ceil['perception']:.3f}, so the 0.82 target is out of reach of this input. What is missing is the information before the window (which type of
-sequence runs, how long its runs have been): a longer context or a state carried through the episode.
+windows): {rows}. The plateau is the mean held-out accuracy over the second half of the clock; the conditions'
+plateaus lie within {b['plateau_spread']:.3f} of each other, so neither more distinct episodes nor the loss
+weighting moves it.
+
+The exact Bayes rules over the generator say why
+([`accuracy_ceiling_gm.json`](../experiments/results/accuracy_ceiling_gm.json),
+[`accuracy_ceiling_gm_memory64.json`](../experiments/results/accuracy_ceiling_gm_memory64.json)):
+
+- perfect perception of the network's input, the last c = {c} frames and actions (background, built state,
+  carriage position, rotation), reaches {ceil['perception']:.3f};
+- perfect perception of the whole episode so far, every past action included, reaches {ceil['whole_episode']:.3f}:
+  the ceiling of any predictor that watches the robot;
+- {ceil['type_past']:.3f}, the upper bound, also knows the sequence type, which is the operator's intent: on `gm`
+  several types share their actions until they part, and what the frames show (background, carriage,
+  rotation) does not tell them apart before
+  (the type with only the last {c} actions already reaches {type_last_c:.3f}).
+
+The runs' plateaus are {100 * min(window):.1f}–{100 * max(window):.1f} % of the window's ceiling and
+{100 * min(whole):.1f}–{100 * max(whole):.1f} % of the observer's. The target of 0.82 (98 % of the upper bound)
+is above what any predictor that does not know the operator's intent can reach on this metric; a longer context
+would buy at most {ceil['whole_episode'] - ceil['perception']:.4f}.
 """
 
 
