@@ -15,6 +15,11 @@ Steps, each timed:
    (``elapsed_s``, compile included) at the first evaluation that reached it,
    or null.  The target is 0.81 within 480 s: 97 % of the 0.838 that no
    predictor can exceed on this metric (``experiments/accuracy_ceiling.py``).
+   That bound knows the sequence type, the operator's intent; a predictor
+   that watches the whole episode without it cannot pass 0.798
+   (``accuracy_ceiling.py --memory 64``), so the target is out of reach of
+   any model of this input: ``experiments/data_scaling.py`` measures where
+   the network stands against both.
 3. With ``--car-episodes N``: the trained model in the loop (``evaluate_car``,
    a simulated ``visual`` operator, N gm tasks) and the HMM baseline on the
    same held-out windows (``evaluate_hmm``), written as ``car_gm_paper.json``
