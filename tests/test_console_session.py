@@ -387,6 +387,19 @@ def test_cli_rejects_bad_input_before_loading_a_model(capsys, tmp_path):
   assert not launch.is_loopback("0.0.0.0")
 
 
+def test_the_assistants_options_travel_as_one_config_and_the_flags_replace_its_fields():
+  from sats_jax.assist.assistant import AssistConfig  # pylint: disable=g-import-not-at-top
+  session = launch.build_session(1, predictor=PersistPredictor(), warm_up=False, log=lambda text: None,
+                                 assist=AssistConfig(k=3, confidence=0.7), confidence=0.8)
+  try:
+    assert session.assistant.config == AssistConfig(k=3, confidence=0.8)
+  finally:
+    session.close()
+  with pytest.raises(ValueError, match="--coverage needs a calibrated model"):   # the config's coverage counts
+    launch.build_session(1, predictor=PersistPredictor(), warm_up=False, log=lambda text: None,
+                         assist=AssistConfig(coverage=0.9))
+
+
 def test_a_console_on_the_robot_link_drives_the_emulator():
   from sats_jax.robot import controller as C  # pylint: disable=g-import-not-at-top
   from sats_jax.robot import emulator as EM  # pylint: disable=g-import-not-at-top

@@ -178,7 +178,7 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
                   pace_s: float = 0.5, predictor=None, warm_up: bool = True,
                   log: Callable[[str], None] = print, cameras: Sequence[str] = (), camera_file=None,
                   record=None, sequence_type: str | None = None, coverage: float | None = None, calibration=None,
-                  confidence: float | None = None):
+                  confidence: float | None = None, assist=None):
   """The ``Session`` of a console: model, robots, assistant (started, and warmed up if asked).
 
   Args:
@@ -200,6 +200,8 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
       checkpoint's gm one, when it has one; else the raw probabilities are shown).
     confidence: theta of each row's accept length n* (what a number key runs), or None for the
       assistant's default (``assist.calibration.CONFIDENCE``).
+    assist: the assistant's options (``assistant.AssistConfig``; default ``AssistConfig()``); ``coverage``
+      and ``confidence``, where given, replace its fields (the console's flags).
 
   Returns:
     The started ``session.Session``.
@@ -227,7 +229,10 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
         calibration = CAL.load_calibration(checkpoint, "gm")
         log("model: probabilities " + ("calibrated (calibration.json, gm)" if calibration is not None else
                                         "raw: the model has no gm calibration (sats evaluate calibration --fit)"))
-    if coverage is not None and calibration is None:
+    overrides = {name: value for name, value in (("coverage", coverage), ("confidence", confidence))
+                 if value is not None}
+    config = AssistConfig.of(assist, **overrides)
+    if config.coverage is not None and calibration is None:
       raise ValueError("--coverage needs a calibrated model: fit one with `sats evaluate calibration --fit`")
     height, width = predictor.image_size
     if height != width:
@@ -243,7 +248,6 @@ def build_session(robots: int = 1, checkpoint=None, links: Sequence[str] = (), *
     for client in clients:
       client.close()
     raise
-  config = AssistConfig.of(coverage=coverage, **({} if confidence is None else {"confidence": confidence}))
   assistant = Assistant(robot_list, predictor, config, segment_fn=segment_fn, calibration=calibration)
   session = Session(assistant, links=descriptions, pace_s=pace_s, log=log, recorder=recorder)
   if warm_up:
