@@ -80,15 +80,19 @@ def quick_copy(scratch) -> str:
   return str(copy)
 
 
-def run_dataset(name: str, checkpoint: str, args) -> dict:
-  """Fits (with ``--fit``) and evaluates one dataset; returns its record."""
+def run_dataset(name: str, checkpoint: str, args, header: dict) -> dict:
+  """Fits (with ``--fit``) and evaluates one dataset; returns its record.
+
+  ``header``: the run's provenance, taken before anything is written: a fit writes the model's
+  calibration.json, which a later ``git status`` would count as a change of the tree (``-dirty``).
+  """
   predictor = P.load_predictor(checkpoint)
   timings = {}
   if args.fit:
     t0 = time.perf_counter()
     calibration = E.fit_calibration(predictor, name, args.fit_episodes, seed=args.fit_seed, k=args.k,
                                       params_sha256=CAL.params_sha256(checkpoint))
-    CAL.save_calibration(checkpoint, calibration, common.header(args.quick))
+    CAL.save_calibration(checkpoint, calibration, header)
     timings["fit_s"] = time.perf_counter() - t0
     print(f"{name}: fitted on seed {args.fit_seed} ({calibration.info['looks']} looks) in {timings['fit_s']:.0f} s; "
           f"wrote {BU.display_path(CAL.calibration_path(checkpoint))}", flush=True)
@@ -217,6 +221,7 @@ def main(argv=None) -> int:
   if not all(0 < v < 1 for v in args.levels):
     parser.error(f"--levels must be in (0, 1), got {args.levels}")
   datasets = [d.strip() for d in args.datasets.split(",") if d.strip()]
+  header = common.header(args.quick)   # before the fits write the models' calibration.json
   scratch = tempfile.TemporaryDirectory()
   try:
     if args.quick:
@@ -224,10 +229,10 @@ def main(argv=None) -> int:
       checkpoints = {"gm": quick_copy(scratch.name)}
     else:
       checkpoints = checkpoints_for(args.checkpoint, datasets)
-    results = {name: run_dataset(name, checkpoints[name], args) for name in datasets}
+    results = {name: run_dataset(name, checkpoints[name], args, header) for name in datasets}
   finally:
     scratch.cleanup()
-  record = {**common.header(args.quick), **E.operator_record(O.VISUAL), "episodes": args.episodes,
+  record = {**header, **E.operator_record(O.VISUAL), "episodes": args.episodes,
             "seed": args.seed, "fit": args.fit, "fit_episodes": args.fit_episodes if args.fit else None,
             "fit_seed": args.fit_seed if args.fit else None, "k": args.k, "target_ece": TARGET_ECE,
             "target_steps_ece": TARGET_STEPS_ECE, "target_steps_bucket_ece": TARGET_STEPS_BUCKET_ECE,
