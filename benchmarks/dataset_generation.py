@@ -121,9 +121,11 @@ def main():
       "host_cpus": os.cpu_count(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
       "cpu_backend_sequences": cpu_stats["sequences"], "cpu_backend_s": round(cpu_s, 2),
       "cpu_backend_s_per_sequence": per_ep_cpu,
-      "cpu_backend_full_gm_s_extrapolated": per_ep_cpu * stats["sequences"],
+      "cpu_backend_full_gm_s_extrapolated": per_ep_cpu * stats["sequences"],   # to this run's sequences
       **cli,
-      "target_h100_s": 30, "target_episodes_per_s_at_11000": 200,
+      # each target where it applies: the paper-size dataset in 30 s on an H100, 11,000 sequences at 200/s
+      **({"target_h100_s": 30} if stats["sequences"] == 2200 else {}),
+      **({"target_episodes_per_s_at_11000": 200} if stats["sequences"] == 11000 else {}),
   }
   out = args.out or f"benchmarks/results/dataset_generation_{common.device_slug()}.json"
   common.write_results(out, results)

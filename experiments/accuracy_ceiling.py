@@ -69,10 +69,12 @@ def _realised(score: CL.Score) -> dict:
 
 def markdown(r: dict) -> str:
   ex, ds, ho, mc = r["exact"], r["dataset_instances"], r["held_out_split"], r["sampler_monte_carlo"]
+  memory = r.get("memory", r["context"])
+  last = "c" if memory == r["context"] else f"M = {memory}"   # what the "last c" rules saw
   lines = [
       f"# Future-action accuracy ceiling: {r['dataset']}", "",
       f"c={r['context']}, L={r['future']}, "
-      + (f"the 'last c' rules seeing the last {r['memory']} actions (all of them before the {r['memory']}th), "
+      + (f"the 'last c' rules seeing the last M = {r['memory']} actions instead (all of them while fewer), "
          if r.get("memory", r["context"]) != r["context"] else "")
       + f"{len(r['types'])} types, run lengths max(1, round(N(mu, sigma))) "
       f"(sequences.sample_instance, rails rejection included). Exact expectation over the generator: "
@@ -80,7 +82,7 @@ def markdown(r: dict) -> str:
       f"episode, weighted as `sats_jax.model.evaluate` does. Target: {r['target']:.3f}, "
       f"{TARGET_FRACTION:.0%} of the upper bound.", "",
       f"**Upper bound (type + whole past): {r['oracle_upper_bound_accuracy']:.4f}; achievable (background + "
-      f"last c actions): {r['achievable_lower_bound_accuracy']:.4f}.** "
+      f"last {last} actions): {r['achievable_lower_bound_accuracy']:.4f}.** "
       + ("A 95 % accuracy (the paper's figure is its CAR) is above the upper bound: no predictor reaches it "
          "on this metric." if r["oracle_upper_bound_accuracy"] < 0.95 else "A 95 % accuracy is below the upper bound.")
       + (f" The type is the operator's intent: with the whole past ({r['memory']} actions) and perfect perception but "
@@ -94,6 +96,7 @@ def markdown(r: dict) -> str:
       "|---|---|---|---|---|---|",
   ]
   for o, (what, role) in INFO.items():
+    what = what.replace("last c actions", f"last {last} actions")
     pm = lambda x: f"{x['accuracy'][o]:.4f} +- {x['stderr'][o]:.4f}"
     lines.append(f"| `{o}`: {what} | {role} | {ex['accuracy'][o]:.4f} | {pm(ds)} | {pm(ho)} | {pm(mc)} |")
   lines += ["", "Per future step j (exact):", "",

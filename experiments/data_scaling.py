@@ -104,10 +104,19 @@ def ceilings() -> dict:
   return out
 
 
+RUN_KEYS = ("device_kind", "git_commit", "distinct_episodes", "final_step", "time_limit_s", "evaluations",
+            "seconds_to_target", "heldout_future_action_accuracy")   # what the table, figure and bound read
+
+
 def plateau(run: dict) -> float | None:
-  """The mean held-out accuracy over the evaluations in the second half of a run's clock."""
-  late = [e["action_accuracy"] for e in run["evaluations"] if e["elapsed_s"] >= run["time_limit_s"] / 2]
-  return sum(late) / len(late) if late else None
+  """The mean held-out accuracy over the evaluations in the second half of a run's clock (its last
+  evaluation's, which is where the run ended, not its time limit)."""
+  evals = run["evaluations"]
+  if not evals:
+    return None
+  half = max(e["elapsed_s"] for e in evals) / 2
+  late = [e["action_accuracy"] for e in evals if e["elapsed_s"] >= half]
+  return sum(late) / len(late)
 
 
 def bound(runs: dict, ceil: dict) -> dict:
@@ -193,8 +202,14 @@ def main(argv=None) -> int:
     runs = {}
     for path in args.merge:
       try:
-        runs.update(json.loads(Path(path).read_text())["runs"])
-      except (OSError, ValueError, KeyError, TypeError) as e:
+        file_runs = json.loads(Path(path).read_text())["runs"]
+        for cond, run in file_runs.items():
+          missing = [k for k in RUN_KEYS if k not in run]
+          if cond not in CONDITIONS or missing:
+            raise ValueError(f"run {cond!r} " + (f"lacks {missing}" if cond in CONDITIONS else
+                                                 f"is not a condition ({', '.join(CONDITIONS)})"))
+        runs.update(file_runs)
+      except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         parser.error(f"--merge {path}: not a data_scaling.json with runs ({e}); nothing was written")
     _write(folder, runs, args)
     return 0
@@ -239,13 +254,17 @@ def _write(folder: Path, new_runs: dict, args) -> None:
   """Merge ``new_runs`` into ``folder``'s data_scaling.json and redraw its table and figure."""
   previous = folder / f"{NAME}.json"
   record = json.loads(previous.read_text()) if previous.is_file() else {}
-  runs = {**record.get("runs", {}), **new_runs}
-  unknown = sorted(set(runs) - set(CONDITIONS))
-  if unknown:
-    raise SystemExit(f"data_scaling: unknown condition(s) {unknown} (known: {list(CONDITIONS)}); nothing was written")
+  kept = {c: r for c, r in record.get("runs", {}).items() if c in CONDITIONS and all(k in r for k in RUN_KEYS)}
+  dropped = sorted(set(record.get("runs", {})) - set(kept) - set(new_runs))
+  if dropped:   # a condition since removed or renamed, or a record of an older format: the new run is kept
+    print(f"data_scaling: dropping the earlier run(s) {dropped} of {previous} (not a current condition or "
+          f"lacking {', '.join(RUN_KEYS)})", file=sys.stderr)
+  runs = {**kept, **new_runs}
   runs = {c: runs[c] for c in CONDITIONS if c in runs}
   ceil = ceilings()
+  one = lambda key: ", ".join(sorted({str(r[key]) for r in runs.values()}))   # noqa: E731
   record = {"question": "does held-out accuracy on gm grow with the number of distinct training episodes?",
+            "git_commit": one("git_commit"), "device_kind": one("device_kind"),
             "ceiling": ceil.get("type_past"), "ceilings": ceil, "bound": bound(runs, ceil), "runs": runs}
   common.write_with_figures(NAME, record, markdown(record), {f"{NAME}.png": figure(runs, ceil)},
                             args.quick, args.out_dir)

@@ -118,11 +118,13 @@ def _trust(d: dict) -> str | None:
 
 def _scaling(d: dict) -> str:
   plateau, ceil = d["bound"]["plateau"], d["ceilings"]
-  runs = " / ".join(f"{plateau[c]:.3f}" for c in ("fixed", "stream", "stream_fg5") if c in plateau)
+  known = {c: p for c, p in plateau.items() if p is not None}
+  runs = ", ".join(f"{c} {p:.3f}" for c, p in known.items())
   whole = ceil.get("whole_episode")
-  text = (f"{runs} vs {ceil['perception']:.3f} (c = {ceil['context']}) and "
-          f"{'not measured' if whole is None else f'{whole:.3f}'} (knowing the type: {ceil['type_past']:.3f})")
-  if d["bound"]["plateau_spread"] <= 0.01 and max(plateau.values()) < ceil["perception"]:
+  text = (f"{runs} vs {ceil['perception']:.3f} (the c = {ceil['context']} window) and "
+          f"{'not measured' if whole is None else f'{whole:.3f}'} (the whole episode; with the type "
+          f"{ceil['type_past']:.3f})")
+  if known and d["bound"]["plateau_spread"] <= 0.01 and max(known.values()) < ceil["perception"]:
     text += ": within 0.01 of each other, all below what the window's information allows"
   return text
 
@@ -512,43 +514,57 @@ def _bounds(root: Path) -> str:
 
 
 def _accuracy_bound(root: Path) -> str:
-  """What bounds held-out accuracy on gm, in words, from data_scaling.json (empty where it is absent)."""
+  """What bounds held-out accuracy on gm, in words, from data_scaling.json and the ceilings it names (empty
+  where one is absent)."""
   d = _load(root / E / "data_scaling.json")
-  if not d or not d.get("ceilings") or not d.get("bound") or "whole_episode" not in d["ceilings"]:
+  window_file, whole_file = _load(root / E / "accuracy_ceiling_gm.json"), _load(root / E / "accuracy_ceiling_gm_memory64.json")
+  if not d or not d.get("ceilings") or not d.get("bound") or not window_file or not whole_file:
     return ""
   runs, ceil, b = d["runs"], d["ceilings"], d["bound"]
-  c, plateau = ceil["context"], b["plateau"]
-  window, whole = list(b["fraction_of_perception"].values()), list(b["fraction_of_whole_episode"].values())
+  known = {k: p for k, p in b["plateau"].items() if p is not None}
+  if not known or "whole_episode" not in ceil:
+    return ""
+  c, memory, exact = ceil["context"], whole_file["memory"], whole_file["exact"]["accuracy"]
+  window, whole = ceil["perception"], ceil["whole_episode"]
   rows = "; ".join(f"`{k}` {runs[k]['distinct_episodes']:,} distinct episodes, {runs[k]['final_step']:,} steps, "
-                   f"plateau {plateau[k]:.3f}" for k in runs)
-  device = ", ".join(sorted({r["device_kind"] for r in runs.values()}))
-  type_last_c = (_load(root / E / "accuracy_ceiling_gm.json") or {})["exact"]["accuracy"]["type_last_c"]
-  return f"""## What bounds held-out accuracy on `gm`
+                   f"plateau {p:.3f}" for k, p in known.items())
+  limits = sorted({f"{r['time_limit_s']:.0f}" for r in runs.values()})
+  evals = sorted({len(r["evaluations"]) for r in runs.values()})
+  spread = b["plateau_spread"]
+  gaps = [window - p for p in known.values()]
+  target, rule = window_file["target"], window_file["target_rule"]
+  text = f"""## What bounds held-out accuracy on `gm`
 
-[`data_scaling.json`](../experiments/results/data_scaling.json) trains the paper network at 64×64 for
-{max(r['time_limit_s'] for r in runs.values()):.0f} s per condition ({device}, one run each, the same held-out
-windows): {rows}. The plateau is the mean held-out accuracy over the second half of the clock; the conditions'
-plateaus lie within {b['plateau_spread']:.3f} of each other, so neither more distinct episodes nor the loss
-weighting moves it.
+[`data_scaling.json`](../experiments/results/data_scaling.json) trains the paper network at 64×64, one run a
+condition, each for {' / '.join(limits)} s on the training clock ({d.get('device_kind')}), evaluated on the same
+held-out windows: {rows}. The plateau is the mean held-out accuracy over the second half of a run's clock
+(each run was evaluated {evals[0]}–{evals[-1]} times in all); the runs are compared at equal time, not equal steps. The plateaus lie within
+{spread:.3f} of each other{', so neither more distinct episodes nor the loss weighting moved them' if spread <= 0.01 else ''}.
 
-The exact Bayes rules over the generator say why
+The exact Bayes rules over the generator bound what any predictor can do with a given input
 ([`accuracy_ceiling_gm.json`](../experiments/results/accuracy_ceiling_gm.json),
 [`accuracy_ceiling_gm_memory64.json`](../experiments/results/accuracy_ceiling_gm_memory64.json)):
 
-- perfect perception of the network's input, the last c = {c} frames and actions (background, built state,
-  carriage position, rotation), reaches {ceil['perception']:.3f};
-- perfect perception of the whole episode so far, every past action included, reaches {ceil['whole_episode']:.3f}:
-  the ceiling of any predictor that watches the robot;
-- {ceil['type_past']:.3f}, the upper bound, also knows the sequence type, which is the operator's intent: on `gm`
+- the network's input, the last c = {c} frames and actions, perceived perfectly (background, built state,
+  carriage position, rotation): {window:.3f};
+- the whole episode so far, perceived perfectly ({memory} past actions): {whole:.3f}, the ceiling of any predictor
+  that watches the robot; the background and the {memory} past actions alone reach {exact['background_last_c']:.3f},
+  against {window_file['exact']['accuracy']['background_last_c']:.3f} with the last {c};
+- the upper bound, {ceil['type_past']:.3f}, also knows the sequence type, that is the operator's intent: on `gm`
   several types share their actions until they part, and what the frames show (background, carriage,
-  rotation) does not tell them apart before
-  (the type with only the last {c} actions already reaches {type_last_c:.3f}).
+  rotation) does not tell them apart before (the type with only the last {c} actions reaches
+  {window_file['exact']['accuracy']['type_last_c']:.3f}).
 
-The runs' plateaus are {100 * min(window):.1f}–{100 * max(window):.1f} % of the window's ceiling and
-{100 * min(whole):.1f}–{100 * max(whole):.1f} % of the observer's. The target of 0.82 (98 % of the upper bound)
-is above what any predictor that does not know the operator's intent can reach on this metric; a longer context
-would buy at most {ceil['whole_episode'] - ceil['perception']:.4f}.
+The plateaus are {100 * min(b['fraction_of_perception'].values()):.1f}–{100 * max(b['fraction_of_perception'].values()):.1f} % of the window's
+ceiling and {100 * min(b['fraction_of_whole_episode'].values()):.1f}–{100 * max(b['fraction_of_whole_episode'].values()):.1f} % of the observer's. The
+{min(gaps):.3f}–{max(gaps):.3f} left below the window's ceiling is the network's (perception or optimisation), which more
+data did not close; a longer input can raise the perfect-perception ceiling by {whole - window:.4f} only.
 """
+  if target > whole:
+    text += f"""The accuracy target, {target:.3f} ({rule}), is above what any predictor that does not know the operator's
+intent can reach on this metric.
+"""
+  return text
 
 
 def render(root: Path = ROOT) -> dict[str, str]:

@@ -48,19 +48,21 @@ def git_commit() -> str:
 
 
 def _portable(arg: str) -> str:
-  """An argument without this machine's paths: an absolute path inside the repo made relative, outside it its name.
+  """An argument without this machine's paths: an absolute path inside the repo made relative, one outside it
+  ``.../<its name>`` (where the output went on that machine says nothing about the result).
 
-  ``--flag=/abs/path`` is treated as its value; anything else is returned as it is.
+  The path may follow ``=`` (``--out=/abs``, ``gm=/abs``); anything else is returned as it is.
   """
-  flag, sep, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+  head, sep, rest = arg.partition("=/")
+  head, sep, value = (head, "=", "/" + rest) if sep else ("", "", arg)
   if not value.startswith("/"):
     return arg
-  path = Path(value)
-  try:
-    value = str(path.resolve().relative_to(ROOT))
-  except (OSError, ValueError):
-    value = path.name or value
-  return flag + sep + value
+  for path in (Path(os.path.abspath(value)), Path(value).resolve()):
+    try:
+      return head + sep + str(path.relative_to(ROOT))
+    except ValueError:
+      pass
+  return head + sep + (".../" + Path(value).name if Path(value).name else value)
 
 
 def command() -> str:

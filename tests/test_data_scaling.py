@@ -28,7 +28,7 @@ def test_the_scaled_conditions_are_multiples_of_the_stored_split():
 
 def _run(condition: str, accuracies: list[float]) -> dict:
   evals = [{"step": 100 * (i + 1), "elapsed_s": 100.0 * i + 50.0, "action_accuracy": a} for i, a in enumerate(accuracies)]
-  return {"condition": condition, "device_kind": "cpu", "distinct_episodes": 176, "final_step": 400,
+  return {"condition": condition, "device_kind": "cpu", "git_commit": "abc", "distinct_episodes": 176, "final_step": 400,
           "time_limit_s": 400.0, "heldout_future_action_accuracy": accuracies[-1], "seconds_to_target": {},
           "stream": None, "evaluations": evals}
 
@@ -49,9 +49,19 @@ def test_merge_joins_runs_made_elsewhere_and_compares_their_plateaus_with_the_ce
   assert ceil["context"] == 10 and ceil["background_last_c"] < ceil["perception"] < ceil["type_past"]
   assert abs(record["bound"]["fraction_of_perception"]["fixed"] - 0.77 / ceil["perception"]) < 1e-9
   assert (tmp_path / "out" / "data_scaling.png").stat().st_size > 0
+  assert record["git_commit"] == "abc" and record["device_kind"] == "cpu"
+  # a later run's write keeps the current conditions and drops a run of a condition no longer defined
+  stale = json.loads((tmp_path / "out" / "data_scaling.json").read_text())
+  stale["runs"]["50x"] = _run("50x", [0.5])
+  (tmp_path / "out" / "data_scaling.json").write_text(json.dumps(stale))
+  DS._write(tmp_path / "out", {"stream_fg5": _run("stream_fg5", [0.7, 0.7])}, DS.argparse.Namespace(
+      quick=False, out_dir=str(tmp_path / "out")))
+  assert list(json.loads((tmp_path / "out" / "data_scaling.json").read_text())["runs"]) == [
+      "fixed", "stream", "stream_fg5"]
 
 
 def test_merge_refuses_a_file_without_runs_and_writes_nothing(tmp_path):
+  import json
   import pytest
   bad = tmp_path / "bad.json"
   bad.write_text("[1, 2]")
@@ -60,3 +70,8 @@ def test_merge_refuses_a_file_without_runs_and_writes_nothing(tmp_path):
   assert e.value.code == 2 and not (tmp_path / "out").exists()
   with pytest.raises(SystemExit):
     DS.main(["--merge", str(bad), "--condition", "stream"])    # one of the two, not both
+  for runs in ({"stream": 1}, {"stream": {"evaluations": []}}, {"50x": _run("stream", [0.5])}):
+    bad.write_text(json.dumps({"runs": runs}))
+    with pytest.raises(SystemExit) as e:
+      DS.main(["--merge", str(bad), "--out-dir", str(tmp_path / "out")])
+    assert e.value.code == 2 and not (tmp_path / "out").exists()

@@ -44,8 +44,9 @@ def test_dirty_for_code_not_for_outputs(tmp_path, monkeypatch):
 def test_the_command_carries_no_path_of_this_machine(monkeypatch, tmp_path):
   root = provenance.ROOT
   monkeypatch.setattr("sys.argv", [str(root / "benchmarks/dataset_generation.py"), "--instances", "500", "--out",
-                                   str(tmp_path / "out" / "g.json"), f"--data={root / 'out/data/gm'}", "--x=/"])
-  assert provenance.command() == ("python benchmarks/dataset_generation.py --instances 500 --out g.json "
-                                  "--data=out/data/gm --x=/")
+                                   str(tmp_path / "out" / "g.json"), f"--data={root / 'out/data/gm'}", "--x=/",
+                                   f"gm={root / 'sats_jax/assets/gm'}", "a=b"])
+  assert provenance.command() == ("python benchmarks/dataset_generation.py --instances 500 --out .../g.json "
+                                  "--data=out/data/gm --x=/ gm=sats_jax/assets/gm a=b")
   monkeypatch.setattr("sys.argv", ["/usr/local/bin/sats", "train", "--workdir", "rel/dir"])
   assert provenance.command() == "sats train --workdir rel/dir"
