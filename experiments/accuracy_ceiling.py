@@ -12,8 +12,8 @@ with ``sats_jax.model.evaluate``'s weighting (every window, every valid future
 step once).  ``type_past`` (type + the whole past: more than any model sees)
 is the UPPER bound; ``background_last_c`` (what the network surely has) is an
 ACHIEVABLE accuracy, so the ceiling of a model lies between the two.
-``--memory M`` lets the three "last c" rules see M past actions instead (all of
-them before the M-th), on the same windows ``t >= c``: with M at least the
+``--memory M`` lets the three "last c" rules see the last M past actions instead
+(all of them while fewer), on the same windows ``t >= c``: with M at least the
 longest episode, ``perception`` is the ceiling of any predictor that watches
 the whole episode but does not know its type (the operator's intent); it
 writes ``accuracy_ceiling_<dataset>_memory<M>.json``.
@@ -74,8 +74,8 @@ def markdown(r: dict) -> str:
   lines = [
       f"# Future-action accuracy ceiling: {r['dataset']}", "",
       f"c={r['context']}, L={r['future']}, "
-      + (f"the 'last c' rules seeing the last M = {r['memory']} actions instead (all of them while fewer), "
-         if r.get("memory", r["context"]) != r["context"] else "")
+      + (f"the 'last c' rules seeing the last M = {memory} actions instead (all of them while fewer), "
+         if memory != r["context"] else "")
       + f"{len(r['types'])} types, run lengths max(1, round(N(mu, sigma))) "
       f"(sequences.sample_instance, rails rejection included). Exact expectation over the generator: "
       f"{ex['windows_per_episode']:.2f} windows and {ex['valid_steps_per_episode']:.1f} valid future steps per "
@@ -85,9 +85,9 @@ def markdown(r: dict) -> str:
       f"last {last} actions): {r['achievable_lower_bound_accuracy']:.4f}.** "
       + ("A 95 % accuracy (the paper's figure is its CAR) is above the upper bound: no predictor reaches it "
          "on this metric." if r["oracle_upper_bound_accuracy"] < 0.95 else "A 95 % accuracy is below the upper bound.")
-      + (f" The type is the operator's intent: with the whole past ({r['memory']} actions) and perfect perception but "
+      + (f" The type is the operator's intent: with the whole past ({memory} actions) and perfect perception but "
          f"without it (`perception`), the ceiling of any predictor that watches the robot is "
-         f"{ex['accuracy']['perception']:.4f}." if r.get("memory", r["context"]) != r["context"] else "")
+         f"{ex['accuracy']['perception']:.4f}." if memory != r["context"] else "")
       + (" Run lengths are exact here (builders): only the slot and the path order are unknown, so a model that "
          "reads the built state and the carriage position from the frames can be perfect (`perception`); "
          "from the actions alone it cannot (`background_last_c`)." if r["fixed_lengths"] else ""), "",
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
   parser.add_argument("--context", type=int, default=W.CONTEXT)
   parser.add_argument("--future", type=int, default=W.FUTURE)
   parser.add_argument("--memory", type=int, default=None,
-                      help="past actions the 'last c' rules see (default c; all of them before the M-th)")
+                      help="past actions the 'last c' rules see (default c; all of them while fewer)")
   parser.add_argument("--out", default=None, help="JSON path (default experiments/results/accuracy_ceiling_<dataset>.json)")
   args = parser.parse_args(argv)
   from sats_jax.data import autopilot as AP  # pylint: disable=g-import-not-at-top

@@ -136,6 +136,7 @@ def _fastest(d: dict) -> str:
 
 E = "experiments/results/"
 B = "benchmarks/results/"
+WHOLE_EPISODE = "accuracy_ceiling_gm_memory64.json"   # the observer's ceiling (data_scaling.WHOLE_MEMORY actions)
 
 RESULTS = (
     Row("best future-action accuracy on `gm` knowing the sequence type (the operator's intent) / with only the "
@@ -143,7 +144,7 @@ RESULTS = (
         lambda d: f"{d['oracle_upper_bound_accuracy']:.3f} / {d['achievable_lower_bound_accuracy']:.3f}",
         "python experiments/accuracy_ceiling.py --dataset gm"),
     Row("... without the type, watching the whole episode (perfect perception, all past actions): any observer's "
-        "ceiling", E + "accuracy_ceiling_gm_memory64.json", lambda d: _f(d["exact"]["accuracy"]["perception"]),
+        "ceiling", E + WHOLE_EPISODE, lambda d: _f(d["exact"]["accuracy"]["perception"]),
         "python experiments/accuracy_ceiling.py --dataset gm --memory 64"),
     Row("held-out future-action accuracy, `gm`, shipped 64×64 model", "sats_jax/assets/gm/bundle.json",
         lambda d: _f(d["heldout_future_action_accuracy"]),
@@ -517,7 +518,7 @@ def _accuracy_bound(root: Path) -> str:
   """What bounds held-out accuracy on gm, in words, from data_scaling.json and the ceilings it names (empty
   where one is absent)."""
   d = _load(root / E / "data_scaling.json")
-  window_file, whole_file = _load(root / E / "accuracy_ceiling_gm.json"), _load(root / E / "accuracy_ceiling_gm_memory64.json")
+  window_file, whole_file = _load(root / E / "accuracy_ceiling_gm.json"), _load(root / E / WHOLE_EPISODE)
   if not d or not d.get("ceilings") or not d.get("bound") or not window_file or not whole_file:
     return ""
   runs, ceil, b = d["runs"], d["ceilings"], d["bound"]
@@ -543,7 +544,7 @@ held-out windows: {rows}. The plateau is the mean held-out accuracy over the sec
 
 The exact Bayes rules over the generator bound what any predictor can do with a given input
 ([`accuracy_ceiling_gm.json`](../experiments/results/accuracy_ceiling_gm.json),
-[`accuracy_ceiling_gm_memory64.json`](../experiments/results/accuracy_ceiling_gm_memory64.json)):
+[`{WHOLE_EPISODE}`](../experiments/results/{WHOLE_EPISODE})):
 
 - the network's input, the last c = {c} frames and actions, perceived perfectly (background, built state,
   carriage position, rotation): {window:.3f};

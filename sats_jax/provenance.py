@@ -66,17 +66,14 @@ def _portable(arg: str) -> str:
 
 
 def command() -> str:
-  """The command line without this machine's paths: ``sats ...`` for the entry point, scripts relative to the repo,
-  absolute path arguments relative to the repo or, outside it, their file names (``_portable``)."""
-  program = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("python")
+  """The command line without this machine's paths: ``sats ...`` for the entry point, the script and every
+  absolute path argument relative to the repo or, outside it, ``.../<name>`` (``_portable``)."""
+  program = sys.argv[0] if sys.argv and sys.argv[0] else "python"
   args = [_portable(a) for a in sys.argv[1:]]
-  if program.name == "sats":
+  if Path(program).name == "sats":
     return " ".join(["sats"] + args)
-  try:
-    program = program.resolve().relative_to(ROOT)
-  except (OSError, ValueError):
-    pass
-  return " ".join(["python", str(program)] + args)
+  script = program if program.startswith("-") else _portable(os.path.abspath(program))   # python -c / -m
+  return " ".join(["python", script] + args)
 
 
 def header() -> dict:
