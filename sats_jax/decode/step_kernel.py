@@ -40,23 +40,14 @@ from jax.experimental import pallas as pl
 
 from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET, NUM_ACTIONS
 
-TILE = 32        # pixels per inner iteration: [TILE, lanes] float32 tensors stay in registers
-NUM_WARPS = 4
-PROGRAMS = 16    # programs per robot and step (each redoes the selection, then takes 1/PROGRAMS of the pixels)
+TILE = 16        # pixels per inner iteration: [TILE, lanes] float32 tensors stay in registers
+NUM_WARPS = 2
+PROGRAMS = 64    # programs per robot and step (each redoes the selection, then takes 1/PROGRAMS of the pixels)
 
 
 def lanes(n: int) -> int:
   """The power of 2 >= n (Triton's tensors have power-of-2 sizes: the entries are padded to it)."""
   return 1 << max(n - 1, 0).bit_length()
-
-
-def _pick(values, index):
-  """``values[index]`` of two register vectors ([n], [m] -> [m]): a one-hot sum (Triton has no register gather).
-
-  Exact: one term is the value, the others 0 (a -0.0 comes back as 0.0).
-  """
-  hit = index[:, None] == jnp.arange(values.shape[0], dtype=jnp.int32)[None, :]
-  return jnp.sum(jnp.where(hit, values[None, :], jnp.zeros((), values.dtype)), axis=1)
 
 
 def _total_order(x):
@@ -83,76 +74,86 @@ def _kernel(js_ref, scal_ref, probs_ref, valid_ref, lex_ref, lineage_ref, cent_r
   j, slot = js_ref[0], js_ref[1]
   threshold, eps = scal_ref[0], scal_ref[1]
 
-  # 1. The beam before this step, finished: its segments' mass, centroids and (segment rule) mean rows' sums.
-  if finalized:   # given whole (the root's, or a regrouped beam's)
-    mass = sums_ref[0, 0, lane]
-    cent_r, cent_c = cent_ref[0, lane], cent_ref[1, lane]
-    seg = [seg_in[0, a, lane] for a in range(NUM_ACTIONS)] if segment else None
-  else:           # the programs' partial sums of the step before
-    rows = 3 + (NUM_ACTIONS if segment else 0)
+  acts = jnp.arange(NUM_ACTIONS, dtype=jnp.int32)[:, None]                 # [A, 1]
+  sum_rows = jnp.arange(sums_ref.shape[1], dtype=jnp.int32)[:, None]       # mass, row moment, col moment, 0
 
-    def add(p, acc):
-      return tuple(acc[i] + (sums_ref[p, i, lane] if i < 3 else seg_in[p, i - 3, lane]) for i in range(rows))
-    acc = jax.lax.fori_loop(0, sums_ref.shape[0], add,
-                            tuple(jnp.zeros((width_lanes,), jnp.float32) for _ in range(rows)))
-    mass, seg = acc[0], (list(acc[3:]) if segment else None)
+  # 1. The beam before this step, finished, at entries ``at``: its segments' mass, centroids and (segment rule)
+  #    the sums of their mean fork rows [A, n].
+  def finished(at, with_seg: bool):
+    if finalized:   # given whole (the root's, or a regrouped beam's)
+      seg = seg_in[0, acts, at[None, :]] if with_seg else None
+      return sums_ref[0, 0, at], cent_ref[0, at], cent_ref[1, at], seg
+
+    def add(p, acc):   # the programs' partial sums of the step before, in program order
+      out = (acc[0] + sums_ref[p, sum_rows, at[None, :]],)
+      return out + ((acc[1] + seg_in[p, acts, at[None, :]],) if with_seg else ())
+    zero = (jnp.zeros((sums_ref.shape[1],) + at.shape, jnp.float32),)
+    zero += (jnp.zeros((NUM_ACTIONS,) + at.shape, jnp.float32),) if with_seg else ()
+    acc = jax.lax.fori_loop(0, sums_ref.shape[0], add, zero)
+    mass, row_m, col_m = (jnp.sum(jnp.where(sum_rows == i, acc[0], 0.0), axis=0) for i in range(3))
     found = mass > 0
     denom = jnp.where(found, mass, 1.0)
-    cent_r = jnp.where(found, acc[1] / denom, cent_ref[0, lane])
-    cent_c = jnp.where(found, acc[2] / denom, cent_ref[1, lane])
+    return (mass, jnp.where(found, row_m / denom, cent_ref[0, at]), jnp.where(found, col_m / denom, cent_ref[1, at]),
+            acc[1] if with_seg else None)
+
+  mass, cent_r, cent_c, seg = finished(lane, segment)
   ocent_ref[0, lane] = cent_r
   ocent_ref[1, lane] = cent_c
 
-  # 2. The fork rows at the centroids (or the segments' mean rows), the fork distributions, the candidates.
+  # 2. The fork rows at the centroids (or the segments' mean rows), the fork distributions, the candidates:
+  #    [A, lanes], child state by entry.
   r = jnp.clip(jnp.floor(cent_r + 0.5).astype(jnp.int32), 0, height - 1)
   c = jnp.clip(jnp.floor(cent_c + 0.5).astype(jnp.int32), 0, width - 1)
-  pixel = r * width + c
-  row = [t_ref[j, pixel, FG_OFFSET + state, FG_OFFSET + a] for a in range(NUM_ACTIONS)]
+  row = t_ref[j, (r * width + c)[None, :], FG_OFFSET + state[None, :], FG_OFFSET + acts]
   if segment:
     found = mass > 0
-    denom = jnp.where(found, mass, 1.0)
-    row = [jnp.where(found, s / denom, x) for s, x in zip(seg, row)]
-  total = functools.reduce(jnp.add, row)
+    row = jnp.where(found[None, :], seg / jnp.where(found, mass, 1.0)[None, :], row)
+  total = jnp.sum(row, axis=0)
   has = total > 0
-  inv_total = jnp.where(has, total, 1.0)
-  fork = [jnp.where(has, x / inv_total, 0.0) for x in row]
+  fork = jnp.where(has[None, :], row / jnp.where(has, total, 1.0)[None, :], 0.0)
   if stop_at is not None:   # a branch that took stop_at stays there with probability 1
-    fork = [jnp.where(state == stop_at, 1.0 if a == stop_at else 0.0, f) for a, f in enumerate(fork)]
+    fork = jnp.where((state == stop_at)[None, :], (acts == stop_at).astype(jnp.float32), fork)
   probs = probs_ref[lane]
   valid = (valid_ref[lane] != 0) & real
-  key = [jnp.where(valid & (f > eps), -(probs * f), 1.0) for f in fork]     # per child state a: [lanes]
+  key = jnp.where(valid[None, :] & (fork > eps), -(probs[None, :] * fork), 1.0)
   lex = jnp.where(real, lex_ref[lane], num_entries + lane)
+  big = jnp.int32(2 ** 31 - 1)
 
-  # 3. The kept children: entry l extends parent[l] by action l // per_state (beam.select_per_state/_group).
-  child = entry // per_state
+  # 3. The kept children: entry l extends parent[l] by action l // per_state (beam.select_per_state/_group),
+  #    the i-th best of its child state (or the best of its prefix group i), found for all states at once.
+  tops = []
+  if groups:
+    for g in range(per_state):
+      member = (((lane % per_state) == g) & real)[None, :]
+      best = jnp.min(jnp.where(member, key, 2.0), axis=1)                   # [A]
+      tie = member & (key == best[:, None])
+      first = jnp.min(jnp.where(tie, lex[None, :], big), axis=1)
+      tops.append((jnp.min(jnp.where(tie & (lex[None, :] == first[:, None]), lane[None, :], big), axis=1), best))
+  else:
+    order = _total_order(key)
+    for _ in range(per_state):   # by (key, lex rank): the best left, then taken out
+      least = jnp.min(order, axis=1)                                       # [A]
+      tie = order == least[:, None]
+      first = jnp.min(jnp.where(tie, lex[None, :], big), axis=1)
+      taken = tie & (lex[None, :] == first[:, None])
+      bits = jnp.where(least < 0, least ^ jnp.int32(0x7FFFFFFF), least)   # _total_order undone
+      tops.append((jnp.min(jnp.where(taken, lane[None, :], big), axis=1),
+                   jax.lax.bitcast_convert_type(bits, jnp.float32)))
+      order = jnp.where(taken, big, order)
+  child, rank = entry // per_state, entry % per_state
+  of_child = child[:, None] == jnp.arange(NUM_ACTIONS, dtype=jnp.int32)[None, :]   # [lanes, A]
   parent = jnp.zeros((width_lanes,), jnp.int32)
   chosen = jnp.zeros((width_lanes,), jnp.float32)
-  cols = lane[None, :]
-  if groups:
-    group = entry % per_state
-    member = ((cols % per_state) == group[:, None]) & real[None, :]          # [l, e]: e in l's prefix group
-    for a, k in enumerate(key):
-      best = jnp.min(jnp.where(member, k[None, :], 2.0), axis=1)
-      tie = member & (k[None, :] == best[:, None])
-      first = jnp.min(jnp.where(tie, lex[None, :], jnp.int32(2 ** 30)), axis=1)
-      top = jnp.min(jnp.where(tie & (lex[None, :] == first[:, None]), cols, jnp.int32(2 ** 30)), axis=1)
-      parent = jnp.where(child == a, top, parent)
-      chosen = jnp.where(child == a, best, chosen)
-  else:
-    rank = entry % per_state
-    for a, k in enumerate(key):
-      order = _total_order(k)
-      before = (order[None, :] < order[:, None]) | ((order[None, :] == order[:, None]) & (lex[None, :] < lex[:, None]))
-      place = jnp.sum(before.astype(jnp.int32), axis=1)                     # [e]: e's place among a's candidates
-      pick = place[None, :] == rank[:, None]                                 # [l, e]
-      parent = jnp.where(child == a, jnp.sum(jnp.where(pick, cols, 0), axis=1), parent)
-      chosen = jnp.where(child == a, jnp.sum(jnp.where(pick, k[None, :], 0.0), axis=1), chosen)
+  for i, (top, best) in enumerate(tops):
+    parent = jnp.where(rank == i, jnp.sum(jnp.where(of_child, top[None, :], 0), axis=1), parent)
+    chosen = jnp.where(rank == i, jnp.sum(jnp.where(of_child, best[None, :], 0.0), axis=1), chosen)
   kept = chosen <= 0
   oprobs_ref[lane] = jnp.where(kept, -chosen, 0.0)
   ovalid_ref[lane] = kept.astype(jnp.int32)
-  oprev_ref[0, lane] = _pick(cent_r, parent)       # the children's centroid where their segment is empty
-  oprev_ref[1, lane] = _pick(cent_c, parent)
-  lex_key = jnp.where(kept, _pick(lex, parent) * NUM_ACTIONS + child, NUM_ACTIONS * (width_lanes + 1) + lane)
+  _, prev_r, prev_c, _ = finished(parent, False)   # the children's centroid where their segment is empty
+  oprev_ref[0, lane] = prev_r
+  oprev_ref[1, lane] = prev_c
+  lex_key = jnp.where(kept, lex_ref[parent] * NUM_ACTIONS + child, NUM_ACTIONS * (width_lanes + 1) + lane)
   olex_ref[lane] = jnp.sum(((lex_key[None, :] < lex_key[:, None]) & real[None, :]).astype(jnp.int32), axis=1)
   step_col = jnp.arange(lineage_ref.shape[1], dtype=jnp.int32)[None, :]
   olineage_ref[lane[:, None], step_col] = jnp.where(step_col == j, lane[:, None], lineage_ref[parent[:, None], step_col])
@@ -195,6 +196,7 @@ def _kernel(js_ref, scal_ref, probs_ref, valid_ref, lex_ref, lineage_ref, cent_r
                           tuple(jnp.zeros((width_lanes,), jnp.float32) for _ in range(rows_out)))
   for i in range(3):
     osums_ref[program, i, lane] = acc[i]
+  osums_ref[program, 3, lane] = jnp.zeros((width_lanes,), jnp.float32)
   for a in range(NUM_ACTIONS if segment else 0):
     oseg_ref[program, a, lane] = acc[3 + a]
 
@@ -217,7 +219,7 @@ def _call(small, planes, js, *, transitions, scalars, finalized, segment, groups
   trace_index = len(ins) + 2
   ins += [bg, ra, trace, transitions]
   outs = [jax.ShapeDtypeStruct(bg.shape, f32), jax.ShapeDtypeStruct(ra.shape, f32),
-          jax.ShapeDtypeStruct(trace.shape, f32), jax.ShapeDtypeStruct((programs, 3, width_lanes), f32)]
+          jax.ShapeDtypeStruct(trace.shape, f32), jax.ShapeDtypeStruct((programs, 4, width_lanes), f32)]
   outs += [jax.ShapeDtypeStruct((programs, NUM_ACTIONS, width_lanes), f32)] if segment else []
   outs += [jax.ShapeDtypeStruct((width_lanes,), f32), jax.ShapeDtypeStruct((width_lanes,), i32),
            jax.ShapeDtypeStruct((width_lanes,), i32), jax.ShapeDtypeStruct(small["lineage"].shape, i32),
@@ -238,8 +240,8 @@ def _call(small, planes, js, *, transitions, scalars, finalized, segment, groups
 
 
 def phase(planes, fields, transitions, eps, threshold, start: int, stop: int, per_state: int, *, fork_at: str,
-          stop_at, groups: bool, interpret: bool, unroll=1, programs: int | None = None, tile: int = TILE,
-          num_warps: int = NUM_WARPS):
+          stop_at, groups: bool, interpret: bool, unroll=1, programs: int | None = None, tile: int | None = None,
+          num_warps: int | None = None):
   """Steps ``start .. stop - 1`` of the decode, one kernel each, from a finished beam.
 
   Args:
@@ -254,7 +256,8 @@ def phase(planes, fields, transitions, eps, threshold, start: int, stop: int, pe
     groups: the entries are prefix groups (``beam.select_per_group``).
     interpret: Pallas' interpreter (False: Triton, on a GPU).
     unroll: the scan's.
-    programs, tile, num_warps: programs per step (default ``PROGRAMS``), pixels per inner iteration, warps.
+    programs, tile, num_warps: programs per step, pixels per inner iteration, warps per program (defaults
+      ``PROGRAMS``, ``TILE``, ``NUM_WARPS``).
 
   Returns:
     ``(planes, fields, trace)``: the beam after step ``stop - 1`` as ``planes`` and ``fields`` (its centroid,
@@ -275,7 +278,7 @@ def phase(planes, fields, transitions, eps, threshold, start: int, stop: int, pe
                lineage=jnp.pad(fields["lineage"].astype(jnp.int32),
                                ((0, width_lanes - num_entries), (0, lanes(length) - length))),
                cent=pad(fields["centroid"]).T,
-               sums=jnp.zeros((1, 3, width_lanes), jnp.float32).at[0, 0].set(pad(fields["mass"])))
+               sums=jnp.zeros((1, 4, width_lanes), jnp.float32).at[0, 0].set(pad(fields["mass"])))
   if segment:
     small["seg"] = pad(fields["seg_sums"]).T[None]
   flat = lambda x: x.reshape(height * width, num_entries)   # noqa: E731
@@ -285,7 +288,8 @@ def phase(planes, fields, transitions, eps, threshold, start: int, stop: int, pe
   call = functools.partial(
       _call, transitions=t, scalars=scalars, segment=segment, groups=groups, stop_at=stop_at, per_state=per_state,
       height=height, width=width, num_entries=num_entries, interpret=interpret,
-      programs=PROGRAMS if programs is None else programs, tile=tile, num_warps=num_warps)
+      programs=PROGRAMS if programs is None else programs, tile=TILE if tile is None else tile,
+      num_warps=NUM_WARPS if num_warps is None else num_warps)
   js = lambda j: jnp.stack([j, j - start + 1]).astype(jnp.int32)   # noqa: E731 (the step, its trace slot)
   small, planes_out, _ = call(small, (flat(bg), flat(ra), trace), js(jnp.int32(start)), finalized=True)
   first_probs = small["probs"]
@@ -299,7 +303,7 @@ def phase(planes, fields, transitions, eps, threshold, start: int, stop: int, pe
                                                      unroll=unroll)
   mass = small["sums"][:, 0].sum(0)
   found = mass > 0
-  moments = small["sums"][:, 1:].sum(0)
+  moments = small["sums"][:, 1:3].sum(0)
   centroid = jnp.where(found, moments / jnp.where(found, mass, 1.0), small["cent"])         # [2, lanes]
   e = num_entries
   out_fields = dict(probs=small["probs"][:e], valid=small["valid"][:e] != 0, lex_rank=small["lex"][:e],
