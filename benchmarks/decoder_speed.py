@@ -80,12 +80,11 @@ WARMUP = 2  # untimed calls, the first of them the compile: timing starts at the
 # run_decoder's rows: the default formulation (DecodeConfig's, the impl's fastest: platform.FASTEST), beside at
 # most two alternatives, each named for what it tests.  Batched (name suffix -> decode_batch options):
 # "default" the paper's rule, "_assistant" the assistant's rules (assistant.RULES: the product's call),
-# "_kernel" and "_assistant_kernel" the same with plane_gather="kernel" (each step one Pallas kernel,
-# decode.step_kernel).  One robot (name -> options, on the paper's rule and on the assistant's): "default",
-# "take" (XLA's plane gathers, the CPU's formulation) and "kernel".  docs/benchmarks.md lists the variants removed.
-BATCHED_ROWS = ("default", "_assistant", "_kernel", "_assistant_kernel")
-KERNEL = dict(plane_gather="kernel")
-DECODER_VARIANTS = {"default": {}, "take": dict(plane_gather="take"), "kernel": KERNEL}
+# "_unroll1" the paper's rule with the previous default unroll.  One robot (name -> options, on the paper's rule
+# and on the assistant's): "default", "unroll_1" (the previous default) and "take" (XLA's plane gathers, the
+# CPU's formulation, where the default is the Pallas step).  docs/benchmarks.md lists the variants removed.
+BATCHED_ROWS = ("default", "_assistant", "_unroll1")
+DECODER_VARIANTS = {"default": {}, "unroll_1": dict(unroll=1), "take": dict(plane_gather="take")}
 # The assistant's rules: every DecodeConfig field of assistant.RULES but k (its eps too, over --eps).
 ASSISTANT = {f.name: getattr(RULES, f.name) for f in dataclasses.fields(RULES) if f.name != "k"}
 DECODER_KEYS = ("sizes", "jax_p50_ms", "jax_p99_ms", "jax_compile_s", "reference_p50_ms", "reference_p99_ms",
@@ -139,7 +138,7 @@ def _timed_unless_kernel_fails(gather: str, label: str, *timed_args):
   try:
     return _timed(*timed_args), None
   except Exception as e:  # pylint: disable=broad-except
-    if (default_plane_gather() if gather in ("auto", None) else gather) not in ("pallas", "kernel"):
+    if (default_plane_gather() if gather in ("auto", None) else gather) != "pallas":
       raise
     _progress(f"{label} failed: {str(e)[:200]}")
     return None, dict(error=str(e)[:400])
@@ -190,8 +189,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float,
   # name suffix -> (decode_batch options, what the row is); "" is the default, the paper's rule
   rows = {"": ({}, "the paper's rule"),
           "_assistant": (ASSISTANT, "the assistant's rules"),
-          "_kernel": (KERNEL, "the paper's rule, plane_gather=kernel"),
-          "_assistant_kernel": ({**ASSISTANT, **KERNEL}, "the assistant's rules, plane_gather=kernel")}
+          "_unroll1": (dict(unroll=1), "the paper's rule, unroll=1 (the previous default)")}
   assert tuple(suffix or "default" for suffix in rows) == BATCHED_ROWS
   if row_names is not None:   # --batched-rows: "default" is the "" row
     rows = {suffix: row for suffix, row in rows.items() if (suffix or "default") in row_names}
@@ -247,9 +245,8 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float,
       "variants": variants,
       "variants_note": ("<rule>/<variant>: decode for one robot on the paper's rule (fork at the centroid) or the "
                         "assistant's (assistant.RULES); default: DecodeConfig's defaults (the impl's fastest, "
-                        "formulation); take: plane_gather=take (XLA's gathers, the CPU's); kernel: "
-                        "plane_gather=kernel (each step one Pallas kernel); equals_default etc.: against the "
-                        "default on the same rule"),
+                        "formulation); unroll_1: the previous default unroll; take: plane_gather=take (XLA's "
+                        "gathers, the CPU's); equals_default etc.: against the default on the same rule"),
       "assistant_p50_ms": (variants.get("assistant/default") or {}).get("p50_ms"),
       "formulation": {"impl": formulation.impl, "unroll": formulation.unroll,
                       "plane_gather": formulation.plane_gather},
@@ -273,7 +270,7 @@ def run_decoder(sizes: dict, repeats: int, reference_repeats: int, eps: float,
       **{f"robots_per_s_{r}": v["robots_per_s"] for r, v in batches.items()},
       "batched_note": ("decode_batch with its defaults (the paper's rule, fork_at=centroid) at <robots>; "
                        "<robots>_assistant: the assistant's rules (assistant.RULES) on the same batch; "
-                       "<robots>_kernel, <robots>_assistant_kernel: the same with plane_gather=kernel; "
+                       "<robots>_unroll1: the paper's rule with unroll=1, the previous default; "
                        "equals_default etc. compare a row with the default formulation on the same rule"),
       "inputs": f"synthetic.moving_blob(fork_rate=0.5), {POOL} distinct robots tiled to each batch",
       "repeats": repeats,
@@ -338,21 +335,18 @@ def _unroll_tag(unroll) -> str:
   return "all" if unroll is True else str(unroll)
 
 
-# One robot's step end to end, name -> (the compute dtype, decoder options): "default" is StreamInference with its defaults, the
+# One robot's step end to end, name -> the compute dtype: "default" is StreamInference with its defaults, the
 # assistant's call (the impl's fastest unrolls and split, window chosen on the host, params cast once, host
 # inputs); "previous_default" is streaming.step as its defaults were before (unroll 1, window "auto", device
 # inputs); "bfloat16" is StreamInference in bfloat16 compute, not the default while its accuracy and CAR are
-# unmeasured; "kernel" and "bfloat16_kernel" the same two with plane_gather="kernel".  All decode with the
-# assistant's rules (assistant.RULES).  docs/benchmarks.md lists the variants removed.
-E2E_VARIANTS = {"default": (None, {}), "previous_default": (None, {}), "bfloat16": ("bfloat16", {}),
-                "kernel": (None, KERNEL), "bfloat16_kernel": ("bfloat16", KERNEL)}
-E2E_REQUIRED = ("default", "previous_default", "bfloat16")   # what the rest of the e2e part reads
+# unmeasured.  All decode with the assistant's rules (assistant.RULES).  docs/benchmarks.md lists the variants
+# removed.
+E2E_VARIANTS = {"default": None, "previous_default": None, "bfloat16": "bfloat16"}
 E2E_VARIANTS_NOTE = ("one robot's step with the assistant's rules: default = streaming.StreamInference's "
                      "defaults, the assistant's call (push then suggest from host frames; platform.FASTEST: "
                      "unroll, plane formulation, one program or two; window chosen on the host; params cast "
                      "once); previous_default = streaming.step with unroll 1 and window 'auto' in the "
-                     "config's dtype, device inputs; bfloat16 = StreamInference in bfloat16 compute; kernel, "
-                     "bfloat16_kernel = the same with plane_gather=kernel. out_digest: a hash of the last "
+                     "config's dtype, device inputs; bfloat16 = StreamInference in bfloat16 compute. out_digest: a hash of the last "
                      "call's suggestions, to compare one variant across XLA flags")
 
 
@@ -379,19 +373,16 @@ def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
 
   single, variants, outputs = {}, {}, {}
   for name in variant_names:
-    dtype, decode_options = E2E_VARIANTS[name]
-    cfg = dataclasses.replace(base, dtype=dtype or base.dtype)
+    cfg = dataclasses.replace(base, dtype=E2E_VARIANTS[name] or base.dtype)
     if name == "previous_default":
       previous = streaming.StreamOptions(decode=DecodeConfig.of(options.decode, unroll=1), unroll=1)
       call = _step_loop(lambda s, f, a, g, cfg=cfg, o=previous: streaming.step(params, s, f, a, g, config=cfg,
                                                                                options=o),
                         streaming.init_stream(cfg), one)
     else:
-      inference = streaming.StreamInference(params, cfg, 1, DecodeConfig.of(options.decode, **decode_options),
-                                            min_context=0)
+      inference = streaming.StreamInference(params, cfg, 1, options.decode, min_context=0)
       call = _step_loop(functools.partial(_inference_step, inference), inference.states, host)
-    timed, error = _timed_unless_kernel_fails(decode_options.get("plane_gather"), f"e2e variant {name}", call,
-                                              repeats, warmup)
+    timed, error = _timed_unless_kernel_fails(None, f"e2e variant {name}", call, repeats, warmup)
     if error:
       variants[name] = error
       continue
@@ -401,7 +392,7 @@ def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
     outputs[name] = call()[1]
     variants[name]["out_digest"] = _digest(outputs[name])
     _progress(f"e2e variant {name}: {variants[name]['p50_ms']:.2f} ms p50")
-    if name in ("default", "bfloat16"):
+    if name != "previous_default":
       single[cfg.dtype] = variants[name]
     if name == "default":
       last_state, last = call()   # for the check against the full window below (robot 0 of a batch of 1)
@@ -560,7 +551,7 @@ def main(argv=None) -> int:
                       help="e2e: only the one-robot step variants (a quick run, e.g. under other XLA_FLAGS)")
   parser.add_argument("--e2e-variants", default=None,
                       help=f"e2e: comma-separated one-robot variants (default all: {', '.join(E2E_VARIANTS)}); "
-                           "the rest of the part needs " + ", ".join(E2E_REQUIRED))
+                           "the rest of the part needs default, previous_default and bfloat16")
   parser.add_argument("--out", type=Path, default=None, help="results JSON (default by device)")
   parser.add_argument("--quick", action="store_true", help="tiny sizes, small config: a smoke run on the CPU")
   args = parser.parse_args(argv)
@@ -580,8 +571,8 @@ def main(argv=None) -> int:
 
   variant_names = names("--e2e-variants", args.e2e_variants or None, E2E_VARIANTS) or tuple(E2E_VARIANTS)
   if args.e2e_variants:
-    if not args.e2e_single_only and not set(E2E_REQUIRED) <= set(variant_names):
-      parser.error("--e2e-variants without --e2e-single-only must name " + ", ".join(E2E_REQUIRED))
+    if not args.e2e_single_only and set(variant_names) != set(E2E_VARIANTS):
+      parser.error("--e2e-variants without --e2e-single-only must name all of " + ", ".join(E2E_VARIANTS))
   sizes = dict(QUICK if args.quick else FULL)
   repeats = args.repeats or (20 if args.quick else 50)
   if args.chunk is not None:

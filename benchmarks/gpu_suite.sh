@@ -87,7 +87,7 @@ case "$suite" in
       --out "benchmarks/results/decoder_e2e_$(slug).json"
     ;;
   profile)
-    step 300 profile_kernels python benchmarks/profile_kernels.py --targets decoder,decoder_one,decoder_one_kernel,e2e_one_fast \
+    step 300 profile_kernels python benchmarks/profile_kernels.py --targets decoder,decoder_one,e2e_one_fast \
       --out "benchmarks/results/profile_kernels_$(slug).json"
     mkdir -p "$OUT/hlo" && mv benchmarks/results/profile_kernels_*.hlo.txt "$OUT/hlo/" 2>/dev/null
     ;;

@@ -37,19 +37,17 @@ from sats_jax import fileio  # noqa: E402
 # one robot on the assistant's; all in DecodeConfig's default formulation (platform.FASTEST: on a GPU the Pallas
 # step, sats_jax/decode/fused.py, unrolled by 2).  e2e_one_fast: StreamInference's program after c pushes (params cast
 # once, window "slots", its default unrolls; one program, as on a GPU); e2e_one: streaming.step with its defaults (window "auto").
-# decoder_one_kernel: decoder_one with plane_gather="kernel" (each step one Pallas kernel, decode/step_kernel.py).
-TARGETS = ("decoder", "decoder_segment", "decoder_one", "decoder_one_kernel", "e2e_one", "e2e_one_fast", "physics")
+TARGETS = ("decoder", "decoder_segment", "decoder_one", "e2e_one", "e2e_one_fast", "physics")
 
 
-def _decoder_target(robots: int, size: int, length: int, assistant: bool, **options):
+def _decoder_target(robots: int, size: int, length: int, assistant: bool):
   from sats_jax.assist.assistant import RULES  # pylint: disable=g-import-not-at-top
   from sats_jax.decode import FG_THRESHOLD, beam, synthetic  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(0)
   pool = [synthetic.moving_blob(rng, length=length, height=size, width=size, fork_rate=0.5) for _ in range(8)]
   t = common.tile_batch(jnp.stack([p[0] for p in pool]), robots)
   s = common.tile_batch(jnp.stack([p[1] for p in pool]), robots)
-  config = beam.DecodeConfig.of(RULES if assistant else beam.DecodeConfig(k=5, eps=0.1), **options)
-  config = beam.static_config(config, t.shape[1:], s.shape[1:])
+  config = beam.static_config(RULES if assistant else beam.DecodeConfig(k=5, eps=0.1), t.shape[1:], s.shape[1:])
   eps = RULES.eps if assistant else 0.1
   fn = jax.jit(lambda t, s: beam._decode_many(t, s, jnp.float32(eps), jnp.float32(FG_THRESHOLD),
                                               config=config))  # pylint: disable=protected-access
@@ -177,9 +175,8 @@ def main(argv=None) -> int:
       fn, fargs, units, config = _e2e_target(args.quick, args.dtype, fast=name == "e2e_one_fast")
       unit = "robots"
     else:
-      fn, fargs, units, config = _decoder_target(1 if name.startswith("decoder_one") else robots, size, 20,
-                                                 assistant=name != "decoder",
-                                                 **(dict(plane_gather="kernel") if name.endswith("_kernel") else {}))
+      fn, fargs, units, config = _decoder_target(1 if name == "decoder_one" else robots, size, 20,
+                                                 assistant=name != "decoder")
       unit = "robots"
     try:
       compiled = fn.lower(*fargs).compile()

@@ -277,6 +277,9 @@ def _e2e(d: dict) -> str:
 def _gathers(d: dict) -> str | None:
   """The batched rows by plane_gather: the default (``pallas`` on a GPU) against ``take``; a file made while
   ``onehot`` was the GPU's default (``decoder_gather_<device>.json``) gives both of those; an older one ``take``."""
+  if "1024_kernel" in (d.get("batched") or {}):
+    return (f"default {_k(d.get('robots_per_s_1024'))}, `kernel` (a step as one Pallas kernel, removed) "
+            f"{_k(d['batched']['1024_kernel'].get('robots_per_s'))}")
   if "1024_unroll1" in (d.get("batched") or {}):
     return (f"default {_k(d.get('robots_per_s_1024'))}, `unroll_1` (the previous default) "
             f"{_k(d['batched']['1024_unroll1'].get('robots_per_s'))}, the assistant's rules "
@@ -308,11 +311,12 @@ BOUNDS = """\
   kernels, and XLA's cost analysis of the same step counts {e2e_mb:.0f} MB, a bandwidth bound of {e2e_bound:,.0f}
   robots/s.
 - **Batched decoding** is bound by the traffic of the beam's three float32 planes per pixel and branch
-  ([E, H, W] × 3, 40 branches), gathered, propagated and written at each of the 19 steps. XLA's
-  cost analysis of the unrolled one-robot decoder on the H100 counts {dec_mb:.0f} MB per robot (the
-  paper's rule), a bound of {dec_bound:,.0f} robots/s at 3.35 TB/s; the Pallas step, which reads each
-  parent plane and the step's transitions once, decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
-  ([`decoder_gather_{h100}.json`](../benchmarks/results/decoder_gather_{h100}.json)).
+  ([E, H, W] × 3, 40 branches), gathered, propagated and written at each of the 19 steps. Each step
+  must read the parents' planes and the step's transition plane and write the children's planes:
+  {dec_mb:.0f} MB per robot with the root's, a bound of {dec_bound:,.0f} robots/s at 3.35 TB/s (XLA's cost
+  analysis does not count the Pallas step's traffic). The default, whose Pallas step reads each parent plane
+  and the step's transitions once, decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
+  ([`decoder_speed_{h100}.json`](../benchmarks/results/decoder_speed_{h100}.json)).
   The CPU compiler's counts ([`decoder_cost_cpu.json`](../benchmarks/results/decoder_cost_cpu.json)) take a
   gather's whole operand and overstate the traffic.
 {cpu}"""
@@ -377,6 +381,24 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   of the same tree (`_command_buffer_while.json`, `_no_command_buffer.json`,
   `decoder_e2e_nvidia_h100_80gb_hbm3.json`). `benchmarks/compare_outputs.py` checked that such runs
   agree: actions equal, probabilities within 3e-8.
+- *Does a whole decoder step as one Pallas kernel pay?* Not on an H100. `plane_gather="kernel"`
+  (removed: `git show 10bdf81:sats_jax/decode/step_kernel.py`) ran each step as one Triton kernel. Every
+  program finished the step before from the programs' partial sums, read the fork rows, selected the kept
+  children and propagated its share of the pixels. It was exact: actions and valid flags equal to the
+  default's, probabilities within 1e-8, and its tests (brute force, the reference) passed. It was slower
+  everywhere, measured beside the default at 10bdf81 (`decoder_speed_nvidia_h100_80gb_hbm3.json`,
+  `decoder_e2e_nvidia_h100_80gb_hbm3.json`, `profile_kernels_nvidia_h100_80gb_hbm3.json`): one robot 2.17
+  against 1.92 ms on the paper's rule and 2.89 against 2.09 ms on the assistant's, 1,024 robots 10,076
+  against 14,431 robots/s, end to end 3.98 against 3.42 ms. Its steps took 23–45 µs of device time each:
+  the selection is a chain of dependent reductions inside one program, longer than a whole XLA step.
+  All L steps in one kernel would need a barrier across programs at every step (each step reads the sums
+  of all the pixels of the one before), which Triton does not have. A step's data does not fit one SM's
+  228 KB of shared memory either: one transition plane (64·64·10·10 float32) is 1.6 MB and the beam's
+  planes 2 MB.
+- *What bounds one robot's latency on a GPU?* The host's launches, not the device. The profile at 10bdf81
+  gives one robot's decode 0.57 ms of device time per call against 1.01 ms of wall time (74 distinct
+  kernels), and the end-to-end step 1.46 ms of device time against 3.13 ms of wall time (137 distinct
+  kernels).
 """
 
 
@@ -490,8 +512,12 @@ def _bounds(root: Path) -> str:
     return "## What bounds each figure\n\nNot measured yet: `bash benchmarks/gpu_suite.sh profile` and `decoder`.\n"
   e2e = prof["e2e_one_fast"]
   e2e_line = next(iter(e2e["lines"].values()))
-  unrolled = (speed.get("decoder_cost") or {}).get("paper") or speed["variants"]["centroid/unroll_all"]
-  pallas = (_load(root / B / f"decoder_gather_{H100}.json") or {}).get("robots_per_s_1024_pallas") or float("nan")
+  size = speed["sizes"]
+  planes = 3 * size["height"] * size["width"] * 8 * size["beam_per_state"] * 4       # float32 P(BG), P(RA), P(FG)
+  plane = size["height"] * size["width"] * size["states"] ** 2 * 4                 # one step's transitions
+  decode_bytes = (size["length"] - 1) * (2 * planes + plane) + plane + planes       # the steps, then the root
+  decode_bound = 3.35e12 / decode_bytes
+  pallas = speed.get("robots_per_s_1024") or float("nan")
   cpu = _load(root / B / "cpu_latency.json") or {}
   nan = float("nan")
   cpu_text = CPU_BOUND.format(
@@ -509,9 +535,8 @@ def _bounds(root: Path) -> str:
   ) if "decode_bandwidth_bound_ms" in cpu else ""
   return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
-                       e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=unrolled["bytes_accessed"] / 1e6,
-                       dec_bound=unrolled["memory_bound_robots_per_s"], pallas=pallas,
-                       frac=100 * pallas / unrolled["memory_bound_robots_per_s"])
+                       e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=decode_bytes / 1e6,
+                       dec_bound=decode_bound, pallas=pallas, frac=100 * pallas / decode_bound)
 
 
 def _accuracy_bound(root: Path) -> str:

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from sats_jax import platform
-from sats_jax.decode import fused, step_kernel
+from sats_jax.decode import fused
 from sats_jax.decode.suggestions import (  # noqa: F401 (FORK_AT, PLANE_GATHERS, check_unroll: re-exported)
     ACSS_BG, ACSS_RA, FG_OFFSET, FG_THRESHOLD, FORK_AT, INVALID_ACTION, NUM_ACTIONS, PLANE_GATHERS, PREFIX_STEPS,
     DecodeConfig, Suggestions, check_inputs, check_unroll)
@@ -530,30 +530,13 @@ def _past_end(actions, stop_at: int | None):
   return jnp.concatenate([jnp.zeros_like(stopped[:, :1]), stopped[:, :-1]], 1) > 0
 
 
-def _kernel_steps(beam: Beam, transitions, eps, threshold, start: int, stop: int, per_state: int, groups: bool,
-                  config: DecodeConfig):
-  """Steps ``start .. stop - 1`` as ``plane_gather="kernel"`` runs them (``step_kernel.phase``): the beam after
-  them and their trace, as ``lax.scan`` over ``_step`` returns them."""
-  num_entries = beam.probs.shape[0]
-  if start >= stop:
-    return beam, StepTrace(images=jnp.zeros((0,) + beam.fg.shape), waypoints=jnp.zeros((0, num_entries, 2)),
-                           probs=jnp.zeros((0, num_entries)))
-  fields = dict(probs=beam.probs, valid=beam.valid, lex_rank=beam.lex_rank, lineage=beam.lineage,
-                centroid=beam.centroid, mass=beam.mass, seg_sums=beam.seg_sums)
-  (bg, ra, fg), fields, (images, waypoints, probs) = step_kernel.phase(
-      (beam.bg, beam.ra, beam.fg), fields, transitions, eps, threshold, start, stop, per_state,
-      fork_at=config.fork_at, stop_at=config.stop_at, groups=groups, interpret=config.impl != "gpu",
-      unroll=config.unroll)
-  return Beam(bg=bg, ra=ra, fg=fg, **fields), StepTrace(images=images, waypoints=waypoints, probs=probs)
-
-
 def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -> Suggestions:
   """Decodes one robot (traced; see ``decode``): ``config`` is ``static_config``'s, ``eps`` and ``threshold`` arrays."""
   beam_per_state, fork_at, plane_gather = config.beam_per_state, config.fork_at, config.plane_gather
   matmul = platform.FASTEST[config.impl].gather_matmul   # _regroup's; each step reads config.impl itself
   length = transitions.shape[0]
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, length=length)
-  if plane_gather in ("pallas", "kernel") and fork_at == "segment":
+  if plane_gather == "pallas" and fork_at == "segment":
     # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with
     # L = 1 there is no step 1, but the scan's body is traced all the same and carries them).
     beam = beam.replace(seg_sums=segment_sums(segment_weight(beam.fg, threshold),
@@ -566,8 +549,6 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
       transitions_j = jax.lax.dynamic_index_in_dim(transitions, j, keepdims=False)
       return _step(beam, transitions_j, eps, threshold, per_state, fork_at, config.stop_at, plane_gather, j=j,
                    transitions=transitions, groups=groups, impl=config.impl)
-    if plane_gather == "kernel":   # each step one Pallas kernel (``step_kernel``)
-      return _kernel_steps(beam, transitions, eps, threshold, start, stop, per_state, groups, config)
     return jax.lax.scan(step, beam, jnp.arange(start, stop), unroll=config.unroll)
 
   distinct = config.distinct_steps is not None and config.distinct_steps < length

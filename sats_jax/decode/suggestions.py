@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 FORK_AT = ("centroid", "segment")
-PLANE_GATHERS = ("take", "pallas", "kernel")   # beam.propagate, fused.py and step_kernel.py say what each does
+PLANE_GATHERS = ("take", "pallas")   # beam.propagate and fused.py say what each does
 
 
 def check_unroll(unroll) -> int | bool:
