@@ -308,12 +308,12 @@ BOUNDS = """\
 - **One robot's decode and end-to-end step** are bound by dependent kernel launches, not bandwidth:
   the profile ([`profile_kernels_{h100}.json`](../benchmarks/results/profile_kernels_{h100}.json),
   target `e2e_one_fast`) finds the device busy {busy:.2f} of {wall:.2f} ms per call over {distinct} distinct
-  kernels, and XLA's cost analysis of the same step counts {e2e_mb:.0f} MB, a bandwidth bound of {e2e_bound:,.0f}
-  robots/s.
+  kernels{decode_one}, and XLA's cost analysis of the same step counts {e2e_mb:.0f} MB, a bandwidth bound of
+  {e2e_bound:,.0f} robots/s.
 - **Batched decoding** is bound by the traffic of the beam's three float32 planes per pixel and branch
   ([E, H, W] × 3, 40 branches), gathered, propagated and written at each of the 19 steps. Each step
   must read the parents' planes and the step's transition plane and write the children's planes:
-  {dec_mb:.0f} MB per robot with the root's, a bound of {dec_bound:,.0f} robots/s at 3.35 TB/s (XLA's cost
+  {dec_mb:.0f} MB per robot with the root's, a bound of {dec_bound:,.0f} robots/s at {tb_s:.2f} TB/s (XLA's cost
   analysis does not count the Pallas step's traffic). The default, whose Pallas step reads each parent plane
   and the step's transitions once, decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
   ([`decoder_speed_{h100}.json`](../benchmarks/results/decoder_speed_{h100}.json)).
@@ -395,10 +395,6 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   of all the pixels of the one before), which Triton does not have. A step's data does not fit one SM's
   228 KB of shared memory either: one transition plane (64·64·10·10 float32) is 1.6 MB and the beam's
   planes 2 MB.
-- *What bounds one robot's latency on a GPU?* The host's launches, not the device. The profile at 10bdf81
-  gives one robot's decode 0.57 ms of device time per call against 1.01 ms of wall time (74 distinct
-  kernels), and the end-to-end step 1.46 ms of device time against 3.13 ms of wall time (137 distinct
-  kernels).
 """
 
 
@@ -516,7 +512,14 @@ def _bounds(root: Path) -> str:
   planes = 3 * size["height"] * size["width"] * 8 * size["beam_per_state"] * 4       # float32 P(BG), P(RA), P(FG)
   plane = size["height"] * size["width"] * size["states"] ** 2 * 4                 # one step's transitions
   decode_bytes = (size["length"] - 1) * (2 * planes + plane) + plane + planes       # the steps, then the root
-  decode_bound = 3.35e12 / decode_bytes
+  if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+  from benchmarks.common import BANDWIDTH_GBS  # pylint: disable=g-import-not-at-top
+  decode_bound = BANDWIDTH_GBS[H100] * 1e9 / decode_bytes
+  one = prof.get("decoder_one")
+  one_line = next(iter(one["lines"].values())) if one else None
+  decode_one = (f" (target `decoder_one`, the decode alone: {one_line['ms_per_call']:.2f} of "
+                f"{one['wall_ms_per_call']:.2f} ms over {one_line['distinct']})" if one else "")
   pallas = speed.get("robots_per_s_1024") or float("nan")
   cpu = _load(root / B / "cpu_latency.json") or {}
   nan = float("nan")
@@ -536,7 +539,8 @@ def _bounds(root: Path) -> str:
   return BOUNDS.format(cpu=cpu_text, h100=H100, busy=e2e_line["ms_per_call"], wall=e2e["wall_ms_per_call"],
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
                        e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=decode_bytes / 1e6,
-                       dec_bound=decode_bound, pallas=pallas, frac=100 * pallas / decode_bound)
+                       dec_bound=decode_bound, pallas=pallas, frac=100 * pallas / decode_bound,
+                       tb_s=BANDWIDTH_GBS[H100] / 1e3, decode_one=decode_one)
 
 
 def _accuracy_bound(root: Path) -> str:
