@@ -608,6 +608,14 @@ def static_config(config: DecodeConfig, transitions_shape, init_states_shape) ->
   (``DecodeConfig.resolved``), and ``eps`` and ``fg_threshold`` zeroed: they travel as arrays, so that a new
   value does not retrace.
   """
+  return _static_config(config, tuple(transitions_shape), tuple(init_states_shape), platform.resolve(config.impl))
+
+
+@functools.lru_cache(maxsize=256)
+def _static_config(config: DecodeConfig, transitions_shape, init_states_shape, impl: str) -> DecodeConfig:
+  # Cached: a decode call repeats it with the same config and shapes (``impl``, the resolved one, is in the key
+  # so that a config left to the default backend is resolved for it).
+  del impl
   beam = check_inputs(transitions_shape, init_states_shape, config.k, config.beam_per_state)
   return dataclasses.replace(config.resolved(), beam_per_state=beam, eps=0.0, fg_threshold=0.0)
 
@@ -621,7 +629,18 @@ def decode_traced(transitions, init_states, config: DecodeConfig, eps) -> Sugges
 
 def _scalars(config: DecodeConfig):
   # Arrays of one dtype, so that a new value never starts a new trace.
-  return jnp.asarray(config.eps, jnp.float32), jnp.asarray(config.fg_threshold, jnp.float32)
+  return _scalar_arrays(float(config.eps), float(config.fg_threshold))
+
+
+@functools.lru_cache(maxsize=64)
+def _scalar_arrays(eps: float, fg_threshold: float):
+  # Made once per value: two host-to-device copies were a third of a one-robot call's Python time.
+  return jnp.asarray(eps, jnp.float32), jnp.asarray(fg_threshold, jnp.float32)
+
+
+def _float32(x) -> jax.Array:
+  """``x`` as a float32 jax.Array (as it is where it already is one: ``jnp.asarray`` costs a dispatch)."""
+  return x if isinstance(x, jax.Array) and x.dtype == jnp.float32 else jnp.asarray(x, jnp.float32)
 
 
 def decode(transitions, init_states, config: DecodeConfig | None = None, **options) -> Suggestions:
@@ -643,7 +662,7 @@ def decode(transitions, init_states, config: DecodeConfig | None = None, **optio
   config = DecodeConfig.of(config, **options)
   static = static_config(config, jnp.shape(transitions), jnp.shape(init_states))
   eps, fg_threshold = _scalars(config)
-  return _decode_one(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
+  return _decode_one(_float32(transitions), _float32(init_states),
                      eps, fg_threshold, config=static)
 
 
@@ -665,5 +684,5 @@ def decode_batch(transitions, init_states, config: DecodeConfig | None = None, *
   config = DecodeConfig.of(config, **options)
   static = static_config(config, jnp.shape(transitions)[1:], jnp.shape(init_states)[1:])
   eps, fg_threshold = _scalars(config)
-  return _decode_many(jnp.asarray(transitions, jnp.float32), jnp.asarray(init_states, jnp.float32),
+  return _decode_many(_float32(transitions), _float32(init_states),
                       eps, fg_threshold, config=static)
