@@ -395,6 +395,15 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   of all the pixels of the one before), which Triton does not have. A step's data does not fit one SM's
   228 KB of shared memory either: one transition plane (64·64·10·10 float32) is 1.6 MB and the beam's
   planes 2 MB.
+- *Should a GPU run the network in bfloat16 by default?* No: it is not faster. On an H200 at 8cee656
+  (`decoder_e2e_nvidia_h200.json`), one robot's end-to-end step took 2.56 ms p50 in bfloat16 and 2.56 ms in
+  float32, the default: the step waits on its launches (the table above), so halving its bytes does not
+  show. The default stays float32, whose held-out accuracy and CAR are the ones measured.
+- *Should one robot's decode use `take` on a GPU?* Not on this evidence. At 8cee656 on the H200
+  (`decoder_speed_nvidia_h200.json`), `take` decoded one robot in 0.87 ms on the paper's rule and
+  0.96 ms on the assistant's, against the default's 0.96 and 1.00 ms. That is within the spread of two
+  hosts of the same card. The batched decoder, which `decode_batch` runs for two robots or more, keeps the
+  Pallas step.
 """
 
 
@@ -501,6 +510,79 @@ def readme(root: Path) -> str | None:
   return _block(text, "benchmarks", table(pick(BENCHMARKS, README_BENCHMARKS), root, False, short=True, link=""))
 
 
+def _decode_bytes(size: dict) -> int:
+  """The batched decoder's traffic per robot, counted by hand: each of the L - 1 steps reads the parents'
+  three float32 planes (P(BG), P(RA), P(FG): [H, W, 8 x beam_per_state]) and the step's transition plane and
+  writes the children's planes; the root reads its transitions and writes its planes."""
+  planes = 3 * size["height"] * size["width"] * 8 * size["beam_per_state"] * 4
+  plane = size["height"] * size["width"] * size["states"] ** 2 * 4
+  return (size["length"] - 1) * (2 * planes + plane) + plane + planes
+
+
+def _bandwidth_gbs(device: str) -> float:
+  if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+  from benchmarks.common import BANDWIDTH_GBS  # pylint: disable=g-import-not-at-top
+  return BANDWIDTH_GBS[device]
+
+
+TARGETS_HEAD = """## The default configuration against its targets
+
+One card, one run of `bash benchmarks/gpu_suite.sh decoder` and `profile` at the same commit ({device},
+[`decoder_speed_{slug}.json`](../benchmarks/results/decoder_speed_{slug}.json),
+[`decoder_e2e_{slug}.json`](../benchmarks/results/decoder_e2e_{slug}.json),
+[`profile_kernels_{slug}.json`](../benchmarks/results/profile_kernels_{slug}.json)), each default beside the
+previous default of the same run; the CPU row from [`cpu_latency.json`](../benchmarks/results/cpu_latency.json).
+The memory bound is the traffic at the card's {tb_s:.1f} TB/s (`benchmarks.common.BANDWIDTH_GBS`); the
+device-busy time is the profile's sum of kernel time per call, what one robot would take with no gap between
+its launches.
+
+| target | default | previous default | bound | default / bound |
+|---|---|---|---|---|
+"""
+
+
+def _targets(root: Path) -> str:
+  """The issue's four targets, each as measured against its bound, from the newest GPU decoder run."""
+  runs = []
+  for device in (H100, H200):
+    speed, e2e = _load(root / B / f"decoder_speed_{device}.json"), _load(root / B / f"decoder_e2e_{device}.json")
+    prof = (_load(root / B / f"profile_kernels_{device}.json") or {}).get("targets", {})
+    if speed and e2e and prof and speed.get("git_commit") == e2e.get("git_commit") == (
+        _load(root / B / f"profile_kernels_{device}.json") or {}).get("git_commit"):
+      runs.append((str(speed.get("date")), device, speed, e2e, prof))
+  if not runs:
+    return ""
+  _, device, speed, e2e, prof = max(runs)
+  gbs = _bandwidth_gbs(device)
+  busy = lambda t: next(iter(prof[t]["lines"].values()))["ms_per_call"]  # noqa: E731
+  mem_ms = lambda t: prof[t]["cost"]["bytes_accessed"] / (gbs * 1e9) * 1e3  # noqa: E731
+  variants = speed["variants"]
+  e2e_v = e2e["e2e_variants"]
+  batched, bound = speed["batched"], gbs * 1e9 / _decode_bytes(speed["sizes"])
+  rate = speed["robots_per_s_1024"]
+  rows = [
+      f"| one robot end to end, p50 ≤ 1.5 ms | {e2e_v['default']['p50_ms']:.2f} ms | "
+      f"{e2e_v['previous_default']['p50_ms']:.2f} ms | device busy {busy('e2e_one_fast'):.2f} ms; memory "
+      f"{mem_ms('e2e_one_fast'):.2f} ms (XLA's count) | {e2e_v['default']['p50_ms'] / busy('e2e_one_fast'):.1f}× "
+      f"the busy time |",
+      f"| the decoder alone, one robot, p50 ≤ 0.5 ms (the assistant's rules) | "
+      f"{variants['assistant/default']['p50_ms']:.2f} ms | {variants['assistant/unroll_1']['p50_ms']:.2f} ms | "
+      f"device busy {busy('decoder_one'):.2f} ms | {variants['assistant/default']['p50_ms'] / busy('decoder_one'):.1f}× "
+      f"the busy time |",
+      f"| batched decoder, 1,024 robots ≥ 40,000 robots/s | {rate:,.0f} robots/s | "
+      f"{batched['1024_unroll1']['robots_per_s']:,.0f} robots/s | memory {bound:,.0f} robots/s "
+      f"({_decode_bytes(speed['sizes']) / 1e6:.0f} MB a robot) | {100 * rate / bound:.0f} % of it |",
+  ]
+  cpu = _load(root / B / "cpu_latency.json") or {}
+  if cpu.get("model_gflop") and cpu.get("host_matmul_gflop_s") and cpu.get("decode_bandwidth_bound_ms"):
+    cpu_bound = cpu["model_gflop"] / cpu["host_matmul_gflop_s"] * 1e3 + cpu["decode_bandwidth_bound_ms"]
+    rows.append(f"| 2-core CPU, one robot, p50 ≤ 50 ms | {cpu['p50_ms']:.1f} ms | — | network FLOPs at the host's "
+                f"matmul rate + the decode's traffic at its copy rate: {cpu_bound:.1f} ms | "
+                f"{cpu['p50_ms'] / cpu_bound:.1f}× |")
+  return TARGETS_HEAD.format(device=speed.get("device_kind"), slug=device, tb_s=gbs / 1e3) + "\n".join(rows) + "\n"
+
+
 def _bounds(root: Path) -> str:
   prof = (_load(root / B / f"profile_kernels_{H100}.json") or {}).get("targets", {})
   speed = _load(root / B / f"decoder_speed_{H100}.json") or {}
@@ -509,13 +591,8 @@ def _bounds(root: Path) -> str:
   e2e = prof["e2e_one_fast"]
   e2e_line = next(iter(e2e["lines"].values()))
   size = speed["sizes"]
-  planes = 3 * size["height"] * size["width"] * 8 * size["beam_per_state"] * 4       # float32 P(BG), P(RA), P(FG)
-  plane = size["height"] * size["width"] * size["states"] ** 2 * 4                 # one step's transitions
-  decode_bytes = (size["length"] - 1) * (2 * planes + plane) + plane + planes       # the steps, then the root
-  if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-  from benchmarks.common import BANDWIDTH_GBS  # pylint: disable=g-import-not-at-top
-  decode_bound = BANDWIDTH_GBS[H100] * 1e9 / decode_bytes
+  decode_bytes = _decode_bytes(size)
+  decode_bound = _bandwidth_gbs(H100) * 1e9 / decode_bytes
   one = prof.get("decoder_one")
   one_line = next(iter(one["lines"].values())) if one else None
   decode_one = (f" (target `decoder_one`, the decode alone: {one_line['ms_per_call']:.2f} of "
@@ -540,7 +617,7 @@ def _bounds(root: Path) -> str:
                        distinct=e2e_line["distinct"], e2e_mb=e2e["cost"]["bytes_accessed"] / 1e6,
                        e2e_bound=e2e["cost"]["memory_bound_robots_per_s"], dec_mb=decode_bytes / 1e6,
                        dec_bound=decode_bound, pallas=pallas, frac=100 * pallas / decode_bound,
-                       tb_s=BANDWIDTH_GBS[H100] / 1e3, decode_one=decode_one)
+                       tb_s=_bandwidth_gbs(H100) / 1e3, decode_one=decode_one)
 
 
 def _accuracy_bound(root: Path) -> str:
@@ -612,7 +689,7 @@ def render(root: Path = ROOT) -> dict[str, str]:
       "One row per question and device; each number links its JSON (command, commit, device, date). "
       "Timings compare only within one file: the same program has run measurably apart on two hosts "
       "of the same GPU, and an H200 has more memory bandwidth than an H100.", "",
-      *table(BENCHMARKS, root, with_paper=False), "", _bounds(root), FINDINGS]
+      *table(BENCHMARKS, root, with_paper=False), "", _targets(root), _bounds(root), FINDINGS]
   docs = {"docs/results.md": "\n".join(results), "docs/benchmarks.md": "\n".join(benchmarks)}
   text = readme(root)
   return docs if text is None else {**docs, "README.md": text}
