@@ -123,6 +123,20 @@ def percentiles(times_s) -> tuple[float, float]:
   return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
 
 
+def logits_softmax_forward(formulations, predictor, window):
+  """``predictor.predict``'s program compiled with ``phase_softmax`` off (the softmax of the logits, as a GPU
+  takes it): the alternative ``model_logits_softmax_p50_ms`` times beside the default."""
+  import dataclasses  # pylint: disable=g-import-not-at-top
+  from sats_jax.assist import predictor as P  # pylint: disable=g-import-not-at-top
+  impl = formulations.resolve(predictor.model_config.impl)
+  default = formulations.FASTEST[impl]
+  formulations.FASTEST[impl] = dataclasses.replace(default, phase_softmax=False)
+  try:   # the formulation is read when the program is traced
+    return jax.jit(P._Forward(predictor.model_config).fn).lower(predictor.params, *window).compile()
+  finally:
+    formulations.FASTEST[impl] = default
+
+
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--out", default=None, help="results JSON (default benchmarks/results/cpu_latency.json)")
@@ -161,6 +175,7 @@ def main(argv=None) -> int:
   eps = jax.numpy.float32(rules.eps)
   vmapped = jax.jit(jax.vmap(lambda t, s: dec.decode_traced(t, s, rules, eps)))
   model_cost = common.cost_analysis(jax.jit(predictor._forward.fn).lower(predictor.params, *window).compile())
+  logits_softmax = logits_softmax_forward(formulations, predictor, window)
   bandwidth = copy_bandwidth_gb_s()
   traffic = decode_traffic_bytes(size, size, int(config.L), 5 * 8)
 
@@ -189,6 +204,7 @@ def main(argv=None) -> int:
       "batch": lambda: dec.decode_batch(prediction.transitions, prediction.init_states, rules),
       "vmapped": lambda: vmapped(prediction.transitions, prediction.init_states),
       "model": lambda: predictor.predict(*window),
+      "model_logits_softmax": lambda: logits_softmax(predictor.params, *window),
       **{u: stream_call(u) for u in (1, 5)}, "split": stream_call(unroll, True),
       "one": stream_call(unroll, False)}, repeats)
   d50, v50, model_p50 = (percentiles(times[name])[0] for name in ("batch", "vmapped", "model"))
@@ -208,6 +224,7 @@ def main(argv=None) -> int:
       "window_p50_ms": w50, "window_p99_ms": w99, "decode_p50_ms": d50,
       "decode_vmapped_p50_ms": v50,
       "model_p50_ms": model_p50,
+      "model_logits_softmax_p50_ms": percentiles(times["model_logits_softmax"])[0],
       "model_gflop": model_cost["flops"] / 1e9, "model_mb": model_cost["bytes_accessed"] / 1e6,
       "model_gflop_per_s": model_cost["flops"] / 1e9 / (model_p50 / 1e3),
       "stream_unroll": unroll, "stream_split": fastest.stream_split,
@@ -233,7 +250,12 @@ def main(argv=None) -> int:
                                  "default on this backend; for one robot it runs the unbatched program)",
                 "decode_vmapped_p50_ms": "the same robot through jax.vmap of the decoder, the program "
                                          "decode_batch runs for two or more robots",
-                "model_p50_ms": "predictor.predict alone (the network on the c-frame window and transition_probs)",
+                "model_p50_ms": "predictor.predict alone (the network on the c-frame window and its transitions, in "
+                                "the impl's formulation: on a CPU the softmax on the last layer's phase outputs, "
+                                "platform.Formulation.phase_softmax)",
+                "model_logits_softmax_p50_ms": "the same forward with the transitions' softmax taken on the logits "
+                                               "(phase_softmax off: the GPU's formulation), the same numbers to the "
+                                               "order of the sums",
                 "model_gflop": "XLA's cost analysis of that compiled forward (model_mb: its bytes accessed); "
                                "model_gflop_per_s: model_gflop over model_p50_ms, against host_matmul_gflop_s "
                                "(a 1024 x 1024 float32 matmul through XLA: this host's compute roof)",
@@ -246,7 +268,8 @@ def main(argv=None) -> int:
                                              "large NumPy copy): the decode's memory bound on this host"},
   }
   print(f"{size}x{size} on {os.cpu_count()} CPUs: assistant p50 {p50:.1f} ms (p99 {p99:.1f}), "
-        f"stream p50 {s50:.1f} ms (p99 {s99:.1f}), window path {w50:.1f} ms, model alone {record['model_p50_ms']:.1f} ms, "
+        f"stream p50 {s50:.1f} ms (p99 {s99:.1f}), window path {w50:.1f} ms, model alone {record['model_p50_ms']:.1f} ms "
+        f"(softmax of the logits {record['model_logits_softmax_p50_ms']:.1f} ms), "
         f"decode alone {d50:.1f} ms (bound {record['decode_bandwidth_bound_ms']:.1f} ms at {bandwidth:.1f} GB/s, "
         f"{fastest.plane_gather}); target {TARGET_P50_MS:.0f} ms")
   if args.out or not args.quick:

@@ -41,6 +41,9 @@ class Formulation:
       XLA's CPU gather along the minor axis moves one element at a time.
     conv_im2col: the network's stride-1 convs as one im2col matmul (``network.stride1_conv``): XLA's CPU
       convolution runs the decoder's last layer far below the matmul rate; a GPU keeps cuDNN's conv.
+    phase_softmax: inference's transitions softmaxed on the last layer's phase outputs, before the
+      depth-to-space (``network.SubpixelConvTranspose``): XLA's CPU reduces the minor axis of 10 slowly; a GPU
+      takes the softmax of the logits.
     stream_unroll: the LSTM's and the decoder's scans' unroll in ``StreamInference`` (the assistant's call):
       4 and 5 the fastest of 1, 2, 4, 5, 10 and all on an H100; 1 on a 2-core CPU.
     stream_split: ``StreamInference`` runs its call as two programs, the network's then the decoder's (faster
@@ -50,15 +53,16 @@ class Formulation:
   plane_gather: str
   gather_matmul: bool
   conv_im2col: bool
+  phase_softmax: bool
   stream_unroll: int
   stream_split: bool
 
 
 FASTEST = {
     "cpu": Formulation(decode_unroll=1, plane_gather="take", gather_matmul=True, conv_im2col=True,
-                       stream_unroll=1, stream_split=True),
+                       phase_softmax=True, stream_unroll=1, stream_split=True),
     "gpu": Formulation(decode_unroll=2, plane_gather="pallas", gather_matmul=False, conv_im2col=False,
-                       stream_unroll=5, stream_split=False),
+                       phase_softmax=False, stream_unroll=5, stream_split=False),
 }
 
 

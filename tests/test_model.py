@@ -159,6 +159,40 @@ def test_subpixel_conv_transpose_is_flax_conv_transpose(kernel):
   np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("kernel", [2, 3, 5])
+@pytest.mark.parametrize("im2col", [False, True])
+def test_phase_softmax_is_the_softmax_of_the_logits(kernel, im2col):
+  """softmax_states: the layer's [S, S] outputs per pixel, row-softmaxed before the depth-to-space, are
+  transition_probs of the plain layer's logits (the same params), to the order of the sums."""
+  x = jax.random.normal(jax.random.key(kernel), (2, 3, 5, 7, 6))
+  plain = N.SubpixelConvTranspose(9, (kernel, kernel), im2col=im2col)
+  params = plain.init(jax.random.key(0), x)
+  params = jax.tree.map(lambda a: 3 * a + jax.random.normal(jax.random.key(1), a.shape), params)
+  logits = plain.apply(params, x).reshape(2, 3, 10, 14, 3, 3)
+  got = N.SubpixelConvTranspose(9, (kernel, kernel), im2col=im2col, softmax_states=3).apply(params, x)
+  assert got.shape == (2, 3, 10, 14, 3, 3) and got.dtype == jnp.float32
+  want = np.asarray(logits, np.float64)
+  want = np.exp(want - want.max(-1, keepdims=True))
+  np.testing.assert_allclose(got, want / want.sum(-1, keepdims=True), rtol=1e-5, atol=1e-6)
+  with pytest.raises(ValueError, match="softmax_states=2 needs features = 4"):
+    N.SubpixelConvTranspose(9, (kernel, kernel), softmax_states=2).apply(params, x)
+
+
+@pytest.mark.parametrize("phase_softmax", [False, True])
+def test_predict_probs_is_transition_probs_of_the_logits(tiny_params, tiny_example, phase_softmax, monkeypatch):
+  """SatsNetwork(probs=True) gives transition_probs of its logits under either formulation of the impl."""
+  from sats_jax import platform
+  impl = platform.default_impl()
+  monkeypatch.setitem(platform.FASTEST, impl, dataclasses.replace(platform.FASTEST[impl], phase_softmax=phase_softmax))
+  frames, actions = tiny_example
+  model = N.SatsNetwork(TINY)
+  a, logits = model.apply({"params": tiny_params}, frames, actions)
+  a2, probs = model.apply({"params": tiny_params}, frames, actions, probs=True)
+  np.testing.assert_array_equal(a, a2)
+  assert probs.dtype == jnp.float32 and probs.shape == logits.shape
+  np.testing.assert_allclose(probs, N.transition_probs(logits), rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
 @pytest.mark.parametrize("kernel,padding", [((1, 1), ((0, 0), (0, 0))), ((2, 3), ((0, 1), (1, 1))),
                                             ((3, 3), ((1, 1), (2, 0)))])

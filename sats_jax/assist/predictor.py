@@ -160,10 +160,10 @@ class _Forward:
     model = network.SatsNetwork(model_config)
 
     def forward(params, frames, actions, segs):
-      action_logits, transition_logits = jax.vmap(model.apply, in_axes=(None, 0, 0))(
+      action_logits, transitions = jax.vmap(functools.partial(model.apply, probs=True), in_axes=(None, 0, 0))(
           {"params": params}, frames, actions)
       return Prediction(action_probs=jax.nn.softmax(action_logits.astype(jnp.float32), axis=-1),
-                        transitions=network.transition_probs(transition_logits),
+                        transitions=transitions,
                         init_states=init_states_from(segs, actions[:, -1]))
 
     self.fn = forward   # unjitted: tests count its traces (chex.assert_max_traces)

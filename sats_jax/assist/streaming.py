@@ -146,9 +146,8 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       step_probs=None if suggestions.step_probs is None else jnp.where(valid[..., None], suggestions.step_probs, 0.0))
 
 
-def _decoder_inputs(transition_logits, seg, last_action):
-  """The network's transition logits of one window -> the decoder's ``(transitions, init_states)``."""
-  transitions = network.transition_probs(transition_logits)
+def _decoder_inputs(transitions, seg, last_action):
+  """The network's transitions of one window -> the decoder's ``(transitions, init_states)``."""
   return transitions, init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
 
 
@@ -161,15 +160,16 @@ def _ready(state, config, options: StreamOptions):
   return is_ready(state, max(ready, config.c) if options.window == "slots" else ready)
 
 
-def _window_logits(params, state, *, config, options: StreamOptions, all_full=None):
+def _window_transitions(params, state, *, config, options: StreamOptions, all_full=None):
   if options.window != "auto":
     all_full = options.window == "slots"   # chosen on the host: no cond in the program
-  return incremental.window_logits(params, state, config=config, unroll=options.unroll, all_full=all_full)[1]
+  return incremental.window_logits(params, state, config=config, unroll=options.unroll, all_full=all_full,
+                                   probs=True)[1]
 
 
 def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_full=None):
-  transition_logits = _window_logits(params, state, config=config, options=options, all_full=all_full)
-  return _decode_ready(*_decoder_inputs(transition_logits, seg, state.actions[-1]), eps,
+  transitions = _window_transitions(params, state, config=config, options=options, all_full=all_full)
+  return _decode_ready(*_decoder_inputs(transitions, seg, state.actions[-1]), eps,
                        _ready(state, config, options), decode=options.decode)
 
 
@@ -198,8 +198,9 @@ def _step_batch(params, states, frames, actions, segs, eps, *, config, options: 
 
 
 def _window(params, frames, actions, seg, eps, *, config, options: StreamOptions):
-  _, transition_logits = network.SatsNetwork(config, unroll=options.unroll).apply({"params": params}, frames, actions)
-  return dec.decode_traced(*_decoder_inputs(transition_logits, seg, actions[-1]), options.decode, eps)
+  _, transitions = network.SatsNetwork(config, unroll=options.unroll).apply({"params": params}, frames, actions,
+                                                                           probs=True)
+  return dec.decode_traced(*_decoder_inputs(transitions, seg, actions[-1]), options.decode, eps)
 
 
 # The jitted entry points; ``step`` and ``step_batch`` donate the state (argument 1).
@@ -329,9 +330,9 @@ def _advance(params, states, fresh, push, prime, frames, actions, *, config):
 def _advance_and_inputs(params, states, fresh, push, prime, frames, actions, segs, *, config, unroll, all_full):
   """``_advance``, then every robot's window: ``(states, transitions, init_states, action_probs)``."""
   states = _advance(params, states, fresh, push, prime, frames, actions, config=config)
-  action_logits, transition_logits = jax.vmap(lambda s: incremental.window_logits(
-      params, s, config=config, unroll=unroll, all_full=all_full))(states)
-  return (states, network.transition_probs(transition_logits), init_states_from(segs, states.actions[:, -1]),
+  action_logits, transitions = jax.vmap(lambda s: incremental.window_logits(
+      params, s, config=config, unroll=unroll, all_full=all_full, probs=True))(states)
+  return (states, transitions, init_states_from(segs, states.actions[:, -1]),
           jax.nn.softmax(action_logits.astype(jnp.float32), axis=-1))
 
 

@@ -216,7 +216,8 @@ def window_carry(params, state: StreamState, *, config: ModelConfig, unroll: int
   return jax.lax.cond(full if all_full is None else all_full, lambda: slot, from_buffer)
 
 
-def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1, all_full=None):
+def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: int | bool = 1, all_full=None,
+                  probs: bool = False):
   """The network's output on the buffered window: observe the c steps, then predict.
 
   Args:
@@ -226,13 +227,15 @@ def window_logits(params, state: StreamState, *, config: ModelConfig, unroll: in
     config: the network's ``ModelConfig`` (static).
     unroll: the LSTM scans' unroll factor (static; ``SatsNetwork.unroll``).
     all_full: see ``window_carry`` (a batch's shared predicate; None for one robot).
+    probs: return the transitions instead of their logits (``SatsNetwork.predict``'s ``probs``, static).
 
   Returns:
     ``(action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute
-    dtype)``, as ``SatsNetwork.__call__`` on the window.
+    dtype)``, as ``SatsNetwork.__call__`` on the window; with ``probs`` the
+    transitions [L, H, W, S, S] float32 second.
   """
   carry = window_carry(params, state, config=config, unroll=unroll, all_full=all_full)
-  return network.SatsNetwork(config, unroll=unroll).apply({"params": params}, carry,
+  return network.SatsNetwork(config, unroll=unroll).apply({"params": params}, carry, probs,
                                                           method=network.SatsNetwork.predict)
 
 

@@ -255,12 +255,26 @@ class SubpixelConvTranspose(nn.Module):
   products.  Params (``kernel [kh, kw, in, features]``, ``bias``) and their
   initializers are ``ConvTranspose``'s; the output equals it up to summation
   order (tested).
+
+  With ``softmax_states = S`` (``features = S * S``) the layer returns each
+  pixel's ``[S, S]`` outputs as row-stochastic transitions, float32:
+  ``transition_probs`` of the logits, taken before the depth-to-space.  The
+  kernel's output columns are put in the order (to state, output phase, from
+  state), so the softmax's max and sum over the ``to`` state combine whole
+  rows of ``4 S`` contiguous numbers instead of reducing each run of ``S``; a
+  second pass then moves every pixel and state to its place.  XLA's CPU
+  reduces a minor axis of 10 slowly, so this is the CPU's formulation
+  (``platform.FASTEST["cpu"].phase_softmax``): ``benchmarks/cpu_latency.py``
+  times the forward with it (``model_p50_ms``) and with the softmax of the
+  logits (``model_logits_softmax_p50_ms``).  The numbers equal the softmax
+  of the logits up to the order of the sums (tested).
   """
   features: int
   kernel_size: tuple[int, int]
   dtype: Any = None
   param_dtype: Any = jnp.float32
   im2col: bool = False   # stride1_conv's
+  softmax_states: int | None = None   # see the class docstring's last paragraph
 
   @nn.compact
   def __call__(self, x):
@@ -275,12 +289,33 @@ class SubpixelConvTranspose(nn.Module):
     padded = jnp.pad(kernel, ((0, 1), (0, 1), (0, 0), (0, 0)))       # index k: the zero tap
     phases = padded[taps_h[:, None, :, None], taps_w[None, :, None, :]]  # [Dh, Dw, 2, 2, in, out]
     dh, dw, _, _, cin, cout = phases.shape
+    padding = ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w))
+    if self.softmax_states is not None:
+      y = self._phase_softmax(x, phases, bias, padding)
+      return y.reshape(batch_shape + y.shape[1:])
     phases = phases.transpose(0, 1, 4, 2, 3, 5).reshape(dh, dw, cin, 4 * cout)
-    y = stride1_conv(x, phases, ((lo_h, dh - 1 - lo_h), (lo_w, dw - 1 - lo_w)), self.im2col)
+    y = stride1_conv(x, phases, padding, self.im2col)
     n, h, w, _ = y.shape
     y = y.reshape(n, h, w, 2, 2, cout).transpose(0, 1, 3, 2, 4, 5).reshape(n, 2 * h, 2 * w, cout)
     y = y + bias
     return y.reshape(batch_shape + y.shape[1:])
+
+  def _phase_softmax(self, x, phases, bias, padding):
+    """[N, h, w, in] -> [N, 2h, 2w, S, S] float32 transitions (the class docstring's last paragraph)."""
+    s = self.softmax_states
+    dh, dw, _, _, cin, cout = phases.shape
+    if cout != s * s:
+      raise ValueError(f"softmax_states={s} needs features = {s * s}, got {cout}")
+    # [Dh, Dw, dy, dx, in, (from, to)] -> columns (to, dy, dx, from)
+    kernel = phases.reshape(dh, dw, 2, 2, cin, s, s).transpose(0, 1, 4, 6, 2, 3, 5).reshape(dh, dw, cin, 4 * cout)
+    y = stride1_conv(x, kernel, padding, self.im2col).astype(jnp.float32)
+    n, h, w, _ = y.shape
+    b = jnp.broadcast_to(bias.astype(jnp.float32).reshape(s, s).T[:, None, None, :], (s, 2, 2, s))
+    logits = y.reshape(n * h * w, s, 4 * s) + b.reshape(s, 4 * s)
+    probs = jax.lax.optimization_barrier(jax.nn.softmax(logits, axis=1))   # apart from the move below:
+    # fused into it, the softmax runs slower than both apart
+    probs = probs.reshape(n, h, w, s, 2, 2, s).transpose(0, 1, 4, 2, 5, 6, 3)   # n, y, dy, x, dx, from, to
+    return probs.reshape(n, 2 * h, 2 * w, s, s)
 
 
 class Recurrent(nn.Module):
@@ -324,8 +359,9 @@ class TransitionDecoder(nn.Module):
   config: ModelConfig
 
   @nn.compact
-  def __call__(self, rows):
-    """[..., lstm_features] -> [..., H, W, S, S] logits (compute dtype)."""
+  def __call__(self, rows, probs: bool = False):
+    """[..., lstm_features] -> [..., H, W, S, S] logits (compute dtype); with ``probs`` the transitions
+    (``transition_probs`` of them, float32), in the impl's formulation (``platform.Formulation.phase_softmax``)."""
     cfg, dtype = self.config, compute_dtype(self.config)
     s = cfg.num_states
     k = (cfg.kernel_size, cfg.kernel_size)
@@ -335,12 +371,18 @@ class TransitionDecoder(nn.Module):
     x = nn.leaky_relu(nn.Dense(h0 * w0 * cfg.conv_features, dtype=dtype, name="to_map")(x), LEAK)
     x = x.reshape(x.shape[:-1] + (h0, w0, cfg.conv_features))
     features = (cfg.conv_features,) * (POOLINGS - 1) + (s * s,)
-    im2col = platform.fastest(cfg.impl).conv_im2col
+    formulation = platform.fastest(cfg.impl)
+    fused = probs and formulation.phase_softmax
     for i, n in enumerate(features):
-      x = SubpixelConvTranspose(n, k, dtype=dtype, im2col=im2col, name=f"deconv{i}")(x)
-      if i < POOLINGS - 1:
+      last = i == POOLINGS - 1
+      x = SubpixelConvTranspose(n, k, dtype=dtype, im2col=formulation.conv_im2col, name=f"deconv{i}",
+                                softmax_states=s if fused and last else None)(x)
+      if not last:
         x = nn.leaky_relu(x, LEAK)
-    return x.reshape(x.shape[:-1] + (s, s))
+    if fused:
+      return x
+    x = x.reshape(x.shape[:-1] + (s, s))
+    return transition_probs(x) if probs else x
 
 
 def _observe_body(recurrent: Recurrent, state, inputs):
@@ -386,16 +428,21 @@ class SatsNetwork(nn.Module):
     carry, _ = scan(self.recurrent, carry, (features, jnp.asarray(actions, jnp.int32)))
     return carry
 
-  def predict(self, carry: RecurrentState):
-    """carry -> (action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute dtype)."""
+  def predict(self, carry: RecurrentState, probs: bool = False):
+    """carry -> (action_logits [L, A] float32, transition_logits [L, H, W, S, S] compute dtype).
+
+    ``probs``: the second output is the transitions instead, ``transition_probs`` of the logits (float32),
+    computed in the impl's formulation (``TransitionDecoder``): what inference reads.
+    """
     scan = nn.scan(_future_body, variable_broadcast="params", split_rngs={"params": False}, unroll=self.unroll)
     _, (rows, action_logits) = scan(self.recurrent, carry, self.future_queries)
-    return action_logits, self.decoder(rows)
+    return action_logits, self.decoder(rows, probs)
 
-  def __call__(self, obs_frames, obs_actions):
-    """[c, H, W, 3] uint8, [c] int -> (action_logits [L, A], transition_logits [L, H, W, S, S])."""
+  def __call__(self, obs_frames, obs_actions, probs: bool = False):
+    """[c, H, W, 3] uint8, [c] int -> (action_logits [L, A], transition_logits [L, H, W, S, S]; with ``probs``
+    the transitions, as ``predict``)."""
     carry = self.observe_sequence(initial_carry(self.config), self.encode(obs_frames), obs_actions)
-    return self.predict(carry)
+    return self.predict(carry, probs)
 
 
 def example_inputs(config: ModelConfig) -> tuple[jax.ShapeDtypeStruct, jax.ShapeDtypeStruct]:
