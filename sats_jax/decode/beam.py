@@ -49,12 +49,15 @@ class Beam:
   # [E, A] float32 the next step's segment sums (``segment_sums`` of ``fg`` with the next transitions), where the
   # step before summed them (plane_gather="pallas" with fork_at="segment"); None: the next step sums them
   seg_sums: jax.Array | None = None
+  # [L, E', H * W] float32 (E' >= E) every step's FG planes so far, entry-major, row j step j's: the Pallas step
+  # writes its row in place (plane_gather="pallas"); None: the steps' ``StepTrace.images`` hold them
+  trace: jax.Array | None = None
 
 
 @struct.dataclass
 class StepTrace:
   """What a step leaves behind for the backtrack (the scan's per-step output)."""
-  images: jax.Array     # [H, W, E] float32 FG likelihood image of each entry
+  images: jax.Array | None   # [H, W, E] float32 FG likelihood image of each entry (None: in ``Beam.trace``)
   waypoints: jax.Array  # [E, 2] float32 centroid of each entry
   probs: jax.Array      # [E] float32 sequence probability of each entry so far (its forks' product)
 
@@ -428,11 +431,13 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
   seg_sums = None
   if plane_gather == "pallas":   # the same in one kernel, the centroid's sums with it (``transitions``: all L),
     # and with the segment rule the next step's segment sums too
-    bg, ra, fg, mass, moments, seg_sums = fused.step_planes(
+    bg, ra, fg, mass, moments, seg_sums, trace = fused.step_planes(
         beam.bg, beam.ra, beam.fg, parent, transitions, j, threshold, beam_per_state,
-        next_segment_sums=fork_at == "segment", interpret=impl != "gpu")
+        next_segment_sums=fork_at == "segment", trace=beam.trace, interpret=impl != "gpu")
     centroid = mean_over_mass(moments, mass, previous)
   else:
+    trace = beam.trace
+
     def take(x):
       return gather_beams(x, parent, axis=-1, matmul=matmul)
     bg, ra, fg = propagate(take(beam.bg), take(beam.ra), take(beam.fg), parent, transitions_j, beam_per_state,
@@ -440,8 +445,8 @@ def _step(beam: Beam, transitions_j, eps, threshold, beam_per_state: int, fork_a
     centroid, mass = segment_centroid(fg, previous, threshold, with_mass=True)
   new = Beam(bg=bg, ra=ra, fg=fg, probs=probs, valid=valid, centroid=centroid, mass=mass, seg_sums=seg_sums,
              lex_rank=_child_lex_ranks(gather_beams(beam.lex_rank, parent, axis=0), valid, state),
-             lineage=_extend_lineage(gather_beams(beam.lineage, parent, axis=0), j))
-  return new, StepTrace(images=fg, waypoints=centroid, probs=probs)
+             lineage=_extend_lineage(gather_beams(beam.lineage, parent, axis=0), j), trace=trace)
+  return new, StepTrace(images=None if trace is not None else fg, waypoints=centroid, probs=probs)
 
 
 def _best(beam: Beam, k: int):
@@ -483,7 +488,8 @@ def _regroup(beam: Beam, groups: int, matmul: bool = False) -> Beam:
   return Beam(bg=take(beam.bg), ra=take(beam.ra), fg=take(beam.fg),
               probs=jnp.where(valid, gather_beams(beam.probs, source, axis=0), 0.0), valid=valid,
               centroid=take0(beam.centroid), lex_rank=lex_ranks(lex.astype(jnp.int32)),
-              lineage=take0(beam.lineage), mass=take0(beam.mass), seg_sums=take0(beam.seg_sums))
+              lineage=take0(beam.lineage), mass=take0(beam.mass), seg_sums=take0(beam.seg_sums),
+              trace=beam.trace)   # its rows are indexed by each step's entries (the lineages'), not regrouped
 
 
 def _stacked(root: StepTrace, *steps: StepTrace) -> list[StepTrace]:
@@ -491,7 +497,7 @@ def _stacked(root: StepTrace, *steps: StepTrace) -> list[StepTrace]:
   return [jax.tree.map(lambda x: x[None], root)] + [s for s in steps if s.probs.shape[0]]
 
 
-def _backtrack(segments, per_state, lineage):
+def _backtrack(segments, per_state, lineage, trace=None, image_shape=None):
   """The chosen branches' actions, images, waypoints and per-step probabilities, from their lineages.
 
   Each branch carries its ancestry through the scan (``Beam.lineage``: the
@@ -505,20 +511,28 @@ def _backtrack(segments, per_state, lineage):
     segments: ``_stacked``'s traces, ``[n_s, ...]`` each, n_s summing to L.
     per_state: per segment, the entries per state of its layout (``beam_per_state``, or the groups).
     lineage: [k, L] the chosen branches' entries at every step.
+    trace: ``Beam.trace`` where the steps left their images there (the segments' images are then None), and
+      image_shape its images' (H, W).
 
   Returns:
     ``(actions [k, L], images [k, L, H, W], waypoints [k, L, 2], step_probs [k, L])``.
   """
+  trace_planes = trace
   actions, images, waypoints, probs, j = [], [], [], [], 0
   for trace, bps in zip(segments, per_state):
     n = trace.probs.shape[0]
     entries = lineage[:, j:j + n].T                                          # [n, k]
     actions.append(lineage[:, j:j + n] // bps)
-    images.append(jnp.take_along_axis(trace.images, entries[:, None, None, :], axis=-1, mode="clip"))
+    if trace_planes is None:
+      images.append(jnp.take_along_axis(trace.images, entries[:, None, None, :], axis=-1, mode="clip"))
     waypoints.append(jnp.take_along_axis(trace.waypoints, entries[..., None], axis=1, mode="clip"))
     probs.append(jnp.take_along_axis(trace.probs, entries, axis=1, mode="clip"))
     j += n
-  return (jnp.concatenate(actions, 1), jnp.concatenate(images, 0).transpose(3, 0, 1, 2),
+  if trace_planes is None:
+    images = jnp.concatenate(images, 0).transpose(3, 0, 1, 2)
+  else:   # one row of the trace per (branch, step)
+    images = trace_planes[jnp.arange(lineage.shape[1])[None, :], lineage].reshape(lineage.shape + image_shape)
+  return (jnp.concatenate(actions, 1), images,
           jnp.concatenate(waypoints, 0).transpose(1, 0, 2), jnp.concatenate(probs, 0).T)
 
 
@@ -536,6 +550,13 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
   matmul = platform.FASTEST[config.impl].gather_matmul   # _regroup's; each step reads config.impl itself
   length = transitions.shape[0]
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, length=length)
+  if plane_gather == "pallas":
+    # The Pallas step writes each step's FG planes into its row of this trace, entry-major, in place: no
+    # stacked per-step images for the loop to copy, and the backtrack reads one whole row per step.
+    height, width, entries = beam.fg.shape
+    most = NUM_ACTIONS * max(beam_per_state, config.k if config.distinct_steps is not None else 0)
+    trace = jnp.zeros((length, most, height * width), jnp.float32)
+    beam = beam.replace(trace=trace.at[0, :entries].set(beam.fg.reshape(height * width, entries).T))
   if plane_gather == "pallas" and fork_at == "segment":
     # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with
     # L = 1 there is no step 1, but the scan's body is traced all the same and carries them).
@@ -562,7 +583,8 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
   else:
     index = _best(beam, config.k)
   lineage = gather_beams(beam.lineage, index, axis=0)
-  actions, images, waypoints, step_probs = _backtrack(segments, per_state, lineage)
+  actions, images, waypoints, step_probs = _backtrack(segments, per_state, lineage, beam.trace,
+                                                      init_states.shape[:2])
   valid = gather_beams(beam.valid, index, axis=0)
   m = min(config.prefix_steps, length)
   return Suggestions(

@@ -40,8 +40,14 @@ def _lanes(n: int) -> int:
   return 1 << max(n - 1, 0).bit_length()
 
 
-def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, ora_ref, ofg_ref, sums_ref, *seg_ref,
-            num_pixels: int, width: int, beam_per_state: int, tile: int):
+def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, *refs,
+            num_pixels: int, width: int, beam_per_state: int, tile: int, segment: bool, trace: bool):
+  if trace:   # the trace's input is its output's buffer (aliased): only written
+    _, obg_ref, ora_ref, ofg_ref, sums_ref, *rest = refs
+  else:
+    obg_ref, ora_ref, ofg_ref, sums_ref, *rest = refs
+  seg_ref = rest[:1] if segment else ()
+  otrace_ref = rest[-1] if trace else None
   num_entries = bg_ref.shape[-1]
   lane = jnp.arange(sums_ref.shape[-1], dtype=jnp.int32)
   # Padded lanes repeat the last entry and the last tile's extra rows the last pixel: they compute the same
@@ -72,6 +78,8 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, 
   obg_ref[pix, dst] = bg
   ora_ref[pix, dst] = ra
   ofg_ref[pix, dst] = fg
+  if trace:   # the same FG planes entry-major, into this step's row of the trace
+    otrace_ref[j, dst, pix] = fg
   # beam.segment_centroid's sums over this tile: the mask's P(FG) mass and its row and column moments
   # (padded lanes too, to lanes of their own that the caller drops).
   weight = jnp.where((pixel < num_pixels)[:, None] & (fg > thr_ref[0]), fg, 0.0)
@@ -87,7 +95,7 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, obg_ref, 
 
 
 def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: int, *,
-                next_segment_sums: bool = False, interpret: bool = True, tile: int | None = None,
+                next_segment_sums: bool = False, trace=None, interpret: bool = True, tile: int | None = None,
                 num_warps: int | None = None):
   """The kept children's planes and their FG segments' sums, in one kernel.
 
@@ -100,6 +108,9 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     beam_per_state: entries per FG state.
     next_segment_sums: also sum ``beam.segment_sums`` of the children's segments with step ``j + 1``'s
       transitions (what the segment rule reads at the next step), in the same pass.
+    trace: [L, E', H * W] float32 with E' >= E, or None: the decoder's trace of FG planes, entry-major
+      (``beam._decode``): the kernel also writes the children's FG planes into its row ``j`` (entries
+      ``:E``; the rest of the row is left as it was), in place (an aliased output).
     interpret: run Pallas' interpreter (False: compile it with Triton, on a GPU; the decoder passes
       ``impl != "gpu"``).
     tile, num_warps: pixels per program (a power of 2) and warps per program on a GPU (defaults ``TILE``,
@@ -109,7 +120,8 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     ``(bg, ra, fg, mass, moments, seg_sums)``: the children's planes [H, W, E] as ``beam.propagate`` gives them,
     the P(FG) mass [E] of each child's thresholded segment and its (row, col) moments [E, 2]
     (``segment_centroid``'s sums), and with ``next_segment_sums`` the next step's segment sums [E, A] (else
-    None; at the last step they read the last transitions and mean nothing).
+    None; at the last step they read the last transitions and mean nothing), then with ``trace`` the updated
+    trace (else None).
   """
   height, width, num_entries = bg.shape
   num_pixels = height * width
@@ -118,23 +130,32 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
   if tile < 1 or tile & (tile - 1):
     raise ValueError(f"tile must be a power of 2, got {tile}")
   tiles = pl.cdiv(num_pixels, tile)
-  kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=tile)
+  kernel = functools.partial(_kernel, num_pixels=num_pixels, width=width, beam_per_state=beam_per_state, tile=tile,
+                             segment=next_segment_sums, trace=trace is not None)
   plane = jax.ShapeDtypeStruct((num_pixels, num_entries), jnp.float32)
   lanes = _lanes(num_entries)
   partial = [jax.ShapeDtypeStruct((tiles, 3, lanes), jnp.float32)]
   if next_segment_sums:
     partial.append(jax.ShapeDtypeStruct((tiles, NUM_ACTIONS, lanes), jnp.float32))
+  inputs = [jnp.reshape(j, (1,)).astype(jnp.int32), jnp.reshape(threshold, (1,)).astype(jnp.float32),
+            parent.astype(jnp.int32), *(x.reshape(num_pixels, num_entries) for x in (bg, ra, fg)),
+            transitions.reshape(length, num_pixels, num_states, num_states)]
+  aliases = {}
+  if trace is not None:
+    if trace.ndim != 3 or trace.shape[0] != length or trace.shape[1] < num_entries or trace.shape[2] != num_pixels:
+      raise ValueError(f"trace must be [{length}, >= {num_entries}, {num_pixels}], got {trace.shape}")
+    aliases = {len(inputs): 3 + len(partial)}   # the trace's input is the last output's buffer
+    inputs.append(trace.astype(jnp.float32))
+    partial.append(jax.ShapeDtypeStruct(trace.shape, jnp.float32))
   params = {}
   if not interpret:
     from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
     params = dict(compiler_params=plt.CompilerParams(num_warps=num_warps or NUM_WARPS, num_stages=1))
-  out_bg, out_ra, out_fg, sums, *seg = pl.pallas_call(
-      kernel, grid=(tiles,), out_shape=(plane, plane, plane, *partial),
-      interpret=interpret, name="sats_decoder_step", **params)(
-          jnp.reshape(j, (1,)).astype(jnp.int32), jnp.reshape(threshold, (1,)).astype(jnp.float32),
-          parent.astype(jnp.int32), *(x.reshape(num_pixels, num_entries) for x in (bg, ra, fg)),
-          transitions.reshape(length, num_pixels, num_states, num_states))
+  out_bg, out_ra, out_fg, sums, *rest = pl.pallas_call(
+      kernel, grid=(tiles,), out_shape=(plane, plane, plane, *partial), input_output_aliases=aliases,
+      interpret=interpret, name="sats_decoder_step", **params)(*inputs)
   sums = sums[:, :, :num_entries].sum(0)                                    # [3, E]
-  seg_sums = seg[0][:, :, :num_entries].sum(0).T if seg else None           # [E, A]
+  seg_sums = rest[0][:, :, :num_entries].sum(0).T if next_segment_sums else None   # [E, A]
   shape = (height, width, num_entries)
-  return out_bg.reshape(shape), out_ra.reshape(shape), out_fg.reshape(shape), sums[0], sums[1:].T, seg_sums
+  return (out_bg.reshape(shape), out_ra.reshape(shape), out_fg.reshape(shape), sums[0], sums[1:].T, seg_sums,
+          rest[-1] if trace is not None else None)
