@@ -66,13 +66,13 @@ def test_step_planes_next_segment_sums(j):
 
 @pytest.mark.parametrize("segment", [False, True])
 def test_step_planes_write_their_row_of_the_trace(segment):
-  """With a trace, the kernel writes the children's FG planes entry-major into row j (entries :E) and leaves
-  every other element as it was; under vmap too (decode_batch's)."""
+  """With a trace, the kernel writes the children's FG planes into row j (entries :E) and leaves every other
+  element as it was; under vmap too (decode_batch's)."""
   pairs = [_inputs(seed=s) for s in (3, 4)]
   planes = np.stack([p[0] for p in pairs], 1)
   parent, t = np.stack([p[1] for p in pairs]), np.stack([p[2] for p in pairs])
   entries, pixels = parent.shape[1], 7 * 9
-  before = np.random.default_rng(5).random((2, 4, entries + 8, pixels)).astype(np.float32)   # E' > E
+  before = np.random.default_rng(5).random((2, 4, pixels, entries + 8)).astype(np.float32)   # E' > E
 
   def step(planes, parent, t, trace):
     out = fused.step_planes(*planes, parent, t, jnp.int32(2), jnp.float32(0.3), 3, next_segment_sums=segment,
@@ -81,10 +81,13 @@ def test_step_planes_write_their_row_of_the_trace(segment):
 
   fg, trace = jax.jit(jax.vmap(step, (1, 0, 0, 0)))(planes, parent, t, before)
   want = before.copy()
-  want[:, 2, :entries] = np.asarray(fg).reshape(2, pixels, entries).transpose(0, 2, 1)
+  want[:, 2, :, :entries] = np.asarray(fg).reshape(2, pixels, entries)
   np.testing.assert_array_equal(trace, want)
   with pytest.raises(ValueError, match="trace must be"):
-    fused.step_planes(*planes[:, 0], parent[0], t[0], jnp.int32(2), jnp.float32(0.3), 3, trace=before[0, :, :4])
+    fused.step_planes(*planes[:, 0], parent[0], t[0], jnp.int32(2), jnp.float32(0.3), 3, trace=before[0, :, :, :4])
+  started = fused.start_trace(jnp.asarray(planes[2, 0]), 4, entries + 8)
+  assert started.shape == (4, pixels, entries + 8)
+  np.testing.assert_array_equal(started[0, :, :entries], planes[2, 0].reshape(pixels, entries))
 
 
 def test_step_planes_under_vmap():
@@ -108,7 +111,7 @@ def test_kernel_indices_stay_in_range(height, width, beam_per_state):
   lanes, tiles = fused._lanes(entries), -(-pixels // fused.TILE)   # pylint: disable=protected-access
   outs = [np.full((pixels, entries), np.nan, np.float32) for _ in range(3)]
   sums, seg = np.full((tiles, 3, lanes), np.nan, np.float32), np.full((tiles, 8, lanes), np.nan, np.float32)
-  trace = np.full((3, entries, pixels), np.nan, np.float32)
+  trace = np.full((3, pixels, entries), np.nan, np.float32)
   refs = [np.array([1], np.int32), np.array([0.3], np.float32), parent,
           *(p.reshape(pixels, entries) for p in planes), t.reshape(3, pixels, 10, 10), trace, *outs, sums, seg, trace]
   for i in range(tiles):
@@ -120,19 +123,22 @@ def test_kernel_indices_stay_in_range(height, width, beam_per_state):
     np.testing.assert_allclose(got, np.asarray(x).reshape(pixels, entries), rtol=1e-6, atol=1e-7)   # no NaN left
   np.testing.assert_allclose(sums[:, 0, :entries].sum(0), want[3], rtol=1e-5, atol=1e-7)
   assert not np.isnan(seg).any()
-  np.testing.assert_array_equal(trace[1], outs[2].T)   # the trace's row 1: the FG planes, entry-major
+  np.testing.assert_array_equal(trace[1], outs[2])     # the trace's row 1: the FG planes
   assert np.isnan(trace[[0, 2]]).all()                  # and nothing else
 
 
 def test_step_planes_lower_for_triton():
   """The kernel as the GPU builds it: Pallas' Triton lowering (no GPU needed to lower), vmapped as decode_batch."""
   planes, parent, t = _inputs(height=8, width=8, beam_per_state=5)
-  trace = np.zeros((t.shape[0], parent.shape[0], 64), np.float32)
+  trace = np.zeros((t.shape[0], 64, parent.shape[0]), np.float32)
   fn = lambda *a: fused.step_planes(*a[:-1], jnp.int32(1), jnp.float32(0.3), 5, next_segment_sums=True,  # noqa: E731
                                     trace=a[-1], interpret=False)
   lowered = jax.jit(jax.vmap(fn)).trace(*(np.stack([x, x]) for x in (*planes, parent, t, trace))).lower(
       lowering_platforms=("cuda",))
   assert "triton" in lowered.as_text()
+  started = jax.jit(jax.vmap(lambda fg: fused.start_trace(fg, 4, 48, interpret=False))).trace(
+      np.stack([planes[2], planes[2]])).lower(lowering_platforms=("cuda",))
+  assert "sats_decoder_trace" in started.as_text()
 
 
 @pytest.mark.parametrize("fork_at,stop_at,distinct", [("centroid", None, None), ("segment", D, 3), ("centroid", D, None),

@@ -49,8 +49,8 @@ class Beam:
   # [E, A] float32 the next step's segment sums (``segment_sums`` of ``fg`` with the next transitions), where the
   # step before summed them (plane_gather="pallas" with fork_at="segment"); None: the next step sums them
   seg_sums: jax.Array | None = None
-  # [L, E', H * W] float32 (E' >= E) every step's FG planes so far, entry-major, row j step j's: the Pallas step
-  # writes its row in place (plane_gather="pallas"); None: the steps' ``StepTrace.images`` hold them
+  # [L, H * W, E'] float32 (E' >= E) every step's FG planes so far, row j step j's: the Pallas step writes its row
+  # in place (plane_gather="pallas", fused.start_trace); None: the steps' ``StepTrace.images`` hold them
   trace: jax.Array | None = None
 
 
@@ -530,8 +530,9 @@ def _backtrack(segments, per_state, lineage, trace=None, image_shape=None):
     j += n
   if trace_planes is None:
     images = jnp.concatenate(images, 0).transpose(3, 0, 1, 2)
-  else:   # one row of the trace per (branch, step)
-    images = trace_planes[jnp.arange(lineage.shape[1])[None, :], lineage].reshape(lineage.shape + image_shape)
+  else:   # each branch's entry of each step's row of the trace
+    images = jnp.take_along_axis(trace_planes, lineage.T[:, None, :], axis=2, mode="clip")   # [L, H * W, k]
+    images = images.transpose(2, 0, 1).reshape(lineage.shape + image_shape)
   return (jnp.concatenate(actions, 1), images,
           jnp.concatenate(waypoints, 0).transpose(1, 0, 2), jnp.concatenate(probs, 0).T)
 
@@ -551,12 +552,10 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
   length = transitions.shape[0]
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, length=length)
   if plane_gather == "pallas":
-    # The Pallas step writes each step's FG planes into its row of this trace, entry-major, in place: no
-    # stacked per-step images for the loop to copy, and the backtrack reads one whole row per step.
-    height, width, entries = beam.fg.shape
+    # The Pallas step writes each step's FG planes into its row of this trace, in place: no stacked per-step
+    # images for the loop to copy into a zeroed buffer.
     most = NUM_ACTIONS * max(beam_per_state, config.k if config.distinct_steps is not None else 0)
-    trace = jnp.zeros((length, most, height * width), jnp.float32)
-    beam = beam.replace(trace=trace.at[0, :entries].set(beam.fg.reshape(height * width, entries).T))
+    beam = beam.replace(trace=fused.start_trace(beam.fg, length, most, interpret=config.impl != "gpu"))
   if plane_gather == "pallas" and fork_at == "segment":
     # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with
     # L = 1 there is no step 1, but the scan's body is traced all the same and carries them).

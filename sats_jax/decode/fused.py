@@ -78,8 +78,8 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, *refs,
   obg_ref[pix, dst] = bg
   ora_ref[pix, dst] = ra
   ofg_ref[pix, dst] = fg
-  if trace:   # the same FG planes entry-major, into this step's row of the trace
-    otrace_ref[j, dst, pix] = fg
+  if trace:   # the same FG planes into this step's row of the trace
+    otrace_ref[j, pix, dst] = fg
   # beam.segment_centroid's sums over this tile: the mask's P(FG) mass and its row and column moments
   # (padded lanes too, to lanes of their own that the caller drops).
   weight = jnp.where((pixel < num_pixels)[:, None] & (fg > thr_ref[0]), fg, 0.0)
@@ -108,9 +108,9 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     beam_per_state: entries per FG state.
     next_segment_sums: also sum ``beam.segment_sums`` of the children's segments with step ``j + 1``'s
       transitions (what the segment rule reads at the next step), in the same pass.
-    trace: [L, E', H * W] float32 with E' >= E, or None: the decoder's trace of FG planes, entry-major
-      (``beam._decode``): the kernel also writes the children's FG planes into its row ``j`` (entries
-      ``:E``; the rest of the row is left as it was), in place (an aliased output).
+    trace: [L, H * W, E'] float32 with E' >= E, or None: the decoder's trace of FG planes (``beam._decode``,
+      ``start_trace``): the kernel also writes the children's FG planes into its row ``j`` (entries ``:E``;
+      the rest is left as it was), in place (an aliased output).
     interpret: run Pallas' interpreter (False: compile it with Triton, on a GPU; the decoder passes
       ``impl != "gpu"``).
     tile, num_warps: pixels per program (a power of 2) and warps per program on a GPU (defaults ``TILE``,
@@ -142,8 +142,8 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
             transitions.reshape(length, num_pixels, num_states, num_states)]
   aliases = {}
   if trace is not None:
-    if trace.ndim != 3 or trace.shape[0] != length or trace.shape[1] < num_entries or trace.shape[2] != num_pixels:
-      raise ValueError(f"trace must be [{length}, >= {num_entries}, {num_pixels}], got {trace.shape}")
+    if trace.ndim != 3 or trace.shape[0] != length or trace.shape[1] != num_pixels or trace.shape[2] < num_entries:
+      raise ValueError(f"trace must be [{length}, {num_pixels}, >= {num_entries}], got {trace.shape}")
     aliases = {len(inputs): 3 + len(partial)}   # the trace's input is the last output's buffer
     inputs.append(trace.astype(jnp.float32))
     partial.append(jax.ShapeDtypeStruct(trace.shape, jnp.float32))
@@ -159,3 +159,33 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
   shape = (height, width, num_entries)
   return (out_bg.reshape(shape), out_ra.reshape(shape), out_fg.reshape(shape), sums[0], sums[1:].T, seg_sums,
           rest[-1] if trace is not None else None)
+
+
+def _start_kernel(fg_ref, trace_ref, *, num_pixels: int, tile: int):
+  num_entries = fg_ref.shape[-1]
+  lane = jnp.arange(_lanes(num_entries), dtype=jnp.int32)
+  entry = jnp.minimum(lane, num_entries - 1)[None, :]
+  pix = jnp.minimum(pl.program_id(0) * tile + jnp.arange(tile, dtype=jnp.int32), num_pixels - 1)[:, None]
+  trace_ref[0, pix, entry] = fg_ref[pix, entry]
+
+
+def start_trace(fg, length: int, entries: int, *, interpret: bool = True) -> jax.Array:
+  """The decoder's trace of FG planes for ``step_planes``: [length, H * W, entries] float32 with row 0 the
+  root's planes ``fg`` [H, W, E] (entries ``:E``).
+
+  The other rows are left unwritten (a kernel's output is not initialised): every step writes its own row
+  before anything reads it, and the entries past a step's E are never read.  Zeroing the trace first was a
+  write of all of it (13 GB for 1,024 robots at 64x64, L = 20, 40 entries).
+  """
+  height, width, num_entries = fg.shape
+  if entries < num_entries:
+    raise ValueError(f"entries must be >= {num_entries}, got {entries}")
+  num_pixels = height * width
+  params = {}
+  if not interpret:
+    from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
+    params = dict(compiler_params=plt.CompilerParams(num_warps=NUM_WARPS, num_stages=1))
+  return pl.pallas_call(
+      functools.partial(_start_kernel, num_pixels=num_pixels, tile=TILE), grid=(pl.cdiv(num_pixels, TILE),),
+      out_shape=jax.ShapeDtypeStruct((length, num_pixels, entries), jnp.float32), interpret=interpret,
+      name="sats_decoder_trace", **params)(fg.reshape(num_pixels, num_entries).astype(jnp.float32))
