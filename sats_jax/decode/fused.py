@@ -31,7 +31,8 @@ from jax.experimental import pallas as pl
 
 from sats_jax.decode.suggestions import ACSS_BG, ACSS_RA, FG_OFFSET, NUM_ACTIONS
 
-TILE = 32        # pixels per program: [TILE, lanes] float32 tensors, a dozen live at once, stay in registers
+TILE = 16        # pixels per program ([TILE, lanes] float32 tensors in registers): of 16-128 pixels and 1-8 warps,
+                 # 16 and 4 decoded 1,024 robots and one robot fastest on an H200
 NUM_WARPS = 4
 
 
