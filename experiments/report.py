@@ -281,9 +281,11 @@ def _gathers(d: dict) -> str | None:
     return (f"default {_k(d.get('robots_per_s_1024'))}, `kernel` (a step as one Pallas kernel, removed) "
             f"{_k(d['batched']['1024_kernel'].get('robots_per_s'))}")
   if "1024_unroll1" in (d.get("batched") or {}):
+    assistant = d["batched"].get("1024_assistant", {})
+    oom = "RESOURCE_EXHAUSTED" in str(assistant.get("error"))
     return (f"default {_k(d.get('robots_per_s_1024'))}, `unroll_1` (the previous default) "
             f"{_k(d['batched']['1024_unroll1'].get('robots_per_s'))}, the assistant's rules "
-            f"{_k(d['batched'].get('1024_assistant', {}).get('robots_per_s'))}")
+            + ("out of device memory" if oom else _k(assistant.get("robots_per_s"))))
   if d.get("robots_per_s_1024_take") is not None:
     return f"default {_k(d.get('robots_per_s_1024'))}, `take` {_k(d['robots_per_s_1024_take'])}"
   if d.get("robots_per_s_1024_pallas") is not None:
@@ -315,7 +317,8 @@ BOUNDS = """\
   must read the parents' planes and the step's transition plane and write the children's planes:
   {dec_mb:.0f} MB per robot with the root's, a bound of {dec_bound:,.0f} robots/s at {tb_s:.2f} TB/s (XLA's cost
   analysis does not count the Pallas step's traffic). The default, whose Pallas step reads each parent plane
-  and the step's transitions once, decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
+  and the step's transitions once and writes the FG planes the backtrack reads into their row of one trace
+  in place (no per-step copy, no zeroed buffer), decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
   ([`decoder_speed_{h100}.json`](../benchmarks/results/decoder_speed_{h100}.json)).
   The CPU compiler's counts ([`decoder_cost_cpu.json`](../benchmarks/results/decoder_cost_cpu.json)) take a
   gather's whole operand and overstate the traffic.
@@ -324,8 +327,9 @@ BOUNDS = """\
 CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/results/cpu_latency.json), {size}×{size},
   {cpus} cores{host}): the window path's network alone (all c frames) takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s,
   against {roof} for one large float32 matmul on the same host). Most of those FLOPs are the last transposed
-  conv (one im2col matmul on a CPU), which writes L × H × W × 100 logits that `transition_probs` then
-  exponentiates. The decode takes {decode:.0f} ms. It must move {traffic:.0f} MB ({bound:.1f} ms at the
+  conv (one im2col matmul on a CPU), whose L × H × W × 100 outputs are softmaxed before the depth-to-space,
+  on whole rows (`platform.Formulation.phase_softmax`); the softmax of the logits takes {logits_softmax} ms.
+  The decode takes {decode:.0f} ms. It must move {traffic:.0f} MB ({bound:.1f} ms at the
   {bandwidth:.0f} GB/s of one large copy), so it runs at {ratio:.0f}× its memory bound: 19 dependent steps of
   small fused loops, each reading its kept children's transition rows by one-hot matmuls (XLA's CPU gathers
   along the minor axis move one element at a time). The same robot through the vmapped program takes
@@ -395,15 +399,16 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
   of all the pixels of the one before), which Triton does not have. A step's data does not fit one SM's
   228 KB of shared memory either: one transition plane (64·64·10·10 float32) is 1.6 MB and the beam's
   planes 2 MB.
-- *Should a GPU run the network in bfloat16 by default?* No: it is not faster. On an H200 at 8cee656
-  (`decoder_e2e_nvidia_h200.json`), one robot's end-to-end step took 2.56 ms p50 in bfloat16 and 2.56 ms in
-  float32, the default: the step waits on its launches (the table above), so halving its bytes does not
-  show. The default stays float32, whose held-out accuracy and CAR are the ones measured.
-- *Should one robot's decode use `take` on a GPU?* Not on this evidence. At 8cee656 on the H200
-  (`decoder_speed_nvidia_h200.json`), `take` decoded one robot in 0.87 ms on the paper's rule and
-  0.96 ms on the assistant's, against the default's 0.96 and 1.00 ms. That is within the spread of two
-  hosts of the same card. The batched decoder, which `decode_batch` runs for two robots or more, keeps the
-  Pallas step.
+- *Should a GPU run the network in bfloat16 by default?* Not yet. One robot's end-to-end step took
+  2.56 ms p50 in bfloat16 and 2.56 ms in float32 on an H200 at 8cee656 (`decoder_e2e_nvidia_h200.json`),
+  and 2.51 against 2.75 ms on an H100 at fe238be (`decoder_e2e_nvidia_h100_80gb_hbm3.json`): at most a
+  tenth, because the step waits on its launches (the table above). bfloat16 changes the predictions; the
+  default stays float32 until held-out accuracy and CAR in bfloat16 are measured equal to float32's.
+- *Should one robot's decode use `take` on a GPU?* Not yet. `take` decoded one robot 0.74 against 0.82 ms
+  (the paper's rule) and 0.85 against 0.92 ms (the assistant's) on the H100 at fe238be
+  (`decoder_speed_nvidia_h100_80gb_hbm3.json`), and 0.87 against 0.96 and 0.96 against 1.00 ms on the H200
+  at 8cee656 (`decoder_speed_nvidia_h200.json`). The end-to-end step, which decodes inside the network's
+  program, has not been timed with it, and for two robots or more `decode_batch` keeps the Pallas step.
 """
 
 
@@ -605,6 +610,8 @@ def _bounds(root: Path) -> str:
       host=_host_cpu(cpu, ", "),
       roof=f"{cpu['host_matmul_gflop_s']:.0f} GFLOP/s" if cpu.get("host_matmul_gflop_s") else "not measured",
       gflop=cpu.get("model_gflop", nan), rate=cpu.get("model_gflop_per_s", nan),
+      logits_softmax=(f"{cpu['model_logits_softmax_p50_ms']:.0f}" if cpu.get("model_logits_softmax_p50_ms")
+                      else "not measured"),
       traffic=cpu["decode_traffic_mb"], bound=cpu["decode_bandwidth_bound_ms"], bandwidth=cpu["host_copy_gb_s"],
       ratio=cpu["decode_p50_ms"] / cpu["decode_bandwidth_bound_ms"],
       vmapped=cpu.get("decode_vmapped_p50_ms", nan), window=cpu.get("window_p50_ms", nan), p50=cpu["p50_ms"],
