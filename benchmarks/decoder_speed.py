@@ -421,7 +421,7 @@ def run_e2e(sizes: dict, repeats: int, single_only: bool = False,
   for unroll in (1, True):
     tag = "all" if unroll is True else unroll
     model_fn = jax.jit(lambda p, st, g, u=unroll: (
-        network.transition_probs(incremental.window_logits(p, st, config=base, unroll=u)[1]),
+        incremental.window_logits(p, st, config=base, unroll=u, probs=True)[1],
         predictor.init_states_from(g[None], st.actions[-1:])[0]))
     breakdown[f"model_unroll_{tag}"] = _latency(*_timed(lambda: model_fn(params, state, seg), repeats))
     if unroll is True:

@@ -313,9 +313,9 @@ BOUNDS = """\
   kernels{decode_one}, and XLA's cost analysis of the same step counts {e2e_mb:.0f} MB, a bandwidth bound of
   {e2e_bound:,.0f} robots/s.
 - **Batched decoding** is bound by the traffic of the beam's three float32 planes per pixel and branch
-  ([E, H, W] × 3, 40 branches), gathered, propagated and written at each of the 19 steps. Each step
-  must read the parents' planes and the step's transition plane and write the children's planes:
-  {dec_mb:.0f} MB per robot with the root's, a bound of {dec_bound:,.0f} robots/s at {tb_s:.2f} TB/s (XLA's cost
+  ([H, W, E] × 3, 40 branches), gathered, propagated and written at each of the 19 steps. Each step
+  must read the parents' planes and the step's transition plane and write the children's planes, and the
+  children's FG planes once more for the backtrack: {dec_mb:.0f} MB per robot with the root's, a bound of {dec_bound:,.0f} robots/s at {tb_s:.2f} TB/s (XLA's cost
   analysis does not count the Pallas step's traffic). The default, whose Pallas step reads each parent plane
   and the step's transitions once and writes the FG planes the backtrack reads into their row of one trace
   in place (no per-step copy, no zeroed buffer), decodes {pallas:,.0f} robots/s, {frac:.0f} % of it
@@ -328,7 +328,8 @@ CPU_BOUND = """- **One robot on the CPU** ([`cpu_latency.json`](../benchmarks/re
   {cpus} cores{host}): the window path's network alone (all c frames) takes {model:.0f} ms, {gflop:.1f} GFLOP by XLA's count ({rate:.0f} GFLOP/s,
   against {roof} for one large float32 matmul on the same host). Most of those FLOPs are the last transposed
   conv (one im2col matmul on a CPU), whose L × H × W × 100 outputs are softmaxed before the depth-to-space,
-  on whole rows (`platform.Formulation.phase_softmax`); the softmax of the logits takes {logits_softmax} ms.
+  on whole rows (`platform.Formulation.phase_softmax`); the same forward with the softmax of the logits takes
+  {logits_softmax} ms.
   The decode takes {decode:.0f} ms. It must move {traffic:.0f} MB ({bound:.1f} ms at the
   {bandwidth:.0f} GB/s of one large copy), so it runs at {ratio:.0f}× its memory bound: 19 dependent steps of
   small fused loops, each reading its kept children's transition rows by one-hot matmuls (XLA's CPU gathers
@@ -407,7 +408,7 @@ commit aef7fc0 (`git show aef7fc0:<path>`).
 - *Should one robot's decode use `take` on a GPU?* Not yet. `take` decoded one robot 0.74 against 0.82 ms
   (the paper's rule) and 0.85 against 0.92 ms (the assistant's) on the H100 at fe238be
   (`decoder_speed_nvidia_h100_80gb_hbm3.json`), and 0.87 against 0.96 and 0.96 against 1.00 ms on the H200
-  at 8cee656 (`decoder_speed_nvidia_h200.json`). The end-to-end step, which decodes inside the network's
+  at 8cee656 (`decoder_speed_nvidia_h200.json`; the files' `variants` rows). The end-to-end step, which decodes inside the network's
   program, has not been timed with it, and for two robots or more `decode_batch` keeps the Pallas step.
 """
 
@@ -518,10 +519,11 @@ def readme(root: Path) -> str | None:
 def _decode_bytes(size: dict) -> int:
   """The batched decoder's traffic per robot, counted by hand: each of the L - 1 steps reads the parents'
   three float32 planes (P(BG), P(RA), P(FG): [H, W, 8 x beam_per_state]) and the step's transition plane and
-  writes the children's planes; the root reads its transitions and writes its planes."""
+  writes the children's planes, and their FG planes once more into the trace the backtrack reads; the root
+  reads its transitions and writes its planes and its row of the trace."""
   planes = 3 * size["height"] * size["width"] * 8 * size["beam_per_state"] * 4
   plane = size["height"] * size["width"] * size["states"] ** 2 * 4
-  return (size["length"] - 1) * (2 * planes + plane) + plane + planes
+  return size["length"] * (plane + planes + planes // 3) + (size["length"] - 1) * planes
 
 
 def _bandwidth_gbs(device: str) -> float:
@@ -538,7 +540,7 @@ One card, one run of `bash benchmarks/gpu_suite.sh decoder` and `profile` at the
 [`decoder_e2e_{slug}.json`](../benchmarks/results/decoder_e2e_{slug}.json),
 [`profile_kernels_{slug}.json`](../benchmarks/results/profile_kernels_{slug}.json)), each default beside the
 previous default of the same run; the CPU row from [`cpu_latency.json`](../benchmarks/results/cpu_latency.json).
-The memory bound is the traffic at the card's {tb_s:.1f} TB/s (`benchmarks.common.BANDWIDTH_GBS`); the
+The memory bound is the traffic at the card's {tb_s:.2f} TB/s (`benchmarks.common.BANDWIDTH_GBS`); the
 device-busy time is the profile's sum of kernel time per call, what one robot would take with no gap between
 its launches.
 
@@ -582,8 +584,9 @@ def _targets(root: Path) -> str:
   cpu = _load(root / B / "cpu_latency.json") or {}
   if cpu.get("model_gflop") and cpu.get("host_matmul_gflop_s") and cpu.get("decode_bandwidth_bound_ms"):
     cpu_bound = cpu["model_gflop"] / cpu["host_matmul_gflop_s"] * 1e3 + cpu["decode_bandwidth_bound_ms"]
-    rows.append(f"| 2-core CPU, one robot, p50 ≤ 50 ms | {cpu['p50_ms']:.1f} ms | — | network FLOPs at the host's "
-                f"matmul rate + the decode's traffic at its copy rate: {cpu_bound:.1f} ms | "
+    rows.append(f"| 2-core CPU, one robot, p50 ≤ 50 ms | {cpu['p50_ms']:.1f} ms | — | the window forward's FLOPs "
+                f"(all c frames encoded, more than the call's one) at the host's matmul rate + the decode's traffic "
+                f"at its copy rate: {cpu_bound:.1f} ms | "
                 f"{cpu['p50_ms'] / cpu_bound:.1f}× |")
   return TARGETS_HEAD.format(device=speed.get("device_kind"), slug=device, tb_s=gbs / 1e3) + "\n".join(rows) + "\n"
 

@@ -141,13 +141,14 @@ def test_step_planes_lower_for_triton():
   assert "sats_decoder_trace" in started.as_text()
 
 
-@pytest.mark.parametrize("fork_at,stop_at,distinct", [("centroid", None, None), ("segment", D, 3), ("centroid", D, None),
-                                                      ("segment", None, None)])
-def test_pallas_decode_equals_take_and_reference(fork_at, stop_at, distinct):
+@pytest.mark.parametrize("fork_at,stop_at,distinct,beam_per_state", [
+    ("centroid", None, None, None), ("segment", D, 3, None), ("centroid", D, None, None), ("segment", None, None, None),
+    ("segment", D, 1, 2), ("centroid", None, 2, 7)])   # the trace as wide as the wider phase's beam
+def test_pallas_decode_equals_take_and_reference(fork_at, stop_at, distinct, beam_per_state):
   pairs = [synthetic.moving_blob(np.random.default_rng(40 + i), length=6, height=10, width=12, fork_rate=0.5)
            for i in range(2)]
   t, s = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at, distinct_steps=distinct)
+  options = dict(k=5, eps=0.1, fork_at=fork_at, stop_at=stop_at, distinct_steps=distinct, beam_per_state=beam_per_state)
   for got, want in [(dec.decode(t[0], s[0], **options, plane_gather="pallas"), dec.decode(t[0], s[0], **options)),
                     (dec.decode_batch(t, s, **options, plane_gather="pallas"),
                      dec.decode_batch(t, s, **options, plane_gather="take"))]:
@@ -174,4 +175,5 @@ def test_pallas_short_horizons(fork_at, stop_at):
     got, want = dec.decode(t[:length], s, **options, plane_gather="pallas"), dec.decode(t[:length], s, **options)
     np.testing.assert_array_equal(got.actions, want.actions)
     np.testing.assert_allclose(got.probs, want.probs, rtol=1e-6)
+    np.testing.assert_allclose(got.images, want.images, atol=1e-6)
     np.testing.assert_allclose(got.waypoints, want.waypoints, atol=1e-5)

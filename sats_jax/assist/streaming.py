@@ -12,7 +12,7 @@ that
 2. reads the carry of the window of the last ``c`` pushes (the LSTM over the
    buffer before ``c`` pushes) and predicts the ``L`` rows,
 3. turns them into the decoder's inputs exactly as ``predictor`` does
-   (``transition_probs``, ``init_states_from(seg, last action)``), and
+   (the network's transitions, ``probs=True``, and ``init_states_from(seg, last action)``), and
 4. decodes them (``sats_jax.decode.decode``),
 
 with nothing going back to the host in between.  The composition lives here,

@@ -511,27 +511,26 @@ def _backtrack(segments, per_state, lineage, trace=None, image_shape=None):
     segments: ``_stacked``'s traces, ``[n_s, ...]`` each, n_s summing to L.
     per_state: per segment, the entries per state of its layout (``beam_per_state``, or the groups).
     lineage: [k, L] the chosen branches' entries at every step.
-    trace: ``Beam.trace`` where the steps left their images there (the segments' images are then None), and
-      image_shape its images' (H, W).
+    trace: ``Beam.trace`` where the steps left their images there (the steps' segments then hold None, and
+      the root's images, also in its row 0, are not read), and image_shape its images' (H, W).
 
   Returns:
     ``(actions [k, L], images [k, L, H, W], waypoints [k, L, 2], step_probs [k, L])``.
   """
-  trace_planes = trace
   actions, images, waypoints, probs, j = [], [], [], [], 0
-  for trace, bps in zip(segments, per_state):
-    n = trace.probs.shape[0]
+  for segment, bps in zip(segments, per_state):
+    n = segment.probs.shape[0]
     entries = lineage[:, j:j + n].T                                          # [n, k]
     actions.append(lineage[:, j:j + n] // bps)
-    if trace_planes is None:
-      images.append(jnp.take_along_axis(trace.images, entries[:, None, None, :], axis=-1, mode="clip"))
-    waypoints.append(jnp.take_along_axis(trace.waypoints, entries[..., None], axis=1, mode="clip"))
-    probs.append(jnp.take_along_axis(trace.probs, entries, axis=1, mode="clip"))
+    if trace is None:
+      images.append(jnp.take_along_axis(segment.images, entries[:, None, None, :], axis=-1, mode="clip"))
+    waypoints.append(jnp.take_along_axis(segment.waypoints, entries[..., None], axis=1, mode="clip"))
+    probs.append(jnp.take_along_axis(segment.probs, entries, axis=1, mode="clip"))
     j += n
-  if trace_planes is None:
+  if trace is None:
     images = jnp.concatenate(images, 0).transpose(3, 0, 1, 2)
   else:   # each branch's entry of each step's row of the trace
-    images = jnp.take_along_axis(trace_planes, lineage.T[:, None, :], axis=2, mode="clip")   # [L, H * W, k]
+    images = jnp.take_along_axis(trace, lineage.T[:, None, :], axis=2, mode="clip")   # [L, H * W, k]
     images = images.transpose(2, 0, 1).reshape(lineage.shape + image_shape)
   return (jnp.concatenate(actions, 1), images,
           jnp.concatenate(waypoints, 0).transpose(1, 0, 2), jnp.concatenate(probs, 0).T)
@@ -554,7 +553,8 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
   if plane_gather == "pallas":
     # The Pallas step writes each step's FG planes into its row of this trace, in place: no stacked per-step
     # images for the loop to copy into a zeroed buffer.
-    most = NUM_ACTIONS * max(beam_per_state, config.k if config.distinct_steps is not None else 0)
+    distinct = config.distinct_steps is not None and config.distinct_steps < length   # as below: a regroup
+    most = NUM_ACTIONS * max(beam_per_state, config.k if distinct else 0)
     beam = beam.replace(trace=fused.start_trace(beam.fg, length, most, interpret=config.impl != "gpu"))
   if plane_gather == "pallas" and fork_at == "segment":
     # The steps' kernels sum the next step's segment rows; the root's are summed here (step 1's rows; with

@@ -8,7 +8,9 @@ its row and column moments (``beam.segment_centroid``'s sums) per tile of
 pixels.  XLA runs this as gathers that write the gathered planes, a
 propagation fusion that reads them again, and the centroid's two passes: for
 one robot a handful of launches per step.  The kernel reads each parent
-plane and the step's transitions once and writes the three planes once.  It
+plane and the step's transitions once and writes the three planes once, the
+FG plane a second time into its step's row of the decoder's trace (in place:
+what the backtrack reads the suggestions' images from, ``start_trace``).  It
 is the default on a GPU (``beam.default_plane_gather``).
 
 On a GPU it is lowered by Pallas' Triton backend; elsewhere it runs in
@@ -118,7 +120,7 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
       ``NUM_WARPS``).
 
   Returns:
-    ``(bg, ra, fg, mass, moments, seg_sums)``: the children's planes [H, W, E] as ``beam.propagate`` gives them,
+    ``(bg, ra, fg, mass, moments, seg_sums, trace)``: the children's planes [H, W, E] as ``beam.propagate`` gives them,
     the P(FG) mass [E] of each child's thresholded segment and its (row, col) moments [E, 2]
     (``segment_centroid``'s sums), and with ``next_segment_sums`` the next step's segment sums [E, A] (else
     None; at the last step they read the last transitions and mean nothing), then with ``trace`` the updated

@@ -266,8 +266,9 @@ class SubpixelConvTranspose(nn.Module):
   reduces a minor axis of 10 slowly, so this is the CPU's formulation
   (``platform.FASTEST["cpu"].phase_softmax``): ``benchmarks/cpu_latency.py``
   times the forward with it (``model_p50_ms``) and with the softmax of the
-  logits (``model_logits_softmax_p50_ms``).  The numbers equal the softmax
-  of the logits up to the order of the sums (tested).
+  logits (``model_logits_softmax_p50_ms``).  In float32 the numbers equal
+  the softmax of the logits up to the order of the sums (tested); in
+  bfloat16 the bias is added in float32 here, in bfloat16 there.
   """
   features: int
   kernel_size: tuple[int, int]
