@@ -607,7 +607,8 @@ def main(argv=None) -> int:
   if "decoder" in parts:
     print(f"decoder: jax {results['jax_p50_ms']:.2f} ms p50, reference {results['reference_p50_ms']:.1f} ms p50, "
           f"speedup {results['speedup_p50']:.0f}x; batched " + ", ".join(
-              f"{r}: {v['robots_per_s'] or 0:.0f} robots/s" for r, v in results["batched"].items()))
+              f"{r}: " + (f"{v['robots_per_s']:.0f} robots/s" if v["robots_per_s"] else "failed")
+              for r, v in results["batched"].items()))
   if "e2e" in parts:
     print("e2e variants: " + ", ".join(f"{n} {v['p50_ms']:.2f} ms" for n, v in results["e2e_variants"].items()))
   if "e2e" in parts and not args.e2e_single_only:

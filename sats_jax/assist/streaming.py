@@ -146,9 +146,9 @@ def mask_unready(suggestions: dec.Suggestions, ready) -> dec.Suggestions:
       step_probs=None if suggestions.step_probs is None else jnp.where(valid[..., None], suggestions.step_probs, 0.0))
 
 
-def _decoder_inputs(transitions, seg, last_action):
-  """The network's transitions of one window -> the decoder's ``(transitions, init_states)``."""
-  return transitions, init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
+def _init_states(seg, last_action):
+  """One window's decoder ``init_states`` from its segmentation and last action (``init_states_from``)."""
+  return init_states_from(jnp.asarray(seg)[None], jnp.asarray(last_action)[None])[0]
 
 
 def _ready(state, config, options: StreamOptions):
@@ -169,7 +169,7 @@ def _window_transitions(params, state, *, config, options: StreamOptions, all_fu
 
 def _predict(params, state, seg, eps, *, config, options: StreamOptions, all_full=None):
   transitions = _window_transitions(params, state, config=config, options=options, all_full=all_full)
-  return _decode_ready(*_decoder_inputs(transitions, seg, state.actions[-1]), eps,
+  return _decode_ready(transitions, _init_states(seg, state.actions[-1]), eps,
                        _ready(state, config, options), decode=options.decode)
 
 
@@ -200,7 +200,7 @@ def _step_batch(params, states, frames, actions, segs, eps, *, config, options: 
 def _window(params, frames, actions, seg, eps, *, config, options: StreamOptions):
   _, transitions = network.SatsNetwork(config, unroll=options.unroll).apply({"params": params}, frames, actions,
                                                                            probs=True)
-  return dec.decode_traced(*_decoder_inputs(transitions, seg, actions[-1]), options.decode, eps)
+  return dec.decode_traced(transitions, _init_states(seg, actions[-1]), options.decode, eps)
 
 
 # The jitted entry points; ``step`` and ``step_batch`` donate the state (argument 1).

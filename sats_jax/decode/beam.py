@@ -550,10 +550,10 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
   matmul = platform.FASTEST[config.impl].gather_matmul   # _regroup's; each step reads config.impl itself
   length = transitions.shape[0]
   beam, root = _root(transitions[0], init_states, eps, threshold, beam_per_state, fork_at, length=length)
+  distinct = config.distinct_steps is not None and config.distinct_steps < length   # a regroup after its steps
   if plane_gather == "pallas":
     # The Pallas step writes each step's FG planes into its row of this trace, in place: no stacked per-step
     # images for the loop to copy into a zeroed buffer.
-    distinct = config.distinct_steps is not None and config.distinct_steps < length   # as below: a regroup
     most = NUM_ACTIONS * max(beam_per_state, config.k if distinct else 0)
     beam = beam.replace(trace=fused.start_trace(beam.fg, length, most, interpret=config.impl != "gpu"))
   if plane_gather == "pallas" and fork_at == "segment":
@@ -571,7 +571,6 @@ def _decode(transitions, init_states, eps, threshold, *, config: DecodeConfig) -
                    transitions=transitions, groups=groups, impl=config.impl)
     return jax.lax.scan(step, beam, jnp.arange(start, stop), unroll=config.unroll)
 
-  distinct = config.distinct_steps is not None and config.distinct_steps < length
   split = config.distinct_steps if distinct else length
   beam, steps = scan(beam, 1, split, beam_per_state)
   segments, per_state = _stacked(root, steps), [beam_per_state] * (1 + (split > 1))

@@ -43,6 +43,25 @@ def _lanes(n: int) -> int:
   return 1 << max(n - 1, 0).bit_length()
 
 
+def _tile_indices(num_entries: int, num_pixels: int, tile: int):
+  """This program's ``(lane [lanes], entry [lanes], pixel [tile], pix [tile, 1])``.
+
+  Padded lanes repeat the last entry and the last tile's extra rows the last pixel: they compute the same
+  numbers as the element they repeat and store them to the same place, so no store needs a mask.
+  """
+  lane = jnp.arange(_lanes(num_entries), dtype=jnp.int32)
+  pixel = pl.program_id(0) * tile + jnp.arange(tile, dtype=jnp.int32)
+  return lane, jnp.minimum(lane, num_entries - 1), pixel, jnp.minimum(pixel, num_pixels - 1)[:, None]
+
+
+def _compiler_params(interpret: bool, num_warps: int | None = None) -> dict:
+  """``pallas_call``'s Triton options on a GPU (none for the interpreter)."""
+  if interpret:
+    return {}
+  from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
+  return dict(compiler_params=plt.CompilerParams(num_warps=num_warps or NUM_WARPS, num_stages=1))
+
+
 def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, *refs,
             num_pixels: int, width: int, beam_per_state: int, tile: int, segment: bool, trace: bool):
   if trace:   # the trace's input is its output's buffer (aliased): only written
@@ -51,18 +70,12 @@ def _kernel(j_ref, thr_ref, parent_ref, bg_ref, ra_ref, fg_ref, t_ref, *refs,
     obg_ref, ora_ref, ofg_ref, sums_ref, *rest = refs
   seg_ref = rest[:1] if segment else ()
   otrace_ref = rest[-1] if trace else None
-  num_entries = bg_ref.shape[-1]
-  lane = jnp.arange(sums_ref.shape[-1], dtype=jnp.int32)
-  # Padded lanes repeat the last entry and the last tile's extra rows the last pixel: they compute the same
-  # numbers as the element they repeat and store them to the same place, so no store needs a mask.
-  entry = jnp.minimum(lane, num_entries - 1)
+  lane, entry, pixel, pix = _tile_indices(bg_ref.shape[-1], num_pixels, tile)
   parent = parent_ref[entry]                            # [lanes]
   src = parent[None, :]
   parent_fg = (FG_OFFSET + parent // beam_per_state)[None, :]   # the parent's FG row
   child_fg = (FG_OFFSET + entry // beam_per_state)[None, :]     # the child's FG column (static per entry)
   tile_index = pl.program_id(0)
-  pixel = tile_index * tile + jnp.arange(tile, dtype=jnp.int32)
-  pix = jnp.minimum(pixel, num_pixels - 1)[:, None]    # [tile, 1]
   j = j_ref[0]
 
   def t(row, col):   # transitions[j, pixel, row, col]: [tile, 1] or [tile, lanes]
@@ -150,13 +163,9 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
     aliases = {len(inputs): 3 + len(partial)}   # the trace's input is the last output's buffer
     inputs.append(trace.astype(jnp.float32))
     partial.append(jax.ShapeDtypeStruct(trace.shape, jnp.float32))
-  params = {}
-  if not interpret:
-    from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
-    params = dict(compiler_params=plt.CompilerParams(num_warps=num_warps or NUM_WARPS, num_stages=1))
   out_bg, out_ra, out_fg, sums, *rest = pl.pallas_call(
       kernel, grid=(tiles,), out_shape=(plane, plane, plane, *partial), input_output_aliases=aliases,
-      interpret=interpret, name="sats_decoder_step", **params)(*inputs)
+      interpret=interpret, name="sats_decoder_step", **_compiler_params(interpret, num_warps))(*inputs)
   sums = sums[:, :, :num_entries].sum(0)                                    # [3, E]
   seg_sums = rest[0][:, :, :num_entries].sum(0).T if next_segment_sums else None   # [E, A]
   shape = (height, width, num_entries)
@@ -165,11 +174,8 @@ def step_planes(bg, ra, fg, parent, transitions, j, threshold, beam_per_state: i
 
 
 def _start_kernel(fg_ref, trace_ref, *, num_pixels: int, tile: int):
-  num_entries = fg_ref.shape[-1]
-  lane = jnp.arange(_lanes(num_entries), dtype=jnp.int32)
-  entry = jnp.minimum(lane, num_entries - 1)[None, :]
-  pix = jnp.minimum(pl.program_id(0) * tile + jnp.arange(tile, dtype=jnp.int32), num_pixels - 1)[:, None]
-  trace_ref[0, pix, entry] = fg_ref[pix, entry]
+  _, entry, _, pix = _tile_indices(fg_ref.shape[-1], num_pixels, tile)
+  trace_ref[0, pix, entry[None, :]] = fg_ref[pix, entry[None, :]]
 
 
 def start_trace(fg, length: int, entries: int, *, interpret: bool = True) -> jax.Array:
@@ -184,11 +190,7 @@ def start_trace(fg, length: int, entries: int, *, interpret: bool = True) -> jax
   if entries < num_entries:
     raise ValueError(f"entries must be >= {num_entries}, got {entries}")
   num_pixels = height * width
-  params = {}
-  if not interpret:
-    from jax.experimental.pallas import triton as plt  # pylint: disable=g-import-not-at-top
-    params = dict(compiler_params=plt.CompilerParams(num_warps=NUM_WARPS, num_stages=1))
   return pl.pallas_call(
       functools.partial(_start_kernel, num_pixels=num_pixels, tile=TILE), grid=(pl.cdiv(num_pixels, TILE),),
       out_shape=jax.ShapeDtypeStruct((length, num_pixels, entries), jnp.float32), interpret=interpret,
-      name="sats_decoder_trace", **params)(fg.reshape(num_pixels, num_entries).astype(jnp.float32))
+      name="sats_decoder_trace", **_compiler_params(interpret))(fg.reshape(num_pixels, num_entries).astype(jnp.float32))

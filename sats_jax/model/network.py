@@ -313,10 +313,8 @@ class SubpixelConvTranspose(nn.Module):
     n, h, w, _ = y.shape
     b = jnp.broadcast_to(bias.astype(jnp.float32).reshape(s, s).T[:, None, None, :], (s, 2, 2, s))
     logits = y.reshape(n * h * w, s, 4 * s) + b.reshape(s, 4 * s)
-    probs = jax.lax.optimization_barrier(jax.nn.softmax(logits, axis=1))   # apart from the move below:
-    # fused into it, the softmax runs slower than both apart
-    probs = probs.reshape(n, h, w, s, 2, 2, s).transpose(0, 1, 4, 2, 5, 6, 3)   # n, y, dy, x, dx, from, to
-    return probs.reshape(n, 2 * h, 2 * w, s, s)
+    probs = jax.nn.softmax(logits, axis=1).reshape(n, h, w, s, 2, 2, s)
+    return probs.transpose(0, 1, 4, 2, 5, 6, 3).reshape(n, 2 * h, 2 * w, s, s)   # n, y, dy, x, dx, from, to
 
 
 class Recurrent(nn.Module):
